@@ -1,0 +1,53 @@
+# extcal-graph default configuration. Every key is documented in docs/configuration.md.
+defaults:
+  - source: sim
+  - markers: box
+  - solver: lm
+  - gates: default
+  - output: default
+  - _self_
+
+detect:
+  dictionary: DICT_APRILTAG_36h11
+  refinement: edges        # edges (ours) | subpix | contour | apriltag | none
+  inverted: auto           # auto | true | false
+
+collect:
+  max_frames: null         # read at most this many frames per camera
+  frame_stride: 1
+  max_samples: null        # stop after this many frames with detections
+
+depth:
+  use: true
+  confidence_threshold: 50 # ZED convention (LOW = confident): samples above are dropped
+  grid_n: 8                # grid_n x grid_n depth samples inside each tag
+  sigma_k_per_m: 0.001     # depth noise model sigma = k * z^2 * (1 + confidence / confidence_scale)
+  confidence_scale: 25.0
+  estimate_scale: true     # per-camera depth scale, prior 1 +- scale_sigma
+  scale_sigma: 0.01
+
+noise:
+  corner_sigma_px: 0.15          # prior systematic corner sigma (re-estimated from residuals)
+  corner_sigma_floor_px: 0.05
+  correlated_repeats: true       # honest sigmas for a static scene (docs/method.md)
+  estimate_from_residuals: true
+  huber_k: 2.0
+
+init:
+  tag_inlier_px: 3.0
+  corner_outlier_px: 2.0
+  temporal_outlier_px: 1.0
+
+ground:
+  auto_align: false
+  face: null
+  marker_id: null
+
+world:
+  up: +Y
+
+debug: false
+
+hydra:
+  job:
+    chdir: false

@@ -1,0 +1,3 @@
+# A recorded session in the open folder format (docs/recording-format.md).
+kind: folder
+path: ???

@@ -1,0 +1,60 @@
+"""Camera intrinsics (pinhole + OpenCV plumb_bob distortion) shared by every stage."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PinholeIntrinsics:
+    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (OpenCV convention).
+
+    `distortion` is OpenCV's [k1, k2, p1, p2, k3]; all zeros means a rectified image.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - conventional name
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def is_rectified(self) -> bool:
+        return not np.any(np.asarray(self.distortion) != 0.0)
+
+    def scaled(self, factor: float) -> PinholeIntrinsics:
+        """Intrinsics of the same camera at `factor` times the resolution."""
+        return PinholeIntrinsics(
+            width=int(round(self.width * factor)),
+            height=int(round(self.height * factor)),
+            fx=self.fx * factor,
+            fy=self.fy * factor,
+            cx=(self.cx + 0.5) * factor - 0.5,
+            cy=(self.cy + 0.5) * factor - 0.5,
+            distortion=np.asarray(self.distortion).copy(),
+        )
+
+    def to_json(self) -> dict:
+        return {
+            "model": "pinhole",
+            "width": self.width,
+            "height": self.height,
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "distortion": [float(v) for v in np.asarray(self.distortion)],
+        }
+
+
+def zed2i_1080p() -> PinholeIntrinsics:
+    """Typical rectified left-camera intrinsics of a ZED 2i at 1920x1080 (HD1080)."""
+    return PinholeIntrinsics(width=1920, height=1080, fx=1066.0, fy=1066.0, cx=959.5, cy=539.5)

@@ -1,0 +1,111 @@
+"""`extcal-graph`: the Hydra command line. With no arguments it calibrates the built-in
+simulated rig. Exit codes: docs/exit-codes.md (0 all gates pass, 3 a gate failed, ...)."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from extcal_graph.config import pipeline_config
+from extcal_graph.errors import ConfigError, ExitCode, InputError
+from extcal_graph.markers import MarkerMap, box_marker_map
+from extcal_graph.pipeline import calibrate
+from extcal_graph.report.json_out import result_json, write_json_atomic
+from extcal_graph.report.summary import summary_table
+
+log = logging.getLogger("extcal_graph")
+
+
+def _conf_dir() -> str:
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "conf", here / "_conf"):
+        if (cand / "config.yaml").is_file():
+            return str(cand)
+    raise RuntimeError("extcal-graph configuration folder not found (conf/)")
+
+
+def load_markers(cfg: DictConfig) -> MarkerMap:
+    path = cfg.markers.get("path")
+    if path:
+        from extcal_graph.markers import load_marker_map
+
+        return load_marker_map(Path(path))
+    return box_marker_map(float(cfg.markers.box_size_m), float(cfg.markers.tag_size_m))
+
+
+def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
+    """The configured source's camera streams and what to record about the inputs."""
+    kind = cfg.source.kind
+    if kind == "sim":
+        from extcal_graph.sim.rig import default_rig
+        from extcal_graph.sim.session import SimConfig, simulate_session
+
+        rig = default_rig(marker_map, n_cameras=int(cfg.source.cameras), seed=int(cfg.source.seed))
+        session = simulate_session(
+            marker_map, rig, SimConfig(n_frames=int(cfg.source.frames), seed=int(cfg.source.seed))
+        )
+        inputs = {"source": "sim", "seed": int(cfg.source.seed), "cameras": int(cfg.source.cameras)}
+        return session.streams, inputs
+    path = cfg.source.get("path")
+    if path in (None, "???"):
+        raise ConfigError(None, f"source={kind} needs a path", f"add source.path=... for {kind}")
+    if kind == "folder":
+        from extcal_graph.sources.folder import open_session
+
+        streams = open_session(Path(path))
+    else:
+        from extcal_graph.sources.discover import open_source
+
+        options = {k: v for k, v in OmegaConf.to_container(cfg.source).items()
+                   if k not in ("kind", "path")}  # fmt: skip
+        streams = open_source(kind, path, **options)
+    return streams, {"source": kind, "path": str(path)}
+
+
+def run(cfg: DictConfig) -> int:
+    t0 = time.perf_counter()
+    marker_map = load_markers(cfg)
+    streams, inputs = open_streams(cfg, marker_map)
+    pcfg = pipeline_config(cfg)
+    run_result = calibrate(streams, marker_map, pcfg)
+    inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
+    inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
+    doc = result_json(run_result.calibration, run_result.gates, inputs)
+    doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
+    out = cfg.output.get("json")
+    if not out:
+        out = Path(HydraConfig.get().runtime.output_dir) / "result.json"
+    path = write_json_atomic(doc, out)
+    print(summary_table(run_result.calibration, run_result.gates))
+    print(f"result: {path}")
+    return int(ExitCode.OK if run_result.all_passed else ExitCode.GATE_FAILED)
+
+
+@hydra.main(version_base="1.3", config_path=_conf_dir(), config_name="config")
+def _hydra_main(cfg: DictConfig) -> None:
+    if cfg.get("debug"):
+        logging.getLogger("extcal_graph").setLevel(logging.DEBUG)
+    try:
+        code = run(cfg)
+    except InputError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        code = int(exc.exit_code)
+    except KeyboardInterrupt:
+        print("interrupted: no output was written", file=sys.stderr)
+        code = int(ExitCode.INTERRUPTED)
+    if code and not HydraConfig.get().mode.name == "MULTIRUN":
+        sys.exit(code)
+
+
+def main() -> None:
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

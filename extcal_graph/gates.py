@@ -1,0 +1,65 @@
+"""Acceptance gates: per camera, pass or fail with reasons, built on the marginal covariances."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from extcal_graph.graph.calibrate import CameraResult
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    max_sigma_rot_deg: float = 0.1  # largest per-axis rotation sigma (world axes)
+    max_sigma_trans_mm: float = 3.0  # largest per-axis translation sigma (world axes)
+    max_reprojection_rmse_px: float = 1.0
+    min_tags: int = 2
+    min_corners: int = 8  # distinct map corners seen
+    max_depth_rmse_m: float = 0.05  # depth residual RMSE in the graph (skipped without depth)
+
+
+@dataclass
+class GateResult:
+    passed: bool
+    failed: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
+    """Every gate is checked (not just the first failure), so the user sees all reasons."""
+    reasons: list[str] = []
+    if cam.failure:
+        reasons.append(cam.failure)
+    if cam.n_tags < cfg.min_tags:
+        reasons.append(
+            f"saw {cam.n_tags} tag(s) of the marker map (min_tags {cfg.min_tags}): a single planar"
+            " tag gives an ambiguous, weak pose; record where the camera sees more faces"
+        )
+    if cam.n_corners_distinct < cfg.min_corners:
+        reasons.append(
+            f"saw {cam.n_corners_distinct} distinct corners (min_corners {cfg.min_corners})"
+        )
+    if cam.marginal is None and not cam.failure:
+        reasons.append("no covariance: the camera was not solved")
+    if cam.marginal is not None:
+        r = float(np.max(cam.marginal.sigma_rot_deg))
+        t = float(np.max(cam.marginal.sigma_trans_mm))
+        if not np.isfinite(r) or r > cfg.max_sigma_rot_deg:
+            reasons.append(f"sigma_rot_deg {r:.4f} > max_sigma_rot_deg {cfg.max_sigma_rot_deg}")
+        if not np.isfinite(t) or t > cfg.max_sigma_trans_mm:
+            reasons.append(f"sigma_trans_mm {t:.2f} > max_sigma_trans_mm {cfg.max_sigma_trans_mm}")
+    if cam.reprojection_rmse_px is not None and (
+        cam.reprojection_rmse_px > cfg.max_reprojection_rmse_px
+    ):
+        reasons.append(
+            f"reprojection_rmse_px {cam.reprojection_rmse_px:.3f} > max_reprojection_rmse_px "
+            f"{cfg.max_reprojection_rmse_px}"
+        )
+    if cam.depth_rmse_m is not None and cam.depth_rmse_m > cfg.max_depth_rmse_m:
+        reasons.append(
+            f"depth_rmse_m {cam.depth_rmse_m:.4f} > max_depth_rmse_m {cfg.max_depth_rmse_m}"
+        )
+    return GateResult(passed=not reasons, failed=reasons)

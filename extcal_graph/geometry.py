@@ -1,0 +1,72 @@
+"""Rigid-transform helpers on 4x4 numpy matrices. Naming: `a_from_b` maps points in b to a."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def invert_pose(a_from_b: np.ndarray) -> np.ndarray:
+    R = a_from_b[:3, :3]
+    t = a_from_b[:3, 3]
+    return make_pose(R.T, -R.T @ t)
+
+
+def transform_points(a_from_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to (..., 3) points."""
+    pts = np.asarray(points_b, dtype=float)
+    return pts @ a_from_b[:3, :3].T + a_from_b[:3, 3]
+
+
+def rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (radians)."""
+    rv = np.asarray(rotvec, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(rv))
+    if theta < 1e-12:
+        return np.eye(3) + skew(rv)
+    k = rv / theta
+    Kx = skew(k)
+    return np.eye(3) + np.sin(theta) * Kx + (1.0 - np.cos(theta)) * (Kx @ Kx)
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees (robust near 0 and 180)."""
+    c = (np.trace(R) - 1.0) / 2.0
+    s = np.linalg.norm(np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])) / 2.0
+    return float(np.degrees(np.arctan2(s, c)))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    x, y, z = np.asarray(v, dtype=float).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """world_from_cam for a camera (x right, y down, z forward) at `eye` looking at `target`."""
+    eye = np.asarray(eye, dtype=float)
+    z = np.asarray(target, dtype=float) - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, -np.asarray(up, dtype=float))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_pose(np.column_stack([x, y, z]), eye)
+
+
+def pose_error(world_from_cam_est: np.ndarray, world_from_cam_true: np.ndarray) -> tuple[float, float]:
+    """(rotation error deg, translation error m) between an estimate and the truth."""
+    dR = world_from_cam_est[:3, :3].T @ world_from_cam_true[:3, :3]
+    dt = world_from_cam_est[:3, 3] - world_from_cam_true[:3, 3]
+    return rotation_angle_deg(dR), float(np.linalg.norm(dt))
+
+
+def project_points(K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+    """Pinhole projection (no distortion) of (N, 3) world points; returns (N, 2) pixels."""
+    pc = transform_points(cam_from_world, points_world)
+    uv = pc[:, :2] / pc[:, 2:3]
+    return uv * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])

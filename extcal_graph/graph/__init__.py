@@ -1,0 +1,1 @@
+"""The joint factor graph: measurements -> initialise -> build -> solve -> marginals."""

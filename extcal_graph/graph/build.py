@@ -1,0 +1,182 @@
+"""Build the one factor graph: every camera and frame, reprojection and depth factors.
+
+Variables: x<i> = world_from_cam of camera i (Pose3); s<i> its depth scale (double, prior
+1 +- depth_scale_sigma); l<j> = the map's corner points (Point3 held by tight priors, so the
+fast built-in projection factor can be used). Ground / floor factors are added by callers
+through `extra_factors` (see extcal_graph/graph/ground.py when present).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from extcal_graph.graph.factors import (
+    DepthPlaneSamples,
+    FactorAdder,
+    make_depth_factor,
+    make_projection_factor,
+    projection_noise,
+)
+from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurements
+
+X = gtsam.symbol_shorthand.X
+S = gtsam.symbol_shorthand.S
+L = gtsam.symbol_shorthand.L
+
+POINT_PRIOR_SIGMA_M = 1e-8
+MAX_DEPTH_PER_FACTOR = 20_000
+
+
+@dataclass(frozen=True)
+class GraphConfig:
+    use_depth: bool = True
+    estimate_depth_scale: bool = True
+    depth_scale_sigma: float = 0.01  # prior 1 +- 1 %
+
+
+@dataclass
+class GraphProblem:
+    graph: gtsam.NonlinearFactorGraph
+    initial: gtsam.Values
+    cam_indices: list[int]  # cameras in the graph
+    corners: CornerMeasurements
+    depth: DepthMeasurements
+    point_key_of: dict[tuple[int, int], int] = field(default_factory=dict)
+    n_projection_factors: int = 0
+    n_depth_factors: int = 0
+    n_depth_samples: int = 0
+
+
+def pose3(world_from_cam: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(gtsam.Rot3(world_from_cam[:3, :3]), gtsam.Point3(*world_from_cam[:3, 3]))
+
+
+def build_graph(
+    intrinsics: Sequence,
+    initial_world_from_cam: dict[int, np.ndarray],
+    corners: CornerMeasurements,
+    depth: DepthMeasurements,
+    corner_huber_k: np.ndarray,
+    depth_huber_k: np.ndarray,
+    cfg: GraphConfig,
+    initial_scale: dict[int, float] | None = None,
+    extra_factors: Sequence[FactorAdder] = (),
+) -> GraphProblem:
+    """All cameras in `initial_world_from_cam` with their corner and depth measurements."""
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    cams = sorted(initial_world_from_cam)
+    for ci in cams:
+        values.insert(X(ci), pose3(initial_world_from_cam[ci]))
+
+    in_graph = np.isin(corners.cam, cams)
+    point_key_of: dict[tuple[int, int], int] = {}
+    point_noise = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
+    for tid, c, p in zip(corners.tag_id[in_graph], corners.corner[in_graph],
+                         corners.point_m[in_graph], strict=True):  # fmt: skip
+        key = (int(tid), int(c))
+        if key not in point_key_of:
+            k = L(len(point_key_of))
+            point_key_of[key] = k
+            values.insert(k, gtsam.Point3(*p))
+            graph.add(gtsam.PriorFactorPoint3(k, gtsam.Point3(*p), point_noise))
+
+    cal = {ci: gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy) for ci, intr in
+           enumerate(intrinsics)}  # fmt: skip
+    noise_cache: dict[tuple[float, float], gtsam.noiseModel.Base] = {}
+    n_proj = 0
+    for k in np.flatnonzero(in_graph):
+        ci = int(corners.cam[k])
+        sig = float(corners.sigma_px[k])
+        hk = float(corner_huber_k[k])
+        nkey = (round(sig, 6), round(hk, 4))
+        noise = noise_cache.get(nkey)
+        if noise is None:
+            noise = noise_cache[nkey] = projection_noise(sig, hk)
+        pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
+        graph.add(make_projection_factor(corners.uv_px[k], noise, X(ci), pk, cal[ci]))
+        n_proj += 1
+
+    n_depth_f = n_depth_s = 0
+    if cfg.use_depth and len(depth):
+        scale_cams = sorted(set(int(c) for c in depth.cam) & set(cams))
+        for ci in scale_cams:
+            s0 = 1.0 if initial_scale is None else float(initial_scale.get(ci, 1.0))
+            values.insert(S(ci), s0)
+            sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
+            graph.add(gtsam.PriorFactorDouble(S(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+        # static mode: one vectorised factor per camera (chunks bound the Jacobian size)
+        for ci in scale_cams:
+            idx = np.flatnonzero(depth.cam == ci)
+            Kinv = np.linalg.inv(intrinsics[ci].K)
+            for chunk in np.array_split(idx, max(1, int(np.ceil(len(idx) / MAX_DEPTH_PER_FACTOR)))):
+                if not len(chunk):
+                    continue
+                rays = np.column_stack([depth.uv_px[chunk], np.ones(len(chunk))]) @ Kinv.T
+                samples = DepthPlaneSamples.from_arrays(
+                    rays, depth.tag_id[chunk], depth.plane_normal[chunk], depth.plane_offset[chunk], depth.depth_m[chunk]
+                )
+                graph.add(make_depth_factor(X(ci), S(ci), samples, depth.sigma_m[chunk],
+                                            depth_huber_k[chunk]))  # fmt: skip
+                n_depth_f += 1
+                n_depth_s += len(chunk)
+
+    for add in extra_factors:
+        add(graph, values)
+
+    return GraphProblem(
+        graph=graph,
+        initial=values,
+        cam_indices=cams,
+        corners=corners,
+        depth=depth,
+        point_key_of=point_key_of,
+        n_projection_factors=n_proj,
+        n_depth_factors=n_depth_f,
+        n_depth_samples=n_depth_s,
+    )
+
+
+def corner_residuals_px(
+    corners: CornerMeasurements, world_from_cam: dict[int, np.ndarray], intrinsics: Sequence
+) -> np.ndarray:
+    """(K, 2) measured - predicted pixel for every corner measurement (NaN: camera not solved)."""
+    out = np.full((len(corners), 2), np.nan)
+    for ci, T in world_from_cam.items():
+        sel = corners.cam == ci
+        if not sel.any():
+            continue
+        R, t = T[:3, :3], T[:3, 3]
+        pc = (corners.point_m[sel] - t) @ R
+        K = intrinsics[ci].K
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        out[sel] = corners.uv_px[sel] - uv
+    return out
+
+
+def depth_residuals_m(
+    depth: DepthMeasurements,
+    world_from_cam: dict[int, np.ndarray],
+    scale: dict[int, float],
+    intrinsics: Sequence,
+) -> np.ndarray:
+    """(P,) measured - scale * predicted Z for every depth sample (NaN: camera not solved)."""
+    out = np.full(len(depth), np.nan)
+    for ci, T in world_from_cam.items():
+        sel = depth.cam == ci
+        if not sel.any():
+            continue
+        Kinv = np.linalg.inv(intrinsics[ci].K)
+        rays = np.column_stack([depth.uv_px[sel], np.ones(int(sel.sum()))]) @ Kinv.T
+        n = depth.plane_normal[sel]
+        a = n @ T[:3, 3] + depth.plane_offset[sel]
+        b = np.einsum("ij,ij->i", n @ T[:3, :3], rays)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z_pred = -a / b
+        out[sel] = depth.depth_m[sel] - scale.get(ci, 1.0) * z_pred
+    return out

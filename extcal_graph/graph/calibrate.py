@@ -1,0 +1,315 @@
+"""The graph stage end to end: initialise, weight honestly, build, solve, re-weight, solve,
+marginals, per-camera diagnostics. Input: CameraObservations + marker map; output: plain data."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
+from extcal_graph.geometry import invert_pose, transform_points
+from extcal_graph.graph.build import (
+    S,
+    X,
+    GraphConfig,
+    build_graph,
+    corner_residuals_px,
+    depth_residuals_m,
+)
+from extcal_graph.graph.factors import FactorAdder
+from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
+from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
+from extcal_graph.graph.measurements import collect_corners, collect_depth
+from extcal_graph.graph.noise import (
+    NoiseConfig,
+    group_sizes,
+    per_measurement_sigma,
+    systematic_sigma,
+    temporal_sigma,
+)
+from extcal_graph.graph.solve import SolveReport, SolverConfig, solve
+from extcal_graph.markers import MarkerMap
+from extcal_graph.observations import CameraObservations
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    init: InitConfig = field(default_factory=InitConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    graph: GraphConfig = field(default_factory=GraphConfig)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    depth_sampling: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
+    min_corners_in_graph: int = 4
+
+
+@dataclass
+class DepthVerify:
+    """The seed's check: measured depth (5x5 median) at projected map corners vs predicted Z."""
+
+    rmse_m: float | None
+    n_valid: int
+
+    def to_json(self) -> dict:
+        return {"rmse_m": self.rmse_m, "n_valid": self.n_valid}
+
+
+@dataclass
+class CameraResult:
+    name: str
+    serial: str | None
+    world_from_cam: np.ndarray | None
+    marginal: CameraMarginal | None
+    depth_scale: float | None
+    n_frames: int
+    n_tags: int  # distinct map tags used
+    n_corners: int  # corner measurements used (all frames)
+    n_corners_distinct: int
+    n_tags_rejected: int
+    n_corners_rejected: int
+    reprojection_rmse_px: float | None
+    depth_rmse_m: float | None  # RMSE of the depth residuals that are not outliers
+    depth_outlier_fraction: float | None  # residuals beyond 4 robust sigmas
+    n_depth_samples: int
+    depth_verify_before: DepthVerify
+    depth_verify_after: DepthVerify
+    failure: str = ""  # why the camera could not be solved / determined
+    init_world_from_cam: np.ndarray | None = None
+
+
+@dataclass
+class CalibrationResult:
+    cameras: list[CameraResult]
+    solve: SolveReport | None
+    noise: dict
+    timings_s: dict
+    graph_size: dict
+
+
+def _depth_verify(
+    cam: CameraObservations,
+    world_from_cam: np.ndarray | None,
+    tag_ids: set[int],
+    corners_by_id: dict[int, np.ndarray],
+    cfg: DepthSamplingConfig,
+) -> DepthVerify:
+    if world_from_cam is None or cam.verify_depth_m is None or not tag_ids:
+        return DepthVerify(None, 0)
+    pts = np.concatenate([corners_by_id[t] for t in sorted(tag_ids)])
+    pc = transform_points(invert_pose(world_from_cam), pts)
+    front = pc[:, 2] > 1e-6
+    pc = pc[front]
+    K = cam.intrinsics.K
+    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    z_meas = median_depth_5x5(cam.verify_depth_m, uv, cfg)
+    ok = np.isfinite(z_meas)
+    if not ok.any():
+        return DepthVerify(None, 0)
+    err = z_meas[ok] - pc[ok, 2]
+    return DepthVerify(float(np.sqrt(np.mean(err**2))), int(ok.sum()))
+
+
+def _weights(corners, depth, cfg: NoiseConfig, sigma_b_corner, sigma_b_depth, sig_e_c, sig_e_d):
+    corners.sigma_px, single_c = per_measurement_sigma(
+        np.ones(len(corners)), corners.group, sigma_b_corner, sig_e_c, cfg.correlated_repeats
+    )
+    depth.sigma_m, single_d = per_measurement_sigma(
+        depth.base_sigma_m, depth.group, sigma_b_depth, sig_e_d, cfg.correlated_repeats
+    )
+    return cfg.huber_k * single_c / corners.sigma_px, cfg.huber_k * single_d / np.maximum(
+        depth.sigma_m, 1e-12
+    )
+
+
+def calibrate_observations(
+    cams: Sequence[CameraObservations],
+    marker_map: MarkerMap,
+    cfg: CalibrationConfig,
+    extra_factors: Sequence[FactorAdder] = (),
+) -> CalibrationResult:
+    """Jointly calibrate every camera in one graph (static object = world)."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    corners_by_id = marker_map.corners_by_id()
+    inits: list[CameraInit] = [initialise_camera(c, corners_by_id, cfg.init) for c in cams]
+    timings["initialise"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    corners = collect_corners(list(cams), inits, corners_by_id)
+    depth = collect_depth(
+        list(cams), inits, corners_by_id, cfg.noise.depth_sigma_k_per_m,
+        cfg.noise.depth_confidence_scale,
+    )  # fmt: skip
+    intrinsics = [c.intrinsics for c in cams]
+
+    # cameras that cannot enter the graph at all
+    failures: dict[int, str] = {}
+    for ci, init in enumerate(inits):
+        if not init.ok:
+            failures[ci] = init.reason
+            continue
+        distinct = {(t, c) for t, c in zip(corners.tag_id[corners.cam == ci],
+                                           corners.corner[corners.cam == ci], strict=True)}  # fmt: skip
+        if len(distinct) < cfg.min_corners_in_graph:
+            failures[ci] = (
+                f"only {len(distinct)} distinct corners agree with the marker map: the pose is "
+                f"undetermined (need >= {cfg.min_corners_in_graph})"
+            )
+    solvable = {ci: inits[ci].world_from_cam for ci in range(len(cams)) if ci not in failures}
+
+    # temporal scatter inside repeat groups
+    sig_e_c = temporal_sigma(corners.uv_px, corners.group)
+    sig_e_d = temporal_sigma(depth.depth_m, depth.group, np.maximum(depth.base_sigma_m, 1e-12))
+    sigma_b_c = cfg.noise.corner_sigma_px
+    sigma_b_d = np.ones(len(depth))
+    hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+
+    # sigma_b from the residuals at the initial poses: in the static mode each initial pose is
+    # already the reprojection least-squares optimum of its camera (PnP refined on all inliers)
+    if cfg.noise.estimate_from_residuals and solvable:
+        scale0 = _initial_depth_scales(depth, solvable, intrinsics)
+        sigma_b_c, sigma_b_d = _systematic_sigmas(
+            corners, depth, solvable, scale0, intrinsics, sig_e_c, sig_e_d, cfg.noise
+        )
+        hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+    else:
+        scale0 = {}
+    timings["measurements"] = time.perf_counter() - t0
+
+    report = None
+    values = None
+    problem = None
+    world_from_cam: dict[int, np.ndarray] = {}
+    scale: dict[int, float] = {}
+    t0 = time.perf_counter()
+    if solvable:
+        problem = build_graph(
+            intrinsics, solvable, corners, depth, hk_c, hk_d, cfg.graph,
+            initial_scale=scale0 or None, extra_factors=extra_factors,
+        )  # fmt: skip
+        timings["build"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        values, report = solve(problem, cfg.solver)
+        world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
+        scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
+    timings["solve"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    marginals: dict[int, CameraMarginal] = {}
+    if problem is not None:
+        marginals, marg_fail = camera_marginals(problem.graph, values, problem.cam_indices)
+        failures.update(marg_fail)
+    timings["marginals"] = time.perf_counter() - t0
+
+    res_c = corner_residuals_px(corners, world_from_cam, intrinsics)
+    res_d = depth_residuals_m(depth, world_from_cam, scale, intrinsics)
+    results = []
+    for ci, cam in enumerate(cams):
+        sel = corners.cam == ci
+        tags = {int(t) for t in corners.tag_id[sel]}
+        T = world_from_cam.get(ci)
+        rc = res_c[sel]
+        rd = res_d[depth.cam == ci]
+        rd = rd[np.isfinite(rd)]
+        init_T = inits[ci].world_from_cam
+        results.append(
+            CameraResult(
+                name=cam.name,
+                serial=cam.serial,
+                world_from_cam=T,
+                marginal=marginals.get(ci),
+                depth_scale=scale.get(ci),
+                n_frames=len(cam.frames),
+                n_tags=len(tags),
+                n_corners=int(sel.sum()),
+                n_corners_distinct=len(set(zip(corners.tag_id[sel], corners.corner[sel],
+                                               strict=True))),  # fmt: skip
+                n_tags_rejected=inits[ci].n_tags_rejected,
+                n_corners_rejected=inits[ci].n_corners_rejected,
+                reprojection_rmse_px=(
+                    float(np.sqrt(np.nanmean(np.sum(rc**2, axis=1)))) if T is not None and
+                    len(rc) else None
+                ),  # fmt: skip
+                depth_rmse_m=inlier_rmse(rd)[0] if T is not None and len(rd) else None,
+                depth_outlier_fraction=inlier_rmse(rd)[1] if T is not None and len(rd) else None,
+                n_depth_samples=int((depth.cam == ci).sum()),
+                depth_verify_before=_depth_verify(cam, init_T, tags, corners_by_id,
+                                                  cfg.depth_sampling),  # fmt: skip
+                depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
+                failure=failures.get(ci, ""),
+                init_world_from_cam=init_T,
+            )
+        )
+    noise = {
+        "corner_sigma_systematic_px": float(sigma_b_c),
+        "corner_sigma_temporal_px": float(sig_e_c),
+        "depth_sigma_temporal_model_units": float(sig_e_d),
+        "depth_sigma_systematic_model_units": {
+            cams[ci].name: float(np.median(sigma_b_d[depth.cam == ci]))
+            for ci in world_from_cam if (depth.cam == ci).any()
+        },  # fmt: skip
+        "correlated_repeats": cfg.noise.correlated_repeats,
+    }
+    size = {
+        "projection_factors": problem.n_projection_factors if problem else 0,
+        "depth_factors": problem.n_depth_factors if problem else 0,
+        "depth_samples": problem.n_depth_samples if problem else 0,
+        "cameras": len(problem.cam_indices) if problem else 0,
+    }
+    return CalibrationResult(results, report, noise, timings, size)
+
+
+def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:
+    """Robust per-camera ratio measured / predicted Z at the initial poses."""
+    unit = {ci: 1.0 for ci in poses}
+    pred = depth.depth_m - depth_residuals_m(depth, poses, unit, intrinsics)
+    out = {}
+    for ci in poses:
+        sel = (depth.cam == ci) & np.isfinite(pred) & (pred > 0)
+        out[ci] = float(np.median(depth.depth_m[sel] / pred[sel])) if sel.sum() > 10 else 1.0
+    return out
+
+
+def _systematic_sigmas(corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg):
+    """Pooled corner sigma_b (px) and per-camera depth sigma_b (model units) from residuals."""
+    res_c = corner_residuals_px(corners, poses, intrinsics)
+    ok = np.all(np.isfinite(res_c), axis=1)
+    sigma_b_c = systematic_sigma(
+        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses), cfg.corner_sigma_floor_px
+    )
+    res_d = depth_residuals_m(depth, poses, scale, intrinsics) / np.maximum(
+        depth.base_sigma_m, 1e-12
+    )
+    sigma_b_d = np.ones(len(depth))
+    for ci in poses:
+        sel = (depth.cam == ci) & np.isfinite(res_d)
+        if sel.sum() > 10:
+            sigma_b_d[depth.cam == ci] = systematic_sigma(
+                res_d[sel], _regroup(depth.group[sel]), sig_e_d, 4, cfg.depth_sigma_floor
+            )
+    return sigma_b_c, sigma_b_d
+
+
+def inlier_rmse(residuals: np.ndarray, n_sigma: float = 4.0) -> tuple[float, float]:
+    """(RMSE of the residuals within n_sigma robust sigmas, fraction beyond)."""
+    r = residuals[np.isfinite(residuals)]
+    if not len(r):
+        return float("nan"), float("nan")
+    sigma = 1.4826 * np.median(np.abs(r - np.median(r)))
+    inl = np.abs(r - np.median(r)) <= n_sigma * max(sigma, 1e-12)
+    return float(np.sqrt(np.mean(r[inl] ** 2))), float(1.0 - inl.mean())
+
+
+def _regroup(group: np.ndarray) -> np.ndarray:
+    _, inv = np.unique(group, return_inverse=True)
+    return inv.reshape(-1)
+
+
+def values_pose(values: gtsam.Values, ci: int) -> np.ndarray:
+    return values.atPose3(X(ci)).matrix()

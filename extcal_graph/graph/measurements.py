@@ -1,0 +1,169 @@
+"""Flat arrays of every measurement that enters the graph, with repeat groups.
+
+A *repeat group* is the same physical quantity measured again in another frame: the same corner
+of the same tag in the same static camera, or the same depth pixel. Their errors are mostly
+shared (see docs/method.md, "Honest covariances"), so the noise model needs the groups.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from extcal_graph.graph.initialise import CameraInit
+from extcal_graph.observations import CameraObservations
+
+
+@dataclass
+class CornerMeasurements:
+    cam: np.ndarray  # (K,) camera index
+    frame: np.ndarray  # (K,) frame position within the camera's observations
+    tag_id: np.ndarray  # (K,)
+    corner: np.ndarray  # (K,) 0..3 = TL TR BR BL
+    uv_px: np.ndarray  # (K, 2)
+    point_m: np.ndarray  # (K, 3) the corner in the marker map (object/world) frame
+    group: np.ndarray  # (K,) repeat group id
+    sigma_px: np.ndarray  # (K,) per-measurement sigma used in the graph (set by noise model)
+
+    def __len__(self) -> int:
+        return int(self.cam.shape[0])
+
+
+@dataclass
+class DepthMeasurements:
+    cam: np.ndarray  # (P,)
+    frame: np.ndarray  # (P,)
+    tag_id: np.ndarray  # (P,)
+    uv_px: np.ndarray  # (P, 2)
+    depth_m: np.ndarray  # (P,)
+    confidence: np.ndarray  # (P,)
+    plane_normal: np.ndarray  # (P, 3) tag plane n.X + d = 0 in the world frame
+    plane_offset: np.ndarray  # (P,)
+    group: np.ndarray  # (P,)
+    base_sigma_m: np.ndarray  # (P,) model sigma from depth and confidence (before scaling)
+    sigma_m: np.ndarray  # (P,) per-measurement sigma used in the graph (set by noise model)
+
+    def __len__(self) -> int:
+        return int(self.cam.shape[0])
+
+
+def _group_ids(*keys: np.ndarray) -> np.ndarray:
+    if len(keys[0]) == 0:
+        return np.zeros(0, int)
+    combined = np.zeros(len(keys[0]), dtype=np.int64)
+    for k in keys:
+        k = np.asarray(k, dtype=np.int64)
+        k = k - k.min()
+        combined = combined * (int(k.max()) + 1) + k
+    _, inv = np.unique(combined, return_inverse=True)
+    return inv.reshape(-1)
+
+
+def tag_planes(corners_by_id: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarray, float]]:
+    """Plane (n, d) with n.X + d = 0 of every tag, n pointing out of the face."""
+    planes = {}
+    for tag_id, c in corners_by_id.items():
+        n = -np.cross(c[1] - c[0], c[3] - c[0])
+        n /= np.linalg.norm(n)
+        planes[tag_id] = (n, -float(n @ c.mean(axis=0)))
+    return planes
+
+
+def collect_corners(
+    cams: list[CameraObservations], inits: list[CameraInit], corners_by_id: dict[int, np.ndarray]
+) -> CornerMeasurements:
+    cam_l, frame_l, tag_l, corner_l, uv_l, pt_l = [], [], [], [], [], []
+    for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
+        if not init.ok:
+            continue
+        for fi, (f, m, keep) in enumerate(
+            zip(cam.frames, init.tag_inliers, init.corner_keep, strict=True)
+        ):
+            for i in np.flatnonzero(m):
+                tid = int(f.ids[i])
+                for c in np.flatnonzero(keep[i]):
+                    cam_l.append(ci)
+                    frame_l.append(fi)
+                    tag_l.append(tid)
+                    corner_l.append(int(c))
+                    uv_l.append(f.corners_px[i, c])
+                    pt_l.append(corners_by_id[tid][c])
+    k = len(cam_l)
+    cam_a = np.asarray(cam_l, int)
+    tag_a = np.asarray(tag_l, int)
+    corner_a = np.asarray(corner_l, int)
+    return CornerMeasurements(
+        cam=cam_a,
+        frame=np.asarray(frame_l, int),
+        tag_id=tag_a,
+        corner=corner_a,
+        uv_px=np.asarray(uv_l, float).reshape(k, 2),
+        point_m=np.asarray(pt_l, float).reshape(k, 3),
+        group=_group_ids(cam_a, tag_a, corner_a),
+        sigma_px=np.ones(k),
+    )
+
+
+def collect_depth(
+    cams: list[CameraObservations],
+    inits: list[CameraInit],
+    corners_by_id: dict[int, np.ndarray],
+    sigma_k_per_m: float,
+    confidence_scale: float,
+) -> DepthMeasurements:
+    """Depth samples on inlier tags. Model sigma = k * z^2 * (1 + confidence / scale)."""
+    planes = tag_planes(corners_by_id)
+    parts: dict[str, list] = {k: [] for k in ("cam", "frame", "tag", "uv", "z", "conf")}
+    for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
+        if not init.ok:
+            continue
+        for fi, (f, m) in enumerate(zip(cam.frames, init.tag_inliers, strict=True)):
+            if len(f.depth) == 0:
+                continue
+            # a tag id seen twice in a frame (one of them a distractor) is ambiguous: skip it
+            uniq, counts = np.unique(f.ids, return_counts=True)
+            good = np.intersect1d(f.ids[m], uniq[counts == 1])
+            if not len(good):
+                continue
+            sel = np.isin(f.depth.tag_ids, good)
+            if not sel.any():
+                continue
+            d = f.depth.select(sel)
+            parts["cam"].append(np.full(len(d), ci))
+            parts["frame"].append(np.full(len(d), fi))
+            parts["tag"].append(d.tag_ids)
+            parts["uv"].append(d.uv_px)
+            parts["z"].append(d.depth_m)
+            parts["conf"].append(d.confidence)
+    if not parts["cam"]:
+        z0 = np.zeros(0)
+        return DepthMeasurements(
+            z0.astype(int), z0.astype(int), z0.astype(int), np.zeros((0, 2)), z0, z0,
+            np.zeros((0, 3)), z0, z0.astype(int), z0, z0,
+        )  # fmt: skip
+    cam_a = np.concatenate(parts["cam"]).astype(int)
+    tag_a = np.concatenate(parts["tag"]).astype(int)
+    uv = np.concatenate(parts["uv"]).astype(float)
+    z = np.concatenate(parts["z"]).astype(float)
+    conf = np.concatenate(parts["conf"]).astype(float)
+    plane_ids = np.array(sorted(planes))
+    all_n = np.stack([planes[int(t)][0] for t in plane_ids])
+    all_d = np.array([planes[int(t)][1] for t in plane_ids])
+    pos = np.searchsorted(plane_ids, tag_a)
+    normals, offsets = all_n[pos], all_d[pos]
+    base = sigma_k_per_m * z**2 * (1.0 + conf / confidence_scale)
+    group = _group_ids(cam_a, tag_a, np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int))
+    return DepthMeasurements(
+        cam=cam_a,
+        frame=np.concatenate(parts["frame"]).astype(int),
+        tag_id=tag_a,
+        uv_px=uv,
+        depth_m=z,
+        confidence=conf,
+        plane_normal=normals,
+        plane_offset=offsets,
+        group=group,
+        base_sigma_m=base,
+        sigma_m=base.copy(),
+    )

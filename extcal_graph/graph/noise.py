@@ -1,0 +1,111 @@
+"""Honest noise: per-measurement sigmas for repeated measurements of a static scene.
+
+Model (docs/method.md): a measurement k of repeat group g (same corner or depth pixel, same
+camera, N_g frames) is  x_k = truth + a_k * (b_g + e_k)  with a_k a known scale (1 px for
+corners; the depth model k z^2 (1 + conf / c) for depth), b_g a systematic error shared by all
+frames of the group (sigma_b) and e_k fresh per frame (sigma_e). The mean of the group has
+variance a^2 (sigma_b^2 + sigma_e^2 / N_g); giving each of the N_g factors the sigma
+    s_k = a_k * sqrt(N_g * sigma_b^2 + sigma_e^2)
+makes the graph carry exactly that information, so the marginals do not shrink like 1/sqrt(N)
+when the error does not. sigma_e comes from the scatter inside groups; sigma_b from the residuals
+of the group means after a first solve (corrected for the parameters they absorbed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    corner_sigma_px: float = 0.15  # prior systematic corner sigma before residuals are known
+    corner_sigma_floor_px: float = 0.05  # never claim corners better than this
+    depth_sigma_k_per_m: float = 0.001  # depth sigma = k * z^2 * (1 + confidence / scale)
+    depth_confidence_scale: float = 25.0
+    depth_sigma_floor: float = 0.3  # in units of the depth model sigma
+    correlated_repeats: bool = True  # False = treat frames as independent (dishonest baseline)
+    estimate_from_residuals: bool = True
+    huber_k: float = 2.0  # Huber threshold in single-measurement sigmas
+
+
+def group_sizes(group: np.ndarray) -> np.ndarray:
+    """(K,) number of members of each measurement's group."""
+    if len(group) == 0:
+        return np.zeros(0, int)
+    counts = np.bincount(group)
+    return counts[group]
+
+
+def group_means(values: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """(G, ...) mean of `values` over each group."""
+    n_groups = int(group.max()) + 1 if len(group) else 0
+    counts = np.bincount(group, minlength=n_groups).astype(float)
+    flat = values.reshape(len(group), -1)
+    sums = np.stack([np.bincount(group, weights=flat[:, j], minlength=n_groups) for j in
+                     range(flat.shape[1])], axis=1)  # fmt: skip
+    return (sums / np.maximum(counts, 1.0)[:, None]).reshape((n_groups,) + values.shape[1:])
+
+
+def temporal_sigma(
+    values: np.ndarray, group: np.ndarray, scale: np.ndarray | None = None
+) -> float:
+    """Pooled within-group standard deviation (robust: 1.4826 MAD of the deviations from each
+    group's median, corrected for the n - 1 degrees of freedom of small groups), in units of
+    `scale` (per measurement) when given."""
+    if len(group) == 0:
+        return 0.0
+    sizes = group_sizes(group)
+    multi = sizes >= 2
+    if not multi.any():
+        return 0.0
+    order = np.argsort(group, kind="stable")
+    g_sorted = group[order]
+    v_sorted = values.reshape(len(group), -1)[order]
+    starts = np.flatnonzero(np.r_[True, np.diff(g_sorted) != 0])
+    med = np.empty((len(starts), v_sorted.shape[1]))
+    for j, (a, b) in enumerate(zip(starts, np.r_[starts[1:], len(g_sorted)], strict=True)):
+        med[j] = np.median(v_sorted[a:b], axis=0)
+    dev = v_sorted - med[np.searchsorted(starts, np.arange(len(g_sorted)), side="right") - 1]
+    if scale is not None:
+        dev = dev / np.asarray(scale, dtype=float)[order].reshape(-1, 1)
+    n = sizes[order].astype(float)
+    keep = n >= 2
+    dev = dev[keep] * np.sqrt(n[keep] / (n[keep] - 1.0))[:, None]
+    return float(1.4826 * np.median(np.abs(dev)))
+
+
+def systematic_sigma(
+    residuals: np.ndarray,
+    group: np.ndarray,
+    sigma_e: float,
+    n_params: int,
+    floor: float,
+) -> float:
+    """sigma_b from residuals (already divided by a_k) of the group means after a solve."""
+    if len(group) == 0:
+        return floor
+    means = group_means(residuals, group).reshape(int(group.max()) + 1, -1)
+    n_obs = means.size
+    dof = max(n_obs - n_params, 1)
+    # robust mean square: clip at 4.5 robust sigmas so a surviving outlier does not dominate
+    robust = 1.4826 * np.median(np.abs(means))
+    clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
+    ms = float(np.sum(clipped**2)) / dof
+    sizes = np.bincount(group).astype(float)
+    ms -= sigma_e**2 * float(np.mean(1.0 / sizes))
+    return float(max(np.sqrt(max(ms, 0.0)), floor))
+
+
+def per_measurement_sigma(
+    scale: np.ndarray, group: np.ndarray, sigma_b: float | np.ndarray, sigma_e: float,
+    correlated: bool,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """(graph sigma s_k, single-measurement sigma) per measurement."""
+    n = group_sizes(group).astype(float)
+    sb2 = np.asarray(sigma_b, dtype=float) ** 2
+    single = scale * np.sqrt(sb2 + sigma_e**2)
+    if not correlated:
+        return single, single
+    return scale * np.sqrt(n * sb2 + sigma_e**2), single

@@ -1,0 +1,76 @@
+"""What the graph consumes: per camera and frame, detected tag corners and depth samples.
+
+Produced by `extcal_graph.collect` from CameraStreams (detect + depth sampling), or directly from
+detections given as input. Plain numpy data; no reference back to images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from extcal_graph.camera import PinholeIntrinsics
+
+
+@dataclass
+class DepthSamples:
+    """Depth measured at pixels that lie on a known tag plane.
+
+    tag_ids (P,): the tag whose plane the pixel lies on; uv_px (P, 2): ideal pinhole pixel;
+    depth_m (P,): measured Z along the optical axis; confidence (P,): ZED convention, LOW = confident.
+    """
+
+    tag_ids: np.ndarray
+    uv_px: np.ndarray
+    depth_m: np.ndarray
+    confidence: np.ndarray
+
+    @staticmethod
+    def empty() -> DepthSamples:
+        return DepthSamples(
+            np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.float32)
+        )
+
+    def __len__(self) -> int:
+        return int(self.tag_ids.shape[0])
+
+    def select(self, mask: np.ndarray) -> DepthSamples:
+        return DepthSamples(
+            self.tag_ids[mask], self.uv_px[mask], self.depth_m[mask], self.confidence[mask]
+        )
+
+
+@dataclass
+class FrameObservation:
+    """One frame of one camera: tags (ids (M,), corners_px (M, 4, 2), TL TR BR BL) and depth."""
+
+    frame_index: int
+    timestamp_ns: int
+    ids: np.ndarray
+    corners_px: np.ndarray
+    depth: DepthSamples = field(default_factory=DepthSamples.empty)
+
+    @property
+    def n_tags(self) -> int:
+        return int(self.ids.shape[0])
+
+
+@dataclass
+class CameraObservations:
+    """Everything one camera contributes. Corners are in the ideal (undistorted) pinhole image."""
+
+    name: str
+    intrinsics: PinholeIntrinsics
+    frames: list[FrameObservation]
+    serial: str | None = None
+    n_frames_read: int = 0
+    source: str = ""
+    # Depth map sampling support for checks after the solve (depth_verify): one representative
+    # frame's depth and confidence, kept only when available.
+    verify_depth_m: np.ndarray | None = None
+    verify_confidence: np.ndarray | None = None
+
+    @property
+    def n_detections(self) -> int:
+        return sum(f.n_tags for f in self.frames)

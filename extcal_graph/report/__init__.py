@@ -1,0 +1,1 @@
+"""Outputs people and programs read: JSON result, terminal summary, HTML report, plots."""

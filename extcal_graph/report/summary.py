@@ -1,0 +1,38 @@
+"""The terminal summary table printed at the end of every run."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from extcal_graph.gates import GateResult
+from extcal_graph.graph.calibrate import CalibrationResult
+
+
+def _f(x: float | None, fmt: str) -> str:
+    return "-" if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+def summary_table(calibration: CalibrationResult, gates: dict[str, GateResult]) -> str:
+    head = ("camera", "tags", "corners", "reproj px", "depth mm", "sig_rot deg", "sig_t mm", "gate")
+    rows = []
+    for c in calibration.cameras:
+        g = gates[c.name]
+        m = c.marginal
+        rows.append((
+            c.name,
+            str(c.n_tags),
+            str(c.n_corners_distinct),
+            _f(c.reprojection_rmse_px, ".3f"),
+            _f(None if c.depth_rmse_m is None else c.depth_rmse_m * 1e3, ".1f"),
+            _f(None if m is None else float(np.max(m.sigma_rot_deg)), ".4f"),
+            _f(None if m is None else float(np.max(m.sigma_trans_mm)), ".2f"),
+            "PASS" if g.passed else "FAIL",
+        ))  # fmt: skip
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    line = lambda r: "  ".join(v.rjust(w) if i else v.ljust(w) for i, (v, w) in
+                               enumerate(zip(r, widths, strict=True)))  # noqa: E731  # fmt: skip
+    out = [line(head), line(tuple("-" * w for w in widths)), *map(line, rows)]
+    for c in calibration.cameras:
+        for reason in gates[c.name].failed:
+            out.append(f"  {c.name}: {reason}")
+    return "\n".join(out)

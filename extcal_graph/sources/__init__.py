@@ -1,0 +1,1 @@
+"""Recordings in: every source yields CameraStream objects of plain Frames."""

@@ -1,0 +1,201 @@
+"""The joint graph on fast simulated observations (true projections + the corner/depth error
+model of the rendered simulator): accuracy, outlier rejection, honest sigmas, degenerate cameras."""
+
+from __future__ import annotations
+
+import copy
+
+import gtsam
+import numpy as np
+import pytest
+
+from extcal_graph.gates import GateConfig, evaluate_gates
+from extcal_graph.geometry import pose_error
+from extcal_graph.graph.build import pose3
+from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+from extcal_graph.graph.factors import DepthPlaneSamples, depth_plane_residuals
+from extcal_graph.graph.noise import NoiseConfig
+from extcal_graph.markers import box_marker_map
+from extcal_graph.observations import FrameObservation
+from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+from extcal_graph.sim.rig import default_rig
+
+MAP = box_marker_map()
+
+
+def _run(seed: int, n_frames: int = 10, noise=ObservationNoise(), cfg=CalibrationConfig(),
+         mutate=None):  # fmt: skip
+    rig = default_rig(MAP, 4, seed)
+    obs = simulate_observations(MAP, rig, n_frames, noise, seed)
+    if mutate is not None:
+        mutate(obs, np.random.default_rng(1000 + seed))
+    res = calibrate_observations(obs, MAP, cfg)
+    return rig, res
+
+
+def _errors(rig, res):
+    out = {}
+    for c in res.cameras:
+        if c.world_from_cam is None:
+            continue
+        out[c.name] = pose_error(c.world_from_cam, rig.camera(c.name).world_from_cam)
+    return out
+
+
+def test_depth_factor_jacobian_matches_numerical():
+    rng = np.random.default_rng(0)
+    T = gtsam.Pose3(gtsam.Rot3.RzRyRx(0.3, -0.2, 0.1), gtsam.Point3(0.5, -2.0, 1.0))
+    n = rng.normal(size=(5, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    rays = np.column_stack([rng.normal(0, 0.3, (5, 2)), np.ones(5)])
+    offs = rng.normal(0, 0.5, 5)
+    samples = DepthPlaneSamples.from_arrays(rays, np.arange(5), n, offs, np.full(5, 2.0))
+    _, H, Hs = depth_plane_residuals(T, 1.01, samples, True)
+    eps = 1e-7
+    num = np.zeros((5, 6))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = eps
+        rp, _, _ = depth_plane_residuals(T.retract(d), 1.01, samples, False)
+        rm, _, _ = depth_plane_residuals(T.retract(-d), 1.01, samples, False)
+        num[:, j] = (rp - rm) / (2 * eps)
+    np.testing.assert_allclose(H, num, rtol=1e-5, atol=1e-6)
+    rp, _, _ = depth_plane_residuals(T, 1.01 + eps, samples, False)
+    rm, _, _ = depth_plane_residuals(T, 1.01 - eps, samples, False)
+    np.testing.assert_allclose(Hs[:, 0], (rp - rm) / (2 * eps), rtol=1e-6)
+
+
+def test_accuracy_and_sigma_honesty_over_seeds():
+    """30 rigs: errors small, true error inside 3 sigma on >= 95 % of camera-axes, and the
+    reported sigma not more than 3x the actual RMS error."""
+    normalised, errs, sig = [], [], []
+    for seed in range(30):
+        rig, res = _run(seed)
+        for c in res.cameras:
+            d_mm = (c.world_from_cam[:3, 3] - rig.camera(c.name).world_from_cam[:3, 3]) * 1e3
+            normalised.append(d_mm / c.marginal.sigma_trans_mm)
+            errs.append(d_mm)
+            sig.append(c.marginal.sigma_trans_mm)
+    normalised, errs, sig = map(np.asarray, (normalised, errs, sig))
+    coverage = float(np.mean(np.abs(normalised) < 3.0))
+    assert coverage >= 0.95, coverage
+    rms_err = np.sqrt(np.mean(errs**2, axis=0))
+    mean_sigma = np.sqrt(np.mean(sig**2, axis=0))
+    assert np.all(mean_sigma <= 3.0 * rms_err), (mean_sigma, rms_err)
+    assert np.all(mean_sigma >= rms_err / 1.5), (mean_sigma, rms_err)
+
+
+def test_independent_frames_would_shrink_sigma_dishonestly():
+    """With correlated_repeats=False the sigma falls like 1/sqrt(N) while the error does not."""
+    dishonest = CalibrationConfig(noise=NoiseConfig(correlated_repeats=False))
+    _, res10 = _run(3, 10, cfg=dishonest)
+    _, res100 = _run(3, 100, cfg=dishonest)
+    _, honest100 = _run(3, 100)
+    s10 = np.mean([c.marginal.sigma_trans_mm.max() for c in res10.cameras])
+    s100 = np.mean([c.marginal.sigma_trans_mm.max() for c in res100.cameras])
+    h100 = np.mean([c.marginal.sigma_trans_mm.max() for c in honest100.cameras])
+    assert s100 < s10 / 2.5  # ~1/sqrt(10)
+    assert h100 > 3 * s100
+
+
+def _inject_outliers(fraction: float, with_duplicate: bool):
+    def mutate(obs, rng):
+        for cam in obs:
+            for f in cam.frames:
+                if len(f.ids) == 0:
+                    continue
+                hit = rng.random(f.corners_px.shape[:2]) < fraction
+                offset = rng.uniform(3.0, 15.0, hit.sum())
+                ang = rng.uniform(0, 2 * np.pi, hit.sum())
+                f.corners_px[hit] += np.column_stack([np.cos(ang), np.sin(ang)]) * offset[:, None]
+            if with_duplicate:
+                # a spare print of the first tag lying elsewhere: same id, other place
+                for f in cam.frames:
+                    if len(f.ids) == 0:
+                        continue
+                    fake = f.corners_px[0] + np.array([350.0, 120.0])
+                    f.ids = np.append(f.ids, f.ids[0])
+                    f.corners_px = np.concatenate([f.corners_px, fake[None]])
+
+    return mutate
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_outliers_and_duplicate_id_do_not_pull_poses(seed):
+    rig, clean = _run(seed)
+    _, dirty = _run(seed, mutate=_inject_outliers(0.15, True))
+    e_clean, e_dirty = _errors(rig, clean), _errors(rig, dirty)
+    for name, (r0, t0) in e_clean.items():
+        r1, t1 = e_dirty[name]
+        # 1.5x the clean error, with a floor of 0.1 mm / 0.005 deg for near-perfect clean cases
+        assert t1 <= max(1.5 * t0, t0 + 1e-4), (name, t0, t1)
+        assert r1 <= max(1.5 * r0, r0 + 0.005), (name, r0, r1)
+    assert all(c.n_tags_rejected > 0 for c in dirty.cameras)
+    assert all(c.n_corners_rejected > 0 for c in dirty.cameras)
+
+
+def test_camera_with_two_corners_fails_its_gate_and_others_are_solved():
+    def mutate(obs, rng):
+        cam = obs[2]
+        for f in cam.frames:
+            f.ids = f.ids[:1]
+            f.corners_px = f.corners_px[:1].copy()
+            f.corners_px[0, 2:] += 40.0  # two corners disagree: only 2 remain
+            f.depth = f.depth.select(np.zeros(len(f.depth), bool))
+
+    rig, res = _run(5, mutate=mutate)
+    gates = {c.name: evaluate_gates(c, GateConfig()) for c in res.cameras}
+    bad = res.cameras[2]
+    assert not gates[bad.name].passed
+    assert any("undetermined" in r or "corners" in r for r in gates[bad.name].failed)
+    for c in res.cameras[:2] + res.cameras[3:]:
+        assert gates[c.name].passed, gates[c.name].failed
+        r, t = pose_error(c.world_from_cam, rig.camera(c.name).world_from_cam)
+        assert t < 0.003 and r < 0.1
+
+
+def test_camera_without_tags_and_single_tag_camera():
+    def mutate(obs, rng):
+        for f in obs[0].frames:
+            f.ids = np.zeros(0, int)
+            f.corners_px = np.zeros((0, 4, 2))
+        for f in obs[1].frames:
+            f.ids = f.ids[:1]
+            f.corners_px = f.corners_px[:1]
+
+    _, res = _run(6, mutate=mutate)
+    g0 = evaluate_gates(res.cameras[0], GateConfig())
+    g1 = evaluate_gates(res.cameras[1], GateConfig())
+    assert not g0.passed and any("no tag of the marker map" in r for r in g0.failed)
+    assert not g1.passed and any("min_tags" in r for r in g1.failed)
+    assert evaluate_gates(res.cameras[2], GateConfig()).passed
+
+
+def test_bad_initial_pose_with_points_behind_camera_does_not_crash():
+    """Cheirality: a frame whose corners imply a pose facing away must not abort the solve."""
+
+    def mutate(obs, rng):
+        cam = obs[0]
+        f0 = cam.frames[0]
+        flipped = copy.deepcopy(f0)
+        flipped.corners_px = flipped.corners_px[:, ::-1, :].copy()  # mirrored winding
+        cam.frames.append(FrameObservation(99, 0, flipped.ids, flipped.corners_px))
+
+    rig, res = _run(7, mutate=mutate)
+    r, t = pose_error(res.cameras[0].world_from_cam, rig.camera(res.cameras[0].name).world_from_cam)
+    assert t < 0.003
+    assert res.solve.termination == "converged"
+
+
+def test_depth_scale_bias_is_estimated():
+    rig = default_rig(MAP, 4, 11)
+    rig.cameras[0].depth_scale = 1.006
+    obs = simulate_observations(MAP, rig, 10, ObservationNoise(), 11)
+    res = calibrate_observations(obs, MAP, CalibrationConfig())
+    assert abs(res.cameras[0].depth_scale - 1.006) < 0.0015
+    assert abs(res.cameras[1].depth_scale - 1.0) < 0.0015
+
+
+def test_pose3_roundtrip():
+    T = default_rig(MAP, 1, 0).cameras[0].world_from_cam
+    np.testing.assert_allclose(pose3(T).matrix(), T, atol=1e-12)
