@@ -41,7 +41,7 @@ def collect_camera(
     distorted = not intr.is_rectified
     frames: list[FrameObservation] = []
     n_read = 0
-    best_n, verify_depth, verify_conf = -1, None, None
+    best_n, verify_depth, verify_conf, verify_image, verify_index = -1, None, None, None, -1
     for k, frame in enumerate(stream.frames()):
         if cfg.max_frames is not None and n_read >= cfg.max_frames:
             break
@@ -61,10 +61,13 @@ def collect_camera(
             if distorted and len(depth):
                 depth.uv_px = undistort_corners_px(depth.uv_px[:, None, :], intr)[:, 0, :]
         frames.append(FrameObservation(frame.index, frame.timestamp_ns, det.ids, corners, depth))
-        if frame.depth_m is not None and len(det.ids) > best_n and not distorted:
+        if len(det.ids) > best_n:
             best_n = len(det.ids)
-            verify_depth = np.array(frame.depth_m, copy=True)
-            verify_conf = None if frame.confidence is None else np.array(frame.confidence)
+            verify_index = frame.index
+            verify_image = np.array(frame.image, copy=True)
+            if frame.depth_m is not None and not distorted:
+                verify_depth = np.array(frame.depth_m, copy=True)
+                verify_conf = None if frame.confidence is None else np.array(frame.confidence)
         if cfg.max_samples is not None and sum(1 for f in frames if f.n_tags) >= cfg.max_samples:
             break
     return CameraObservations(
@@ -73,6 +76,8 @@ def collect_camera(
         frames=frames,
         serial=stream.serial,
         n_frames_read=n_read,
+        verify_frame_index=verify_index,
+        verify_image=verify_image,
         verify_depth_m=verify_depth,
         verify_confidence=verify_conf,
     )

@@ -52,7 +52,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     eye = np.asarray(eye, dtype=float)
     z = np.asarray(target, dtype=float) - eye
     z /= np.linalg.norm(z)
-    x = np.cross(z, -np.asarray(up, dtype=float))
+    x = np.cross(z, np.asarray(up, dtype=float))
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return make_pose(np.column_stack([x, y, z]), eye)

@@ -66,8 +66,10 @@ class CameraObservations:
     serial: str | None = None
     n_frames_read: int = 0
     source: str = ""
-    # Depth map sampling support for checks after the solve (depth_verify): one representative
-    # frame's depth and confidence, kept only when available.
+    # One representative frame (the one with the most tags), kept for checks and reports after
+    # the solve (depth_verify, overlays, fused cloud, floor fit): bounded memory, one per camera.
+    verify_frame_index: int = -1
+    verify_image: np.ndarray | None = None
     verify_depth_m: np.ndarray | None = None
     verify_confidence: np.ndarray | None = None
 

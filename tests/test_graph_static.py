@@ -199,3 +199,40 @@ def test_depth_scale_bias_is_estimated():
 def test_pose3_roundtrip():
     T = default_rig(MAP, 1, 0).cameras[0].world_from_cam
     np.testing.assert_allclose(pose3(T).matrix(), T, atol=1e-12)
+
+
+def _shifted_map(shift_mm: float, seed: int):
+    """The real object: every tag displaced by ~shift_mm in its plane and rotated a little."""
+    from extcal_graph.markers import MarkerFace, MarkerMap
+
+    rng = np.random.default_rng(seed)
+    faces = []
+    for f in MAP.faces:
+        c = f.corners_m[0]
+        u, v = c[1] - c[0], c[3] - c[0]
+        u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+        d = (rng.normal(size=2) / np.sqrt(2)) * shift_mm * 1e-3
+        faces.append(MarkerFace(f.name, f.ids, (c + d[0] * u + d[1] * v)[None]))
+    return MarkerMap(faces)
+
+
+def test_tag_pose_refinement_absorbs_a_hand_built_box():
+    """Tags sit ~3 mm off their map positions: refining tag poses with all cameras together
+    reduces the camera errors."""
+    from dataclasses import replace
+
+    from extcal_graph.graph.build import GraphConfig
+
+    base, refined = [], []
+    for seed in range(4):
+        real = _shifted_map(3.0, seed)
+        rig = default_rig(MAP, 4, seed)
+        obs = simulate_observations(real, rig, 10, ObservationNoise(), seed)
+        cfg_tags = replace(
+            CalibrationConfig(), graph=GraphConfig(refine_tag_poses=True, tag_prior_sigma_mm=3.0)
+        )
+        for cfg, out in ((CalibrationConfig(), base), (cfg_tags, refined)):
+            res = calibrate_observations(copy.deepcopy(obs), MAP, cfg)
+            out += [pose_error(c.world_from_cam, rig.camera(c.name).world_from_cam)[1]
+                    for c in res.cameras]  # fmt: skip
+    assert np.median(refined) < 0.8 * np.median(base), (np.median(base), np.median(refined))

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import gtsam
+import gtsam_unstable
 import numpy as np
 
 from extcal_graph.graph.factors import (
@@ -26,6 +27,7 @@ from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurement
 X = gtsam.symbol_shorthand.X
 S = gtsam.symbol_shorthand.S
 L = gtsam.symbol_shorthand.L
+T = gtsam.symbol_shorthand.T  # tag_from_world of tag j (refine_tag_poses)
 
 POINT_PRIOR_SIGMA_M = 1e-8
 MAX_DEPTH_PER_FACTOR = 20_000
@@ -36,6 +38,9 @@ class GraphConfig:
     use_depth: bool = True
     estimate_depth_scale: bool = True
     depth_scale_sigma: float = 0.01  # prior 1 +- 1 %
+    refine_tag_poses: bool = False  # one pose per tag, prior at its map position
+    tag_prior_sigma_mm: float = 1.0
+    tag_prior_sigma_deg: float = 0.2
 
 
 @dataclass
@@ -46,9 +51,52 @@ class GraphProblem:
     corners: CornerMeasurements
     depth: DepthMeasurements
     point_key_of: dict[tuple[int, int], int] = field(default_factory=dict)
+    tag_key_of: dict[int, int] = field(default_factory=dict)
+    tag_centre_m: dict[int, np.ndarray] = field(default_factory=dict)
     n_projection_factors: int = 0
     n_depth_factors: int = 0
     n_depth_samples: int = 0
+
+
+def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
+    """tag_from_world variables with a prior at the map position, sigma about the tag centre.
+
+    The prior is wanted as world_from_tag * Exp(delta), delta ~ N(0, Sigma) in the tag's own
+    frame; for the variable tag_from_world that is a right perturbation by -Ad(world_from_tag)
+    delta, so its covariance is Ad Sigma Ad^T (GTSAM order [rx ry rz tx ty tz]).
+    """
+    tag_key_of, tag_centre = {}, {}
+    sig = np.r_[np.full(3, np.radians(cfg.tag_prior_sigma_deg)),
+                np.full(3, cfg.tag_prior_sigma_mm * 1e-3)]  # fmt: skip
+    for tid in np.unique(corners.tag_id[in_graph]):
+        tid = int(tid)
+        centre = corners.point_m[corners.tag_id == tid].mean(axis=0)
+        pts = {int(c): p for c, p in zip(corners.corner[corners.tag_id == tid],
+                                          corners.point_m[corners.tag_id == tid], strict=True)}
+        if len(pts) == 4:  # fmt: skip
+            centre = np.mean([pts[c] for c in range(4)], axis=0)
+        world_from_tag = gtsam.Pose3(gtsam.Rot3(), gtsam.Point3(*centre))
+        ad = world_from_tag.AdjointMap()
+        cov = ad @ np.diag(sig**2) @ ad.T
+        key = T(tid)
+        nominal = world_from_tag.inverse()
+        values.insert(key, nominal)
+        graph.add(gtsam.PriorFactorPose3(key, nominal, gtsam.noiseModel.Gaussian.Covariance(cov)))
+        tag_key_of[tid], tag_centre[tid] = key, centre
+    return tag_key_of, tag_centre
+
+
+def refined_corner_points(problem: GraphProblem, values: gtsam.Values) -> np.ndarray:
+    """(K, 3) world position of every corner measurement's point after the solve."""
+    pts = problem.corners.point_m.copy()
+    if not problem.tag_key_of:
+        return pts
+    for tid, key in problem.tag_key_of.items():
+        sel = problem.corners.tag_id == tid
+        world_from_tag = values.atPose3(key).inverse().matrix()
+        local = pts[sel] - problem.tag_centre_m[tid]
+        pts[sel] = local @ world_from_tag[:3, :3].T + world_from_tag[:3, 3]
+    return pts
 
 
 def pose3(world_from_cam: np.ndarray) -> gtsam.Pose3:
@@ -74,6 +122,9 @@ def build_graph(
         values.insert(X(ci), pose3(initial_world_from_cam[ci]))
 
     in_graph = np.isin(corners.cam, cams)
+    tag_key_of, tag_centre = {}, {}
+    if cfg.refine_tag_poses:
+        tag_key_of, tag_centre = _add_tag_poses(graph, values, corners, in_graph, cfg)
     point_key_of: dict[tuple[int, int], int] = {}
     point_noise = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
     for tid, c, p in zip(corners.tag_id[in_graph], corners.corner[in_graph],
@@ -82,8 +133,10 @@ def build_graph(
         if key not in point_key_of:
             k = L(len(point_key_of))
             point_key_of[key] = k
-            values.insert(k, gtsam.Point3(*p))
-            graph.add(gtsam.PriorFactorPoint3(k, gtsam.Point3(*p), point_noise))
+            # tag mode: the corner in its tag's frame (origin at the tag centre, map axes)
+            q = p - tag_centre[int(tid)] if cfg.refine_tag_poses else p
+            values.insert(k, gtsam.Point3(*q))
+            graph.add(gtsam.PriorFactorPoint3(k, gtsam.Point3(*q), point_noise))
 
     cal = {ci: gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy) for ci, intr in
            enumerate(intrinsics)}  # fmt: skip
@@ -98,7 +151,13 @@ def build_graph(
         if noise is None:
             noise = noise_cache[nkey] = projection_noise(sig, hk)
         pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
-        graph.add(make_projection_factor(corners.uv_px[k], noise, X(ci), pk, cal[ci]))
+        if cfg.refine_tag_poses:
+            graph.add(gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                np.asarray(corners.uv_px[k], dtype=float), noise,
+                tag_key_of[int(corners.tag_id[k])], X(ci), pk, cal[ci], False, False,
+            ))  # fmt: skip
+        else:
+            graph.add(make_projection_factor(corners.uv_px[k], noise, X(ci), pk, cal[ci]))
         n_proj += 1
 
     n_depth_f = n_depth_s = 0
@@ -135,6 +194,8 @@ def build_graph(
         corners=corners,
         depth=depth,
         point_key_of=point_key_of,
+        tag_key_of=tag_key_of,
+        tag_centre_m=tag_centre,
         n_projection_factors=n_proj,
         n_depth_factors=n_depth_f,
         n_depth_samples=n_depth_s,

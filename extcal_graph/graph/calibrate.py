@@ -3,6 +3,7 @@ marginals, per-camera diagnostics. Input: CameraObservations + marker map; outpu
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Sequence
@@ -20,6 +21,7 @@ from extcal_graph.graph.build import (
     build_graph,
     corner_residuals_px,
     depth_residuals_m,
+    refined_corner_points,
 )
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
@@ -198,6 +200,23 @@ def calibrate_observations(
         values, report = solve(problem, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
         scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
+        if problem.tag_key_of and cfg.noise.estimate_from_residuals:
+            # map errors were part of the residuals at the initial poses: re-estimate sigma_b
+            # with the refined tags, then solve again
+            moved = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
+            sigma_b_c, sigma_b_d = _systematic_sigmas(
+                moved, depth, world_from_cam, scale, intrinsics, sig_e_c, sig_e_d, cfg.noise,
+                extra_params=6 * len(problem.tag_key_of),
+            )  # fmt: skip
+            hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+            problem = build_graph(
+                intrinsics, world_from_cam, corners, depth, hk_c, hk_d, cfg.graph,
+                initial_scale=scale or None, extra_factors=extra_factors,
+            )  # fmt: skip
+            values, report = solve(problem, cfg.solver)
+            world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
+            scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices
+                     if values.exists(S(ci))}  # fmt: skip
     timings["solve"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -207,6 +226,8 @@ def calibrate_observations(
         failures.update(marg_fail)
     timings["marginals"] = time.perf_counter() - t0
 
+    if problem is not None and problem.tag_key_of:
+        corners = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
     res_c = corner_residuals_px(corners, world_from_cam, intrinsics)
     res_d = depth_residuals_m(depth, world_from_cam, scale, intrinsics)
     results = []
@@ -276,12 +297,15 @@ def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:
     return out
 
 
-def _systematic_sigmas(corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg):
+def _systematic_sigmas(
+    corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg, extra_params: int = 0
+):
     """Pooled corner sigma_b (px) and per-camera depth sigma_b (model units) from residuals."""
     res_c = corner_residuals_px(corners, poses, intrinsics)
     ok = np.all(np.isfinite(res_c), axis=1)
     sigma_b_c = systematic_sigma(
-        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses), cfg.corner_sigma_floor_px
+        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params,
+        cfg.corner_sigma_floor_px,
     )
     res_d = depth_residuals_m(depth, poses, scale, intrinsics) / np.maximum(
         depth.base_sigma_m, 1e-12

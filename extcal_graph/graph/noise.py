@@ -21,7 +21,7 @@ import numpy as np
 @dataclass(frozen=True)
 class NoiseConfig:
     corner_sigma_px: float = 0.15  # prior systematic corner sigma before residuals are known
-    corner_sigma_floor_px: float = 0.05  # never claim corners better than this
+    corner_sigma_floor_px: float = 0.005  # never claim corners better than this
     depth_sigma_k_per_m: float = 0.001  # depth sigma = k * z^2 * (1 + confidence / scale)
     depth_confidence_scale: float = 25.0
     depth_sigma_floor: float = 0.3  # in units of the depth model sigma

@@ -1,0 +1,800 @@
+"""Marker maps: the calibration object's tag corners in its own frame (metres).
+
+Parquet layout (one row per face): `name` (string), `ids` (list<int>, N), `corners`
+(N x 4 x 3 float, metres). Corner order per tag: TL, TR, BR, BL as OpenCV's ArUco detector
+reports them, the face seen from outside.
+
+Box object frame (scripts/make_box_map.py): origin at the box centre, +Z up through the top face,
+front face at -Y, back at +Y, right at +X, left at -X, bottom at -Z.
+
+`load_marker_map` / `save_marker_map` read and write that parquet; every problem in a user's file
+becomes an `InputError` naming the file, the problem and the fix. docs/marker-map.md lists the
+accepted encodings and every validation rule.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from extcal_graph.errors import InputError
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_BOX_IDS = {"bottom": 21, "back": 22, "top": 23, "front": 24, "left": 25, "right": 26}
+
+# Outward normal and in-face "up" direction of each box face, in the object frame.
+BOX_FACE_FRAMES = {
+    "bottom": ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+    "back": ((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+    "top": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "front": ((0.0, -1.0, 0.0), (0.0, 0.0, 1.0)),
+    "left": ((-1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    "right": ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+}
+
+
+@dataclass
+class MarkerFace:
+    """One rigid face of the object: tag ids and their corners (N, 4, 3) in metres."""
+
+    name: str
+    ids: np.ndarray
+    corners_m: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Outward unit normal of the face, from its first tag's corner winding."""
+        c = self.corners_m[0]
+        n = np.cross(c[1] - c[0], c[3] - c[0])
+        # TL->TR is "right", TL->BL is "down" as seen from outside: right x down points inward.
+        return -n / np.linalg.norm(n)
+
+    @property
+    def centre_m(self) -> np.ndarray:
+        return self.corners_m.reshape(-1, 3).mean(axis=0)
+
+
+@dataclass
+class MarkerMap:
+    """All faces of a calibration object. `has_face_metadata` is False when the map had no
+    `name`/`ids` face grouping: detection still works, ground alignment is unavailable.
+    `warnings` holds the loader's non-fatal findings (also logged)."""
+
+    faces: list[MarkerFace]
+    has_face_metadata: bool = True
+    source: Path | None = None
+    warnings: list[str] = field(default_factory=list)
+    dictionary: str | None = None  # e.g. "DICT_APRILTAG_36h11" when the file records it
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.concatenate([f.ids for f in self.faces]).astype(int)
+
+    def corners_by_id(self) -> dict[int, np.ndarray]:
+        return {int(i): f.corners_m[k] for f in self.faces for k, i in enumerate(f.ids.astype(int))}
+
+    def face_of_id(self, marker_id: int) -> MarkerFace | None:
+        for f in self.faces:
+            if int(marker_id) in set(int(i) for i in f.ids):
+                return f
+        return None
+
+    def face_named(self, name: str) -> MarkerFace | None:
+        for f in self.faces:
+            if f.name == name:
+                return f
+        return None
+
+    def tag_size_m(self, marker_id: int) -> float:
+        c = self.corners_by_id()[int(marker_id)]
+        return float(np.mean(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
+
+
+def tag_corners_on_face(
+    centre: np.ndarray, normal: np.ndarray, up: np.ndarray, tag_size_m: float
+) -> np.ndarray:
+    """TL, TR, BR, BL corners of a square tag centred at `centre`, seen from outside the face."""
+    n = np.asarray(normal, dtype=float)
+    u = np.asarray(up, dtype=float)
+    r = np.cross(u, n)
+    h = tag_size_m / 2.0
+    c = np.asarray(centre, dtype=float)
+    return np.array([c + h * (-r + u), c + h * (r + u), c + h * (r - u), c + h * (-r - u)])
+
+
+def box_marker_map(
+    box_size_m: float = 0.6, tag_size_m: float = 0.45, ids: dict[str, int] | None = None
+) -> MarkerMap:
+    """The map of a cube with one tag centred on each face (default: 600 mm box, 450 mm tags)."""
+    ids = dict(DEFAULT_BOX_IDS if ids is None else ids)
+    if tag_size_m >= box_size_m:
+        raise ValueError(
+            f"tag size {tag_size_m} m must be smaller than the box side {box_size_m} m"
+        )
+    faces = []
+    for name, marker_id in ids.items():
+        normal, up = BOX_FACE_FRAMES[name]
+        centre = np.asarray(normal) * box_size_m / 2.0
+        corners = tag_corners_on_face(centre, normal, up, tag_size_m)
+        faces.append(MarkerFace(name=name, ids=np.array([marker_id]), corners_m=corners[None]))
+    return MarkerMap(faces=faces, has_face_metadata=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading, validating and saving marker maps (parquet).
+
+SQUARE_TOLERANCE_M = 1e-3  # a tag's corners must form a planar square within this
+COPLANAR_TOLERANCE_M = 1e-3  # tags of one face further than this off a common plane: warning
+COPLANAR_TILT_DEG = 2.0  # a tag tilted more than this to its face's plane: warning
+MM_TAG_SIDE_M = 5.0  # a tag side above this (in "metres") means the map is in millimetres
+MM_COORD_M = 50.0  # so does any |coordinate| above this
+MIN_TAG_SIDE_M = 1e-3  # below this a tag is degenerate
+INWARD_TOLERANCE_M = 0.01  # a tag centre this far on the inner side of its own plane: warning
+
+FORMAT_METADATA_KEY = b"extcal_graph.marker_map"
+DOC = "docs/marker-map.md"
+LAYOUT_FIX = (
+    "a marker map has one row per face: `name` (string), `ids` (list<int>, N) and `corners` "
+    f"(list<list<list<double>>>, N x 4 x 3, metres, object frame); see {DOC}"
+)
+NO_FACE_METADATA_WARNING = (
+    "the map has no face metadata (no `name` column): tags load and detection works, but "
+    "ground alignment is unavailable. To enable it, write one row per face with `name` "
+    f"(e.g. 'bottom') and `ids` (the tag ids on that face), see {DOC}"
+)
+
+
+@dataclass
+class _Face:
+    """A face as read from the file, before validation."""
+
+    name: str
+    ids: np.ndarray  # (N,) int64
+    corners_m: np.ndarray  # (N, 4, 3) float64
+    row: int | None  # first table row it came from
+
+
+def load_marker_map(path: str | Path) -> MarkerMap:
+    """Read and validate a marker map parquet; any problem is an InputError (file, problem, fix).
+
+    Non-fatal findings (no face metadata, faces that are not planar, tags that seem to face
+    inward) are logged and kept in `MarkerMap.warnings`.
+    """
+    path = Path(path)
+    table = _read_parquet(path)
+    faces, has_face_metadata, warnings = _faces_from_table(table, path)
+    warnings += _check_geometry(faces, path, has_face_metadata)
+    for w in warnings:
+        logger.warning("%s: %s", path, w)
+    return MarkerMap(
+        faces=[MarkerFace(name=f.name, ids=f.ids, corners_m=f.corners_m) for f in faces],
+        has_face_metadata=has_face_metadata,
+        source=path,
+        warnings=warnings,
+        dictionary=_dictionary_from_metadata(table.schema.metadata),
+    )
+
+
+def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
+    """Write `marker_map` in the canonical layout (atomically: temp file + os.replace).
+
+    A map without face metadata is written without the `name` column, so it loads back with
+    `has_face_metadata=False`. Raises ValueError for a map the loader would reject.
+    """
+    path = Path(path)
+    faces = []
+    for k, f in enumerate(marker_map.faces):
+        ids = np.asarray(f.ids)
+        corners = np.asarray(f.corners_m, dtype=float)
+        if ids.ndim != 1 or corners.shape != (len(ids), 4, 3):
+            raise ValueError(
+                f"refusing to write {path}: face {k} ('{f.name}') has ids of shape {ids.shape} "
+                f"and corners of shape {corners.shape}; expected (N,) and (N, 4, 3)"
+            )
+        if not np.issubdtype(ids.dtype, np.integer):
+            raise ValueError(f"refusing to write {path}: face '{f.name}' has non-integer ids")
+        faces.append(_Face(str(f.name), ids.astype(np.int64), corners, k))
+    try:
+        _check_faces(faces, path, marker_map.has_face_metadata)
+        _check_geometry(faces, path, marker_map.has_face_metadata)
+    except InputError as e:
+        raise ValueError(f"refusing to write {path}: {e.problem}") from None
+
+    columns: dict[str, pa.Array] = {}
+    if marker_map.has_face_metadata:
+        columns["name"] = pa.array([f.name for f in faces], pa.string())
+    columns["ids"] = pa.array([f.ids.tolist() for f in faces], pa.list_(pa.int32()))
+    columns["corners"] = pa.array(
+        [f.corners_m.tolist() for f in faces], pa.list_(pa.list_(pa.list_(pa.float64())))
+    )
+    info = {
+        "format": "extcal-graph marker map",
+        "version": 1,
+        "units": "m",
+        "frame": "object",
+        "corner_order": "TL,TR,BR,BL, face seen from outside",
+    }
+    if marker_map.dictionary:
+        info["dictionary"] = marker_map.dictionary
+    table = pa.table(columns, metadata={FORMAT_METADATA_KEY: json.dumps(info).encode()})
+    with _atomic_output(path) as tmp:
+        pq.write_table(table, tmp)
+
+
+def validate_marker_map(marker_map: MarkerMap) -> list[str]:
+    """Run the loader's checks on an in-memory map; returns its warnings, raises InputError."""
+    faces = [
+        _Face(f.name, np.asarray(f.ids).astype(np.int64), np.asarray(f.corners_m, float), k)
+        for k, f in enumerate(marker_map.faces)
+    ]
+    _check_faces(faces, marker_map.source, marker_map.has_face_metadata)
+    return _check_geometry(faces, marker_map.source, marker_map.has_face_metadata)
+
+
+def marker_map_summary(marker_map: MarkerMap) -> str:
+    """One line for logs: faces, tags, tag sizes, object extent, whether ground alignment works."""
+    where = str(marker_map.source) if marker_map.source is not None else "(in memory)"
+    if not any(len(f.ids) for f in marker_map.faces):
+        return f"marker map {where}: empty"
+    tags = np.concatenate([np.asarray(f.corners_m, dtype=float) for f in marker_map.faces])
+    corners = tags.reshape(-1, 3)
+    sides_mm = list(1000.0 * np.linalg.norm(np.roll(tags, -1, axis=1) - tags, axis=2).mean(axis=1))
+    extent = np.ptp(corners, axis=0)
+    side_text = (
+        f"{min(sides_mm):.1f} mm"
+        if max(sides_mm) - min(sides_mm) < 0.05
+        else f"{min(sides_mm):.1f}-{max(sides_mm):.1f} mm"
+    )
+    face_text = " ".join(
+        f"{f.name}[{','.join(str(int(i)) for i in np.asarray(f.ids))}]"
+        for f in marker_map.faces[:12]
+    )
+    if len(marker_map.faces) > 12:
+        face_text += f" ... (+{len(marker_map.faces) - 12} faces)"
+    ground = "available" if marker_map.has_face_metadata else "unavailable (no face metadata)"
+    dictionary = f", {marker_map.dictionary}" if marker_map.dictionary else ""
+    return (
+        f"marker map {where}: {len(marker_map.faces)} faces, {len(sides_mm)} tags{dictionary}, "
+        f"tag side {side_text}, extent {extent[0]:.3f} x {extent[1]:.3f} x {extent[2]:.3f} m; "
+        f"faces: {face_text}; ground alignment {ground}"
+    )
+
+
+@contextlib.contextmanager
+def _atomic_output(path: Path) -> Iterator[Path]:
+    """Yield a temp path beside `path`; on success it replaces `path` in one step."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Not mkstemp: that creates the file 0600; the writer creates it with the usual umask.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# --- reading ---------------------------------------------------------------------------------
+
+
+def _read_parquet(path: Path) -> pa.Table:
+    if not path.exists():
+        raise InputError(
+            path,
+            "marker map file not found",
+            "check the path; a box map can be written with "
+            "`uv run python scripts/make_box_map.py --out box.parquet`",
+        )
+    if path.is_dir():
+        raise InputError(path, "is a directory, not a marker map file", "pass the .parquet file")
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as fh:
+            head = fh.read(4)
+            fh.seek(max(size - 4, 0))
+            tail = fh.read(4)
+    except OSError as e:
+        raise InputError(
+            path, f"cannot read the marker map ({e.strerror or e})", "check its permissions"
+        ) from None
+    if size == 0:
+        raise InputError(
+            path,
+            "the marker map file is empty (0 bytes)",
+            "an interrupted write or copy leaves an empty file: write or copy the map again",
+        )
+    if head != b"PAR1":
+        raise InputError(
+            path,
+            f"not a parquet file (it starts with {head!r}; a parquet file starts with b'PAR1')",
+            f"pass the marker map .parquet file; the format is described in {DOC}",
+        )
+    if size < 12 or tail != b"PAR1":
+        raise InputError(
+            path,
+            f"truncated parquet: the file ({size} bytes) ends without the parquet footer",
+            "the file was cut short (interrupted copy, download or write): copy or export it again",
+        )
+    try:
+        return pq.ParquetFile(path).read()
+    except (pa.ArrowException, OSError, ValueError, EOFError) as e:
+        detail = str(e).replace(f"'{path}': ", "").strip()
+        raise InputError(
+            path,
+            f"corrupt parquet, it cannot be decoded ({detail})",
+            "the file is damaged: export or copy the marker map again from its source",
+        ) from None
+
+
+def _is_listlike(t: pa.DataType) -> bool:
+    return (
+        pa.types.is_list(t)
+        or pa.types.is_large_list(t)
+        or pa.types.is_fixed_size_list(t)
+        or pa.types.is_list_view(t)
+        or pa.types.is_large_list_view(t)
+    )
+
+
+def _list_depth(t: pa.DataType) -> tuple[int, pa.DataType]:
+    depth = 0
+    while _is_listlike(t):
+        t = t.value_type
+        depth += 1
+    return depth, t
+
+
+def _is_stringlike(t: pa.DataType) -> bool:
+    if pa.types.is_dictionary(t):
+        t = t.value_type
+    return pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_string_view(t)
+
+
+def _short_type(t: pa.DataType) -> str:
+    if pa.types.is_fixed_size_list(t):
+        return f"fixed_size_list<{_short_type(t.value_type)}, {t.list_size}>"
+    if _is_listlike(t):
+        return f"list<{_short_type(t.value_type)}>"
+    return str(t)
+
+
+def _columns_found(table: pa.Table) -> str:
+    return ", ".join(f"`{f.name}` ({_short_type(f.type)})" for f in table.schema) or "none"
+
+
+def _missing_columns_error(path: Path, table: pa.Table, missing: list[str]) -> InputError:
+    hints = []
+    for want in missing:
+        hints += [f"`{n}` -> `{want}`" for n in table.column_names if n.lower() == want.lower()]
+    problem = (
+        f"missing column{'s' if len(missing) > 1 else ''} {', '.join(f'`{m}`' for m in missing)}; "
+        f"the file has {_columns_found(table)}"
+    )
+    if hints:
+        problem += f" (column names are case-sensitive: rename {', '.join(hints)})"
+    return InputError(path, problem, LAYOUT_FIX)
+
+
+def _type_error(path: Path, column: str, t: pa.DataType, expected: str, fix: str) -> InputError:
+    return InputError(
+        path, f"column `{column}` has type {_short_type(t)}; expected {expected}", fix
+    )
+
+
+def _dictionary_from_metadata(metadata: dict[bytes, bytes] | None) -> str | None:
+    try:
+        info = json.loads((metadata or {})[FORMAT_METADATA_KEY])
+        return str(info["dictionary"]) if info.get("dictionary") else None
+    except (KeyError, ValueError, TypeError, AttributeError):
+        return None
+
+
+def _faces_from_table(table: pa.Table, path: Path) -> tuple[list[_Face], bool, list[str]]:
+    """Faces (unchecked geometry), whether the file had face metadata, and warnings."""
+    names = table.column_names
+    if "corners" not in names or ("ids" not in names and "id" not in names):
+        missing = [] if "ids" in names or "id" in names else ["ids"]
+        missing += [] if "corners" in names else ["corners"]
+        raise _missing_columns_error(path, table, missing)
+    if table.num_rows == 0:
+        raise InputError(
+            path,
+            "the marker map is empty (0 rows, no tags)",
+            "write at least one face with its tags; "
+            "`scripts/make_box_map.py` writes the map of a tagged box",
+        )
+    warnings: list[str] = []
+    if "ids" in names and pa.types.is_integer(table.schema.field("ids").type):
+        faces, has_meta = _faces_from_tag_rows(table, path, "ids")  # scalar ids: 1 tag a row
+    elif "ids" in names:
+        faces, has_meta = _faces_from_face_rows(table, path)
+    else:
+        faces, has_meta = _faces_from_tag_rows(table, path, "id")
+    if not has_meta:
+        warnings.append(NO_FACE_METADATA_WARNING)
+    empty = [f for f in faces if len(f.ids) == 0]
+    if empty:
+        warnings.append(
+            "ignored face(s) without tags: " + ", ".join(f"'{f.name}' (row {f.row})" for f in empty)
+        )
+        faces = [f for f in faces if len(f.ids) > 0]
+    if not faces:
+        raise InputError(
+            path,
+            "the marker map is empty: no row lists any tag",
+            "list the tag ids of each face in `ids` and their corners in `corners`",
+        )
+    _check_faces(faces, path, has_meta)
+    return faces, has_meta, warnings
+
+
+def _check_corners_type(path: Path, table: pa.Table, depths: tuple[int, ...], expected: str):
+    t = table.schema.field("corners").type
+    depth, leaf = _list_depth(t)
+    if depth not in depths or not (pa.types.is_floating(leaf) or pa.types.is_integer(leaf)):
+        raise _type_error(
+            path,
+            "corners",
+            t,
+            expected,
+            "write the corners as numbers in metres: list<list<list<double>>> (N x 4 x 3) "
+            f"per face; the accepted variants are listed in {DOC}",
+        )
+    return depth
+
+
+def _faces_from_face_rows(table: pa.Table, path: Path) -> tuple[list[_Face], bool]:
+    has_meta = "name" in table.column_names
+    if has_meta and not _is_stringlike(table.schema.field("name").type):
+        raise _type_error(
+            path,
+            "name",
+            table.schema.field("name").type,
+            "string (the face name, e.g. 'top')",
+            "write face names as strings",
+        )
+    ids_type = table.schema.field("ids").type
+    depth, leaf = _list_depth(ids_type)
+    if depth != 1 or not pa.types.is_integer(leaf):
+        raise _type_error(
+            path,
+            "ids",
+            ids_type,
+            "list<int> (the tag ids on each face)",
+            "write `ids` as a list of integers per face (list<int32> or list<int64>)",
+        )
+    corners_depth = _check_corners_type(
+        path, table, (1, 2, 3), "list<list<list<double>>> (N x 4 x 3 per face)"
+    )
+    face_names = table.column("name").to_pylist() if has_meta else None
+    ids_rows = table.column("ids").to_pylist()
+    corner_rows = table.column("corners").to_pylist()
+    faces = []
+    for row, (ids, corners) in enumerate(zip(ids_rows, corner_rows, strict=True)):
+        if has_meta:
+            name = face_names[row]
+            if name is None or not str(name).strip():
+                raise InputError(
+                    path,
+                    f"row {row}: the face `name` is {'null' if name is None else 'empty'}",
+                    "give every face a name (e.g. 'top', 'front')",
+                )
+            label = f"row {row} (face '{name}')"
+        else:
+            name = f"face_{row}"
+            label = f"row {row}"
+        if ids is None or any(i is None for i in ids):
+            raise InputError(
+                path,
+                f"{label}: `ids` {'is null' if ids is None else 'contains a null id'}",
+                "list the integer tag id of every tag on the face",
+            )
+        corners_m = _face_corners(path, label, ids, corners, corners_depth)
+        faces.append(_Face(str(name), np.asarray(ids, dtype=np.int64), corners_m, row))
+    return faces, has_meta
+
+
+def _face_corners(path: Path, label: str, ids: list, corners, depth: int) -> np.ndarray:
+    n = len(ids)
+    expected = f"{n} x 4 x 3 (N x corners TL,TR,BR,BL x xyz) for its {n} id{'s' * (n != 1)}"
+    if corners is None:
+        raise InputError(path, f"{label}: `corners` is null", f"give {expected}")
+    ragged_fix = (
+        "every tag needs exactly 4 corners (TL, TR, BR, BL) of 3 coordinates (x, y, z) in metres, "
+        "and one tag per id"
+    )
+    if depth == 3:
+        if len(corners) != n:
+            raise InputError(
+                path,
+                f"{label}: {n} id{'s' * (n != 1)} but corners for {len(corners)} "
+                f"tag{'s' * (len(corners) != 1)}",
+                ragged_fix,
+            )
+        for k, tag in enumerate(corners):
+            what = f"{label}, tag {k} (id {ids[k]})"
+            if tag is None:
+                raise InputError(path, f"{what}: corners are null", ragged_fix)
+            if len(tag) != 4:
+                raise InputError(
+                    path, f"{what}: {len(tag)} corners; expected 4 (TL, TR, BR, BL)", ragged_fix
+                )
+            for j, corner in enumerate(tag):
+                if corner is None or len(corner) != 3:
+                    got = "null" if corner is None else f"{len(corner)} values"
+                    raise InputError(
+                        path, f"{what}, corner {j}: {got}; expected 3 (x, y, z)", ragged_fix
+                    )
+        return np.array(corners, dtype=float).reshape(n, 4, 3)
+    if depth == 2:
+        if any(c is None for c in corners):
+            raise InputError(path, f"{label}: `corners` holds a null entry", ragged_fix)
+        lengths = sorted({len(c) for c in corners})
+        if lengths == [12] and len(corners) == n:
+            return np.array(corners, dtype=float).reshape(n, 4, 3)
+        if lengths == [3] and len(corners) == 4 * n:
+            return np.array(corners, dtype=float).reshape(n, 4, 3)
+        raise InputError(
+            path,
+            f"{label}: corners hold {len(corners)} lists of length {lengths}; with {n} ids "
+            f"expected {n} x 12 (one flat list per tag) or {4 * n} x 3 (one list per corner)",
+            ragged_fix,
+        )
+    if len(corners) != 12 * n:
+        raise InputError(
+            path,
+            f"{label}: a flat corners list of {len(corners)} values; with {n} ids expected "
+            f"{12 * n} (12 per tag: 4 corners x xyz)",
+            ragged_fix,
+        )
+    return np.array(corners, dtype=float).reshape(n, 4, 3)
+
+
+def _faces_from_tag_rows(table: pa.Table, path: Path, id_col: str) -> tuple[list[_Face], bool]:
+    """One row per tag: `id` (int), `corners` (4 x 3 or 12), optional `face` (or `name`).
+    Rows of one face name are grouped into that face."""
+    id_type = table.schema.field(id_col).type
+    if not pa.types.is_integer(id_type):
+        raise _type_error(
+            path, id_col, id_type, "int (one tag per row)", "write the tag id as an integer"
+        )
+    depth = _check_corners_type(path, table, (1, 2, 3), "list<list<double>> (4 x 3 per tag)")
+    face_col = next((c for c in ("face", "name") if c in table.column_names), None)
+    if face_col is not None and not _is_stringlike(table.schema.field(face_col).type):
+        raise _type_error(
+            path,
+            face_col,
+            table.schema.field(face_col).type,
+            "string (the face each tag is on)",
+            "write face names as strings",
+        )
+    face_of_row = table.column(face_col).to_pylist() if face_col else None
+    groups: dict[str, list[tuple[int, int, np.ndarray]]] = {}
+    for row, (marker_id, corners) in enumerate(
+        zip(table.column(id_col).to_pylist(), table.column("corners").to_pylist(), strict=True)
+    ):
+        label = f"row {row}"
+        if marker_id is None:
+            raise InputError(path, f"{label}: `{id_col}` is null", "give every tag its integer id")
+        if face_col:
+            face = face_of_row[row]
+            if face is None or not str(face).strip():
+                raise InputError(
+                    path,
+                    f"{label} (id {marker_id}): `{face_col}` is null or empty",
+                    "give every tag the name of its face, or drop the column",
+                )
+        else:
+            face = f"tag_{marker_id}"
+        tag_label = f"{label} (id {marker_id})"
+        if depth == 2:  # 4 x 3: one tag
+            wrapped = None if corners is None else [corners]
+            corners_m = _face_corners(path, tag_label, [marker_id], wrapped, 3)
+        else:  # flat 12, or 1 x 4 x 3
+            corners_m = _face_corners(path, tag_label, [marker_id], corners, depth)
+        groups.setdefault(str(face), []).append((row, int(marker_id), corners_m[0]))
+    faces = [
+        _Face(
+            name,
+            np.array([t[1] for t in tags], dtype=np.int64),
+            np.stack([t[2] for t in tags]),
+            tags[0][0],
+        )
+        for name, tags in groups.items()
+    ]
+    return faces, face_col is not None
+
+
+# --- checks ----------------------------------------------------------------------------------
+
+
+def _where(face: _Face, marker_id: int | None = None) -> str:
+    tag = f"tag id {marker_id} " if marker_id is not None else ""
+    row = f", row {face.row}" if face.row is not None else ""
+    return f"{tag}(face '{face.name}'{row})"
+
+
+def _check_faces(faces: list[_Face], path: Path | None, has_meta: bool) -> None:
+    """Face names unique, ids non-negative and unique across the map."""
+    if has_meta:
+        seen: dict[str, int] = {}
+        for f in faces:
+            if f.name in seen:
+                raise InputError(
+                    path,
+                    f"face name '{f.name}' appears twice (rows {seen[f.name]} and {f.row})",
+                    "give each face one row with all its tags, under a unique name",
+                )
+            seen[f.name] = f.row if f.row is not None else -1
+    negative = [(f, int(i)) for f in faces for i in f.ids if i < 0]
+    if negative:
+        f, i = negative[0]
+        raise InputError(
+            path, f"negative tag id {i} {_where(f)}", "ArUco/AprilTag ids are integers >= 0"
+        )
+    owners: dict[int, list[_Face]] = {}
+    for f in faces:
+        for i in f.ids:
+            owners.setdefault(int(i), []).append(f)
+    dups = {i: fs for i, fs in owners.items() if len(fs) > 1}
+    if dups:
+        parts = [
+            f"id {i} on "
+            + " and ".join(
+                f"face '{f.name}'" + (f" (row {f.row})" if f.row is not None else "") for f in fs
+            )
+            for i, fs in sorted(dups.items())
+        ]
+        raise InputError(
+            path,
+            f"duplicate tag id{'s' * (len(dups) > 1)}: " + "; ".join(parts),
+            "every physical tag needs its own id: remove the duplicate rows or renumber the tags "
+            "(a tag seen twice cannot be told apart in the images)",
+        )
+
+
+def _tag_shape_errors(c: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, float]:
+    """(worst deviation m, 4 side lengths, 2 diagonals, max distance from the best-fit plane)."""
+    sides = np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)
+    diagonals = np.array([np.linalg.norm(c[2] - c[0]), np.linalg.norm(c[3] - c[1])])
+    s = sides.mean()
+    centred = c - c.mean(axis=0)
+    plane_normal = np.linalg.svd(centred)[2][-1]
+    off_plane = float(np.abs(centred @ plane_normal).max())
+    worst = max(
+        float(np.abs(sides - s).max()), float(np.abs(diagonals - s * np.sqrt(2.0)).max()), off_plane
+    )
+    return worst, sides, diagonals, off_plane
+
+
+def _tag_normal(c: np.ndarray) -> np.ndarray:
+    """Outward normal of one tag (TL->TR right x TL->BL down points inward, as MarkerFace)."""
+    n = -np.cross(c[1] - c[0], c[3] - c[0])
+    return n / np.linalg.norm(n)
+
+
+def _check_geometry(faces: list[_Face], path: Path | None, has_meta: bool) -> list[str]:
+    """Raise InputError for non-finite, millimetre-looking or non-square tags; return warnings."""
+    tags = [(f, int(i), f.corners_m[k]) for f in faces for k, i in enumerate(f.ids)]
+    bad = [(f, i, c) for f, i, c in tags if not np.all(np.isfinite(c))]
+    if bad:
+        parts = [
+            f"{_where(f, i)} corner{'s' * (len(js) > 1)} {', '.join(map(str, js))}"
+            for f, i, c in bad[:5]
+            for js in [sorted({int(j) for j in np.nonzero(~np.isfinite(c))[0]})]
+        ]
+        more = f" and {len(bad) - 5} more tags" if len(bad) > 5 else ""
+        raise InputError(
+            path,
+            "non-finite corner coordinates (NaN, inf or null) in " + "; ".join(parts) + more,
+            "every corner needs 3 finite coordinates in metres; re-export the map",
+        )
+
+    max_coord = max(float(np.abs(c).max()) for _, _, c in tags)
+    sides = [
+        (f, i, float(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1).max())) for f, i, c in tags
+    ]
+    f_big, i_big, side_big = max(sides, key=lambda t: t[2])
+    if side_big > MM_TAG_SIDE_M or max_coord > MM_COORD_M:
+        raise InputError(
+            path,
+            f"coordinates look like millimetres, not metres: the largest |coordinate| is "
+            f"{max_coord:g} (a point {max_coord:g} m from the object origin?)"
+            + (
+                f" and {_where(f_big, i_big)} has a side of {side_big:g} (a {side_big:g} m tag?)"
+                if side_big > MM_TAG_SIDE_M
+                else ""
+            ),
+            "corners are in metres: divide by 1000 when you write the map "
+            "(nothing is rescaled silently)",
+        )
+    f_small, i_small, side_small = min(sides, key=lambda t: t[2])
+    if side_small < MIN_TAG_SIDE_M:
+        raise InputError(
+            path,
+            f"{_where(f_small, i_small)} is degenerate: its longest side is "
+            f"{1000 * side_small:.3f} mm",
+            "give the 4 distinct corners of the tag's black square, in metres",
+        )
+
+    shape = [(f, i, *_tag_shape_errors(c)) for f, i, c in tags]
+    not_square = sorted((t for t in shape if t[2] > SQUARE_TOLERANCE_M), key=lambda t: -t[2])
+    if not_square:
+        f, i, worst, s, d, off = not_square[0]
+        others = ", ".join(str(t[1]) for t in not_square[1:8])
+        also = f"; also not square: tag id{'s' * (len(not_square) > 2)} {others}" if others else ""
+        if len(not_square) > 8:
+            also += f" and {len(not_square) - 8} more"
+        raise InputError(
+            path,
+            f"{_where(f, i)} is not a planar square within {1000 * SQUARE_TOLERANCE_M:g} mm: "
+            f"worst deviation {1000 * worst:.2f} mm (sides "
+            f"{', '.join(f'{1000 * v:.2f}' for v in s)} mm; diagonals "
+            f"{', '.join(f'{1000 * v:.2f}' for v in d)} mm, a square of the mean side has "
+            f"{1000 * s.mean() * np.sqrt(2.0):.2f}; corners up to {1000 * off:.2f} mm off "
+            f"their plane){also}",
+            "each tag's 4 corners must be the corners of its black square in the order TL, TR, "
+            "BR, BL (seen from outside), in metres: check the order and re-measure the corners",
+        )
+
+    warnings = []
+    for f in faces:
+        if len(f.ids) < 2:
+            continue
+        pts = f.corners_m.reshape(-1, 3)
+        centred = pts - pts.mean(axis=0)
+        plane_normal = np.linalg.svd(centred)[2][-1]
+        dist = np.abs(centred @ plane_normal)
+        normals = np.array([_tag_normal(c) for c in f.corners_m])
+        tilt_deg = np.degrees(np.arccos(np.clip(np.abs(normals @ plane_normal), 0.0, 1.0)))
+        if dist.max() > COPLANAR_TOLERANCE_M or tilt_deg.max() > COPLANAR_TILT_DEG:
+            far_tag = int(f.ids[int(np.argmax(dist)) // 4])
+            tilted_tag = int(f.ids[int(np.argmax(tilt_deg))])
+            warnings.append(
+                f"face '{f.name}': its {len(f.ids)} tags are not coplanar (tag id {far_tag} "
+                f"has a corner {1000 * dist.max():.2f} mm off the best-fit face plane, tag id "
+                f"{tilted_tag} is tilted {tilt_deg.max():.2f} deg to it; limits "
+                f"{1000 * COPLANAR_TOLERANCE_M:g} mm, {COPLANAR_TILT_DEG:g} deg); a face is "
+                "expected to be planar: check the map, or split the face into one row per plane"
+            )
+        flipped = [
+            int(i) for i, n in zip(f.ids[1:], normals[1:], strict=True) if n @ normals[0] < 0
+        ]
+        if flipped:
+            one = len(flipped) == 1
+            warnings.append(
+                f"face '{f.name}': tag id{'' if one else 's'} {', '.join(map(str, flipped))} "
+                f"face{'s' if one else ''} the opposite way to tag id {int(f.ids[0])}: "
+                f"{'its' if one else 'their'} corners are probably mirrored (TL, TR, BR, BL "
+                "must be read with the face seen from outside)"
+            )
+
+    centres = np.array([c.mean(axis=0) for _, _, c in tags])
+    normals = np.array([_tag_normal(c) for _, _, c in tags])
+    spread = np.linalg.svd(normals - normals.mean(axis=0))[1]
+    if len(tags) > 1 and spread[0] > 1e-3:  # tags facing different directions: a solid object
+        centroid = centres.mean(axis=0)
+        inward = [
+            tags[k][1]
+            for k in range(len(tags))
+            if normals[k] @ (centres[k] - centroid) < -INWARD_TOLERANCE_M
+        ]
+        if inward:
+            warnings.append(
+                f"tag id{'' if len(inward) == 1 else 's'} {', '.join(map(str, inward))} "
+                f"seem{'s' if len(inward) == 1 else ''} to face into the object (the TL, TR, BR, "
+                "BL winding gives a normal pointing towards the object's centre): the corners "
+                "look ordered as seen from inside; list them as seen from outside (e.g. swap "
+                "TL<->TR and BL<->BR)"
+            )
+    return warnings
