@@ -16,6 +16,10 @@ collect:
   max_frames: null         # read at most this many frames per camera
   frame_stride: 1
   max_samples: null        # stop after this many frames with detections
+  keep_frames: 300         # keep at most this many frames per camera (best quality first)
+  best_k: null             # after initialisation keep the best K frames per camera
+  track: true              # static scene: search near the previous frame's tags (fast)
+  full_search_every: 30
 
 depth:
   use: true
@@ -28,10 +32,15 @@ depth:
 
 noise:
   corner_sigma_px: 0.15          # prior systematic corner sigma (re-estimated from residuals)
-  corner_sigma_floor_px: 0.05
+  corner_sigma_floor_px: 0.005
   correlated_repeats: true       # honest sigmas for a static scene (docs/method.md)
   estimate_from_residuals: true
   huber_k: 2.0
+
+graph:
+  refine_tag_poses: false        # one pose per tag, prior at its map position
+  tag_prior_sigma_mm: 1.0
+  tag_prior_sigma_deg: 0.2
 
 init:
   tag_inlier_px: 3.0

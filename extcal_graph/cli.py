@@ -80,7 +80,8 @@ def run(cfg: DictConfig) -> int:
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     out = cfg.output.get("json")
     if not out:
-        out = Path(HydraConfig.get().runtime.output_dir) / "result.json"
+        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
+        out = base / "result.json"
     path = write_json_atomic(doc, out)
     print(summary_table(run_result.calibration, run_result.gates))
     print(f"result: {path}")

@@ -1,19 +1,22 @@
 """Streams in, observations out: detect tags in every frame and sample depth on them.
 
-Bounded memory: frames are consumed one at a time; only one depth map per camera is kept
-(the frame with the most tags, for the depth_verify check).
+Bounded memory: frames are consumed one at a time; at most `collect.keep_frames` frame
+observations are kept per camera (the best by a provisional quality score, via a heap), plus
+one representative frame (the one with the most tags) for checks and reports.
 """
 
 from __future__ import annotations
 
+import heapq
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth
-from extcal_graph.detect import DetectConfig, detect_tags
+from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth, valid_depth_mask
+from extcal_graph.detect import DetectConfig, TagTracker
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sources.base import CameraStream
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
@@ -26,7 +29,29 @@ class CollectConfig:
     max_frames: int | None = None  # read at most this many frames per camera
     frame_stride: int = 1  # use every n-th frame
     max_samples: int | None = None  # stop after this many frames with detections
+    keep_frames: int = 300  # keep at most this many frames per camera (best quality first)
+    best_k: int | None = None  # after initialisation keep the best K frames (None: all kept)
+    track: bool = True  # static scene: search only near the previous frame's tags
+    full_search_every: int = 30
     use_depth: bool = True
+
+
+def frame_quality(n_corners: int, blur_px: float, valid_depth_ratio: float) -> float:
+    """Provisional quality of a frame before any pose is known: corners seen, sharpness
+    (edge blur sigma in px, lower is sharper) and the share of valid depth on the tags."""
+    sharp = 1.0 / (1.0 + (blur_px if math.isfinite(blur_px) else 1.0))
+    depth = valid_depth_ratio if math.isfinite(valid_depth_ratio) else 0.0
+    return n_corners * (0.5 + 0.5 * sharp) * (0.75 + 0.25 * depth)
+
+
+def _valid_ratio(corners_px: np.ndarray, depth_m: np.ndarray | None, cfg) -> float:
+    if depth_m is None or not len(corners_px):
+        return float("nan")
+    c = np.rint(corners_px.mean(axis=1)).astype(int)
+    h, w = depth_m.shape
+    ok = (c[:, 0] >= 2) & (c[:, 0] < w - 2) & (c[:, 1] >= 2) & (c[:, 1] < h - 2)
+    vals = [valid_depth_mask(depth_m[v - 2 : v + 3, u - 2 : u + 3], cfg).mean() for u, v in c[ok]]
+    return float(np.mean(vals)) if vals else 0.0
 
 
 def collect_camera(
@@ -39,9 +64,11 @@ def collect_camera(
     """Detect and sample one camera's recording into CameraObservations (ideal pinhole)."""
     intr = stream.intrinsics
     distorted = not intr.is_rectified
-    frames: list[FrameObservation] = []
-    n_read = 0
-    best_n, verify_depth, verify_conf, verify_image, verify_index = -1, None, None, None, -1
+    tracker = TagTracker(detect_cfg, full_every=cfg.full_search_every if cfg.track else 1)
+    kept: list[tuple[float, int, FrameObservation]] = []  # min-heap on quality
+    n_read = n_with_tags = 0
+    best_n = -1
+    verify: dict = {"index": -1, "image": None, "depth": None, "conf": None}
     for k, frame in enumerate(stream.frames()):
         if cfg.max_frames is not None and n_read >= cfg.max_frames:
             break
@@ -50,7 +77,7 @@ def collect_camera(
             progress(1)
         if k % cfg.frame_stride:
             continue
-        det = detect_tags(frame.image, detect_cfg)
+        det = tracker.detect(frame.image)
         corners = det.corners_px
         if distorted and len(det.ids):
             corners = undistort_corners_px(corners, intr)
@@ -60,24 +87,39 @@ def collect_camera(
                                      depth_cfg)  # fmt: skip
             if distorted and len(depth):
                 depth.uv_px = undistort_corners_px(depth.uv_px[:, None, :], intr)[:, 0, :]
-        frames.append(FrameObservation(frame.index, frame.timestamp_ns, det.ids, corners, depth))
+        blur = float(np.nanmedian(det.edge_sigma_px)) if len(det.ids) and np.isfinite(
+            det.edge_sigma_px).any() else float("nan")  # fmt: skip
+        ratio = _valid_ratio(det.corners_px, frame.depth_m, depth_cfg) if cfg.use_depth else 0.0
+        obs = FrameObservation(frame.index, frame.timestamp_ns, det.ids, corners, depth,
+                               blur_px=blur, valid_depth_ratio=ratio)  # fmt: skip
+        q = frame_quality(4 * len(det.ids), blur, ratio)
+        if len(det.ids):
+            n_with_tags += 1
+        item = (q, k, obs)
+        if len(kept) < cfg.keep_frames:
+            heapq.heappush(kept, item)
+        elif q > kept[0][0]:
+            heapq.heapreplace(kept, item)
         if len(det.ids) > best_n:
             best_n = len(det.ids)
-            verify_index = frame.index
-            verify_image = np.array(frame.image, copy=True)
+            verify = {"index": frame.index, "image": np.array(frame.image, copy=True),
+                      "depth": None, "conf": None}  # fmt: skip
             if frame.depth_m is not None and not distorted:
-                verify_depth = np.array(frame.depth_m, copy=True)
-                verify_conf = None if frame.confidence is None else np.array(frame.confidence)
-        if cfg.max_samples is not None and sum(1 for f in frames if f.n_tags) >= cfg.max_samples:
+                verify["depth"] = np.array(frame.depth_m, copy=True)
+                verify["conf"] = None if frame.confidence is None else np.array(frame.confidence)
+        if cfg.max_samples is not None and n_with_tags >= cfg.max_samples:
             break
+    frames = [obs for _, _, obs in sorted(kept, key=lambda t: t[1])]  # back in time order
+    if n_read > len(frames):
+        log.debug("%s: kept %d of %d frames", stream.name, len(frames), n_read)
     return CameraObservations(
         name=stream.name,
         intrinsics=ideal_pinhole(intr) if distorted else intr,
         frames=frames,
         serial=stream.serial,
         n_frames_read=n_read,
-        verify_frame_index=verify_index,
-        verify_image=verify_image,
-        verify_depth_m=verify_depth,
-        verify_confidence=verify_conf,
+        verify_frame_index=verify["index"],
+        verify_image=verify["image"],
+        verify_depth_m=verify["depth"],
+        verify_confidence=verify["conf"],
     )

@@ -36,10 +36,13 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
     depth = _section(cfg, "depth")
     noise = _section(cfg, "noise")
     use_depth = bool(depth.get("use", True))
+    collect = _section(cfg, "collect")
+    best_k = collect.pop("best_k", None)
     return PipelineConfig(
         detect=_build(DetectConfig, _section(cfg, "detect"), "detect"),
-        collect=CollectConfig(**_section(cfg, "collect"), use_depth=use_depth),
+        collect=_build(CollectConfig, {**collect, "use_depth": use_depth}, "collect"),
         calibration=CalibrationConfig(
+            best_k=None if best_k is None else int(best_k),
             init=_build(InitConfig, _section(cfg, "init"), "init"),
             noise=_build(
                 NoiseConfig,
@@ -50,10 +53,15 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
                 },
                 "noise",
             ),
-            graph=GraphConfig(
-                use_depth=use_depth,
-                estimate_depth_scale=bool(depth.get("estimate_scale", True)),
-                depth_scale_sigma=float(depth.get("scale_sigma", 0.01)),
+            graph=_build(
+                GraphConfig,
+                {
+                    **_section(cfg, "graph"),
+                    "use_depth": use_depth,
+                    "estimate_depth_scale": bool(depth.get("estimate_scale", True)),
+                    "depth_scale_sigma": float(depth.get("scale_sigma", 0.01)),
+                },
+                "graph",
             ),
             solver=_build(SolverConfig, _section(cfg, "solver"), "solver"),
             depth_sampling=DepthSamplingConfig(

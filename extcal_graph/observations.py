@@ -50,6 +50,8 @@ class FrameObservation:
     ids: np.ndarray
     corners_px: np.ndarray
     depth: DepthSamples = field(default_factory=DepthSamples.empty)
+    blur_px: float = float("nan")  # median edge blur sigma of the frame's tags (sharpness)
+    valid_depth_ratio: float = float("nan")  # share of valid depth around the tags
 
     @property
     def n_tags(self) -> int:

@@ -24,6 +24,7 @@ from extcal_graph.graph.build import (
     refined_corner_points,
 )
 from extcal_graph.graph.factors import FactorAdder
+from extcal_graph.graph.frame_select import keep_best_frames
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
 from extcal_graph.graph.measurements import collect_corners, collect_depth
@@ -49,6 +50,7 @@ class CalibrationConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)
     depth_sampling: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
     min_corners_in_graph: int = 4
+    best_k: int | None = None  # keep the best K frames per camera after initialisation
 
 
 @dataclass
@@ -140,6 +142,11 @@ def calibrate_observations(
     t0 = time.perf_counter()
     corners_by_id = marker_map.corners_by_id()
     inits: list[CameraInit] = [initialise_camera(c, corners_by_id, cfg.init) for c in cams]
+    if cfg.best_k is not None:
+        pairs = [keep_best_frames(c, i, corners_by_id, cfg.best_k) for c, i in zip(cams, inits,
+                                                                                strict=True)]
+        cams = [p[0] for p in pairs]  # fmt: skip
+        inits = [p[1] for p in pairs]
     timings["initialise"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
