@@ -47,13 +47,15 @@ init:
   corner_outlier_px: 2.0
   temporal_outlier_px: 1.0
 
-ground:
-  auto_align: false
-  face: null
-  marker_id: null
+ground:                  # docs/ground.md
+  auto_align: false        # express the result in a floor frame (opt-in)
+  face: null               # explicit ground face name
+  marker_id: null          # or: the face holding this marker
+  floor_factor: true       # the floor seen in depth as a factor (when a floor is found)
+  floor: {}                # ground.floor.* overrides (docs/ground.md)
 
 world:
-  up: +Y
+  up: +Y                   # world up axis after ground alignment: +Y (seed) or +Z (ROS)
 
 debug: false
 

@@ -76,7 +76,8 @@ def run(cfg: DictConfig) -> int:
     run_result = calibrate(streams, marker_map, pcfg)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
-    doc = result_json(run_result.calibration, run_result.gates, inputs)
+    doc = result_json(run_result.calibration, run_result.gates, inputs, world=run_result.world,
+                      extra={"ground": run_result.ground})  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     out = cfg.output.get("json")
     if not out:

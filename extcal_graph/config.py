@@ -10,12 +10,14 @@ from extcal_graph.collect import CollectConfig
 from extcal_graph.depth_samples import DepthSamplingConfig
 from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import ConfigError
+from extcal_graph.floor import FloorConfig
 from extcal_graph.gates import GateConfig
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
 from extcal_graph.graph.initialise import InitConfig
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig
+from extcal_graph.ground import GroundConfig
 from extcal_graph.pipeline import PipelineConfig
 
 
@@ -38,7 +40,16 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
     use_depth = bool(depth.get("use", True))
     collect = _section(cfg, "collect")
     best_k = collect.pop("best_k", None)
+    g = _section(cfg, "ground")
+    floor = dict(g.pop("floor", None) or {})
+    ground = _build(
+        GroundConfig,
+        {**g, "up": str(_section(cfg, "world").get("up", "+Y")),
+         "floor": _build(FloorConfig, floor, "ground.floor")},
+        "ground",
+    )  # fmt: skip
     return PipelineConfig(
+        ground=ground,
         detect=_build(DetectConfig, _section(cfg, "detect"), "detect"),
         collect=_build(CollectConfig, {**collect, "use_depth": use_depth}, "collect"),
         calibration=CalibrationConfig(

@@ -67,12 +67,13 @@ def sample_tag_depth(
     uvw = np.einsum("mij,pj->mpi", H, homog)
     uv = uvw[..., :2] / uvw[..., 2:3]  # (M, P, 2)
     tag_ids = np.repeat(np.asarray(ids, dtype=int), len(unit))
+    det_index = np.repeat(np.arange(len(ids)), len(unit))
     uv = uv.reshape(-1, 2)
     col = np.rint(uv[:, 0]).astype(int)
     row = np.rint(uv[:, 1]).astype(int)
     h, w = depth_m.shape
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    tag_ids, col, row = tag_ids[inside], col[inside], row[inside]
+    tag_ids, det_index, col, row = tag_ids[inside], det_index[inside], col[inside], row[inside]
     z = depth_m[row, col].astype(float)
     conf = (
         np.ones_like(z, dtype=np.float32)
@@ -83,13 +84,13 @@ def sample_tag_depth(
     if confidence is not None:
         keep &= conf <= cfg.confidence_threshold
     # one sample per pixel and tag (small tags put several grid points on one pixel)
-    key = (tag_ids.astype(np.int64) << 40) + (row.astype(np.int64) << 20) + col
+    key = (det_index.astype(np.int64) << 40) + (row.astype(np.int64) << 20) + col
     _, first = np.unique(key, return_index=True)
     uniq = np.zeros_like(keep)
     uniq[first] = True
     keep &= uniq
     uv_px = np.stack([col[keep], row[keep]], axis=1).astype(float)
-    return DepthSamples(tag_ids[keep], uv_px, z[keep], conf[keep])
+    return DepthSamples(tag_ids[keep], uv_px, z[keep], conf[keep], det_index[keep])
 
 
 def median_depth_5x5(depth_m: np.ndarray, uv_px: np.ndarray, cfg: DepthSamplingConfig) -> np.ndarray:

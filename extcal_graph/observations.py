@@ -25,6 +25,11 @@ class DepthSamples:
     uv_px: np.ndarray
     depth_m: np.ndarray
     confidence: np.ndarray
+    det_index: np.ndarray | None = None  # (P,) which detection of the frame the sample is on
+
+    def __post_init__(self) -> None:
+        if self.det_index is None:
+            self.det_index = np.full(len(self.tag_ids), -1, dtype=int)
 
     @staticmethod
     def empty() -> DepthSamples:
@@ -37,8 +42,9 @@ class DepthSamples:
 
     def select(self, mask: np.ndarray) -> DepthSamples:
         return DepthSamples(
-            self.tag_ids[mask], self.uv_px[mask], self.depth_m[mask], self.confidence[mask]
-        )
+            self.tag_ids[mask], self.uv_px[mask], self.depth_m[mask], self.confidence[mask],
+            self.det_index[mask],
+        )  # fmt: skip
 
 
 @dataclass

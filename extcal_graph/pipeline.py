@@ -12,6 +12,7 @@ from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
 from extcal_graph.graph.calibrate import CalibrationConfig, CalibrationResult, calibrate_observations
+from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.sources.base import CameraStream
@@ -25,6 +26,7 @@ class PipelineConfig:
     collect: CollectConfig = field(default_factory=CollectConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     gates: GateConfig = field(default_factory=GateConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)
 
 
 @dataclass
@@ -33,6 +35,8 @@ class RunResult:
     gates: dict[str, GateResult]
     observations: list[CameraObservations]
     timings_s: dict
+    world: dict | None = None  # the JSON "world" block when ground alignment changed the frame
+    ground: dict | None = None  # the JSON "ground" block
 
     @property
     def all_passed(self) -> bool:
@@ -59,6 +63,19 @@ def calibrate_from_observations(
     cfg: PipelineConfig,
     extra_factors: Sequence = (),
 ) -> tuple[CalibrationResult, dict[str, GateResult]]:
+    """Graph + ground + gates on observations (see `calibrate_with_ground` for the world block)."""
+    result, gates, _, _ = calibrate_with_ground(observations, marker_map, cfg, extra_factors)
+    return result, gates
+
+
+def calibrate_with_ground(
+    observations: list[CameraObservations],
+    marker_map: MarkerMap,
+    cfg: PipelineConfig,
+    extra_factors: Sequence = (),
+) -> tuple[CalibrationResult, dict[str, GateResult], dict | None, dict]:
+    """(result, gates, JSON world block or None, JSON ground block). Gates are evaluated in the
+    final world frame (they use per-world-axis sigmas)."""
     if not any(o.n_detections for o in observations):
         raise NoDataError(
             None,
@@ -66,9 +83,13 @@ def calibrate_from_observations(
             f"check that the dictionary ({cfg.detect.dictionary}) matches the printed tags, that "
             "the object is in view and in focus, and that the images are not too dark",
         )
-    result = calibrate_observations(observations, marker_map, cfg.calibration, extra_factors)
+    plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
+    result = calibrate_observations(
+        observations, marker_map, cfg.calibration, [*extra_factors, *plan.extra_factors]
+    )
+    result, world, ground = finish_ground(result, plan)
     gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-    return result, gates
+    return result, gates, world, ground
 
 
 def calibrate(
@@ -82,6 +103,6 @@ def calibrate(
     t0 = time.perf_counter()
     observations = observe(streams, cfg, progress)
     t_obs = time.perf_counter() - t0
-    result, gates = calibrate_from_observations(observations, marker_map, cfg)
+    result, gates, world, ground = calibrate_with_ground(observations, marker_map, cfg)
     timings = {"read_detect": t_obs, **result.timings_s}
-    return RunResult(result, gates, observations, timings)
+    return RunResult(result, gates, observations, timings, world, ground)

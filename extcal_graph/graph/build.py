@@ -3,7 +3,7 @@
 Variables: x<i> = world_from_cam of camera i (Pose3); s<i> its depth scale (double, prior
 1 +- depth_scale_sigma); l<j> = the map's corner points (Point3 held by tight priors, so the
 fast built-in projection factor can be used). Ground / floor factors are added by callers
-through `extra_factors` (see extcal_graph/graph/ground.py when present).
+through `extra_factors` (extcal_graph/ground.py, extcal_graph/graph/ground_factor.py).
 """
 
 from __future__ import annotations

@@ -86,108 +86,148 @@ def _tag_errors(
     return err.reshape(-1, 4)
 
 
+@dataclass
+class _Track:
+    """One physical tag seen by a static camera: detections of one id at one place."""
+
+    tag_id: int
+    members: list[tuple[int, int]]  # (frame position, detection index)
+    corners_px: np.ndarray  # (4, 2) median over the members (robust to corner outliers)
+
+
+def _tracks(cam: CameraObservations, known: list[np.ndarray], radius_px: float) -> list[_Track]:
+    """Group detections by id and image location (a spare print of the same id elsewhere in
+    the scene becomes a track of its own), with median corners over frames."""
+    tracks: list[_Track] = []
+    centres: list[np.ndarray] = []
+    for fi, (f, k) in enumerate(zip(cam.frames, known, strict=True)):
+        for i in np.flatnonzero(k):
+            c = np.median(f.corners_px[i], axis=0)
+            match = None
+            for t, (tr, ctr) in enumerate(zip(tracks, centres, strict=True)):
+                if tr.tag_id == int(f.ids[i]) and np.linalg.norm(ctr - c) < radius_px:
+                    match = t
+                    break
+            if match is None:
+                tracks.append(_Track(int(f.ids[i]), [(fi, int(i))], np.zeros((4, 2))))
+                centres.append(c)
+            else:
+                tracks[match].members.append((fi, int(i)))
+    for tr in tracks:
+        tr.corners_px = np.median(
+            np.stack([cam.frames[fi].corners_px[i] for fi, i in tr.members]), axis=0
+        )
+    return tracks
+
+
+def _hypotheses(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> list[np.ndarray]:
+    """Candidate cam_from_world poses: both IPPE solutions of every tag, and a RANSAC PnP over
+    all corners (for tags whose own corners include an outlier)."""
+    hyps = []
+    for h in range(len(obj)):
+        hyps += _single_tag_hypotheses(obj[h], img[h], K)
+    if len(obj) >= 2:
+        try:
+            ok, rvec, tvec, _ = cv2.solvePnPRansac(
+                np.ascontiguousarray(obj.reshape(-1, 1, 3)),
+                np.ascontiguousarray(img.reshape(-1, 1, 2)),
+                K, None, iterationsCount=200, reprojectionError=4.0, confidence=0.999,
+                flags=cv2.SOLVEPNP_SQPNP,
+            )  # fmt: skip
+            if ok:
+                hyps.append(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+        except cv2.error:
+            pass
+    return hyps
+
+
 def initialise_camera(
     cam: CameraObservations,
     corners_by_id: dict[int, np.ndarray],
     cfg: InitConfig,
     static_scene: bool = True,
 ) -> CameraInit:
-    """RANSAC over tags on the richest frame, then refine on every frame's inliers."""
+    """RANSAC over tags (on median corners of each static tag track), refine, then decide per
+    frame which detections and corners agree with the pose."""
     K = cam.intrinsics.K
     out = CameraInit(name=cam.name, world_from_cam=None)
     known = [np.array([int(i) in corners_by_id for i in f.ids], dtype=bool) for f in cam.frames]
-    counts = [int(k.sum()) for k in known]
-    if not counts or max(counts) == 0:
+    out.tag_inliers = [np.zeros(len(f.ids), bool) for f in cam.frames]
+    out.corner_keep = [np.zeros((len(f.ids), 4), bool) for f in cam.frames]
+    if not any(k.any() for k in known):
         out.reason = "no tag of the marker map was detected in any frame"
-        out.tag_inliers = [np.zeros(len(f.ids), bool) for f in cam.frames]
-        out.corner_keep = [np.zeros((len(f.ids), 4), bool) for f in cam.frames]
         return out
 
-    ref = int(np.argmax(counts))
-    f_ref = cam.frames[ref]
-    idx = np.flatnonzero(known[ref])
-    obj_ref = np.stack([corners_by_id[int(f_ref.ids[i])] for i in idx])
-    img_ref = f_ref.corners_px[idx]
+    if static_scene:
+        tracks = _tracks(cam, known, radius_px=cfg.hypothesis_inlier_px * 2)
+    else:
+        ref = int(np.argmax([int(k.sum()) for k in known]))
+        tracks = [_Track(int(cam.frames[ref].ids[i]), [(ref, int(i))], cam.frames[ref].corners_px[i])
+                  for i in np.flatnonzero(known[ref])]  # fmt: skip
+    obj = np.stack([corners_by_id[t.tag_id] for t in tracks])
+    img = np.stack([t.corners_px for t in tracks])
 
     best, best_score = None, (-1, np.inf)
-    for h in range(len(idx)):
-        for cam_from_world in _single_tag_hypotheses(obj_ref[h], img_ref[h], K):
-            err = _tag_errors(cam_from_world, K, obj_ref, img_ref).mean(axis=1)
-            inl = err < cfg.hypothesis_inlier_px
-            score = (int(inl.sum()), float(np.sum(np.minimum(err, cfg.hypothesis_inlier_px))))
-            if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
-                best, best_score = cam_from_world, score
+    for cam_from_world in _hypotheses(obj, img, K):
+        err = _tag_errors(cam_from_world, K, obj, img)
+        inl = err < cfg.hypothesis_inlier_px
+        score = (int(inl.sum()), float(np.sum(np.minimum(err, cfg.hypothesis_inlier_px))))
+        if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
+            best, best_score = cam_from_world, score
     if best is None:
         out.reason = "PnP failed on every detected tag"
         return out
 
     cam_from_world = best
-    for _ in range(3):
-        err = _tag_errors(cam_from_world, K, obj_ref, img_ref).mean(axis=1)
-        thresh = cfg.hypothesis_inlier_px if _ == 0 else cfg.tag_inlier_px
-        inl = err < thresh
-        if inl.sum() == 0:
+    for thresh in (cfg.hypothesis_inlier_px, cfg.tag_inlier_px, cfg.corner_outlier_px):
+        inl = _tag_errors(cam_from_world, K, obj, img) < thresh
+        if inl.sum() < 4:
             break
-        refined = _solve_pnp(obj_ref[inl], img_ref[inl], K)
+        refined = _solve_pnp(obj[inl], img[inl], K)
         if refined is not None:
             cam_from_world = refined
 
-    # classify every frame's detections against this pose; refine once more on all of them
-    tag_inliers, corner_keep = [], []
-    for f, k in zip(cam.frames, known, strict=True):
-        m = np.zeros(len(f.ids), bool)
-        keep = np.zeros((len(f.ids), 4), bool)
-        if k.any():
-            ii = np.flatnonzero(k)
-            obj = np.stack([corners_by_id[int(f.ids[i])] for i in ii])
-            e = _tag_errors(cam_from_world, K, obj, f.corners_px[ii])
-            ok_tag = e.mean(axis=1) < cfg.tag_inlier_px * 2.0
-            m[ii] = ok_tag
-            keep[ii] = ok_tag[:, None]
-        tag_inliers.append(m)
-        corner_keep.append(keep)
+    # per track: the physical tag agrees with the map when most of its corners do
+    track_err = _tag_errors(cam_from_world, K, obj, img)
+    track_ok = np.median(track_err, axis=1) < cfg.tag_inlier_px
+    n_tag_rej = n_corner_rej = 0
+    sq = []
+    for tr, ok in zip(tracks, track_ok, strict=True):
+        for fi, i in tr.members:
+            f = cam.frames[fi]
+            if not ok:
+                n_tag_rej += 1
+                continue
+            e = _tag_errors(cam_from_world, K, corners_by_id[tr.tag_id][None], f.corners_px[i][None])[0]
+            keep = e < cfg.corner_outlier_px
+            if static_scene and len(tr.members) >= 3:
+                keep &= np.linalg.norm(f.corners_px[i] - tr.corners_px, axis=1) < (
+                    cfg.temporal_outlier_px
+                )
+            out.tag_inliers[fi][i] = True
+            out.corner_keep[fi][i] = keep
+            n_corner_rej += int((~keep).sum())
+            sq.append(e[keep] ** 2)
+    n_tag_rej += sum(int((~k).sum()) for k in known)
 
-    if static_scene:
-        _temporal_consistency(cam, tag_inliers, corner_keep, cfg.temporal_outlier_px)
-
+    # final refinement on every kept corner of every frame
     obj_all, img_all = [], []
-    for f, m, keep in zip(cam.frames, tag_inliers, corner_keep, strict=True):
+    for f, m, keep in zip(cam.frames, out.tag_inliers, out.corner_keep, strict=True):
         for i in np.flatnonzero(m):
-            c = keep[i]
-            obj_all.append(corners_by_id[int(f.ids[i])][c])
-            img_all.append(f.corners_px[i][c])
-    if obj_all:
+            obj_all.append(corners_by_id[int(f.ids[i])][keep[i]])
+            img_all.append(f.corners_px[i][keep[i]])
+    n_kept = int(sum(len(o) for o in obj_all))
+    if n_kept >= 4:
         refined = _solve_pnp(np.concatenate(obj_all), np.concatenate(img_all), K)
         if refined is not None:
             cam_from_world = refined
 
-    # final per-corner decision at the refined pose
-    n_tag_rej = n_corner_rej = 0
-    sq = []
-    for f, k, m, keep in zip(cam.frames, known, tag_inliers, corner_keep, strict=True):
-        if not k.any():
-            continue
-        ii = np.flatnonzero(k)
-        obj = np.stack([corners_by_id[int(f.ids[i])] for i in ii])
-        e = _tag_errors(cam_from_world, K, obj, f.corners_px[ii])
-        tag_ok = m[ii] & (np.median(e, axis=1) < cfg.tag_inlier_px)
-        m[ii] = tag_ok
-        c_ok = keep[ii] & (e < cfg.corner_outlier_px) & tag_ok[:, None]
-        keep[ii] = c_ok
-        n_tag_rej += int((~tag_ok).sum())
-        n_corner_rej += int((tag_ok[:, None] & ~c_ok).sum())
-        sq.append(e[c_ok] ** 2)
-    n_tag_rej += sum(int((~k).sum()) for k in known)
-
     out.world_from_cam = invert_pose(cam_from_world)
-    out.tag_inliers = tag_inliers
-    out.corner_keep = corner_keep
     out.n_tags_rejected = n_tag_rej
     out.n_corners_rejected = n_corner_rej
-    out.reference_frame = ref
+    out.reference_frame = -1
     allsq = np.concatenate(sq) if sq else np.zeros(0)
     out.pnp_rmse_px = float(np.sqrt(allsq.mean())) if allsq.size else float("nan")
-    n_kept = int(sum(int(k.sum()) for k in corner_keep))
     if n_kept < cfg.min_corners:
         out.reason = f"only {n_kept} corners agree with the marker map (need {cfg.min_corners})"
     return out

@@ -121,12 +121,13 @@ def collect_depth(
         for fi, (f, m) in enumerate(zip(cam.frames, init.tag_inliers, strict=True)):
             if len(f.depth) == 0:
                 continue
-            # a tag id seen twice in a frame (one of them a distractor) is ambiguous: skip it
+            # samples on the detections that agree with the map; a sample without a detection
+            # index is kept only if its id appears once in the frame (no ambiguity)
+            di = f.depth.det_index
+            inlier_det = np.flatnonzero(m)
+            sel = np.isin(di, inlier_det)
             uniq, counts = np.unique(f.ids, return_counts=True)
-            good = np.intersect1d(f.ids[m], uniq[counts == 1])
-            if not len(good):
-                continue
-            sel = np.isin(f.depth.tag_ids, good)
+            sel |= (di < 0) & np.isin(f.depth.tag_ids, np.intersect1d(f.ids[m], uniq[counts == 1]))
             if not sel.any():
                 continue
             d = f.depth.select(sel)

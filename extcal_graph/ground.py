@@ -1,0 +1,387 @@
+"""Ground alignment: which face of the object stands on the floor, the world frame standing on
+it (height 0 at the floor, a configurable up axis), and the floor seen in each camera's depth as
+a factor in the graph. docs/ground.md describes the decision flow, the frame and the factor.
+
+Flow: `plan_ground` (before the solve: initial poses, face selection, floor fits, the graph's
+`extra_factors`) -> calibrate_observations -> `finish_ground` (the result in the aligned world,
+and the report).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from extcal_graph.errors import ConfigError
+from extcal_graph.floor import (
+    FloorConfig,
+    FloorFit,
+    expected_floor_cam,
+    fit_floor_or_reason,
+    object_pixel_mask,
+)
+from extcal_graph.geometry import make_pose
+from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.factors import FactorAdder
+from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
+from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
+from extcal_graph.markers import MarkerFace, MarkerMap
+from extcal_graph.observations import CameraObservations
+
+log = logging.getLogger(__name__)
+
+AXES = {"X": 0, "Y": 1, "Z": 2}
+YAW_RULE = (
+    "world +X (+Y when up is +-X) is the map's x axis projected onto the floor; the map's y "
+    "axis is used instead when its x axis is within 45 deg of vertical"
+)
+HEURISTIC_MIN_SCORE = 0.5  # cos 60 deg: below, the cameras are probably not upright
+HEURISTIC_AMBIGUITY = 0.1  # best and second-best scores closer than this: warn
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    """ground.* (and world.up) of the configuration."""
+
+    auto_align: bool = False  # opt-in: select a ground face and express the result on the floor
+    face: str | None = None  # explicit ground face name (wins over marker_id)
+    marker_id: int | None = None  # the face holding this marker is the ground face
+    up: str = "+Y"  # world up axis after alignment: +Y (default) or +Z (ROS), any of +-X/Y/Z
+    floor_factor: bool = True  # add the floor seen in depth as a factor (needs a ground face)
+    floor: FloorConfig = field(default_factory=FloorConfig)
+
+
+@dataclass
+class GroundFace:
+    """The face that stands on the floor, and how it was chosen."""
+
+    name: str
+    marker_ids: list[int]
+    decision: str  # "explicit" | "marker_id" | "heuristic"
+    normal_out_map: np.ndarray  # (3,) outward unit normal (points into the floor)
+    centre_map: np.ndarray  # (3,) centre of the face's tag corners, on the face plane
+    score: float | None = None  # heuristic: cos(outward normal, cameras' mean down direction)
+
+    @property
+    def floor(self) -> FloorPlane:
+        """The floor in the map frame: the face plane, normal pointing into the object."""
+        up = -self.normal_out_map
+        return FloorPlane(up=up, offset_m=float(up @ self.centre_map))
+
+
+def parse_up(up: str) -> tuple[int, float]:
+    """'+Y' -> (axis index 1, sign +1). Accepts X/Y/Z with an optional sign, any case."""
+    s = str(up).strip().upper()
+    sign = -1.0 if s.startswith("-") else 1.0
+    axis = s.lstrip("+-")
+    if axis not in AXES or len(s) - len(axis) > 1:
+        raise ConfigError(
+            None,
+            f"world.up={up!r} is not an axis",
+            "use world.up=+Y (the default, y up) or world.up=+Z (ROS style); -X..+Z are accepted",
+        )
+    return AXES[axis], sign
+
+
+def up_vector(up: str) -> np.ndarray:
+    axis, sign = parse_up(up)
+    v = np.zeros(3)
+    v[axis] = sign
+    return v
+
+
+def face_plane(face: MarkerFace) -> tuple[np.ndarray, np.ndarray]:
+    """(outward unit normal, centre) of a face from all its tag corners (best-fit plane)."""
+    pts = np.asarray(face.corners_m, dtype=float).reshape(-1, 3)
+    centre = pts.mean(axis=0)
+    n = np.linalg.svd(pts - centre)[2][-1]
+    return (n if n @ face.normal >= 0 else -n), centre
+
+
+def _faces_listing(marker_map: MarkerMap) -> str:
+    return ", ".join(f"{f.name}={[int(i) for i in f.ids]}" for f in marker_map.faces)
+
+
+def _face_record(face: MarkerFace, decision: str, score: float | None = None) -> GroundFace:
+    n, c = face_plane(face)
+    return GroundFace(face.name, [int(i) for i in face.ids], decision, n, c, score)
+
+
+def select_ground_face(
+    marker_map: MarkerMap,
+    cfg: GroundConfig,
+    cam_down_dirs_world: np.ndarray | None = None,
+) -> GroundFace | None:
+    """The ground face: explicit face, else the face holding marker_id, else the face whose
+    outward normal is most aligned with the cameras' mean down direction (+y of each camera, in
+    the map frame; cameras assumed roughly upright). None (with a warning) when the map has no
+    face metadata or no camera direction is known. ConfigError for an unknown face or id.
+    """
+    if not marker_map.has_face_metadata:
+        log.warning(
+            "Ground alignment skipped: the marker map has no face metadata (name/ids per face); "
+            "the result stays in the marker map's frame (see docs/marker-map.md)"
+        )
+        return None
+    listing = _faces_listing(marker_map)
+    where = marker_map.source
+    if cfg.face is not None:
+        face = marker_map.face_named(str(cfg.face))
+        if face is None:
+            raise ConfigError(
+                where,
+                f"ground.face={cfg.face!r} is not a face of the marker map; its faces and marker "
+                f"ids are: {listing}",
+                "set ground.face to one of those face names, or ground.marker_id to one of "
+                "those ids (or leave both unset for the heuristic)",
+            )
+        if cfg.marker_id is not None and int(cfg.marker_id) not in {int(i) for i in face.ids}:
+            log.warning("ground.marker_id %s is ignored: ground.face %r takes precedence",
+                        cfg.marker_id, face.name)  # fmt: skip
+        g = _face_record(face, "explicit")
+        log.info("Using explicit ground face '%s' (markers=%s)", g.name, g.marker_ids)
+        return g
+    if cfg.marker_id is not None:
+        try:
+            mid = int(cfg.marker_id)
+        except (TypeError, ValueError):
+            raise ConfigError(where, f"ground.marker_id={cfg.marker_id!r} is not an integer",
+                              f"use one of the map's marker ids: {listing}") from None  # fmt: skip
+        face = marker_map.face_of_id(mid)
+        if face is None:
+            raise ConfigError(
+                where,
+                f"ground.marker_id={mid} is not in the marker map; its faces and marker ids are: "
+                f"{listing}",
+                "set ground.marker_id to one of those ids, or ground.face to one of those faces",
+            )
+        g = _face_record(face, "marker_id")
+        log.info("Mapped ground-marker-id %d to face '%s' (markers=%s)", mid, g.name, g.marker_ids)
+        return g
+    dirs = None if cam_down_dirs_world is None else np.asarray(cam_down_dirs_world, float)
+    if dirs is None or dirs.size == 0:
+        log.warning("Ground alignment skipped: no camera pose to tell which face is down; set "
+                    "ground.face or ground.marker_id")  # fmt: skip
+        return None
+    dirs = dirs.reshape(-1, 3)
+    down = (dirs / np.linalg.norm(dirs, axis=1, keepdims=True)).sum(axis=0)
+    down /= max(np.linalg.norm(down), 1e-12)
+    records = [_face_record(f, "heuristic") for f in marker_map.faces]
+    scores = np.array([float(r.normal_out_map @ down) for r in records])
+    order = np.argsort(-scores)
+    g = records[int(order[0])]
+    g.score = float(scores[order[0]])
+    log.info("Heuristically detected ground face '%s' (markers=%s)", g.name, g.marker_ids)
+    if g.score < HEURISTIC_MIN_SCORE:
+        log.warning("ground face '%s' is %.0f deg off the cameras' down direction: are the "
+                    "cameras upright? Set ground.face to be sure", g.name,
+                    np.degrees(np.arccos(np.clip(g.score, -1, 1))))  # fmt: skip
+    elif len(order) > 1 and g.score - scores[order[1]] < HEURISTIC_AMBIGUITY:
+        log.warning("ground face '%s' only narrowly beats '%s' (cos %.2f vs %.2f): set "
+                    "ground.face to be sure", g.name, records[int(order[1])].name, g.score,
+                    scores[order[1]])  # fmt: skip
+    return g
+
+
+def aligned_world_from_map(marker_map: MarkerMap, face: GroundFace, up: str) -> np.ndarray:
+    """world_from_map of the ground frame: origin at the ground face's centre, the face in the
+    plane height = 0, `up` pointing into the object, yaw by YAW_RULE. `marker_map` is unused
+    beyond the face record (kept for a future per-map yaw rule)."""
+    del marker_map
+    axis, sign = parse_up(up)
+    u_w = np.zeros(3)
+    u_w[axis] = sign
+    a_w = np.zeros(3)
+    a_w[1 if axis == 0 else 0] = 1.0
+    u_m = -np.asarray(face.normal_out_map, dtype=float)
+    ref = np.array([1.0, 0.0, 0.0])
+    if abs(ref @ u_m) > np.cos(np.radians(45.0)):
+        ref = np.array([0.0, 1.0, 0.0])
+    h_m = ref - (ref @ u_m) * u_m
+    h_m /= np.linalg.norm(h_m)
+    R = np.column_stack([a_w, u_w, np.cross(a_w, u_w)]) @ np.vstack([h_m, u_m, np.cross(h_m, u_m)])
+    return make_pose(R, -R @ np.asarray(face.centre_map, dtype=float))
+
+
+def realign_result(result: CalibrationResult, world_from_map: np.ndarray) -> CalibrationResult:
+    """The result with every pose in the aligned world. Body-frame covariances are unchanged
+    (GTSAM perturbs poses on the right); world-axis sigmas are recomputed in the new axes."""
+    W = np.asarray(world_from_map, dtype=float)
+
+    def move(c: CameraResult) -> CameraResult:
+        T = None if c.world_from_cam is None else W @ c.world_from_cam
+        T0 = None if c.init_world_from_cam is None else W @ c.init_world_from_cam
+        m = c.marginal
+        if m is not None and T is not None:
+            m = CameraMarginal(m.covariance.copy(), *world_axis_sigmas(T, m.covariance))
+        return dataclasses.replace(c, world_from_cam=T, init_world_from_cam=T0, marginal=m)
+
+    return dataclasses.replace(result, cameras=[move(c) for c in result.cameras])
+
+
+def camera_attitude(world_from_cam: np.ndarray, up: str) -> dict[str, float]:
+    """Height above the floor and attitude of a camera in the aligned world (degrees).
+
+    pitch: elevation of the optical axis (negative = looking down); roll: about the optical
+    axis, positive when the image's right side is higher; tilt: angle between the image's up
+    (-y) and the world up."""
+    u = up_vector(up)
+    R = world_from_cam[:3, :3]
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    return {
+        "height_m": float(u @ world_from_cam[:3, 3]),
+        "pitch_deg": float(np.degrees(np.arcsin(np.clip(u @ z, -1.0, 1.0)))),
+        "roll_deg": float(np.degrees(np.arctan2(u @ x, -(u @ y)))),
+        "tilt_deg": float(np.degrees(np.arccos(np.clip(-(u @ y), -1.0, 1.0)))),
+    }
+
+
+@dataclass
+class GroundPlan:
+    """What plan_ground decided before the solve."""
+
+    face: GroundFace | None
+    up: str
+    world_from_map: np.ndarray | None
+    floor_fits: dict[int, FloorFit] = field(default_factory=dict)  # camera index -> fit
+    floor_skipped: dict[int, str] = field(default_factory=dict)  # camera index -> reason
+    extra_factors: list[FactorAdder] = field(default_factory=list)
+    camera_names: list[str] = field(default_factory=list)
+    reason: str = ""  # why there is no alignment
+
+    @property
+    def aligned(self) -> bool:
+        return self.world_from_map is not None
+
+
+def plan_ground(
+    observations: Sequence[CameraObservations],
+    marker_map: MarkerMap,
+    cfg: GroundConfig,
+    init_cfg: InitConfig | None = None,
+) -> GroundPlan:
+    """Select the ground face (from the initial PnP poses for the heuristic), fit the floor in
+    every camera's depth and build the floor factors. No-op plan when auto_align is off."""
+    parse_up(cfg.up)
+    names = [o.name for o in observations]
+    if not cfg.auto_align:
+        if cfg.face is not None or cfg.marker_id is not None:
+            log.warning("ground.face / ground.marker_id are set but ground.auto_align is false: "
+                        "no ground alignment")  # fmt: skip
+        return GroundPlan(None, cfg.up, None, camera_names=names,
+                          reason="ground.auto_align is false")  # fmt: skip
+    init_cfg = init_cfg if init_cfg is not None else InitConfig()
+    corners_by_id = marker_map.corners_by_id()
+    poses: dict[int, np.ndarray] = {}
+    for ci, o in enumerate(observations):
+        init = initialise_camera(o, corners_by_id, init_cfg)
+        if init.ok:
+            poses[ci] = init.world_from_cam
+    down = np.array([T[:3, 1] for T in poses.values()]) if poses else None
+    face = select_ground_face(marker_map, cfg, down)
+    if face is None:
+        reason = ("the marker map has no face metadata" if not marker_map.has_face_metadata
+                  else "no camera pose to choose the ground face")  # fmt: skip
+        return GroundPlan(None, cfg.up, None, camera_names=names, reason=reason)
+    plan = GroundPlan(face, cfg.up, aligned_world_from_map(marker_map, face, cfg.up),
+                      camera_names=names)  # fmt: skip
+    if not cfg.floor_factor:
+        plan.floor_skipped = {ci: "ground.floor_factor is false" for ci in range(len(names))}
+        return plan
+    floor = face.floor
+    fcfg = cfg.floor
+    lo = np.min([f.corners_m.reshape(-1, 3).min(axis=0) for f in marker_map.faces], axis=0)
+    hi = np.max([f.corners_m.reshape(-1, 3).max(axis=0) for f in marker_map.faces], axis=0)
+    for ci, o in enumerate(observations):
+        T = poses.get(ci)
+        if T is None:
+            plan.floor_skipped[ci] = "no initial pose"
+            continue
+        if o.verify_depth_m is None:
+            plan.floor_skipped[ci] = "no depth map"
+            continue
+        out = fit_floor_or_reason(
+            o.verify_depth_m,
+            o.verify_confidence,
+            o.intrinsics,
+            expected_plane_cam=expected_floor_cam(T, floor.up, floor.offset_m),
+            exclude_mask=object_pixel_mask(marker_map, T, o.intrinsics, fcfg.object_margin_m),
+            cfg=fcfg,
+            exclude_box_cam=(T, lo - fcfg.object_margin_m, hi + fcfg.object_margin_m),
+        )
+        if isinstance(out, FloorFit):
+            plan.floor_fits[ci] = out
+            log.info("%s: floor found, %d inliers, residual RMS %.1f mm, height %.3f m", o.name,
+                     out.n_inliers, 1e3 * out.residual_rms_m, out.height_m)  # fmt: skip
+        else:
+            plan.floor_skipped[ci] = out
+            log.info("%s: no floor factor: %s", o.name, out)
+    plan.extra_factors = floor_factor_adders(plan.floor_fits, floor, fcfg.huber_k)
+    return plan
+
+
+def finish_ground(
+    result: CalibrationResult, plan: GroundPlan
+) -> tuple[CalibrationResult, dict | None, dict]:
+    """(result in the aligned world, the JSON `world` block or None, the JSON `ground` block).
+
+    Without alignment the result is returned unchanged and `world` is None (the default
+    marker-map frame block applies)."""
+    if not plan.aligned:
+        return result, None, {"aligned": False, "reason": plan.reason}
+    face = plan.face
+    floor = face.floor
+    aligned = realign_result(result, plan.world_from_map)
+    axis, _ = parse_up(plan.up)
+    cams = {}
+    for ci, (c_map, c) in enumerate(zip(result.cameras, aligned.cameras, strict=True)):
+        entry: dict = {"solved": c.world_from_cam is not None}
+        if c.world_from_cam is not None:
+            entry.update(camera_attitude(c.world_from_cam, plan.up))
+            if c.marginal is not None:
+                entry["sigma_height_mm"] = float(c.marginal.sigma_trans_mm[axis])
+        fit = plan.floor_fits.get(ci)
+        if fit is None:
+            entry["floor"] = {"used": False,
+                              "reason": plan.floor_skipped.get(ci, "no floor fit")}  # fmt: skip
+        else:
+            fl = {"used": True, **fit.to_json()}
+            if c_map.world_from_cam is not None:
+                n_solved = c_map.world_from_cam[:3, :3].T @ floor.up
+                s = c_map.depth_scale if c_map.depth_scale is not None else 1.0
+                h_solved = floor.height_of(c_map.world_from_cam)
+                fl["angle_to_ground_deg"] = float(
+                    np.degrees(np.arccos(np.clip(n_solved @ fit.normal_cam, -1.0, 1.0)))
+                )
+                fl["height_diff_mm"] = 1e3 * (fit.height_m - s * h_solved)
+            entry["floor"] = fl
+        cams[c.name] = entry
+    world = {
+        "frame": "ground",
+        "description": (
+            f"stands on the floor: origin at the centre of ground face '{face.name}', that face "
+            f"in the plane height = 0, up axis {plan.up}; metres; cameras x right, y down, "
+            "z forward"
+        ),
+        "up": plan.up,
+        "ground_face": face.name,
+        "ground_markers": face.marker_ids,
+        "decision": face.decision,
+        "yaw_rule": YAW_RULE,
+        "world_from_map": plan.world_from_map.tolist(),
+    }
+    ground = {
+        "aligned": True,
+        "face": face.name,
+        "markers": face.marker_ids,
+        "decision": face.decision,
+        "heuristic_score": face.score,
+        "floor_factors": len(plan.floor_fits),
+        "cameras": cams,
+    }
+    return aligned, world, ground
