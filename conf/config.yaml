@@ -47,6 +47,12 @@ init:
   corner_outlier_px: 2.0
   temporal_outlier_px: 1.0
 
+target:                  # docs/moving-target.md
+  moving: false            # true: a hand-held board/wand, one target pose per frame
+  sync_tolerance_ns: null  # frames matched across cameras within this (default half a period)
+  drop_view_rmse_px: 1.5   # views (camera, frame) that do not fit are dropped...
+  drop_view_factor: 4.0    # ...when also worse than this x the median view
+
 ground:                  # docs/ground.md
   auto_align: false        # express the result in a floor frame (opt-in)
   face: null               # explicit ground face name
@@ -56,6 +62,7 @@ ground:                  # docs/ground.md
 
 world:
   up: +Y                   # world up axis after ground alignment: +Y (seed) or +Z (ROS)
+  reference_camera: null   # target.moving: the world is this camera (default: the first)
 
 debug: false
 

@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.config import pipeline_config
 from extcal_graph.errors import ConfigError, ExitCode, InputError
+from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
 from extcal_graph.pipeline import calibrate
 from extcal_graph.report.json_out import result_json, write_json_atomic
@@ -68,22 +69,30 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
     return streams, {"source": kind, "path": str(path)}
 
 
-def run(cfg: DictConfig) -> int:
+def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
+    stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
+    stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
+    stages.begin("opening the recording", "recording opened")
     streams, inputs = open_streams(cfg, marker_map)
+    stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
+                 f"{len(streams)} cameras read, detected and solved")
     pcfg = pipeline_config(cfg)
     run_result = calibrate(streams, marker_map, pcfg)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     doc = result_json(run_result.calibration, run_result.gates, inputs, world=run_result.world,
-                      extra={"ground": run_result.ground})  # fmt: skip
+                      extra=run_result.extra)  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     out = cfg.output.get("json")
     if not out:
         base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
         out = base / "result.json"
-    path = write_json_atomic(doc, out)
+    stages.begin("writing the result", "result written")
+    with signals_deferred():  # the JSON is written whole or not at all
+        path = write_json_atomic(doc, out)
+    stages.wrote(path)
     print(summary_table(run_result.calibration, run_result.gates))
     print(f"result: {path}")
     return int(ExitCode.OK if run_result.all_passed else ExitCode.GATE_FAILED)
@@ -93,13 +102,15 @@ def run(cfg: DictConfig) -> int:
 def _hydra_main(cfg: DictConfig) -> None:
     if cfg.get("debug"):
         logging.getLogger("extcal_graph").setLevel(logging.DEBUG)
+    stages = StageLog()
     try:
-        code = run(cfg)
+        with signals_as_interrupt():  # SIGTERM ends the run like Ctrl-C
+            code = run(cfg, stages)
     except InputError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         code = int(exc.exit_code)
-    except KeyboardInterrupt:
-        print("interrupted: no output was written", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(stages.interrupted_message(exc), file=sys.stderr)
         code = int(ExitCode.INTERRUPTED)
     if code and not HydraConfig.get().mode.name == "MULTIRUN":
         sys.exit(code)

@@ -15,6 +15,7 @@ from extcal_graph.gates import GateConfig
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
 from extcal_graph.graph.initialise import InitConfig
+from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig
 from extcal_graph.ground import GroundConfig
@@ -48,7 +49,18 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
          "floor": _build(FloorConfig, floor, "ground.floor")},
         "ground",
     )  # fmt: skip
+    target = _section(cfg, "target")
+    world = _section(cfg, "world")
+    moving = _build(
+        MovingConfig,
+        {**{k: v for k, v in target.items() if k != "moving"},
+         "reference_camera": world.get("reference_camera"),
+         "solver": _build(SolverConfig, _section(cfg, "solver"), "solver")},
+        "target",
+    )  # fmt: skip
     return PipelineConfig(
+        moving_target=bool(target.get("moving", False)),
+        moving=moving,
         ground=ground,
         detect=_build(DetectConfig, _section(cfg, "detect"), "detect"),
         collect=_build(CollectConfig, {**collect, "use_depth": use_depth}, "collect"),

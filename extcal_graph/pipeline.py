@@ -12,6 +12,7 @@ from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
 from extcal_graph.graph.calibrate import CalibrationConfig, CalibrationResult, calibrate_observations
+from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -27,6 +28,8 @@ class PipelineConfig:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     gates: GateConfig = field(default_factory=GateConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
+    moving_target: bool = False  # target.moving: a hand-held board/wand, one pose per frame
+    moving: MovingConfig = field(default_factory=MovingConfig)
 
 
 @dataclass
@@ -35,8 +38,8 @@ class RunResult:
     gates: dict[str, GateResult]
     observations: list[CameraObservations]
     timings_s: dict
-    world: dict | None = None  # the JSON "world" block when ground alignment changed the frame
-    ground: dict | None = None  # the JSON "ground" block
+    world: dict | None = None  # the JSON "world" block when the frame is not the marker map's
+    extra: dict = field(default_factory=dict)  # more top-level JSON blocks: ground, moving_target
 
     @property
     def all_passed(self) -> bool:
@@ -74,8 +77,9 @@ def calibrate_with_ground(
     cfg: PipelineConfig,
     extra_factors: Sequence = (),
 ) -> tuple[CalibrationResult, dict[str, GateResult], dict | None, dict]:
-    """(result, gates, JSON world block or None, JSON ground block). Gates are evaluated in the
-    final world frame (they use per-world-axis sigmas)."""
+    """(result, gates, JSON world block or None, extra JSON blocks). Static object: with the
+    ground plan (docs/ground.md); target.moving: the moving-target graph (docs/moving-target.md).
+    Gates are evaluated in the final world frame (they use per-world-axis sigmas)."""
     if not any(o.n_detections for o in observations):
         raise NoDataError(
             None,
@@ -83,13 +87,26 @@ def calibrate_with_ground(
             f"check that the dictionary ({cfg.detect.dictionary}) matches the printed tags, that "
             "the object is in view and in focus, and that the images are not too dark",
         )
+    if cfg.moving_target:
+        if cfg.ground.auto_align:
+            log.warning("ground.auto_align is not supported with target.moving yet: the world is "
+                        "the reference camera")  # fmt: skip
+        result, moving = calibrate_moving(observations, marker_map, cfg.moving)
+        gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
+        world = {
+            "frame": "reference_camera",
+            "reference_camera": moving.reference_camera,
+            "description": f"the camera frame of {moving.reference_camera} (x right, y down, z "
+            "forward); covariances are relative to it",
+        }
+        return result, gates, world, {"moving_target": moving.to_json()}
     plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
     result = calibrate_observations(
         observations, marker_map, cfg.calibration, [*extra_factors, *plan.extra_factors]
     )
     result, world, ground = finish_ground(result, plan)
     gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-    return result, gates, world, ground
+    return result, gates, world, {"ground": ground}
 
 
 def calibrate(
@@ -103,6 +120,6 @@ def calibrate(
     t0 = time.perf_counter()
     observations = observe(streams, cfg, progress)
     t_obs = time.perf_counter() - t0
-    result, gates, world, ground = calibrate_with_ground(observations, marker_map, cfg)
+    result, gates, world, extra = calibrate_with_ground(observations, marker_map, cfg)
     timings = {"read_detect": t_obs, **result.timings_s}
-    return RunResult(result, gates, observations, timings, world, ground)
+    return RunResult(result, gates, observations, timings, world, extra)

@@ -1,0 +1,375 @@
+"""Moving-target mode: a hand-held board or wand waved through the rig's shared view.
+
+One Pose3 per synced frame set for the target (o<k> = target_from_world), one per camera
+(x<i> = world_from_cam), reprojection by gtsam_unstable.ProjectionFactorPPPCal3_S2 (camera in the
+target frame = target_from_world * world_from_cam; corners in the target frame). The world is the
+reference camera (a tight prior holds it at the identity, which also fixes the gauge: the
+covariances are relative to that camera).
+
+Initialisation that cannot get lost: per (camera, frame) PnP, relative camera poses averaged
+robustly per edge of the camera graph (cameras linked by the frames they saw together), then a
+maximum-support spanning tree from the reference camera. Cameras outside the reference camera's
+connected component are reported with what is missing, never solved into nonsense.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import gtsam
+import gtsam_unstable
+import numpy as np
+
+from extcal_graph.geometry import invert_pose, make_pose
+from extcal_graph.graph.build import pose3
+from extcal_graph.graph.calibrate import CameraResult, CalibrationResult, DepthVerify
+from extcal_graph.graph.factors import projection_noise
+from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
+from extcal_graph.graph.marginals import camera_marginals
+from extcal_graph.graph.solve import SolverConfig, solve
+from extcal_graph.markers import MarkerMap
+from extcal_graph.observations import CameraObservations
+from extcal_graph.sync import sync_streams
+
+X = gtsam.symbol_shorthand.X
+O = gtsam.symbol_shorthand.O  # noqa: E741 - target pose of frame set k
+L = gtsam.symbol_shorthand.L
+
+
+@dataclass(frozen=True)
+class MovingConfig:
+    reference_camera: str | None = None  # world = this camera (default: the first)
+    sync_tolerance_ns: int | None = None  # default: half a frame period
+    corner_sigma_px: float = 0.3  # prior; re-estimated from the residuals of a first solve
+    corner_sigma_floor_px: float = 0.02
+    huber_k: float = 2.0
+    view_inlier_px: float = 3.0  # tag corners further from their view's PnP are dropped
+    drop_view_rmse_px: float = 1.5  # after the first solve: views worse than this and
+    drop_view_factor: float = 4.0  # worse than factor x the median view RMSE are dropped
+    min_edge_support: int = 1  # frames two cameras must share to link them
+    solver: SolverConfig = field(default_factory=SolverConfig)
+
+
+@dataclass
+class View:
+    cam: int
+    frame_pos: int  # index into the camera's frames
+    set_index: int  # synced frame set
+    target_from_cam: np.ndarray
+    ids: np.ndarray
+    corners_px: np.ndarray  # (M, 4, 2) kept tags
+    corner_keep: np.ndarray  # (M, 4)
+    rmse_px: float = float("nan")
+
+
+@dataclass
+class MovingReport:
+    """What the moving-target solve adds to the result JSON."""
+
+    reference_camera: str
+    sets: int
+    views: int
+    views_dropped: list[dict]
+    edges: list[dict]
+    components: list[list[str]]
+    per_view_rmse_px: dict[str, list[float]]
+    corner_sigma_px: float
+
+    def to_json(self) -> dict:
+        return self.__dict__.copy()
+
+
+def _view_pose(ids, corners_px, corners_by_id, K, inlier_px):
+    """target_from_cam of one view and its corner keep mask, or None.
+
+    All corners at once first (IPPE when they are coplanar, as on a board; SQPnP otherwise);
+    per-tag hypotheses only when that fit leaves corners unexplained (a misread tag)."""
+    known = np.array([int(i) in corners_by_id for i in ids], dtype=bool)
+    if not known.any():
+        return None
+    ids, corners_px = ids[known], corners_px[known]
+    obj = np.stack([corners_by_id[int(i)] for i in ids])
+    pts = obj.reshape(-1, 3)
+    centred = pts - pts.mean(axis=0)
+    planar = np.linalg.svd(centred, compute_uv=False)[-1] < 1e-6 * max(1.0, len(pts))
+    best = None
+    try:
+        flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
+        ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(pts.reshape(-1, 1, 3)),
+                                      np.ascontiguousarray(corners_px.reshape(-1, 1, 2)),
+                                      K, None, flags=flag)  # fmt: skip
+        if ok:
+            best = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
+    except cv2.error:
+        best = None
+    if best is None or not np.all(_tag_errors(best, K, obj, corners_px) < inlier_px):
+        best_n = -1
+        for h in range(len(ids)):
+            for cfw in _single_tag_hypotheses(obj[h], corners_px[h], K):
+                n = int((_tag_errors(cfw, K, obj, corners_px) < 4 * inlier_px).sum())
+                if n > best_n:
+                    best, best_n = cfw, n
+        if best is None:
+            return None
+        for thr in (4 * inlier_px, inlier_px):
+            keep = _tag_errors(best, K, obj, corners_px) < thr
+            if keep.sum() < 4:
+                return None
+            refined = _solve_pnp(obj[keep], corners_px[keep], K)
+            if refined is not None:
+                best = refined
+    keep = _tag_errors(best, K, obj, corners_px) < inlier_px
+    if keep.sum() < 4:
+        return None
+    return invert_pose(best), ids, corners_px, keep
+
+
+def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
+    """Robust mean of rigid transforms: drop those > 3 robust sigmas from the median, then the
+    chordal mean rotation (SVD projection) and the mean translation of the rest."""
+    P = np.stack(poses)
+    t = P[:, :3, 3]
+    med_t = np.median(t, axis=0)
+    R0 = P[int(np.argmin(np.linalg.norm(t - med_t, axis=1))), :3, :3]
+    ang = np.array([np.linalg.norm(cv2.Rodrigues(R0.T @ p[:3, :3])[0]) for p in P])
+    dt = np.linalg.norm(t - med_t, axis=1)
+    ok = np.ones(len(P), bool)
+    for d in (ang, dt):
+        s = 1.4826 * np.median(np.abs(d - np.median(d))) + 1e-9
+        ok &= d <= np.median(d) + 3 * s
+    M = P[ok, :3, :3].sum(axis=0)
+    u, _, vt = np.linalg.svd(M)
+    R = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+    return make_pose(R, t[ok].mean(axis=0)), int(ok.sum())
+
+
+def _components(n: int, edges: dict[tuple[int, int], int]) -> list[set[int]]:
+    parent = list(range(n))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in edges:
+        parent[find(i)] = find(j)
+    comps: dict[int, set[int]] = {}
+    for i in range(n):
+        comps.setdefault(find(i), set()).add(i)
+    return sorted(comps.values(), key=lambda c: min(c))
+
+
+def _names(names: list[str], idx) -> str:
+    ns = [names[i] for i in sorted(idx)]
+    return ", ".join(ns) if len(ns) <= 4 else f"{ns[0]}-{ns[-1]}"
+
+
+def calibrate_moving(
+    cams: list[CameraObservations], target: MarkerMap, cfg: MovingConfig
+) -> tuple[CalibrationResult, MovingReport]:
+    """Jointly calibrate the cameras from a moving target (world = the reference camera)."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    names = [c.name for c in cams]
+    ref = names.index(cfg.reference_camera) if cfg.reference_camera else 0
+    corners_by_id = target.corners_by_id()
+
+    # 1. sync frames across cameras into frame sets
+    ts = {c.name: np.array([f.timestamp_ns for f in c.frames], dtype=np.int64) for c in cams}
+    sync = sync_streams(ts, cfg.sync_tolerance_ns, min_cameras=1)
+    # 2. per-view PnP
+    views: list[View] = []
+    for k, row in enumerate(sync.matches):
+        for ci, fi in enumerate(row):
+            if fi < 0:
+                continue
+            f = cams[ci].frames[int(fi)]
+            if not len(f.ids):
+                continue
+            out = _view_pose(f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K,
+                             cfg.view_inlier_px)  # fmt: skip
+            if out is None:
+                continue
+            T, ids, cp, keep = out
+            views.append(View(ci, int(fi), k, T, ids, cp, keep))
+    timings["view_pnp"] = time.perf_counter() - t_start
+
+    # 3. camera graph: relative poses per edge from shared frame sets
+    by_set: dict[int, list[View]] = {}
+    for v in views:
+        by_set.setdefault(v.set_index, []).append(v)
+    rel: dict[tuple[int, int], list[np.ndarray]] = {}
+    for vs in by_set.values():
+        for a in vs:
+            for b in vs:
+                if a.cam < b.cam:  # cam_a_from_cam_b
+                    rel.setdefault((a.cam, b.cam), []).append(
+                        invert_pose(a.target_from_cam) @ b.target_from_cam
+                    )
+    edges: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
+    for key, poses in rel.items():
+        if len(poses) >= cfg.min_edge_support:
+            edges[key] = _average_poses(poses)
+    comps = _components(len(cams), {k: v[1] for k, v in edges.items()})
+    ref_comp = next(c for c in comps if ref in c)
+    failures: dict[int, str] = {}
+    for ci in range(len(cams)):
+        if ci in ref_comp:
+            continue
+        if not any(v.cam == ci for v in views):
+            failures[ci] = (f"{names[ci]} never saw the target whole enough for a pose: record "
+                            "the target in its view")  # fmt: skip
+        else:
+            failures[ci] = (
+                f"{names[ci]} shares no frame with {_names(names, ref_comp)}: record the target "
+                f"where {names[ci]} and another camera both see it"
+            )
+
+    # 4. maximum-support spanning tree from the reference camera
+    world_from_cam = {ref: np.eye(4)}
+    while True:
+        best = None
+        for (i, j), (T_ij, n) in edges.items():
+            if (i in world_from_cam) != (j in world_from_cam):
+                if best is None or n > best[2]:
+                    best = (i, j, n, T_ij)
+        if best is None:
+            break
+        i, j, _, T_ij = best
+        if i in world_from_cam:
+            world_from_cam[j] = world_from_cam[i] @ T_ij
+        else:
+            world_from_cam[i] = world_from_cam[j] @ invert_pose(T_ij)
+    timings["camera_graph"] = time.perf_counter() - t_start - timings["view_pnp"]
+
+    # 5. target pose per frame set from its best view among solved cameras
+    views = [v for v in views if v.cam in world_from_cam]
+    target_from_world: dict[int, np.ndarray] = {}
+    for k, vs in by_set.items():
+        vs = [v for v in vs if v.cam in world_from_cam]
+        if vs:
+            v = max(vs, key=lambda v: int(v.corner_keep.sum()))
+            target_from_world[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
+
+    sigma = cfg.corner_sigma_px
+    dropped: list[dict] = []
+    values = problem = report = None
+    for pass_ in range(2):
+        graph, initial = _build(cams, views, world_from_cam, target_from_world, corners_by_id,
+                                ref, sigma, cfg.huber_k)  # fmt: skip
+        if pass_ == 1 and not dropped:
+            break  # same views, one common sigma: the solution is unchanged, only its weight
+        values, report = solve(_Problem(graph, initial), cfg.solver)
+        world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
+        target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
+        res = {id(v): _view_residuals(v, cams[v.cam].intrinsics.K, world_from_cam,
+                                      target_from_world, corners_by_id) for v in views}  # fmt: skip
+        for v in views:
+            v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
+        if pass_ == 1:
+            break
+        med = float(np.median([v.rmse_px for v in views]))
+        limit = max(cfg.drop_view_rmse_px, cfg.drop_view_factor * med)
+        keep_views = []
+        for v in views:
+            if v.rmse_px > limit:
+                dropped.append({"camera": names[v.cam], "frame": int(cams[v.cam].frames[
+                    v.frame_pos].frame_index), "rmse_px": v.rmse_px})  # fmt: skip
+            else:
+                keep_views.append(v)
+        views = keep_views
+        r = np.concatenate([res[id(v)] for v in views])
+        n_obs = r.size
+        n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
+        sigma = max(float(np.sqrt(np.sum(r**2) / max(n_obs - n_par, 1))), cfg.corner_sigma_floor_px)
+    timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
+
+    t0 = time.perf_counter()
+    marginals, marg_fail = camera_marginals(graph, values, sorted(world_from_cam))
+    failures.update(marg_fail)
+    timings["marginals"] = time.perf_counter() - t0
+
+    results = []
+    per_view: dict[str, list[float]] = {n: [] for n in names}
+    for v in views:
+        per_view[names[v.cam]].append(round(v.rmse_px, 4))
+    for ci, cam in enumerate(cams):
+        vs = [v for v in views if v.cam == ci]
+        T = world_from_cam.get(ci)
+        r = (np.concatenate([_view_residuals(v, cam.intrinsics.K, world_from_cam, target_from_world,
+             corners_by_id) for v in vs]) if vs and T is not None else np.zeros((0, 2)))  # fmt: skip
+        tags = {int(i) for v in vs for i in v.ids}
+        distinct = {(int(i), c) for v in vs for i, kk in zip(v.ids, v.corner_keep, strict=True)
+                    for c in np.flatnonzero(kk)}  # fmt: skip
+        results.append(CameraResult(
+            name=cam.name, serial=cam.serial, world_from_cam=T, marginal=marginals.get(ci),
+            depth_scale=None, n_frames=len(vs), n_tags=len(tags), n_corners=len(r),
+            n_corners_distinct=len(distinct), n_tags_rejected=0, n_corners_rejected=0,
+            reprojection_rmse_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) if len(r) else None,
+            depth_rmse_m=None, depth_outlier_fraction=None, n_depth_samples=0,
+            depth_verify_before=DepthVerify(None, 0), depth_verify_after=DepthVerify(None, 0),
+            failure=failures.get(ci, ""),
+        ))  # fmt: skip
+    edge_json = [{"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]),
+                  "inliers": n} for (i, j), (_, n) in sorted(edges.items())]  # fmt: skip
+    moving = MovingReport(names[ref], len(by_set), len(views), dropped, edge_json,
+                          [[names[i] for i in sorted(c)] for c in comps], per_view, sigma)  # fmt: skip
+    noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
+    size = {"projection_factors": graph.size(), "target_poses": len(target_from_world),
+            "cameras": len(world_from_cam)}  # fmt: skip
+    timings["total"] = time.perf_counter() - t_start
+    return CalibrationResult(results, report, noise, timings, size), moving
+
+
+@dataclass
+class _Problem:
+    graph: gtsam.NonlinearFactorGraph
+    initial: gtsam.Values
+
+
+def _build(cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, huber_k):
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for ci, T in world_from_cam.items():
+        values.insert(X(ci), pose3(T))
+    graph.add(gtsam.PriorFactorPose3(X(ref), pose3(world_from_cam[ref]),
+                                     gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))  # fmt: skip
+    for k, T in target_from_world.items():
+        values.insert(O(k), pose3(T))
+    point_key: dict[tuple[int, int], int] = {}
+    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
+    cal = {ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx,
+                             c.intrinsics.cy) for ci, c in enumerate(cams)}  # fmt: skip
+    noise = projection_noise(sigma, huber_k)
+    for v in views:
+        if v.set_index not in target_from_world:
+            continue
+        for i, tid in enumerate(v.ids):
+            for c in np.flatnonzero(v.corner_keep[i]):
+                key = (int(tid), int(c))
+                if key not in point_key:
+                    point_key[key] = L(len(point_key))
+                    p = gtsam.Point3(*corners_by_id[int(tid)][c])
+                    values.insert(point_key[key], p)
+                    graph.add(gtsam.PriorFactorPoint3(point_key[key], p, pnoise))
+                graph.add(gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                    np.asarray(v.corners_px[i, c], dtype=float), noise, O(v.set_index), X(v.cam),
+                    point_key[key], cal[v.cam], False, False,
+                ))  # fmt: skip
+    return graph, values
+
+
+def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id) -> np.ndarray:
+    if v.set_index not in target_from_world or v.cam not in world_from_cam:
+        return np.zeros((0, 2))
+    cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
+    out = []
+    for i, tid in enumerate(v.ids):
+        obj = corners_by_id[int(tid)][v.corner_keep[i]]
+        pc = obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3]
+        uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        out.append(v.corners_px[i][v.corner_keep[i]] - uv)
+    return np.concatenate(out) if out else np.zeros((0, 2))

@@ -1,0 +1,122 @@
+"""Fast simulation of a hand-held target (board or wand) waved through a rig's shared view:
+per frame a target pose, per camera the true corner projections plus independent pixel noise.
+No rendering (the rendered simulator covers the detector); ground truth returned separately."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
+from extcal_graph.geometry import invert_pose, make_pose, rodrigues, transform_points
+from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face
+from extcal_graph.observations import CameraObservations, FrameObservation
+from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
+
+
+def grid_board_map(
+    rows: int = 3, cols: int = 4, tag_size_m: float = 0.08, gap_m: float = 0.02, first_id: int = 0
+) -> MarkerMap:
+    """A planar grid board: tags in rows x cols, board frame x right, y down, z out of the
+    printed side (so the board is "seen from outside" from +z), origin at the board centre."""
+    pitch = tag_size_m + gap_m
+    ids, corners = [], []
+    for r in range(rows):
+        for c in range(cols):
+            centre = np.array([(c - (cols - 1) / 2) * pitch, (r - (rows - 1) / 2) * pitch, 0.0])
+            corners.append(tag_corners_on_face(centre, (0, 0, 1), (0, -1, 0), tag_size_m))
+            ids.append(first_id + r * cols + c)
+    return MarkerMap([MarkerFace("board", np.array(ids), np.stack(corners))])
+
+
+@dataclass
+class MovingTruth:
+    world_from_cam: dict[str, np.ndarray]  # world = the reference camera's frame
+    world_from_target: list[np.ndarray]  # per frame
+    reference_camera: str
+
+
+def ring_rig(n_cameras: int, seed: int, radius_m: float = 2.5,
+             intrinsics: PinholeIntrinsics | None = None) -> RigSpec:  # fmt: skip
+    """Cameras on a ring (world +Z up) looking at the centre, heights 1.2-1.8 m."""
+    rng = np.random.default_rng(seed)
+    cams = []
+    for i in range(n_cameras):
+        az = 2 * np.pi * i / n_cameras + rng.uniform(-0.2, 0.2)
+        r = radius_m * rng.uniform(0.85, 1.15)
+        eye = np.array([r * np.cos(az), r * np.sin(az), rng.uniform(1.2, 1.8)])
+        target = np.array([0.0, 0.0, 1.2]) + rng.normal(0, 0.1, 3)
+        cams.append(camera_looking_at(f"cam{i}", eye, target,
+                                      intrinsics or zed2i_1080p(), roll_deg=rng.normal(0, 2)))
+    return RigSpec(cams)  # fmt: skip
+
+
+def simulate_moving_target(
+    target: MarkerMap,
+    rig: RigSpec,
+    n_frames: int,
+    seed: int,
+    corner_sigma_px: float = 0.1,
+    min_facing_cos: float = 0.25,
+    volume_m: float = 0.8,
+    frame_period_ns: int = 33_333_333,
+) -> tuple[list[CameraObservations], MovingTruth]:
+    """The target waved through the volume around (0, 0, 1.2): random position, its printed side
+    turned towards a random azimuth (so different camera subsets see each frame)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3A7]))
+    ref = rig.cameras[0]
+    ref_from_world = invert_pose(ref.world_from_cam)
+    cbi = target.corners_by_id()
+    ids_all = np.array(sorted(cbi))
+    pts_target = np.stack([cbi[i] for i in ids_all])  # (T, 4, 3)
+    poses = []
+    frames = {c.name: [] for c in rig.cameras}
+    for k in range(n_frames):
+        pos = np.array([0.0, 0.0, 1.2]) + rng.uniform(-volume_m / 2, volume_m / 2, 3)
+        az = rng.uniform(0, 2 * np.pi)
+        z_out = np.array([np.cos(az), np.sin(az), rng.uniform(-0.3, 0.3)])
+        z_out /= np.linalg.norm(z_out)
+        up = np.array([0.0, 0.0, 1.0])
+        x = np.cross(up, z_out)
+        x /= np.linalg.norm(x)
+        y = np.cross(z_out, x)
+        R = np.column_stack([x, y, z_out]) @ rodrigues(np.array([0, 0, rng.normal(0, 0.3)]))
+        world_from_target = make_pose(R, pos)
+        poses.append(world_from_target)
+        pts_world = transform_points(world_from_target, pts_target.reshape(-1, 3)).reshape(-1, 4, 3)
+        n_world = R[:, 2]
+        for cam in rig.cameras:
+            frames[cam.name].append(_view(cam, pts_world, n_world, ids_all, k, rng,
+                                          corner_sigma_px, min_facing_cos, frame_period_ns))  # fmt: skip
+    obs = [CameraObservations(c.name, c.intrinsics, frames[c.name], serial=c.serial,
+                              n_frames_read=n_frames) for c in rig.cameras]  # fmt: skip
+    truth = MovingTruth(
+        {c.name: ref_from_world @ c.world_from_cam for c in rig.cameras},
+        [ref_from_world @ p for p in poses],
+        ref.name,
+    )
+    return obs, truth
+
+
+def _view(cam: SimCamera, pts_world, n_world, ids_all, k, rng, sigma, min_cos, period):
+    K = cam.intrinsics.K
+    cam_from_world = invert_pose(cam.world_from_cam)
+    eye = cam.world_from_cam[:3, 3]
+    keep_ids, keep_c = [], []
+    for tid, c in zip(ids_all, pts_world, strict=True):
+        v = eye - c.mean(axis=0)
+        if n_world @ v < min_cos * np.linalg.norm(v):
+            continue
+        pc = transform_points(cam_from_world, c)
+        if np.any(pc[:, 2] <= 0.1):
+            continue
+        uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        if np.any(uv < 0) or np.any(uv > [cam.intrinsics.width - 1, cam.intrinsics.height - 1]):
+            continue
+        keep_ids.append(int(tid))
+        keep_c.append(uv + rng.normal(0, sigma, uv.shape))
+    ids = np.array(keep_ids, dtype=int)
+    corners = np.stack(keep_c) if keep_c else np.zeros((0, 4, 2))
+    ts = cam.time_offset_ns + k * period
+    return FrameObservation(k, ts, ids, corners)

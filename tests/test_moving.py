@@ -1,0 +1,82 @@
+"""Moving-target mode on simulated hand-held board rigs: accuracy relative to the reference
+camera, sigma honesty, disconnected cameras reported, frames that do not fit dropped."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from extcal_graph.gates import GateConfig, evaluate_gates
+from extcal_graph.geometry import pose_error
+from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.observations import FrameObservation
+from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+BOARD = grid_board_map()
+
+
+@pytest.mark.parametrize("n_cameras,n_frames,seed", [(4, 60, 0), (6, 120, 1), (8, 200, 2)])
+def test_board_rig_within_1mm_and_0_05deg(n_cameras, n_frames, seed):
+    rig = ring_rig(n_cameras, seed)
+    obs, truth = simulate_moving_target(BOARD, rig, n_frames, seed)
+    res, rep = calibrate_moving(obs, BOARD, MovingConfig())
+    assert rep.reference_camera == "cam0"
+    for c in res.cameras:
+        rot, trans = pose_error(c.world_from_cam, truth.world_from_cam[c.name])
+        assert trans < 0.001 and rot < 0.05, (c.name, trans, rot)
+        assert evaluate_gates(c, GateConfig()).passed
+
+
+def test_moving_sigma_honesty_over_seeds():
+    norm, errs, sig = [], [], []
+    for seed in range(12):
+        rig = ring_rig(5, seed)
+        obs, truth = simulate_moving_target(BOARD, rig, 60, seed, corner_sigma_px=0.15)
+        res, _ = calibrate_moving(obs, BOARD, MovingConfig())
+        for c in res.cameras[1:]:
+            d = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
+            norm.append(d / c.marginal.sigma_trans_mm)
+            errs.append(d)
+            sig.append(c.marginal.sigma_trans_mm)
+    norm, errs, sig = map(np.asarray, (norm, errs, sig))
+    assert np.mean(np.abs(norm) < 3) >= 0.95
+    ratio = np.sqrt(np.mean(sig**2, 0)) / np.sqrt(np.mean(errs**2, 0))
+    assert np.all(ratio <= 3.0) and np.all(ratio >= 0.5), ratio
+
+
+def test_camera_sharing_no_frame_is_reported_not_solved():
+    rig = ring_rig(5, 3)
+    obs, _ = simulate_moving_target(BOARD, rig, 80, 3)
+    # cam4 sees the board only in frames no other camera sees
+    seen4 = [i for i, f in enumerate(obs[4].frames) if len(f.ids)]
+    assert len(seen4) > 5
+    for o in obs[:4]:
+        for i in seen4:
+            f = o.frames[i]
+            o.frames[i] = FrameObservation(f.frame_index, f.timestamp_ns, np.zeros(0, int),
+                                           np.zeros((0, 4, 2)))  # fmt: skip
+    res, rep = calibrate_moving(obs, BOARD, MovingConfig())
+    bad = res.cameras[4]
+    assert bad.world_from_cam is None
+    assert "cam4 shares no frame with cam0, cam1, cam2, cam3" in bad.failure
+    assert "record the target where cam4 and another camera both see it" in bad.failure
+    assert not evaluate_gates(bad, GateConfig()).passed
+    assert all(evaluate_gates(c, GateConfig()).passed for c in res.cameras[:4])
+    assert ["cam4"] in rep.components
+
+
+def test_desynchronised_views_are_dropped():
+    rig = ring_rig(4, 5)
+    obs, truth = simulate_moving_target(BOARD, rig, 80, 5)
+    # cam2's frames 10-14 really show the board 10 frames later (a sync glitch)
+    f2 = obs[2].frames
+    for k in range(10, 15):
+        late = f2[k + 10]
+        f2[k] = FrameObservation(f2[k].frame_index, f2[k].timestamp_ns, late.ids, late.corners_px)
+    res, rep = calibrate_moving(obs, BOARD, MovingConfig())
+    dropped = {(d["camera"], d["frame"]) for d in rep.views_dropped}
+    glitched = {("cam2", k) for k in range(10, 15) if len(f2[k].ids)}
+    assert glitched and glitched <= dropped, (glitched, dropped)
+    c = res.cameras[2]
+    rot, trans = pose_error(c.world_from_cam, truth.world_from_cam["cam2"])
+    assert trans < 0.001 and rot < 0.05
