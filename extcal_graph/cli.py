@@ -16,7 +16,7 @@ from extcal_graph.config import pipeline_config
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
-from extcal_graph.pipeline import calibrate
+from extcal_graph.pipeline import RunResult, calibrate, calibrate_with_ground
 from extcal_graph.report.json_out import result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
 
@@ -32,12 +32,35 @@ def _conf_dir() -> str:
 
 
 def load_markers(cfg: DictConfig) -> MarkerMap:
+    """The marker map: a parquet, a TagSLAM tagslam.yaml (markers.body, default wand), or the
+    built-in box."""
     path = cfg.markers.get("path")
+    if path and str(path).endswith((".yaml", ".yml")):
+        from extcal_graph.sources.tagslam import read_tagslam_body
+
+        return read_tagslam_body(Path(path), str(cfg.markers.get("body") or "wand"))
     if path:
         from extcal_graph.markers import load_marker_map
 
         return load_marker_map(Path(path))
     return box_marker_map(float(cfg.markers.box_size_m), float(cfg.markers.tag_size_m))
+
+
+def load_detections(cfg: DictConfig) -> list:
+    """source=detections: observations straight from another tool's detections."""
+    from extcal_graph.sources.detections import (
+        detections_to_observations,
+        read_apriltag_bag,
+        read_detections_parquet,
+    )
+
+    path = cfg.source.get("path")
+    if path in (None, "???"):
+        raise ConfigError(None, "source=detections needs a path", "add source.path=BAG_OR_PARQUET")
+    intr = cfg.source.get("intrinsics")
+    intr = Path(intr) if intr else None
+    reader = read_detections_parquet if str(path).endswith(".parquet") else read_apriltag_bag
+    return detections_to_observations(reader(Path(path), intr))
 
 
 def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
@@ -74,12 +97,21 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     t0 = time.perf_counter()
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
-    stages.begin("opening the recording", "recording opened")
-    streams, inputs = open_streams(cfg, marker_map)
-    stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
-                 f"{len(streams)} cameras read, detected and solved")
     pcfg = pipeline_config(cfg)
-    run_result = calibrate(streams, marker_map, pcfg)
+    if cfg.source.kind == "detections":
+        stages.begin("reading the detections", "detections read")
+        observations = load_detections(cfg)
+        inputs = {"source": "detections", "path": str(cfg.source.path)}
+        stages.begin(f"solving ({len(observations)} cameras)",
+                     f"{len(observations)} cameras solved")  # fmt: skip
+        result, gates, world, extra = calibrate_with_ground(observations, marker_map, pcfg)
+        run_result = RunResult(result, gates, observations, dict(result.timings_s), world, extra)
+    else:
+        stages.begin("opening the recording", "recording opened")
+        streams, inputs = open_streams(cfg, marker_map)
+        stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
+                     f"{len(streams)} cameras read, detected and solved")  # fmt: skip
+        run_result = calibrate(streams, marker_map, pcfg)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     doc = result_json(run_result.calibration, run_result.gates, inputs, world=run_result.world,
