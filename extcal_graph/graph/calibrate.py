@@ -121,7 +121,7 @@ def _depth_verify(
 
 def _weights(corners, depth, cfg: NoiseConfig, sigma_b_corner, sigma_b_depth, sig_e_c, sig_e_d):
     corners.sigma_px, single_c = per_measurement_sigma(
-        np.ones(len(corners)), corners.group, sigma_b_corner, sig_e_c, cfg.correlated_repeats
+        corners.scale, corners.group, sigma_b_corner, sig_e_c, cfg.correlated_repeats
     )
     depth.sigma_m, single_d = per_measurement_sigma(
         depth.base_sigma_m, depth.group, sigma_b_depth, sig_e_d, cfg.correlated_repeats
@@ -173,7 +173,7 @@ def calibrate_observations(
     solvable = {ci: inits[ci].world_from_cam for ci in range(len(cams)) if ci not in failures}
 
     # temporal scatter inside repeat groups
-    sig_e_c = temporal_sigma(corners.uv_px, corners.group)
+    sig_e_c = temporal_sigma(corners.uv_px, corners.group, corners.scale)
     sig_e_d = temporal_sigma(depth.depth_m, depth.group, np.maximum(depth.base_sigma_m, 1e-12))
     sigma_b_c = cfg.noise.corner_sigma_px
     sigma_b_d = np.ones(len(depth))
@@ -308,7 +308,7 @@ def _systematic_sigmas(
     corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg, extra_params: int = 0
 ):
     """Pooled corner sigma_b (px) and per-camera depth sigma_b (model units) from residuals."""
-    res_c = corner_residuals_px(corners, poses, intrinsics)
+    res_c = corner_residuals_px(corners, poses, intrinsics) / corners.scale[:, None]
     ok = np.all(np.isfinite(res_c), axis=1)
     sigma_b_c = systematic_sigma(
         res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params,

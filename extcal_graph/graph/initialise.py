@@ -23,6 +23,7 @@ class InitConfig:
     corner_outlier_px: float = 2.0  # a single corner further than this from the pose is dropped
     temporal_outlier_px: float = 1.0  # static scene: corner further than this from its median
     min_corners: int = 4
+    max_view_angle_deg: float = 80.0  # tags seen more obliquely are rejected
 
 
 @dataclass
@@ -190,6 +191,12 @@ def initialise_camera(
     # per track: the physical tag agrees with the map when most of its corners do
     track_err = _tag_errors(cam_from_world, K, obj, img)
     track_ok = np.median(track_err, axis=1) < cfg.tag_inlier_px
+    eye = invert_pose(cam_from_world)[:3, 3]
+    for t, o in enumerate(obj):
+        n = -np.cross(o[1] - o[0], o[3] - o[0])
+        v = eye - o.mean(axis=0)
+        if n @ v < np.cos(np.radians(cfg.max_view_angle_deg)) * np.linalg.norm(n) * np.linalg.norm(v):
+            track_ok[t] = False
     n_tag_rej = n_corner_rej = 0
     sq = []
     for tr, ok in zip(tracks, track_ok, strict=True):

@@ -25,6 +25,7 @@ class CornerMeasurements:
     point_m: np.ndarray  # (K, 3) the corner in the marker map (object/world) frame
     group: np.ndarray  # (K,) repeat group id
     sigma_px: np.ndarray  # (K,) per-measurement sigma used in the graph (set by noise model)
+    scale: np.ndarray  # (K,) known error scale a_k: 1 / cos(viewing angle of the tag)
 
     def __len__(self) -> int:
         return int(self.cam.shape[0])
@@ -70,18 +71,32 @@ def tag_planes(corners_by_id: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarr
     return planes
 
 
+def viewing_cos(world_from_cam: np.ndarray, corners_m: np.ndarray) -> float:
+    """cos of the angle between a tag's outward normal and its direction to the camera."""
+    n = -np.cross(corners_m[1] - corners_m[0], corners_m[3] - corners_m[0])
+    v = world_from_cam[:3, 3] - corners_m.mean(axis=0)
+    return float(n @ v / (np.linalg.norm(n) * np.linalg.norm(v)))
+
+
 def collect_corners(
-    cams: list[CameraObservations], inits: list[CameraInit], corners_by_id: dict[int, np.ndarray]
+    cams: list[CameraObservations],
+    inits: list[CameraInit],
+    corners_by_id: dict[int, np.ndarray],
+    min_cos: float = 0.2,
 ) -> CornerMeasurements:
-    cam_l, frame_l, tag_l, corner_l, uv_l, pt_l = [], [], [], [], [], []
+    """Every kept corner of every frame. Corner errors grow as a tag is seen more obliquely
+    (its edges are foreshortened), so each carries the scale a_k = 1 / max(cos, min_cos)."""
+    cam_l, frame_l, tag_l, corner_l, uv_l, pt_l, sc_l = [], [], [], [], [], [], []
     for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
         if not init.ok:
             continue
+        cos_of = {t: viewing_cos(init.world_from_cam, c) for t, c in corners_by_id.items()}
         for fi, (f, m, keep) in enumerate(
             zip(cam.frames, init.tag_inliers, init.corner_keep, strict=True)
         ):
             for i in np.flatnonzero(m):
                 tid = int(f.ids[i])
+                a = 1.0 / max(cos_of[tid], min_cos)
                 for c in np.flatnonzero(keep[i]):
                     cam_l.append(ci)
                     frame_l.append(fi)
@@ -89,6 +104,7 @@ def collect_corners(
                     corner_l.append(int(c))
                     uv_l.append(f.corners_px[i, c])
                     pt_l.append(corners_by_id[tid][c])
+                    sc_l.append(a)
     k = len(cam_l)
     cam_a = np.asarray(cam_l, int)
     tag_a = np.asarray(tag_l, int)
@@ -102,6 +118,7 @@ def collect_corners(
         point_m=np.asarray(pt_l, float).reshape(k, 3),
         group=_group_ids(cam_a, tag_a, corner_a),
         sigma_px=np.ones(k),
+        scale=np.asarray(sc_l, float),
     )
 
 

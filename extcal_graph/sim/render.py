@@ -430,6 +430,9 @@ class _Caster:
         f2 = t * (self.floor_e2[0] * x + self.floor_e2[1] * y + self.floor_e2[2]) + self.floor_c2
         hit = (t > _NEAR_M) & (f1 * f1 + f2 * f2 <= self.scene.floor_radius_m**2)
         tex = np.full(shape, self.floor_reflectance, dtype=np.float32)
+        # rays parallel to the floor give t = inf and NaN texture coordinates: never a hit
+        f1 = np.where(hit, f1, 0.0)
+        f2 = np.where(hit, f2, 0.0)
         for fx, fy, ph, amp in self.scene.floor_texture.tolist():
             tex += (amp * self.floor_reflectance) * np.sin(
                 (2 * np.pi * fx) * f1 + (2 * np.pi * fy) * f2 + ph

@@ -1,0 +1,169 @@
+"""ROS 2 bags laid out like zed-ros2-wrapper recordings, written from the simulator with rosbags'
+writer and read back without ROS: exact pixels, depth, confidence; calibration of the rig."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.errors import InputError
+from extcal_graph.geometry import pose_error
+from extcal_graph.markers import box_marker_map
+from extcal_graph.pipeline import calibrate
+from extcal_graph.sim.rig import default_rig
+from extcal_graph.sim.rosbag2_writer import BagCamera, write_zed_bag
+from extcal_graph.sim.session import SimConfig, simulate_session
+from extcal_graph.sources.base import Frame
+from extcal_graph.sources.discover import open_source
+from extcal_graph.sources.rosbag2 import ZedRosTopics, discover_cameras, open_rosbag2
+
+MAP = box_marker_map()
+HD720 = PinholeIntrinsics(width=1280, height=720, fx=711.0, fy=711.0, cx=639.5, cy=359.5)
+
+
+@pytest.fixture(scope="module")
+def session():
+    rig = default_rig(MAP, n_cameras=3, seed=1, intrinsics=HD720)
+    return simulate_session(MAP, rig, SimConfig(n_frames=4, seed=1, color=True))
+
+
+def _assert_same_frames(stream, reference, depth_atol=0.0):
+    ref = list(reference.frames())
+    got = list(stream.frames())
+    assert len(stream) == len(got) == len(ref)
+    np.testing.assert_array_equal(stream.timestamps_ns(), [f.timestamp_ns for f in ref])
+    for g, r in zip(got, ref, strict=True):
+        assert g.timestamp_ns == r.timestamp_ns
+        np.testing.assert_array_equal(g.image, r.image)
+        finite = np.isfinite(r.depth_m)
+        assert np.array_equal(np.isfinite(g.depth_m) & finite, finite)
+        np.testing.assert_allclose(g.depth_m[finite], r.depth_m[finite], rtol=0, atol=depth_atol)
+        np.testing.assert_array_equal(g.confidence, r.confidence)
+
+
+def test_multi_camera_mcap_bag_round_trip_calibrates(session, tmp_path):
+    """One bag, three wrapper namespaces (/cam0/zed_node/ ...), wrapper >= 5.1 topic names."""
+    cams = [BagCamera(f"/{s.name}/zed_node/", s.intrinsics, s.frames()) for s in session.streams]
+    bag = write_zed_bag(tmp_path / "rig", cams, storage="mcap")
+    streams = open_source("rosbag2", bag)
+    assert [s.name for s in streams] == ["cam0", "cam1", "cam2"]
+    for s in streams:
+        assert s.topics.image == f"/{s.name}/zed_node/rgb/color/rect/image"
+        assert s.topics.depth == f"/{s.name}/zed_node/depth/depth_registered"
+        assert s.topics.confidence == f"/{s.name}/zed_node/confidence/confidence_map"
+        assert s.topics.camera_info == f"/{s.name}/zed_node/rgb/color/rect/camera_info"
+        np.testing.assert_array_equal(s.intrinsics.K, HD720.K)
+        _assert_same_frames(s, session.stream(s.name))
+    from_bag = calibrate(streams, MAP)
+    direct = calibrate(session.streams, MAP)
+    for c, d in zip(from_bag.calibration.cameras, direct.calibration.cameras, strict=True):
+        np.testing.assert_allclose(c.world_from_cam, d.world_from_cam, atol=1e-9)
+        rot_deg, trans_m = pose_error(c.world_from_cam, session.truth.world_from_cam[c.name])
+        assert rot_deg < 0.25 and trans_m < 0.010, (c.name, rot_deg, trans_m)
+        err_mm = np.abs(c.world_from_cam[:3, 3] - session.truth.world_from_cam[c.name][:3, 3]) * 1e3
+        assert np.all(err_mm < 3.0 * c.marginal.sigma_trans_mm)
+        assert from_bag.gates[c.name].passed, from_bag.gates[c.name].failed
+        print(f"{c.name}: rot {rot_deg:.3f} deg, trans {trans_m * 1e3:.2f} mm (bag == direct)")
+
+
+def test_db3_compressed_mm_depth_old_topic_names(session, tmp_path):
+    """sqlite3 storage, CompressedImage (PNG), 16UC1 millimetre depth, pre-5.1 topic names;
+    a folder holding one bag per camera: cameras named by bag stem."""
+    folder = tmp_path / "bags"
+    folder.mkdir()
+    for s in session.streams[:2]:
+        write_zed_bag(
+            folder / f"{s.name}_bag",
+            [BagCamera("/zed/zed_node/", s.intrinsics, s.frames())],
+            storage="sqlite3",
+            image_transport="compressed",
+            depth_encoding="16UC1",
+            topic_style="4",
+            sensor="left",
+        )
+    streams = open_source("rosbag2", folder)
+    assert [s.name for s in streams] == ["cam0_bag", "cam1_bag"]
+    for s, ref in zip(streams, session.streams[:2], strict=True):
+        assert s.topics.image == "/zed/zed_node/left/image_rect_color/compressed"
+        assert s.topics.camera_info == "/zed/zed_node/left/camera_info"
+        _assert_same_frames(s, ref, depth_atol=0.00051)  # mm quantisation + float32
+    # The .db3 file itself opens too.
+    db3 = next((folder / "cam0_bag").glob("*.db3"))
+    assert open_rosbag2(db3)[0].name == db3.stem
+
+
+def test_pairs_by_stamp_and_tolerates_missing_depth(tmp_path):
+    """A depth message missing for one frame: that frame has no depth, the others are paired."""
+    intr = PinholeIntrinsics(width=32, height=24, fx=30.0, fy=30.0, cx=15.5, cy=11.5)
+    t0 = 1_700_000_000_000_000_000
+    frames = []
+    for k in range(5):
+        img = np.full((24, 32, 3), 10 * k, dtype=np.uint8)
+        depth = np.full((24, 32), 1.0 + k, dtype=np.float32)
+        frames.append(Frame(k, t0 + k * 33_333_333, img, None if k == 2 else depth, None))
+    bag = write_zed_bag(tmp_path / "b", [BagCamera("/zed/zed_node/", intr, frames)])
+    (s,) = open_rosbag2(bag, name="front")
+    assert s.name == "front"
+    got = list(s.frames())
+    assert [f.index for f in got] == [0, 1, 2, 3, 4]
+    for k, f in enumerate(got):
+        assert f.image[0, 0, 0] == 10 * k
+        if k == 2:
+            assert f.depth_m is None
+        else:
+            assert f.depth_m[0, 0] == pytest.approx(1.0 + k)
+    assert [f.index for f in s.frames(indices=[1, 3])] == [1, 3]
+
+
+def test_explicit_topics_and_clear_errors(tmp_path):
+    intr = PinholeIntrinsics(width=16, height=8, fx=20.0, fy=20.0, cx=7.5, cy=3.5)
+    t0 = 1_700_000_000_000_000_000
+    frames = [Frame(0, t0, np.zeros((8, 16), np.uint8), np.ones((8, 16), np.float32), None)]
+    bag = write_zed_bag(tmp_path / "b", [BagCamera("/robot/cam/", intr, frames)], sensor="left")
+    (s,) = open_source("rosbag2", bag, topics={"image": "/robot/cam/left/color/rect/image"})
+    assert s.topics.depth == "/robot/cam/depth/depth_registered"
+    assert next(s.frames()).image.shape == (8, 16)
+    with pytest.raises(InputError, match="not in the bag"):
+        open_rosbag2(bag, ZedRosTopics(image="/robot/cam/left/color/rect/image", depth="/nope"))
+    other = tmp_path / "other"
+    with Writer(other, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        ts = get_typestore(Stores.ROS2_HUMBLE)
+        conn = w.add_connection("/camera/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+        msg = ts.types["sensor_msgs/msg/Image"](
+            header=ts.types["std_msgs/msg/Header"](
+                stamp=ts.types["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id="c"
+            ),
+            height=1, width=1, encoding="mono8", is_bigendian=0, step=1,
+            data=np.zeros(1, np.uint8),
+        )  # fmt: skip
+        w.write(conn, 1, ts.serialize_cdr(msg, msg.__msgtype__))
+    with pytest.raises(InputError, match="no rectified left image.*/camera/image_raw"):
+        open_rosbag2(other)
+    with pytest.raises(InputError, match="not a readable ROS 2 bag"):
+        bad = tmp_path / "x.mcap"
+        bad.write_bytes(b"not a bag")
+        open_rosbag2(bad)
+
+
+def test_topic_discovery_follows_wrapper_defaults():
+    img, cimg, info = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "x/CameraInfo"
+    topics = {
+        "/zed/zed_node/rgb/color/rect/image": img,
+        "/zed/zed_node/rgb/color/rect/image/compressed": cimg,
+        "/zed/zed_node/left/color/rect/image": img,
+        "/zed/zed_node/left/color/rect/camera_info": info,
+        "/zed/zed_node/depth/depth_registered": img,
+        "/zed2/zed_node/rgb/image_rect_color/compressed": cimg,
+        "/zed2/zed_node/rgb/camera_info": info,
+    }
+    found = discover_cameras(topics)
+    assert found["/zed/zed_node/"].image == "/zed/zed_node/left/color/rect/image"
+    assert found["/zed/zed_node/"].camera_info == "/zed/zed_node/left/color/rect/camera_info"
+    assert found["/zed/zed_node/"].depth == "/zed/zed_node/depth/depth_registered"
+    assert found["/zed/zed_node/"].confidence is None
+    assert found["/zed2/zed_node/"].image == "/zed2/zed_node/rgb/image_rect_color/compressed"
+    assert found["/zed2/zed_node/"].camera_info == "/zed2/zed_node/rgb/camera_info"
+    assert found["/zed2/zed_node/"].depth is None

@@ -1,0 +1,392 @@
+"""SDK-free .svo2: simulator stereo pairs -> H.264/H.265 MCAP laid out like a .svo2, plus a
+SN<serial>.conf -> reader (rectify, SGBM depth) -> calibration against the simulator's truth.
+
+EXTCAL_SVO2_SEEDS=1,2,3 runs the calibration round trip on more rigs (-s prints the figures)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import struct
+import time
+
+import cv2
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.detect import detect_tags
+from extcal_graph.errors import InputError
+from extcal_graph.geometry import pose_error, project_points
+from extcal_graph.markers import box_marker_map
+from extcal_graph.pipeline import calibrate
+from extcal_graph.sim.render import render_view
+from extcal_graph.sim.rig import default_rig
+from extcal_graph.sim.session import SimConfig, make_scene, render_stereo_frames
+from extcal_graph.sim.svo2_writer import (
+    ideal_stereo_calib,
+    unrectify_pair,
+    write_svo2,
+    write_zed_conf,
+)
+from extcal_graph.sources.base import InMemoryStream
+from extcal_graph.sources.discover import open_source
+from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig
+from extcal_graph.sources.svo2 import (
+    FRAME_FOOTER,
+    SVO_HEADER,
+    Svo2Stream,
+    detect_codec,
+    pack_frame_message,
+    unpack_frame_message,
+)
+from extcal_graph.sources.zed_conf import (
+    CameraCalib,
+    StereoCalib,
+    read_zed_conf,
+    stereo_rectification,
+)
+from extcal_graph.sync import iter_synced_frames, sync_camera_streams
+
+MAP = box_marker_map()
+HD720 = PinholeIntrinsics(width=1280, height=720, fx=711.0, fy=711.0, cx=639.5, cy=359.5)
+BASELINE_M = 0.12
+
+
+def _bgr(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img
+
+
+SEEDS = [int(v) for v in os.environ.get("EXTCAL_SVO2_SEEDS", "3").split(",")]
+
+
+def _record(folder, seed: int, n_frames: int = 2):
+    """Three simulated ZED cameras at HD720 recorded as .svo2 files + SN<serial>.conf files."""
+    rig = default_rig(MAP, n_cameras=3, seed=seed, intrinsics=HD720)
+    config = SimConfig(n_frames=n_frames, seed=seed)
+    by_cam: dict[str, list] = {}
+    for pair in render_stereo_frames(MAP, rig, config, baseline_m=BASELINE_M):
+        by_cam.setdefault(pair.camera_name, []).append(pair)
+    for cam in rig.cameras:
+        frames = ((p.timestamp_ns, _bgr(p.left), _bgr(p.right)) for p in by_cam[cam.name])
+        write_svo2(folder / f"HD720_SN{cam.serial}.svo2", cam.serial, frames)
+        calib = ideal_stereo_calib(
+            HD720.fx, HD720.fy, HD720.cx, HD720.cy, 1280, 720, BASELINE_M, cam.serial
+        )
+        write_zed_conf(folder, calib)
+    return rig, config, by_cam
+
+
+def _read_all(folder):
+    """open_source + every frame once (SGBM is the slow part; the tests share the result)."""
+    streams = open_source("svo2", folder)
+    frames = {s.name: list(s.frames()) for s in streams}
+    return streams, frames
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("svo2")
+    rig, config, by_cam = _record(folder, seed=3)
+    streams, frames = _read_all(folder)
+    return folder, rig, config, by_cam, streams, frames
+
+
+def test_round_trip_streams_match_the_simulator(recorded):
+    folder, rig, config, by_cam, streams, frames = recorded
+    assert sorted(s.name for s in streams) == sorted(c.serial for c in rig.cameras)
+    scene = make_scene(MAP, rig, config)
+    for s in streams:
+        cam = next(c for c in rig.cameras if c.serial == s.name)
+        pairs = by_cam[cam.name]
+        assert len(s) == len(pairs) == len(frames[s.name])
+        np.testing.assert_allclose(s.intrinsics.K, HD720.K, atol=1e-9)
+        assert s.rectification.baseline_m == pytest.approx(BASELINE_M, abs=1e-12)
+        np.testing.assert_array_equal(s.timestamps_ns(), [p.timestamp_ns for p in pairs])
+        assert [f.timestamp_ns for f in frames[s.name]] == [p.timestamp_ns for p in pairs]
+        f = frames[s.name][1]
+        assert f.index == 1
+        # H.264 at crf 12: the decoded left image stays within a few grey levels.
+        assert np.mean(np.abs(f.image[:, :, 1].astype(float) - pairs[1].left)) < 2.0
+        view = render_view(scene, cam.intrinsics, cam.world_from_cam, 1, False)
+        tag = view.label >= 1
+        ok = tag & np.isfinite(f.depth_m) & (f.confidence <= 50)
+        assert ok.sum() > 0.3 * tag.sum()
+        rel = np.abs(f.depth_m[ok] - view.depth_z_m[ok]) / view.depth_z_m[ok]
+        assert np.median(rel) < 0.01, np.median(rel)
+        assert np.all((f.confidence >= 1) & (f.confidence <= 100))
+        # Tag corners detected in the decoded, rectified image land on the true projections.
+        det = detect_tags(f.image)
+        corners = MAP.corners_by_id()
+        errs = [
+            np.abs(project_points(HD720.K, cam.cam_from_world, corners[int(i)]) - c).max()
+            for i, c in zip(det.ids, det.corners_px, strict=True)
+        ]
+        assert len(errs) >= 2 and np.median(errs) < 0.3, errs
+        print(
+            f"{s.name}: tag-pixel depth |error| median {np.median(rel) * 100:.2f} % "
+            f"({ok.sum()} px with confidence <= 50 of {tag.sum()}), corner error per tag "
+            f"{np.round(errs, 3)} px"
+        )
+    # frames(indices=...) yields just those, numbered by position.
+    only = list(streams[0].frames(indices=[1]))
+    assert [f.index for f in only] == [1]
+
+
+def _check_calibration(rig, streams, frames):
+    cached = [
+        InMemoryStream(name=s.name, intrinsics=s.intrinsics, frame_list=frames[s.name])
+        for s in streams
+    ]
+    run = calibrate(cached, MAP)
+    corners = MAP.corners_by_id()
+    checks = []
+    for c in run.calibration.cameras:
+        cam = next(k for k in rig.cameras if k.serial == c.name)
+        rot_deg, trans_m = pose_error(c.world_from_cam, cam.world_from_cam)
+        d_mm = np.abs(c.world_from_cam[:3, 3] - cam.world_from_cam[:3, 3]) * 1e3
+        det = detect_tags(frames[c.name][0].image)
+        corner_err = {
+            int(i): round(float(np.abs(project_points(HD720.K, cam.cam_from_world,
+                                                      corners[int(i)]) - q).max()), 3)
+            for i, q in zip(det.ids, det.corners_px, strict=True)
+        }  # fmt: skip
+        print(
+            f"{c.name}: rot {rot_deg:.3f} deg, trans {trans_m * 1e3:.1f} mm, sigma_trans "
+            f"{np.round(c.marginal.sigma_trans_mm, 1)} mm, depth_scale {c.depth_scale:.4f}, "
+            f"gates {'pass' if run.gates[c.name].passed else run.gates[c.name].failed}, "
+            f"frame-0 corner error by tag {corner_err} px"
+        )
+        checks.append((c, rot_deg, trans_m, d_mm))
+    for c, rot_deg, trans_m, d_mm in checks:
+        assert rot_deg < 0.1, (c.name, rot_deg)
+        assert trans_m < 0.005, (c.name, trans_m)
+        assert run.gates[c.name].passed, run.gates[c.name].failed
+        # The reported uncertainty covers the true error.
+        assert np.all(d_mm < 3.0 * c.marginal.sigma_trans_mm), (d_mm, c.marginal.sigma_trans_mm)
+        assert abs(c.depth_scale - 1.0) < 0.005
+
+
+def test_round_trip_calibrates_the_rig(recorded, tmp_path):
+    _folder, rig, _config, _by_cam, streams, frames = recorded
+    _check_calibration(rig, streams, frames)
+
+
+EXTRA_SEEDS = [s for s in SEEDS if s != 3]
+if EXTRA_SEEDS:  # opt-in measurement on more rigs (EXTCAL_SVO2_SEEDS)
+
+    @pytest.mark.parametrize("seed", EXTRA_SEEDS)
+    def test_round_trip_calibrates_more_rigs(seed, tmp_path):
+        rig, _config, _ = _record(tmp_path, seed)
+        _check_calibration(rig, *_read_all(tmp_path))
+
+
+def _textured_plane_pair(intr: PinholeIntrinsics, baseline_m: float, z_m: float, seed=0, blur=2.0):
+    """A fronto-parallel textured plane at z_m seen by an ideal rectified pair."""
+    rng = np.random.default_rng(seed)
+    h, w = intr.height, intr.width
+    tex = cv2.GaussianBlur(rng.uniform(0, 255, (h, 2 * w)).astype(np.float32), (0, 0), blur)
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    d = np.float32(intr.fx * baseline_m / z_m)
+    left = cv2.remap(tex, xs + w / 2, ys, cv2.INTER_LINEAR)
+    right = cv2.remap(tex, xs + w / 2 + d, ys, cv2.INTER_LINEAR)
+    return (np.clip(left, 0, 255).astype(np.uint8), np.clip(right, 0, 255).astype(np.uint8))
+
+
+def test_distorted_rotated_pair_is_rectified_back(tmp_path):
+    """A conf with lens distortion and a rotated right eye: the reader undoes both."""
+    eye_l = CameraCalib(350.0, 350.5, 338.0, 190.0, np.array([-0.17, 0.025, 0.0004, -0.0003, 0.0]))
+    eye_r = CameraCalib(349.0, 349.2, 333.0, 186.0, np.array([-0.165, 0.023, -0.0002, 0.0005, 0.0]))
+    R, _ = cv2.Rodrigues(np.array([0.003, -0.004, 0.002]))
+    calib = StereoCalib(
+        "7001", 672, 376, "VGA", eye_l, eye_r, R, np.array([-0.12, 0.0002, -0.0003])
+    )
+    rect = stereo_rectification(calib)
+    z = 1.5
+    left_r, right_r = _textured_plane_pair(rect.intrinsics, rect.baseline_m, z)
+    left_raw, right_raw = unrectify_pair(calib, left_r, right_r)
+    assert np.mean(np.abs(left_raw.astype(float) - left_r)) > 10  # really distorted
+    t0 = 1_700_000_000_000_000_000
+    frames = [(t0 + k * 33_333_333, _bgr(left_raw), _bgr(right_raw)) for k in range(3)]
+    path = write_svo2(tmp_path / "rec.svo2", 7001, iter(frames), codec="h265")
+    write_zed_conf(tmp_path, calib)
+    s = Svo2Stream(path)
+    assert s.serial == "7001" and s.name == "7001"
+    np.testing.assert_allclose(s.intrinsics.K, rect.intrinsics.K)
+    f = next(s.frames())
+    inner = (slice(40, -40), slice(120, -40))  # away from SGBM's left band and the borders
+    got = f.image[:, :, 0].astype(np.float64)[inner]
+    (dx, dy), _ = cv2.phaseCorrelate(got, left_r.astype(np.float64)[inner])
+    assert abs(dx) < 0.05 and abs(dy) < 0.05  # rectified back onto the ideal pair
+    assert np.corrcoef(got.ravel(), left_r[inner].ravel().astype(float))[0, 1] > 0.97
+    depth = f.depth_m[inner]
+    ok = np.isfinite(depth)
+    assert ok.mean() > 0.8
+    assert np.median(np.abs(depth[ok] - z)) / z < 0.01
+
+
+def test_conf_layout_and_conventions(tmp_path):
+    """Factory layout: per-resolution sections, Baseline/TY/TZ in mm, (RX, CV, RZ) Rodrigues."""
+    text = "\n".join(
+        [
+            "[LEFT_CAM_2K]", "fx=1400.1", "fy=1400.2", "cx=1110.3", "cy=620.4",
+            "k1=-0.17", "k2=0.025", "p1=0.0001", "p2=-0.0002", "k3=0.001", "",
+            "[RIGHT_CAM_2K]", "fx=1401", "fy=1401", "cx=1100", "cy=615",
+            "k1=-0.16", "k2=0.02", "p1=0", "p2=0", "k3=0", "",
+            "[LEFT_CAM_HD]", "fx=700.05", "fy=700.1", "cx=639.7", "cy=360.2",
+            "k1=-0.17", "k2=0.025", "p1=0.0001", "p2=-0.0002", "k3=0.001", "",
+            "[RIGHT_CAM_HD]", "fx=700.5", "fy=700.5", "cx=634.6", "cy=357.6",
+            "k1=-0.16", "k2=0.02", "p1=0", "p2=0", "k3=0", "",
+            "[STEREO]", "Baseline=119.87", "TY=0.12", "TZ=-0.35",
+            "CV_2K=0.0021", "CV_HD=0.0022", "RX_2K=0.0031", "RX_HD=0.0032",
+            "RZ_2K=-0.0011", "RZ_HD=-0.0012", "",
+            "[MISC]", "Sensor_ID=1",
+        ]
+    )  # fmt: skip
+    (tmp_path / "SN4242.conf").write_text(text)
+    c = read_zed_conf(tmp_path, 1280, 720, serial="4242")
+    assert c.resolution == "HD" and c.serial == "4242"
+    assert (c.left.fx, c.left.cy, c.right.cx) == (700.05, 360.2, 634.6)
+    np.testing.assert_allclose(c.left.distortion, [-0.17, 0.025, 0.0001, -0.0002, 0.001])
+    np.testing.assert_allclose(c.right_from_left_t_m, [-0.11987, 0.00012, -0.00035])
+    R, _ = cv2.Rodrigues(np.array([0.0032, 0.0022, -0.0012]))
+    np.testing.assert_allclose(c.right_from_left_R, R)
+    # Not a ZED mode: the HD section is scaled (same aspect ratio, pixel-centre convention).
+    half = read_zed_conf(tmp_path / "SN4242.conf", 640, 360)
+    assert half.left.fx == pytest.approx(350.025)
+    assert half.left.cx == pytest.approx((639.7 + 0.5) / 2 - 0.5)
+    with pytest.raises(InputError, match="SN999.conf"):
+        read_zed_conf(tmp_path, 1280, 720, serial="999")
+    with pytest.raises(InputError, match="no calibration section"):
+        read_zed_conf(tmp_path, 1920, 1200, serial="4242")
+    # Newer files: fx fy cx cy per resolution, one 8-term [LEFT_DISTO] / [RIGHT_DISTO].
+    newer = text.replace("k1=-0.17\nk2=0.025\np1=0.0001\np2=-0.0002\nk3=0.001\n", "")
+    newer = newer.replace("k1=-0.16\nk2=0.02\np1=0\np2=0\nk3=0\n", "")
+    newer += (
+        "\n[LEFT_DISTO]\nk1=-0.1\nk2=0.02\np1=0.001\np2=0.002\nk3=0.003\nk4=0.01\nk5=0\nk6=0.02\n"
+    )
+    newer += "[RIGHT_DISTO]\nk1=-0.1\nk2=0.02\np1=0\np2=0\nk3=0\nk4=0\nk5=0\nk6=0\n"
+    (tmp_path / "SN4243.conf").write_text(newer)
+    n = read_zed_conf(tmp_path, 1280, 720, serial="4243")
+    np.testing.assert_allclose(n.left.distortion, [-0.1, 0.02, 0.001, 0.002, 0.003, 0.01, 0, 0.02])
+    assert n.right.distortion.size == 5
+
+
+def test_message_layout_matches_the_documented_svo2(recorded):
+    """Bytes as open-svo2 documents them: u32 total (= len - 4), u32 payload size, Annex-B
+    bitstream, 56-byte footer with the u64 ns timestamp at offset 24; JSON header with a
+    base64 128-byte struct carrying the serial at offset 8."""
+    folder, rig, _config, by_cam, _streams, _frames = recorded
+    cam = rig.cameras[0]
+    with open(folder / f"HD720_SN{cam.serial}.svo2", "rb") as fh:
+        reader = make_reader(fh)
+        topics = {ch.topic for ch in reader.get_summary().channels.values()}
+        assert {"svo_header", "svo_footer", f"Camera_SN{cam.serial}/side_by_side"} <= topics
+        header = json.loads(next(reader.iter_messages(topics=["svo_header"]))[2].data)
+        raw = base64.b64decode(header["header"])
+        assert len(raw) == 128 == SVO_HEADER.size
+        w, h, serial, fps = struct.unpack_from("<4I", raw)
+        assert (w, h, serial, fps) == (1280, 720, int(cam.serial), 30)
+        msgs = [
+            m for _s, _c, m in reader.iter_messages(topics=[f"Camera_SN{cam.serial}/side_by_side"])
+        ]
+    assert FRAME_FOOTER.size == 56
+    for k, m in enumerate(msgs):
+        total, size = struct.unpack_from("<II", m.data)
+        assert total == len(m.data) - 4 and len(m.data) == 8 + size + 56
+        (ts,) = struct.unpack_from("<Q", m.data, 8 + size + 24)
+        assert ts == m.log_time == by_cam[cam.name][k].timestamp_ns
+        assert m.data[8:12] == b"\x00\x00\x00\x01"
+    assert detect_codec(msgs[0].data[8:]) == "h264"
+
+
+def test_unreadable_recordings_name_the_sdk_path(tmp_path):
+    legacy = tmp_path / "old.svo"
+    legacy.write_bytes(b"SVO\x00" + bytes(100))
+    with pytest.raises(InputError, match="legacy .svo") as e:
+        Svo2Stream(legacy)
+    assert "zed_sdk" in e.value.fix
+    encrypted = tmp_path / "secret.svo2"
+    encrypted.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(InputError, match="encrypted") as e:
+        Svo2Stream(encrypted)
+    assert "zed_sdk" in e.value.fix
+    # A LOSSLESS frame: not an Annex-B H.264/H.265 access unit.
+    msg = pack_frame_message(b"\x89PNG" + bytes(60), 5, 64, 16, 0, True, 0)
+    with pytest.raises(InputError, match="LOSSLESS") as e:
+        unpack_frame_message(msg, 5)
+    assert "zed_sdk" in e.value.fix
+    with pytest.raises(InputError, match="legacy .svo recordings"):
+        open_source("svo2", _only_svo(tmp_path))
+
+
+def _only_svo(tmp_path):
+    d = tmp_path / "legacy"
+    d.mkdir()
+    (d / "a.svo").write_bytes(b"x")
+    return d
+
+
+def test_missing_conf_is_named(tmp_path, recorded):
+    folder, rig = recorded[:2]
+    cam = rig.cameras[0]
+    lonely = tmp_path / "rec.svo2"
+    lonely.write_bytes((folder / f"HD720_SN{cam.serial}.svo2").read_bytes())
+    with pytest.raises(InputError, match=f"SN{cam.serial}.conf"):
+        Svo2Stream(lonely)
+
+
+def test_sgbm_confidence_follows_the_zed_convention():
+    """Textured, consistent pixels get LOW values; textureless ones HIGH (like the SDK)."""
+    intr = PinholeIntrinsics(width=320, height=180, fx=300.0, fy=300.0, cx=159.5, cy=89.5)
+    left, right = _textured_plane_pair(intr, 0.12, 1.2, seed=3, blur=1.0)
+    left[:, 200:260] = 128
+    right[:, 170:230] = 128
+    depth, conf = StereoDepth(intr.fx, 0.12).compute(left, right)
+    assert np.median(conf[20:-20, 80:180]) < 20
+    assert np.median(conf[20:-20, 210:250]) > 90
+    good = np.isfinite(depth[20:-20, 80:180])
+    assert np.median(np.abs(depth[20:-20, 80:180][good] - 1.2)) < 0.012
+
+
+def test_default_sgbm_mode_has_no_bias_on_slanted_faces():
+    """SGBM_3WAY's few aggregation paths bias depth on strongly slanted faces (the box top seen
+    at a grazing angle); the default HH4 (8 paths) does not. Rig seed 1, camera cam1."""
+    rig = default_rig(MAP, n_cameras=3, seed=1, intrinsics=HD720)
+    config = SimConfig(n_frames=1, seed=1)
+    cam = rig.camera("cam1")
+    pair = next(p for p in render_stereo_frames(MAP, rig, config) if p.camera_name == "cam1")
+    view = render_view(make_scene(MAP, rig, config), HD720, cam.world_from_cam, 1, False)
+    top = view.label == view.label_names.index("top")
+    bias, seconds = {}, {}
+    for mode in ("HH4", "SGBM_3WAY"):
+        matcher = StereoDepth(HD720.fx, BASELINE_M, StereoDepthConfig(mode=mode))
+        t0 = time.perf_counter()
+        depth, conf = matcher.compute(pair.left, pair.right)
+        seconds[mode] = round(time.perf_counter() - t0, 2)
+        ok = top & np.isfinite(depth) & (conf <= 50)
+        bias[mode] = round(float(np.median(depth[ok] - view.depth_z_m[ok])) * 1e3, 1)
+    print(f"top-face median depth error (mm): {bias}; seconds per 1280x720 pair: {seconds}")
+    assert abs(bias["HH4"]) < 4.0
+    assert bias["SGBM_3WAY"] > 6.0  # the effect this default avoids
+
+
+def test_sync_reads_svo2_streams_by_index(recorded):
+    """sync + iter_synced_frames over .svo2 streams: timestamps from footers, frames by index."""
+    folder, rig = recorded[:2]
+    streams = [Svo2Stream(p, depth=False) for p in sorted(folder.glob("*.svo2"))]
+    result = sync_camera_streams(streams, min_cameras=1)
+    assert len(result) >= 1  # two frames per camera, clocks up to 50 ms apart
+    stamps = {s.name: s.timestamps_ns() for s in streams}
+    n_sets = 0
+    for row, frames in zip(result.matches, iter_synced_frames(streams, result), strict=True):
+        for j, name in enumerate(result.camera_names):
+            if row[j] >= 0:
+                assert frames[name].index == row[j]
+                assert frames[name].timestamp_ns == stamps[name][row[j]]
+                assert frames[name].depth_m is None
+        n_sets += 1
+    assert n_sets == len(result)
+    assert sum(r.matched for r in result.reports.values()) == int(np.sum(result.matches >= 0))
