@@ -21,8 +21,15 @@ def _dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
 
-def opencv_board(kind: str, cols: int, rows: int, marker_m: float, sep_or_square_m: float,
-                 dictionary: str, first_id: int = 0):  # fmt: skip
+def opencv_board(
+    kind: str,
+    cols: int,
+    rows: int,
+    marker_m: float,
+    sep_or_square_m: float,
+    dictionary: str,
+    first_id: int = 0,
+):
     """The cv2.aruco board object: kind "grid" (sep = marker separation) or "charuco"
     (sep_or_square_m = chessboard square side)."""
     d = _dictionary(dictionary)

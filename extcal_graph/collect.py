@@ -83,15 +83,26 @@ def collect_camera(
             corners = undistort_corners_px(corners, intr)
         depth = DepthSamples.empty()
         if cfg.use_depth and frame.depth_m is not None and len(det.ids):
-            depth = sample_tag_depth(det.ids, det.corners_px, frame.depth_m, frame.confidence,
-                                     depth_cfg)  # fmt: skip
+            depth = sample_tag_depth(
+                det.ids, det.corners_px, frame.depth_m, frame.confidence, depth_cfg
+            )
             if distorted and len(depth):
                 depth.uv_px = undistort_corners_px(depth.uv_px[:, None, :], intr)[:, 0, :]
-        blur = float(np.nanmedian(det.edge_sigma_px)) if len(det.ids) and np.isfinite(
-            det.edge_sigma_px).any() else float("nan")  # fmt: skip
+        blur = (
+            float(np.nanmedian(det.edge_sigma_px))
+            if len(det.ids) and np.isfinite(det.edge_sigma_px).any()
+            else float("nan")
+        )
         ratio = _valid_ratio(det.corners_px, frame.depth_m, depth_cfg) if cfg.use_depth else 0.0
-        obs = FrameObservation(frame.index, frame.timestamp_ns, det.ids, corners, depth,
-                               blur_px=blur, valid_depth_ratio=ratio)  # fmt: skip
+        obs = FrameObservation(
+            frame.index,
+            frame.timestamp_ns,
+            det.ids,
+            corners,
+            depth,
+            blur_px=blur,
+            valid_depth_ratio=ratio,
+        )
         q = frame_quality(4 * len(det.ids), blur, ratio)
         if len(det.ids):
             n_with_tags += 1
@@ -102,8 +113,12 @@ def collect_camera(
             heapq.heapreplace(kept, item)
         if len(det.ids) > best_n:
             best_n = len(det.ids)
-            verify = {"index": frame.index, "image": np.array(frame.image, copy=True),
-                      "depth": None, "conf": None}  # fmt: skip
+            verify = {
+                "index": frame.index,
+                "image": np.array(frame.image, copy=True),
+                "depth": None,
+                "conf": None,
+            }
             if frame.depth_m is not None and not distorted:
                 verify["depth"] = np.array(frame.depth_m, copy=True)
                 verify["conf"] = None if frame.confidence is None else np.array(frame.confidence)

@@ -45,19 +45,24 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
     floor = dict(g.pop("floor", None) or {})
     ground = _build(
         GroundConfig,
-        {**g, "up": str(_section(cfg, "world").get("up", "+Y")),
-         "floor": _build(FloorConfig, floor, "ground.floor")},
+        {
+            **g,
+            "up": str(_section(cfg, "world").get("up", "+Y")),
+            "floor": _build(FloorConfig, floor, "ground.floor"),
+        },
         "ground",
-    )  # fmt: skip
+    )
     target = _section(cfg, "target")
     world = _section(cfg, "world")
     moving = _build(
         MovingConfig,
-        {**{k: v for k, v in target.items() if k != "moving"},
-         "reference_camera": world.get("reference_camera"),
-         "solver": _build(SolverConfig, _section(cfg, "solver"), "solver")},
+        {
+            **{k: v for k, v in target.items() if k != "moving"},
+            "reference_camera": world.get("reference_camera"),
+            "solver": _build(SolverConfig, _section(cfg, "solver"), "solver"),
+        },
         "target",
-    )  # fmt: skip
+    )
     return PipelineConfig(
         moving_target=bool(target.get("moving", False)),
         moving=moving,

@@ -93,7 +93,9 @@ def sample_tag_depth(
     return DepthSamples(tag_ids[keep], uv_px, z[keep], conf[keep], det_index[keep])
 
 
-def median_depth_5x5(depth_m: np.ndarray, uv_px: np.ndarray, cfg: DepthSamplingConfig) -> np.ndarray:
+def median_depth_5x5(
+    depth_m: np.ndarray, uv_px: np.ndarray, cfg: DepthSamplingConfig
+) -> np.ndarray:
     """Median of the valid depth in the 5x5 window around each pixel (NaN where none is valid)."""
     h, w = depth_m.shape
     out = np.full(len(uv_px), np.nan)

@@ -58,14 +58,18 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
     return make_pose(np.column_stack([x, y, z]), eye)
 
 
-def pose_error(world_from_cam_est: np.ndarray, world_from_cam_true: np.ndarray) -> tuple[float, float]:
+def pose_error(
+    world_from_cam_est: np.ndarray, world_from_cam_true: np.ndarray
+) -> tuple[float, float]:
     """(rotation error deg, translation error m) between an estimate and the truth."""
     dR = world_from_cam_est[:3, :3].T @ world_from_cam_true[:3, :3]
     dt = world_from_cam_est[:3, 3] - world_from_cam_true[:3, 3]
     return rotation_angle_deg(dR), float(np.linalg.norm(dt))
 
 
-def project_points(K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray) -> np.ndarray:
+def project_points(
+    K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray
+) -> np.ndarray:
     """Pinhole projection (no distortion) of (N, 3) world points; returns (N, 2) pixels."""
     pc = transform_points(cam_from_world, points_world)
     uv = pc[:, :2] / pc[:, 2:3]

@@ -21,26 +21,43 @@ def build_parser() -> argparse.ArgumentParser:
         description="Calibrate ZED camera extrinsics from recordings of a tagged object "
         "(the seed script's flags; runs the extcal-graph joint graph).",
     )
-    p.add_argument("--svo", nargs="+", required=True, metavar="PATH",
-                   help="one recording per camera (.svo/.svo2), or a folder of them")  # fmt: skip
+    p.add_argument(
+        "--svo",
+        nargs="+",
+        required=True,
+        metavar="PATH",
+        help="one recording per camera (.svo/.svo2), or a folder of them",
+    )
     p.add_argument("--markers", required=True, help="marker map parquet")
     p.add_argument("--aruco-dictionary", default="DICT_APRILTAG_36h11")
     p.add_argument("--auto-align", action="store_true", help="align the world to the ground face")
     p.add_argument("--ground-face", help="ground face name (with --auto-align)")
     p.add_argument("--ground-marker-id", type=int, help="a marker on the ground face")
-    p.add_argument("--verify-depth", action="store_true",
-                   help="report the depth check (always computed; kept for compatibility)")
-    p.add_argument("--refine-depth", action="store_true",
-                   help="use depth in the solve (the seed's depth refinement)")  # fmt: skip
+    p.add_argument(
+        "--verify-depth",
+        action="store_true",
+        help="report the depth check (always computed; kept for compatibility)",
+    )
+    p.add_argument(
+        "--refine-depth",
+        action="store_true",
+        help="use depth in the solve (the seed's depth refinement)",
+    )
     p.add_argument("--max-samples", type=int, help="stop after N frames with detections")
     p.add_argument("--debug", action="store_true")
     p.add_argument("--no-preview", action="store_true", help="never open a window (default)")
     p.add_argument("--output", default="extrinsics.json", help="result JSON path")
-    p.add_argument("--depth-confidence-threshold", type=float,
-                   help="ZED confidence threshold (1..100; LOW = confident)")  # fmt: skip
-    p.add_argument("--source", choices=["auto", "zed_sdk", "svo2", "folder"], default="auto",
-                   help="reader: auto = the ZED SDK if pyzed is installed, else the SDK-free "
-                   ".svo2 reader")  # fmt: skip
+    p.add_argument(
+        "--depth-confidence-threshold",
+        type=float,
+        help="ZED confidence threshold (1..100; LOW = confident)",
+    )
+    p.add_argument(
+        "--source",
+        choices=["auto", "zed_sdk", "svo2", "folder"],
+        default="auto",
+        help="reader: auto = the ZED SDK if pyzed is installed, else the SDK-free .svo2 reader",
+    )
     return p
 
 
@@ -83,8 +100,10 @@ def to_overrides(args: argparse.Namespace) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     overrides = to_overrides(args)
-    logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
+    logging.basicConfig(
+        level=logging.DEBUG if args.debug else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     print("equivalent: extcal-graph " + " ".join(overrides), file=sys.stderr)
     from extcal_graph.cli import _conf_dir, run
 

@@ -18,7 +18,8 @@ class DepthSamples:
     """Depth measured at pixels that lie on a known tag plane.
 
     tag_ids (P,): the tag whose plane the pixel lies on; uv_px (P, 2): ideal pinhole pixel;
-    depth_m (P,): measured Z along the optical axis; confidence (P,): ZED convention, LOW = confident.
+    depth_m (P,): measured Z along the optical axis; confidence (P,): ZED convention,
+    LOW = confident.
     """
 
     tag_ids: np.ndarray
@@ -42,9 +43,12 @@ class DepthSamples:
 
     def select(self, mask: np.ndarray) -> DepthSamples:
         return DepthSamples(
-            self.tag_ids[mask], self.uv_px[mask], self.depth_m[mask], self.confidence[mask],
+            self.tag_ids[mask],
+            self.uv_px[mask],
+            self.depth_m[mask],
+            self.confidence[mask],
             self.det_index[mask],
-        )  # fmt: skip
+        )
 
 
 @dataclass

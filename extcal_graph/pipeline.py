@@ -11,7 +11,11 @@ from extcal_graph.collect import CollectConfig, collect_camera
 from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
-from extcal_graph.graph.calibrate import CalibrationConfig, CalibrationResult, calibrate_observations
+from extcal_graph.graph.calibrate import (
+    CalibrationConfig,
+    CalibrationResult,
+    calibrate_observations,
+)
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
@@ -55,8 +59,12 @@ def observe(
     for s in streams:
         cb = (lambda n, name=s.name: progress(name, n)) if progress else None
         out.append(collect_camera(s, cfg.detect, cfg.calibration.depth_sampling, cfg.collect, cb))
-        log.info("%s: %d frames read, %d tag detections", s.name, out[-1].n_frames_read,
-                 out[-1].n_detections)  # fmt: skip
+        log.info(
+            "%s: %d frames read, %d tag detections",
+            s.name,
+            out[-1].n_frames_read,
+            out[-1].n_detections,
+        )
     return out
 
 
@@ -89,8 +97,10 @@ def calibrate_with_ground(
         )
     if cfg.moving_target:
         if cfg.ground.auto_align:
-            log.warning("ground.auto_align is not supported with target.moving yet: the world is "
-                        "the reference camera")  # fmt: skip
+            log.warning(
+                "ground.auto_align is not supported with target.moving yet: the world is "
+                "the reference camera"
+            )
         result, moving = calibrate_moving(observations, marker_map, cfg.moving)
         gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
         world = {

@@ -25,21 +25,32 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     board = grid_board_map()
-    obs, _ = simulate_moving_target(board, ring_rig(args.cameras, args.seed), args.frames,
-                                    args.seed)  # fmt: skip
+    obs, _ = simulate_moving_target(
+        board, ring_rig(args.cameras, args.seed), args.frames, args.seed
+    )
     runs = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         res, rep = calibrate_moving(obs, board, MovingConfig())
         runs.append((time.perf_counter() - t0, res.timings_s))
     total, timings = min(runs, key=lambda r: r[0])
-    print(json.dumps({
-        "cameras": args.cameras, "frames": args.frames, "graph": res.graph_size,
-        "views": rep.views, "lm_iterations": res.solve.iterations, "best_of": args.repeats,
-        "total_s": round(total, 3), "timings_s": {k: round(v, 3) for k, v in timings.items()},
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
-                   f"{platform.python_version()}",
-    }, indent=2))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "cameras": args.cameras,
+                "frames": args.frames,
+                "graph": res.graph_size,
+                "views": rep.views,
+                "lm_iterations": res.solve.iterations,
+                "best_of": args.repeats,
+                "total_s": round(total, 3),
+                "timings_s": {k: round(v, 3) for k, v in timings.items()},
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
+                f"{platform.python_version()}",
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -34,9 +34,15 @@ def main() -> None:
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         rows += run_seed(seed, args.frames, args.faults, cfg)
         last = rows[-4:]
-        print(f"seed {seed}: " + ", ".join(
-            f"{r['camera']} {r.get('trans_err_mm', float('nan')):.3f} mm "
-            f"{r.get('rot_err_deg', float('nan')):.4f} deg" for r in last), flush=True)  # fmt: skip
+        print(
+            f"seed {seed}: "
+            + ", ".join(
+                f"{r['camera']} {r.get('trans_err_mm', float('nan')):.3f} mm "
+                f"{r.get('rot_err_deg', float('nan')):.4f} deg"
+                for r in last
+            ),
+            flush=True,
+        )
     summary = summarise(rows)
     summary["wall_s"] = time.perf_counter() - t0
     summary["args"] = vars(args)

@@ -34,12 +34,16 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     second = a.separation_mm if a.kind == "grid" else a.square_mm
     if second is None:
-        print(f"error: --{'separation' if a.kind == 'grid' else 'square'}-mm is required for "
-              f"--kind {a.kind}", file=sys.stderr)  # fmt: skip
+        print(
+            f"error: --{'separation' if a.kind == 'grid' else 'square'}-mm is required for "
+            f"--kind {a.kind}",
+            file=sys.stderr,
+        )
         return 2
     try:
-        board = opencv_board(a.kind, a.cols, a.rows, a.marker_mm / 1e3, second / 1e3, a.dictionary,
-                             a.first_id)  # fmt: skip
+        board = opencv_board(
+            a.kind, a.cols, a.rows, a.marker_mm / 1e3, second / 1e3, a.dictionary, a.first_id
+        )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

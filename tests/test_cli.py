@@ -19,18 +19,21 @@ REPO = Path(__file__).resolve().parents[1]
 
 def run_cli(*overrides: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "extcal_graph.cli", *overrides,
-         f"hydra.run.dir={cwd / 'hydra'}"],  # fmt: skip
-        cwd=cwd, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [sys.executable, "-m", "extcal_graph.cli", *overrides, f"hydra.run.dir={cwd / 'hydra'}"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("cli")
     out = tmp / "result.json"
-    proc = run_cli("source.cameras=3", "source.frames=3", "source.seed=4", f"output.json={out}",
-                   cwd=tmp)  # fmt: skip
+    proc = run_cli(
+        "source.cameras=3", "source.frames=3", "source.seed=4", f"output.json={out}", cwd=tmp
+    )
     return proc, out
 
 
@@ -60,8 +63,13 @@ def test_default_sim_run_writes_json_close_to_truth(sim_run):
 
 def test_gate_failure_exits_3_with_reasons(tmp_path):
     out = tmp_path / "r.json"
-    proc = run_cli("source.cameras=2", "source.frames=2", "gates.max_sigma_trans_mm=0.001",
-                   f"output.json={out}", cwd=tmp_path)  # fmt: skip
+    proc = run_cli(
+        "source.cameras=2",
+        "source.frames=2",
+        "gates.max_sigma_trans_mm=0.001",
+        f"output.json={out}",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 3, proc.stderr[-2000:]
     doc = json.loads(out.read_text())
     for cam in doc["cameras"].values():

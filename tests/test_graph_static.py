@@ -23,8 +23,9 @@ from extcal_graph.sim.rig import default_rig
 MAP = box_marker_map()
 
 
-def _run(seed: int, n_frames: int = 10, noise=ObservationNoise(), cfg=CalibrationConfig(),
-         mutate=None):  # fmt: skip
+def _run(
+    seed: int, n_frames: int = 10, noise=ObservationNoise(), cfg=CalibrationConfig(), mutate=None
+):
     rig = default_rig(MAP, 4, seed)
     obs = simulate_observations(MAP, rig, n_frames, noise, seed)
     if mutate is not None:
@@ -233,6 +234,8 @@ def test_tag_pose_refinement_absorbs_a_hand_built_box():
         )
         for cfg, out in ((CalibrationConfig(), base), (cfg_tags, refined)):
             res = calibrate_observations(copy.deepcopy(obs), MAP, cfg)
-            out += [pose_error(c.world_from_cam, rig.camera(c.name).world_from_cam)[1]
-                    for c in res.cameras]  # fmt: skip
+            out += [
+                pose_error(c.world_from_cam, rig.camera(c.name).world_from_cam)[1]
+                for c in res.cameras
+            ]
     assert np.median(refined) < 0.8 * np.median(base), (np.median(base), np.median(refined))

@@ -12,20 +12,51 @@ from extcal_graph.legacy_cli import build_parser, main, to_overrides
 
 
 def test_every_flag_maps_to_an_override(tmp_path):
-    args = build_parser().parse_args([
-        "--svo", "a.svo2", "b.svo2", "--markers", "m.parquet", "--aruco-dictionary", "DICT_4X4_50",
-        "--auto-align", "--ground-face", "bottom", "--ground-marker-id", "21", "--verify-depth",
-        "--refine-depth", "--max-samples", "30", "--debug", "--no-preview", "--output", "o.json",
-        "--depth-confidence-threshold", "40", "--source", "svo2",
-    ])  # fmt: skip
+    args = build_parser().parse_args(
+        [
+            "--svo",
+            "a.svo2",
+            "b.svo2",
+            "--markers",
+            "m.parquet",
+            "--aruco-dictionary",
+            "DICT_4X4_50",
+            "--auto-align",
+            "--ground-face",
+            "bottom",
+            "--ground-marker-id",
+            "21",
+            "--verify-depth",
+            "--refine-depth",
+            "--max-samples",
+            "30",
+            "--debug",
+            "--no-preview",
+            "--output",
+            "o.json",
+            "--depth-confidence-threshold",
+            "40",
+            "--source",
+            "svo2",
+        ]
+    )
     ov = to_overrides(args)
     for expected in [
-        "source=svo2", "source.path=[a.svo2,b.svo2]", "markers.path=m.parquet",
-        "detect.dictionary=DICT_4X4_50", "ground.auto_align=true", "ground.face=bottom",
-        "ground.marker_id=21", "depth.use=true", "collect.max_samples=30", "debug=true",
-        "output.preview=false", "output.json=o.json", "depth.confidence_threshold=40",
+        "source=svo2",
+        "source.path=[a.svo2,b.svo2]",
+        "markers.path=m.parquet",
+        "detect.dictionary=DICT_4X4_50",
+        "ground.auto_align=true",
+        "ground.face=bottom",
+        "ground.marker_id=21",
+        "depth.use=true",
+        "collect.max_samples=30",
+        "debug=true",
+        "output.preview=false",
+        "output.json=o.json",
+        "depth.confidence_threshold=40",
         "+source.confidence_threshold=40",
-    ]:  # fmt: skip
+    ]:
         assert expected in ov, (expected, ov)
     plain = to_overrides(build_parser().parse_args(["--svo", "x.svo2", "--markers", "m.parquet"]))
     assert "depth.use=false" in plain  # the seed refined with depth only when asked
@@ -41,8 +72,17 @@ def test_legacy_run_on_a_folder_session(tmp_path, capsys):
     write_session(tmp_path / "session", sess.streams)
     save_marker_map(mm, tmp_path / "map.parquet")
     out = tmp_path / "out.json"
-    code = main(["--svo", str(tmp_path / "session"), "--markers", str(tmp_path / "map.parquet"),
-                 "--refine-depth", "--output", str(out)])  # fmt: skip
+    code = main(
+        [
+            "--svo",
+            str(tmp_path / "session"),
+            "--markers",
+            str(tmp_path / "map.parquet"),
+            "--refine-depth",
+            "--output",
+            str(out),
+        ]
+    )
     assert code == 0
     doc = json.loads(out.read_text())
     for name, cam in doc["cameras"].items():

@@ -53,8 +53,9 @@ def test_camera_sharing_no_frame_is_reported_not_solved():
     for o in obs[:4]:
         for i in seen4:
             f = o.frames[i]
-            o.frames[i] = FrameObservation(f.frame_index, f.timestamp_ns, np.zeros(0, int),
-                                           np.zeros((0, 4, 2)))  # fmt: skip
+            o.frames[i] = FrameObservation(
+                f.frame_index, f.timestamp_ns, np.zeros(0, int), np.zeros((0, 4, 2))
+            )
     res, rep = calibrate_moving(obs, BOARD, MovingConfig())
     bad = res.cameras[4]
     assert bad.world_from_cam is None

@@ -66,14 +66,21 @@ def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
     delta, so its covariance is Ad Sigma Ad^T (GTSAM order [rx ry rz tx ty tz]).
     """
     tag_key_of, tag_centre = {}, {}
-    sig = np.r_[np.full(3, np.radians(cfg.tag_prior_sigma_deg)),
-                np.full(3, cfg.tag_prior_sigma_mm * 1e-3)]  # fmt: skip
+    sig = np.r_[
+        np.full(3, np.radians(cfg.tag_prior_sigma_deg)), np.full(3, cfg.tag_prior_sigma_mm * 1e-3)
+    ]
     for tid in np.unique(corners.tag_id[in_graph]):
         tid = int(tid)
         centre = corners.point_m[corners.tag_id == tid].mean(axis=0)
-        pts = {int(c): p for c, p in zip(corners.corner[corners.tag_id == tid],
-                                          corners.point_m[corners.tag_id == tid], strict=True)}
-        if len(pts) == 4:  # fmt: skip
+        pts = {
+            int(c): p
+            for c, p in zip(
+                corners.corner[corners.tag_id == tid],
+                corners.point_m[corners.tag_id == tid],
+                strict=True,
+            )
+        }
+        if len(pts) == 4:
             centre = np.mean([pts[c] for c in range(4)], axis=0)
         world_from_tag = gtsam.Pose3(gtsam.Rot3(), gtsam.Point3(*centre))
         ad = world_from_tag.AdjointMap()
@@ -127,8 +134,9 @@ def build_graph(
         tag_key_of, tag_centre = _add_tag_poses(graph, values, corners, in_graph, cfg)
     point_key_of: dict[tuple[int, int], int] = {}
     point_noise = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
-    for tid, c, p in zip(corners.tag_id[in_graph], corners.corner[in_graph],
-                         corners.point_m[in_graph], strict=True):  # fmt: skip
+    for tid, c, p in zip(
+        corners.tag_id[in_graph], corners.corner[in_graph], corners.point_m[in_graph], strict=True
+    ):
         key = (int(tid), int(c))
         if key not in point_key_of:
             k = L(len(point_key_of))
@@ -138,8 +146,10 @@ def build_graph(
             values.insert(k, gtsam.Point3(*q))
             graph.add(gtsam.PriorFactorPoint3(k, gtsam.Point3(*q), point_noise))
 
-    cal = {ci: gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy) for ci, intr in
-           enumerate(intrinsics)}  # fmt: skip
+    cal = {
+        ci: gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
+        for ci, intr in enumerate(intrinsics)
+    }
     noise_cache: dict[tuple[float, float], gtsam.noiseModel.Base] = {}
     n_proj = 0
     for k in np.flatnonzero(in_graph):
@@ -152,10 +162,18 @@ def build_graph(
             noise = noise_cache[nkey] = projection_noise(sig, hk)
         pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
         if cfg.refine_tag_poses:
-            graph.add(gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                np.asarray(corners.uv_px[k], dtype=float), noise,
-                tag_key_of[int(corners.tag_id[k])], X(ci), pk, cal[ci], False, False,
-            ))  # fmt: skip
+            graph.add(
+                gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                    np.asarray(corners.uv_px[k], dtype=float),
+                    noise,
+                    tag_key_of[int(corners.tag_id[k])],
+                    X(ci),
+                    pk,
+                    cal[ci],
+                    False,
+                    False,
+                )
+            )
         else:
             graph.add(make_projection_factor(corners.uv_px[k], noise, X(ci), pk, cal[ci]))
         n_proj += 1
@@ -167,7 +185,9 @@ def build_graph(
             s0 = 1.0 if initial_scale is None else float(initial_scale.get(ci, 1.0))
             values.insert(S(ci), s0)
             sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
-            graph.add(gtsam.PriorFactorDouble(S(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+            graph.add(
+                gtsam.PriorFactorDouble(S(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma))
+            )
         # static mode: one vectorised factor per camera (chunks bound the Jacobian size)
         for ci in scale_cams:
             idx = np.flatnonzero(depth.cam == ci)
@@ -177,10 +197,17 @@ def build_graph(
                     continue
                 rays = np.column_stack([depth.uv_px[chunk], np.ones(len(chunk))]) @ Kinv.T
                 samples = DepthPlaneSamples.from_arrays(
-                    rays, depth.tag_id[chunk], depth.plane_normal[chunk], depth.plane_offset[chunk], depth.depth_m[chunk]
+                    rays,
+                    depth.tag_id[chunk],
+                    depth.plane_normal[chunk],
+                    depth.plane_offset[chunk],
+                    depth.depth_m[chunk],
                 )
-                graph.add(make_depth_factor(X(ci), S(ci), samples, depth.sigma_m[chunk],
-                                            depth_huber_k[chunk]))  # fmt: skip
+                graph.add(
+                    make_depth_factor(
+                        X(ci), S(ci), samples, depth.sigma_m[chunk], depth_huber_k[chunk]
+                    )
+                )
                 n_depth_f += 1
                 n_depth_s += len(chunk)
 

@@ -15,9 +15,9 @@ import numpy as np
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, transform_points
 from extcal_graph.graph.build import (
+    GraphConfig,
     S,
     X,
-    GraphConfig,
     build_graph,
     corner_residuals_px,
     depth_residuals_m,
@@ -30,12 +30,11 @@ from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
 from extcal_graph.graph.measurements import collect_corners, collect_depth
 from extcal_graph.graph.noise import (
     NoiseConfig,
-    group_sizes,
     per_measurement_sigma,
     systematic_sigma,
     temporal_sigma,
 )
-from extcal_graph.graph.solve import SolveReport, SolverConfig, solve
+from extcal_graph.graph.solve import SolverConfig, SolveReport, solve
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -143,18 +142,25 @@ def calibrate_observations(
     corners_by_id = marker_map.corners_by_id()
     inits: list[CameraInit] = [initialise_camera(c, corners_by_id, cfg.init) for c in cams]
     if cfg.best_k is not None:
-        pairs = [keep_best_frames(c, i, corners_by_id, cfg.best_k) for c, i in zip(cams, inits,
-                                                                                strict=True)]
-        cams = [p[0] for p in pairs]  # fmt: skip
+        pairs = [
+            keep_best_frames(c, i, corners_by_id, cfg.best_k)
+            for c, i in zip(cams, inits, strict=True)
+        ]
+        cams = [p[0] for p in pairs]
         inits = [p[1] for p in pairs]
     timings["initialise"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    corners = collect_corners(list(cams), inits, corners_by_id)
+    corners = collect_corners(
+        list(cams), inits, corners_by_id, min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0
+    )
     depth = collect_depth(
-        list(cams), inits, corners_by_id, cfg.noise.depth_sigma_k_per_m,
+        list(cams),
+        inits,
+        corners_by_id,
+        cfg.noise.depth_sigma_k_per_m,
         cfg.noise.depth_confidence_scale,
-    )  # fmt: skip
+    )
     intrinsics = [c.intrinsics for c in cams]
 
     # cameras that cannot enter the graph at all
@@ -163,8 +169,12 @@ def calibrate_observations(
         if not init.ok:
             failures[ci] = init.reason
             continue
-        distinct = {(t, c) for t, c in zip(corners.tag_id[corners.cam == ci],
-                                           corners.corner[corners.cam == ci], strict=True)}  # fmt: skip
+        distinct = {
+            (t, c)
+            for t, c in zip(
+                corners.tag_id[corners.cam == ci], corners.corner[corners.cam == ci], strict=True
+            )
+        }
         if len(distinct) < cfg.min_corners_in_graph:
             failures[ci] = (
                 f"only {len(distinct)} distinct corners agree with the marker map: the pose is "
@@ -199,9 +209,16 @@ def calibrate_observations(
     t0 = time.perf_counter()
     if solvable:
         problem = build_graph(
-            intrinsics, solvable, corners, depth, hk_c, hk_d, cfg.graph,
-            initial_scale=scale0 or None, extra_factors=extra_factors,
-        )  # fmt: skip
+            intrinsics,
+            solvable,
+            corners,
+            depth,
+            hk_c,
+            hk_d,
+            cfg.graph,
+            initial_scale=scale0 or None,
+            extra_factors=extra_factors,
+        )
         timings["build"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         values, report = solve(problem, cfg.solver)
@@ -212,18 +229,33 @@ def calibrate_observations(
             # with the refined tags, then solve again
             moved = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
             sigma_b_c, sigma_b_d = _systematic_sigmas(
-                moved, depth, world_from_cam, scale, intrinsics, sig_e_c, sig_e_d, cfg.noise,
+                moved,
+                depth,
+                world_from_cam,
+                scale,
+                intrinsics,
+                sig_e_c,
+                sig_e_d,
+                cfg.noise,
                 extra_params=6 * len(problem.tag_key_of),
-            )  # fmt: skip
+            )
             hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
             problem = build_graph(
-                intrinsics, world_from_cam, corners, depth, hk_c, hk_d, cfg.graph,
-                initial_scale=scale or None, extra_factors=extra_factors,
-            )  # fmt: skip
+                intrinsics,
+                world_from_cam,
+                corners,
+                depth,
+                hk_c,
+                hk_d,
+                cfg.graph,
+                initial_scale=scale or None,
+                extra_factors=extra_factors,
+            )
             values, report = solve(problem, cfg.solver)
             world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
-            scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices
-                     if values.exists(S(ci))}  # fmt: skip
+            scale = {
+                ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))
+            }
     timings["solve"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -256,19 +288,22 @@ def calibrate_observations(
                 n_frames=len(cam.frames),
                 n_tags=len(tags),
                 n_corners=int(sel.sum()),
-                n_corners_distinct=len(set(zip(corners.tag_id[sel], corners.corner[sel],
-                                               strict=True))),  # fmt: skip
+                n_corners_distinct=len(
+                    set(zip(corners.tag_id[sel], corners.corner[sel], strict=True))
+                ),
                 n_tags_rejected=inits[ci].n_tags_rejected,
                 n_corners_rejected=inits[ci].n_corners_rejected,
                 reprojection_rmse_px=(
-                    float(np.sqrt(np.nanmean(np.sum(rc**2, axis=1)))) if T is not None and
-                    len(rc) else None
-                ),  # fmt: skip
+                    float(np.sqrt(np.nanmean(np.sum(rc**2, axis=1))))
+                    if T is not None and len(rc)
+                    else None
+                ),
                 depth_rmse_m=inlier_rmse(rd)[0] if T is not None and len(rd) else None,
                 depth_outlier_fraction=inlier_rmse(rd)[1] if T is not None and len(rd) else None,
                 n_depth_samples=int((depth.cam == ci).sum()),
-                depth_verify_before=_depth_verify(cam, init_T, tags, corners_by_id,
-                                                  cfg.depth_sampling),  # fmt: skip
+                depth_verify_before=_depth_verify(
+                    cam, init_T, tags, corners_by_id, cfg.depth_sampling
+                ),
                 depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
@@ -280,8 +315,9 @@ def calibrate_observations(
         "depth_sigma_temporal_model_units": float(sig_e_d),
         "depth_sigma_systematic_model_units": {
             cams[ci].name: float(np.median(sigma_b_d[depth.cam == ci]))
-            for ci in world_from_cam if (depth.cam == ci).any()
-        },  # fmt: skip
+            for ci in world_from_cam
+            if (depth.cam == ci).any()
+        },
         "correlated_repeats": cfg.noise.correlated_repeats,
     }
     size = {
@@ -311,7 +347,10 @@ def _systematic_sigmas(
     res_c = corner_residuals_px(corners, poses, intrinsics) / corners.scale[:, None]
     ok = np.all(np.isfinite(res_c), axis=1)
     sigma_b_c = systematic_sigma(
-        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params,
+        res_c[ok],
+        _regroup(corners.group[ok]),
+        sig_e_c,
+        6 * len(poses) + extra_params,
         cfg.corner_sigma_floor_px,
     )
     res_d = depth_residuals_m(depth, poses, scale, intrinsics) / np.maximum(

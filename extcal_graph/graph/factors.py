@@ -59,10 +59,12 @@ class DepthPlaneSamples:
         """plane_ids (P,): samples with the same id share one plane (normals/offsets per sample)."""
         _, first, index = np.unique(plane_ids, return_index=True, return_inverse=True)
         return DepthPlaneSamples(
-            np.ascontiguousarray(rays, dtype=float), index.reshape(-1),
-            np.ascontiguousarray(normals[first]), np.ascontiguousarray(offsets[first]),
+            np.ascontiguousarray(rays, dtype=float),
+            index.reshape(-1),
+            np.ascontiguousarray(normals[first]),
+            np.ascontiguousarray(offsets[first]),
             np.asarray(depth_m, dtype=float),
-        )  # fmt: skip
+        )
 
 
 def depth_plane_residuals(

@@ -23,8 +23,9 @@ def frame_scores(
     if not init.ok:
         return scores
     cam_from_world = invert_pose(init.world_from_cam)
-    for i, (f, m, keep) in enumerate(zip(cam.frames, init.tag_inliers, init.corner_keep,
-                                         strict=True)):  # fmt: skip
+    for i, (f, m, keep) in enumerate(
+        zip(cam.frames, init.tag_inliers, init.corner_keep, strict=True)
+    ):
         sq = []
         for j in np.flatnonzero(m):
             uv = project_points(cam.intrinsics.K, cam_from_world, corners_by_id[int(f.ids[j])])
@@ -47,6 +48,11 @@ def keep_best_frames(
     scores = frame_scores(cam, init, corners_by_id)
     best = np.sort(np.argsort(-scores, kind="stable")[:k])
     cam2 = CameraObservations(**{**cam.__dict__, "frames": [cam.frames[i] for i in best]})
-    init2 = CameraInit(**{**init.__dict__, "tag_inliers": [init.tag_inliers[i] for i in best],
-                          "corner_keep": [init.corner_keep[i] for i in best]})  # fmt: skip
+    init2 = CameraInit(
+        **{
+            **init.__dict__,
+            "tag_inliers": [init.tag_inliers[i] for i in best],
+            "corner_keep": [init.corner_keep[i] for i in best],
+        }
+    )
     return cam2, init2

@@ -72,8 +72,9 @@ def make_floor_factor(
     """One 3-dimensional factor on a camera pose (and its depth scale, when it has one)."""
     noise: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(fit.covariance))
     if huber_k:
-        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
-                                               noise)  # fmt: skip
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise
+        )
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose3(pose_key)

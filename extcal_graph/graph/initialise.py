@@ -132,9 +132,13 @@ def _hypotheses(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> list[np.ndar
             ok, rvec, tvec, _ = cv2.solvePnPRansac(
                 np.ascontiguousarray(obj.reshape(-1, 1, 3)),
                 np.ascontiguousarray(img.reshape(-1, 1, 2)),
-                K, None, iterationsCount=200, reprojectionError=4.0, confidence=0.999,
+                K,
+                None,
+                iterationsCount=200,
+                reprojectionError=4.0,
+                confidence=0.999,
                 flags=cv2.SOLVEPNP_SQPNP,
-            )  # fmt: skip
+            )
             if ok:
                 hyps.append(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
         except cv2.error:
@@ -163,8 +167,10 @@ def initialise_camera(
         tracks = _tracks(cam, known, radius_px=cfg.hypothesis_inlier_px * 2)
     else:
         ref = int(np.argmax([int(k.sum()) for k in known]))
-        tracks = [_Track(int(cam.frames[ref].ids[i]), [(ref, int(i))], cam.frames[ref].corners_px[i])
-                  for i in np.flatnonzero(known[ref])]  # fmt: skip
+        tracks = [
+            _Track(int(cam.frames[ref].ids[i]), [(ref, int(i))], cam.frames[ref].corners_px[i])
+            for i in np.flatnonzero(known[ref])
+        ]
     obj = np.stack([corners_by_id[t.tag_id] for t in tracks])
     img = np.stack([t.corners_px for t in tracks])
 
@@ -195,7 +201,9 @@ def initialise_camera(
     for t, o in enumerate(obj):
         n = -np.cross(o[1] - o[0], o[3] - o[0])
         v = eye - o.mean(axis=0)
-        if n @ v < np.cos(np.radians(cfg.max_view_angle_deg)) * np.linalg.norm(n) * np.linalg.norm(v):
+        if n @ v < np.cos(np.radians(cfg.max_view_angle_deg)) * np.linalg.norm(n) * np.linalg.norm(
+            v
+        ):
             track_ok[t] = False
     n_tag_rej = n_corner_rej = 0
     sq = []
@@ -205,7 +213,9 @@ def initialise_camera(
             if not ok:
                 n_tag_rej += 1
                 continue
-            e = _tag_errors(cam_from_world, K, corners_by_id[tr.tag_id][None], f.corners_px[i][None])[0]
+            e = _tag_errors(
+                cam_from_world, K, corners_by_id[tr.tag_id][None], f.corners_px[i][None]
+            )[0]
             keep = e < cfg.corner_outlier_px
             if static_scene and len(tr.members) >= 3:
                 keep &= np.linalg.norm(f.corners_px[i] - tr.corners_px, axis=1) < (

@@ -19,7 +19,9 @@ class CameraMarginal:
     sigma_trans_mm: np.ndarray  # (3,) along world axes
 
 
-def world_axis_sigmas(world_from_cam: np.ndarray, cov_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def world_axis_sigmas(
+    world_from_cam: np.ndarray, cov_body: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Rotate a body-frame Pose3 covariance into world axes: (sigma_rot_deg, sigma_trans_mm).
 
     GTSAM's retract is T * Exp(xi): the rotation part perturbs R on the right, so world-frame

@@ -157,9 +157,18 @@ def collect_depth(
     if not parts["cam"]:
         z0 = np.zeros(0)
         return DepthMeasurements(
-            z0.astype(int), z0.astype(int), z0.astype(int), np.zeros((0, 2)), z0, z0,
-            np.zeros((0, 3)), z0, z0.astype(int), z0, z0,
-        )  # fmt: skip
+            z0.astype(int),
+            z0.astype(int),
+            z0.astype(int),
+            np.zeros((0, 2)),
+            z0,
+            z0,
+            np.zeros((0, 3)),
+            z0,
+            z0.astype(int),
+            z0,
+            z0,
+        )
     cam_a = np.concatenate(parts["cam"]).astype(int)
     tag_a = np.concatenate(parts["tag"]).astype(int)
     uv = np.concatenate(parts["uv"]).astype(float)

@@ -24,7 +24,7 @@ import numpy as np
 
 from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.graph.build import pose3
-from extcal_graph.graph.calibrate import CameraResult, CalibrationResult, DepthVerify
+from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.factors import projection_noise
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
@@ -97,9 +97,13 @@ def _view_pose(ids, corners_px, corners_by_id, K, inlier_px):
     best = None
     try:
         flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-        ok, rvec, tvec = cv2.solvePnP(np.ascontiguousarray(pts.reshape(-1, 1, 3)),
-                                      np.ascontiguousarray(corners_px.reshape(-1, 1, 2)),
-                                      K, None, flags=flag)  # fmt: skip
+        ok, rvec, tvec = cv2.solvePnP(
+            np.ascontiguousarray(pts.reshape(-1, 1, 3)),
+            np.ascontiguousarray(corners_px.reshape(-1, 1, 2)),
+            K,
+            None,
+            flags=flag,
+        )
         if ok:
             best = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
     except cv2.error:
@@ -189,8 +193,9 @@ def calibrate_moving(
             f = cams[ci].frames[int(fi)]
             if not len(f.ids):
                 continue
-            out = _view_pose(f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K,
-                             cfg.view_inlier_px)  # fmt: skip
+            out = _view_pose(
+                f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K, cfg.view_inlier_px
+            )
             if out is None:
                 continue
             T, ids, cp, keep = out
@@ -220,8 +225,10 @@ def calibrate_moving(
         if ci in ref_comp:
             continue
         if not any(v.cam == ci for v in views):
-            failures[ci] = (f"{names[ci]} never saw the target whole enough for a pose: record "
-                            "the target in its view")  # fmt: skip
+            failures[ci] = (
+                f"{names[ci]} never saw the target whole enough for a pose: record "
+                "the target in its view"
+            )
         else:
             failures[ci] = (
                 f"{names[ci]} shares no frame with {_names(names, ref_comp)}: record the target "
@@ -256,17 +263,22 @@ def calibrate_moving(
 
     sigma = cfg.corner_sigma_px
     dropped: list[dict] = []
-    values = problem = report = None
+    values = report = None
     for pass_ in range(2):
-        graph, initial = _build(cams, views, world_from_cam, target_from_world, corners_by_id,
-                                ref, sigma, cfg.huber_k)  # fmt: skip
+        graph, initial = _build(
+            cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, cfg.huber_k
+        )
         if pass_ == 1 and not dropped:
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(_Problem(graph, initial), cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
         target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
-        res = {id(v): _view_residuals(v, cams[v.cam].intrinsics.K, world_from_cam,
-                                      target_from_world, corners_by_id) for v in views}  # fmt: skip
+        res = {
+            id(v): _view_residuals(
+                v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, corners_by_id
+            )
+            for v in views
+        }
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
         if pass_ == 1:
@@ -276,8 +288,13 @@ def calibrate_moving(
         keep_views = []
         for v in views:
             if v.rmse_px > limit:
-                dropped.append({"camera": names[v.cam], "frame": int(cams[v.cam].frames[
-                    v.frame_pos].frame_index), "rmse_px": v.rmse_px})  # fmt: skip
+                dropped.append(
+                    {
+                        "camera": names[v.cam],
+                        "frame": int(cams[v.cam].frames[v.frame_pos].frame_index),
+                        "rmse_px": v.rmse_px,
+                    }
+                )
             else:
                 keep_views.append(v)
         views = keep_views
@@ -299,27 +316,69 @@ def calibrate_moving(
     for ci, cam in enumerate(cams):
         vs = [v for v in views if v.cam == ci]
         T = world_from_cam.get(ci)
-        r = (np.concatenate([_view_residuals(v, cam.intrinsics.K, world_from_cam, target_from_world,
-             corners_by_id) for v in vs]) if vs and T is not None else np.zeros((0, 2)))  # fmt: skip
+        r = (
+            np.concatenate(
+                [
+                    _view_residuals(
+                        v, cam.intrinsics.K, world_from_cam, target_from_world, corners_by_id
+                    )
+                    for v in vs
+                ]
+            )
+            if vs and T is not None
+            else np.zeros((0, 2))
+        )
         tags = {int(i) for v in vs for i in v.ids}
-        distinct = {(int(i), c) for v in vs for i, kk in zip(v.ids, v.corner_keep, strict=True)
-                    for c in np.flatnonzero(kk)}  # fmt: skip
-        results.append(CameraResult(
-            name=cam.name, serial=cam.serial, world_from_cam=T, marginal=marginals.get(ci),
-            depth_scale=None, n_frames=len(vs), n_tags=len(tags), n_corners=len(r),
-            n_corners_distinct=len(distinct), n_tags_rejected=0, n_corners_rejected=0,
-            reprojection_rmse_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) if len(r) else None,
-            depth_rmse_m=None, depth_outlier_fraction=None, n_depth_samples=0,
-            depth_verify_before=DepthVerify(None, 0), depth_verify_after=DepthVerify(None, 0),
-            failure=failures.get(ci, ""),
-        ))  # fmt: skip
-    edge_json = [{"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]),
-                  "inliers": n} for (i, j), (_, n) in sorted(edges.items())]  # fmt: skip
-    moving = MovingReport(names[ref], len(by_set), len(views), dropped, edge_json,
-                          [[names[i] for i in sorted(c)] for c in comps], per_view, sigma)  # fmt: skip
+        distinct = {
+            (int(i), c)
+            for v in vs
+            for i, kk in zip(v.ids, v.corner_keep, strict=True)
+            for c in np.flatnonzero(kk)
+        }
+        results.append(
+            CameraResult(
+                name=cam.name,
+                serial=cam.serial,
+                world_from_cam=T,
+                marginal=marginals.get(ci),
+                depth_scale=None,
+                n_frames=len(vs),
+                n_tags=len(tags),
+                n_corners=len(r),
+                n_corners_distinct=len(distinct),
+                n_tags_rejected=0,
+                n_corners_rejected=0,
+                reprojection_rmse_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
+                if len(r)
+                else None,
+                depth_rmse_m=None,
+                depth_outlier_fraction=None,
+                n_depth_samples=0,
+                depth_verify_before=DepthVerify(None, 0),
+                depth_verify_after=DepthVerify(None, 0),
+                failure=failures.get(ci, ""),
+            )
+        )
+    edge_json = [
+        {"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]), "inliers": n}
+        for (i, j), (_, n) in sorted(edges.items())
+    ]
+    moving = MovingReport(
+        names[ref],
+        len(by_set),
+        len(views),
+        dropped,
+        edge_json,
+        [[names[i] for i in sorted(c)] for c in comps],
+        per_view,
+        sigma,
+    )
     noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
-    size = {"projection_factors": graph.size(), "target_poses": len(target_from_world),
-            "cameras": len(world_from_cam)}  # fmt: skip
+    size = {
+        "projection_factors": graph.size(),
+        "target_poses": len(target_from_world),
+        "cameras": len(world_from_cam),
+    }
     timings["total"] = time.perf_counter() - t_start
     return CalibrationResult(results, report, noise, timings, size), moving
 
@@ -335,14 +394,19 @@ def _build(cams, views, world_from_cam, target_from_world, corners_by_id, ref, s
     values = gtsam.Values()
     for ci, T in world_from_cam.items():
         values.insert(X(ci), pose3(T))
-    graph.add(gtsam.PriorFactorPose3(X(ref), pose3(world_from_cam[ref]),
-                                     gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))  # fmt: skip
+    graph.add(
+        gtsam.PriorFactorPose3(
+            X(ref), pose3(world_from_cam[ref]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+        )
+    )
     for k, T in target_from_world.items():
         values.insert(O(k), pose3(T))
     point_key: dict[tuple[int, int], int] = {}
     pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
-    cal = {ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx,
-                             c.intrinsics.cy) for ci, c in enumerate(cams)}  # fmt: skip
+    cal = {
+        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
+        for ci, c in enumerate(cams)
+    }
     noise = projection_noise(sigma, huber_k)
     for v in views:
         if v.set_index not in target_from_world:
@@ -355,10 +419,18 @@ def _build(cams, views, world_from_cam, target_from_world, corners_by_id, ref, s
                     p = gtsam.Point3(*corners_by_id[int(tid)][c])
                     values.insert(point_key[key], p)
                     graph.add(gtsam.PriorFactorPoint3(point_key[key], p, pnoise))
-                graph.add(gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(v.corners_px[i, c], dtype=float), noise, O(v.set_index), X(v.cam),
-                    point_key[key], cal[v.cam], False, False,
-                ))  # fmt: skip
+                graph.add(
+                    gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                        np.asarray(v.corners_px[i, c], dtype=float),
+                        noise,
+                        O(v.set_index),
+                        X(v.cam),
+                        point_key[key],
+                        cal[v.cam],
+                        False,
+                        False,
+                    )
+                )
     return graph, values
 
 

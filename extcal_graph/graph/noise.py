@@ -28,6 +28,7 @@ class NoiseConfig:
     correlated_repeats: bool = True  # False = treat frames as independent (dishonest baseline)
     estimate_from_residuals: bool = True
     huber_k: float = 2.0  # Huber threshold in single-measurement sigmas
+    view_angle_weighting: bool = True  # corner error scale 1 / cos(viewing angle of the tag)
 
 
 def group_sizes(group: np.ndarray) -> np.ndarray:
@@ -43,14 +44,14 @@ def group_means(values: np.ndarray, group: np.ndarray) -> np.ndarray:
     n_groups = int(group.max()) + 1 if len(group) else 0
     counts = np.bincount(group, minlength=n_groups).astype(float)
     flat = values.reshape(len(group), -1)
-    sums = np.stack([np.bincount(group, weights=flat[:, j], minlength=n_groups) for j in
-                     range(flat.shape[1])], axis=1)  # fmt: skip
+    sums = np.stack(
+        [np.bincount(group, weights=flat[:, j], minlength=n_groups) for j in range(flat.shape[1])],
+        axis=1,
+    )
     return (sums / np.maximum(counts, 1.0)[:, None]).reshape((n_groups,) + values.shape[1:])
 
 
-def temporal_sigma(
-    values: np.ndarray, group: np.ndarray, scale: np.ndarray | None = None
-) -> float:
+def temporal_sigma(values: np.ndarray, group: np.ndarray, scale: np.ndarray | None = None) -> float:
     """Pooled within-group standard deviation (robust: 1.4826 MAD of the deviations from each
     group's median, corrected for the n - 1 degrees of freedom of small groups), in units of
     `scale` (per measurement) when given."""
@@ -99,9 +100,12 @@ def systematic_sigma(
 
 
 def per_measurement_sigma(
-    scale: np.ndarray, group: np.ndarray, sigma_b: float | np.ndarray, sigma_e: float,
+    scale: np.ndarray,
+    group: np.ndarray,
+    sigma_b: float | np.ndarray,
+    sigma_e: float,
     correlated: bool,
-) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+) -> tuple[np.ndarray, np.ndarray]:
     """(graph sigma s_k, single-measurement sigma) per measurement."""
     n = group_sizes(group).astype(float)
     sb2 = np.asarray(sigma_b, dtype=float) ** 2

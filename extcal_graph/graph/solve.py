@@ -56,4 +56,6 @@ def solve(problem: GraphProblem, cfg: SolverConfig) -> tuple[gtsam.Values, Solve
         term = "error_increased"
     else:
         term = "converged"
-    return values, SolveReport(iters, float(initial_error), float(final_error), term, wall, float(lam))
+    return values, SolveReport(
+        iters, float(initial_error), float(final_error), term, wall, float(lam)
+    )

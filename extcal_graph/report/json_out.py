@@ -78,12 +78,15 @@ def result_json(
         "world": world
         or {
             "frame": "marker_map",
-            "description": "the marker map's object frame; metres; cameras x right, y down, z forward",
+            "description": "the marker map's object frame; metres; "
+            "cameras x right, y down, z forward",
         },
         "all_passed": all(g.passed for g in gates.values()),
         "cameras": {c.name: camera_json(c, gates[c.name]) for c in calibration.cameras},
         "solver": calibration.solve.to_json() if calibration.solve else None,
-        "noise": _num(calibration.noise) if isinstance(calibration.noise, list) else calibration.noise,
+        "noise": _num(calibration.noise)
+        if isinstance(calibration.noise, list)
+        else calibration.noise,
         "graph": calibration.graph_size,
         "timings_s": calibration.timings_s,
         "inputs": inputs,

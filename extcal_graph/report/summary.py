@@ -18,19 +18,24 @@ def summary_table(calibration: CalibrationResult, gates: dict[str, GateResult]) 
     for c in calibration.cameras:
         g = gates[c.name]
         m = c.marginal
-        rows.append((
-            c.name,
-            str(c.n_tags),
-            str(c.n_corners_distinct),
-            _f(c.reprojection_rmse_px, ".3f"),
-            _f(None if c.depth_rmse_m is None else c.depth_rmse_m * 1e3, ".1f"),
-            _f(None if m is None else float(np.max(m.sigma_rot_deg)), ".4f"),
-            _f(None if m is None else float(np.max(m.sigma_trans_mm)), ".2f"),
-            "PASS" if g.passed else "FAIL",
-        ))  # fmt: skip
+        rows.append(
+            (
+                c.name,
+                str(c.n_tags),
+                str(c.n_corners_distinct),
+                _f(c.reprojection_rmse_px, ".3f"),
+                _f(None if c.depth_rmse_m is None else c.depth_rmse_m * 1e3, ".1f"),
+                _f(None if m is None else float(np.max(m.sigma_rot_deg)), ".4f"),
+                _f(None if m is None else float(np.max(m.sigma_trans_mm)), ".2f"),
+                "PASS" if g.passed else "FAIL",
+            )
+        )
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    line = lambda r: "  ".join(v.rjust(w) if i else v.ljust(w) for i, (v, w) in
-                               enumerate(zip(r, widths, strict=True)))  # noqa: E731  # fmt: skip
+
+    def line(r: tuple) -> str:
+        cells = zip(r, widths, strict=True)
+        return "  ".join(v.rjust(w) if i else v.ljust(w) for i, (v, w) in enumerate(cells))
+
     out = [line(head), line(tuple("-" * w for w in widths)), *map(line, rows)]
     for c in calibration.cameras:
         for reason in gates[c.name].failed:

@@ -27,14 +27,19 @@ def run_seed(
     rows = []
     for c in result.cameras:
         T = sess.truth.world_from_cam[c.name]
-        row = {"seed": seed, "camera": c.name, "passed": gates[c.name].passed,
-               "reasons": gates[c.name].failed}  # fmt: skip
+        row = {
+            "seed": seed,
+            "camera": c.name,
+            "passed": gates[c.name].passed,
+            "reasons": gates[c.name].failed,
+        }
         if c.world_from_cam is not None and c.marginal is not None:
             rot_deg, trans_m = pose_error(c.world_from_cam, T)
             d_mm = (c.world_from_cam[:3, 3] - T[:3, 3]) * 1e3
             dR = T[:3, :3] @ c.world_from_cam[:3, :3].T  # world-frame rotation error
-            rv = np.degrees(np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0],
-                                      dR[1, 0] - dR[0, 1]]) / 2)  # fmt: skip
+            rv = np.degrees(
+                np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2
+            )
             row.update(
                 rot_err_deg=rot_deg,
                 trans_err_mm=trans_m * 1e3,
@@ -68,20 +73,20 @@ def summarise(rows: list[dict]) -> dict:
             "median": float(np.median(t)),
             "p95": float(np.percentile(t, 95)),
             "max": float(t.max()),
-        },  # fmt: skip
+        },
         "rot_err_deg": {
             "median": float(np.median(rdeg)),
             "p95": float(np.percentile(rdeg, 95)),
             "max": float(rdeg.max()),
-        },  # fmt: skip
+        },
         "coverage_3sigma_trans_axes": float(np.mean(np.abs(nt) < 3)),
         "coverage_3sigma_rot_axes": float(np.mean(np.abs(nr) < 3)),
         "rms_normalised_trans_axes": np.sqrt(np.mean(nt**2, axis=0)).tolist(),
         "rms_normalised_rot_axes": np.sqrt(np.mean(nr**2, axis=0)).tolist(),
         "sigma_over_rms_error_trans_axes": (
             np.sqrt(np.mean(st**2, 0)) / np.sqrt(np.mean(et**2, 0))
-        ).tolist(),  # fmt: skip
+        ).tolist(),
         "sigma_over_rms_error_rot_axes": (
             np.sqrt(np.mean(sr**2, 0)) / np.sqrt(np.mean(er**2, 0))
-        ).tolist(),  # fmt: skip
+        ).tolist(),
     }

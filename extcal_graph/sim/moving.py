@@ -37,8 +37,9 @@ class MovingTruth:
     reference_camera: str
 
 
-def ring_rig(n_cameras: int, seed: int, radius_m: float = 2.5,
-             intrinsics: PinholeIntrinsics | None = None) -> RigSpec:  # fmt: skip
+def ring_rig(
+    n_cameras: int, seed: int, radius_m: float = 2.5, intrinsics: PinholeIntrinsics | None = None
+) -> RigSpec:
     """Cameras on a ring (world +Z up) looking at the centre, heights 1.2-1.8 m."""
     rng = np.random.default_rng(seed)
     cams = []
@@ -47,9 +48,12 @@ def ring_rig(n_cameras: int, seed: int, radius_m: float = 2.5,
         r = radius_m * rng.uniform(0.85, 1.15)
         eye = np.array([r * np.cos(az), r * np.sin(az), rng.uniform(1.2, 1.8)])
         target = np.array([0.0, 0.0, 1.2]) + rng.normal(0, 0.1, 3)
-        cams.append(camera_looking_at(f"cam{i}", eye, target,
-                                      intrinsics or zed2i_1080p(), roll_deg=rng.normal(0, 2)))
-    return RigSpec(cams)  # fmt: skip
+        cams.append(
+            camera_looking_at(
+                f"cam{i}", eye, target, intrinsics or zed2i_1080p(), roll_deg=rng.normal(0, 2)
+            )
+        )
+    return RigSpec(cams)
 
 
 def simulate_moving_target(
@@ -87,10 +91,25 @@ def simulate_moving_target(
         pts_world = transform_points(world_from_target, pts_target.reshape(-1, 3)).reshape(-1, 4, 3)
         n_world = R[:, 2]
         for cam in rig.cameras:
-            frames[cam.name].append(_view(cam, pts_world, n_world, ids_all, k, rng,
-                                          corner_sigma_px, min_facing_cos, frame_period_ns))  # fmt: skip
-    obs = [CameraObservations(c.name, c.intrinsics, frames[c.name], serial=c.serial,
-                              n_frames_read=n_frames) for c in rig.cameras]  # fmt: skip
+            frames[cam.name].append(
+                _view(
+                    cam,
+                    pts_world,
+                    n_world,
+                    ids_all,
+                    k,
+                    rng,
+                    corner_sigma_px,
+                    min_facing_cos,
+                    frame_period_ns,
+                )
+            )
+    obs = [
+        CameraObservations(
+            c.name, c.intrinsics, frames[c.name], serial=c.serial, n_frames_read=n_frames
+        )
+        for c in rig.cameras
+    ]
     truth = MovingTruth(
         {c.name: ref_from_world @ c.world_from_cam for c in rig.cameras},
         [ref_from_world @ p for p in poses],

@@ -87,18 +87,31 @@ def simulate_observations(
         frames = []
         for k in range(n_frames):
             ids = np.array(vis, dtype=int)
-            corners = np.stack([true_uv[t] + bias[t] + rng.normal(0, noise.corner_temporal_px,
-                                (4, 2)) for t in vis]) if vis else np.zeros((0, 4, 2))  # fmt: skip
+            corners = (
+                np.stack(
+                    [
+                        true_uv[t] + bias[t] + rng.normal(0, noise.corner_temporal_px, (4, 2))
+                        for t in vis
+                    ]
+                )
+                if vis
+                else np.zeros((0, 4, 2))
+            )
             temporal = rng.normal(0, 1, len(d_z)) * sig * np.sqrt(1 - noise.depth_static_fraction)
             z = cam.depth_scale * d_z + static + temporal
             det_index = np.searchsorted(ids, d_tag) if vis else np.zeros(0, int)
             order = np.argsort(ids)
             det_index = order[np.searchsorted(ids[order], d_tag)] if vis else det_index
-            depth = DepthSamples(d_tag.copy(), d_uv.copy(), z,
-                                 np.full(len(z), noise.confidence, np.float32),
-                                 det_index)  # fmt: skip
+            depth = DepthSamples(
+                d_tag.copy(),
+                d_uv.copy(),
+                z,
+                np.full(len(z), noise.confidence, np.float32),
+                det_index,
+            )
             ts = cam.time_offset_ns + k * cam.frame_period_ns
             frames.append(FrameObservation(k, ts, ids, corners, depth))
-        out.append(CameraObservations(cam.name, intr, frames, serial=cam.serial,
-                                      n_frames_read=n_frames))  # fmt: skip
+        out.append(
+            CameraObservations(cam.name, intr, frames, serial=cam.serial, n_frames_read=n_frames)
+        )
     return out
