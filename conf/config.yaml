@@ -11,6 +11,7 @@ detect:
   dictionary: DICT_APRILTAG_36h11
   refinement: edges        # edges (ours) | subpix | contour | apriltag | none
   inverted: auto           # auto | true | false
+  edge_gamma: 1.0          # the camera's encoding gamma for the edge fit (2.2 for sRGB-like images)
 
 collect:
   max_frames: null         # read at most this many frames per camera

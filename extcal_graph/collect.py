@@ -64,7 +64,11 @@ def collect_camera(
     """Detect and sample one camera's recording into CameraObservations (ideal pinhole)."""
     intr = stream.intrinsics
     distorted = not intr.is_rectified
-    tracker = TagTracker(detect_cfg, full_every=cfg.full_search_every if cfg.track else 1)
+    tracker = TagTracker(
+        detect_cfg,
+        full_every=cfg.full_search_every if cfg.track else 1,
+        intrinsics=intr if distorted else None,
+    )
     kept: list[tuple[float, int, FrameObservation]] = []  # min-heap on quality
     n_read = n_with_tags = 0
     best_n = -1
@@ -100,6 +104,7 @@ def collect_camera(
             det.ids,
             corners,
             depth,
+            corner_refined=det.corner_refined,
             blur_px=blur,
             valid_depth_ratio=ratio,
         )

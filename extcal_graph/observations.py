@@ -60,6 +60,7 @@ class FrameObservation:
     ids: np.ndarray
     corners_px: np.ndarray
     depth: DepthSamples = field(default_factory=DepthSamples.empty)
+    corner_refined: np.ndarray | None = None  # (M, 4) False: the detector's fallback corner
     blur_px: float = float("nan")  # median edge blur sigma of the frame's tags (sharpness)
     valid_depth_ratio: float = float("nan")  # share of valid depth around the tags
 

@@ -83,9 +83,12 @@ def collect_corners(
     inits: list[CameraInit],
     corners_by_id: dict[int, np.ndarray],
     min_cos: float = 0.2,
+    unrefined_scale: float = 10.0,
 ) -> CornerMeasurements:
     """Every kept corner of every frame. Corner errors grow as a tag is seen more obliquely
-    (its edges are foreshortened), so each carries the scale a_k = 1 / max(cos, min_cos)."""
+    (its edges are foreshortened), so each carries the scale a_k = 1 / max(cos, min_cos);
+    a corner the edge fit could not refine (the detector's SUBPIX fallback, ~10x the error on
+    blurred corners: docs/detection.md) carries unrefined_scale times that."""
     cam_l, frame_l, tag_l, corner_l, uv_l, pt_l, sc_l = [], [], [], [], [], [], []
     for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
         if not init.ok:
@@ -97,6 +100,7 @@ def collect_corners(
             for i in np.flatnonzero(m):
                 tid = int(f.ids[i])
                 a = 1.0 / max(cos_of[tid], min_cos)
+                refined = f.corner_refined[i] if f.corner_refined is not None else None
                 for c in np.flatnonzero(keep[i]):
                     cam_l.append(ci)
                     frame_l.append(fi)
@@ -104,7 +108,7 @@ def collect_corners(
                     corner_l.append(int(c))
                     uv_l.append(f.corners_px[i, c])
                     pt_l.append(corners_by_id[tid][c])
-                    sc_l.append(a)
+                    sc_l.append(a if refined is None or refined[c] else a * unrefined_scale)
     k = len(cam_l)
     cam_a = np.asarray(cam_l, int)
     tag_a = np.asarray(tag_l, int)
