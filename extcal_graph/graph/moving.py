@@ -36,6 +36,8 @@ from extcal_graph.sync import sync_streams
 X = gtsam.symbol_shorthand.X
 O = gtsam.symbol_shorthand.O  # noqa: E741 - target pose of frame set k
 L = gtsam.symbol_shorthand.L
+W = gtsam.symbol_shorthand.W  # tag_from_world of a static tag (not on the target)
+P = gtsam.symbol_shorthand.P  # a static tag's corner in its own frame
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ class MovingConfig:
     drop_view_rmse_px: float = 1.5  # after the first solve: views worse than this and
     drop_view_factor: float = 4.0  # worse than factor x the median view RMSE are dropped
     min_edge_support: int = 1  # frames two cameras must share to link them
+    static_tag_size_m: float | None = None  # tags not on the target: static landmarks this size
     solver: SolverConfig = field(default_factory=SolverConfig)
 
 
@@ -65,6 +68,16 @@ class View:
 
 
 @dataclass
+class StaticObs:
+    """A tag that is not on the target, seen by a static camera in one frame set."""
+
+    cam: int
+    set_index: int
+    tag_id: int
+    corners_px: np.ndarray  # (4, 2)
+
+
+@dataclass
 class MovingReport:
     """What the moving-target solve adds to the result JSON."""
 
@@ -76,6 +89,7 @@ class MovingReport:
     components: list[list[str]]
     per_view_rmse_px: dict[str, list[float]]
     corner_sigma_px: float
+    static_tags: int = 0
 
     def to_json(self) -> dict:
         return self.__dict__.copy()
@@ -186,6 +200,7 @@ def calibrate_moving(
     sync = sync_streams(ts, cfg.sync_tolerance_ns, min_cameras=1)
     # 2. per-view PnP
     views: list[View] = []
+    statics: list[StaticObs] = []
     for k, row in enumerate(sync.matches):
         for ci, fi in enumerate(row):
             if fi < 0:
@@ -193,6 +208,11 @@ def calibrate_moving(
             f = cams[ci].frames[int(fi)]
             if not len(f.ids):
                 continue
+            if cfg.static_tag_size_m:
+                ids_list = [int(i) for i in f.ids]
+                for i, tid in enumerate(ids_list):
+                    if tid not in corners_by_id and ids_list.count(tid) == 1:
+                        statics.append(StaticObs(ci, k, tid, f.corners_px[i]))
             out = _view_pose(
                 f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K, cfg.view_inlier_px
             )
@@ -261,6 +281,17 @@ def calibrate_moving(
             v = max(vs, key=lambda v: int(v.corner_keep.sum()))
             target_from_world[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
 
+    static_local = (
+        _tag_local_corners(corners_by_id, cfg.static_tag_size_m) if cfg.static_tag_size_m else None
+    )
+    tag_from_world = (
+        _init_static_tags(statics, cams, world_from_cam, static_local) if statics else {}
+    )
+    statics = [o for o in statics if o.tag_id in tag_from_world and o.cam in world_from_cam]
+    n_rep = {}
+    for o in statics:
+        n_rep[(o.cam, o.tag_id)] = n_rep.get((o.cam, o.tag_id), 0) + 1
+
     sigma = cfg.corner_sigma_px
     dropped: list[dict] = []
     values = report = None
@@ -268,11 +299,14 @@ def calibrate_moving(
         graph, initial = _build(
             cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, cfg.huber_k
         )
+        _add_static_tags(graph, initial, cams, statics, tag_from_world, static_local, n_rep,
+                         sigma, cfg.huber_k)
         if pass_ == 1 and not dropped:
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(_Problem(graph, initial), cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
         target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
+        tag_from_world = {t: values.atPose3(W(t)).matrix() for t in tag_from_world}
         res = {
             id(v): _view_residuals(
                 v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, corners_by_id
@@ -335,6 +369,13 @@ def calibrate_moving(
             for i, kk in zip(v.ids, v.corner_keep, strict=True)
             for c in np.flatnonzero(kk)
         }
+        # static landmarks count too: they also pin the camera down
+        st = [o for o in statics if o.cam == ci]
+        if st and T is not None:
+            r = np.concatenate([r, *(_static_residuals(o, cam.intrinsics.K, T,
+                                                       tag_from_world, static_local) for o in st)])
+            tags |= {o.tag_id for o in st}
+            distinct |= {(o.tag_id, c) for o in st for c in range(4)}
         results.append(
             CameraResult(
                 name=cam.name,
@@ -363,6 +404,7 @@ def calibrate_moving(
         {"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]), "inliers": n}
         for (i, j), (_, n) in sorted(edges.items())
     ]
+    moving_kwargs = {"static_tags": len(tag_from_world)}
     moving = MovingReport(
         names[ref],
         len(by_set),
@@ -372,6 +414,7 @@ def calibrate_moving(
         [[names[i] for i in sorted(c)] for c in comps],
         per_view,
         sigma,
+        **moving_kwargs,
     )
     noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
     size = {
@@ -445,3 +488,88 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
         uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         out.append(v.corners_px[i][v.corner_keep[i]] - uv)
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _tag_local_corners(corners_by_id: dict[int, np.ndarray], size_m: float) -> np.ndarray:
+    """(4, 3) corners of a tag of size_m in its own frame (centre origin, z out of the tag),
+    in the target map's corner order (so static tags follow the same convention)."""
+    c = next(iter(corners_by_id.values()))
+    x = c[1] - c[0]
+    y = c[3] - c[0]
+    x /= np.linalg.norm(x)
+    y -= x * (x @ y)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    local = (c - c.mean(axis=0)) @ np.column_stack([x, y, z])
+    return local * (size_m / np.mean(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
+
+
+def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndarray]:
+    """tag_from_world of each static tag: both IPPE solutions of its median corners in every
+    camera that sees it; the candidate that most cameras agree with (RMS < 10 px: initial camera
+    poses may still be off), then the lowest error among those cameras."""
+    by_tag: dict[int, dict[int, list[np.ndarray]]] = {}
+    for o in statics:
+        if o.cam in world_from_cam:
+            by_tag.setdefault(o.tag_id, {}).setdefault(o.cam, []).append(o.corners_px)
+    out = {}
+    for tid, per_cam in by_tag.items():
+        med = {ci: np.median(np.stack(v), axis=0) for ci, v in per_cam.items()}
+        best, best_score = None, (-1, np.inf)
+        for ci, uv in med.items():
+            K = cams[ci].intrinsics.K
+            for cam_from_tag in _single_tag_hypotheses(local, uv, K):
+                world_from_tag = world_from_cam[ci] @ cam_from_tag
+                rms = []
+                for cj, uvj in med.items():
+                    cam_from_world = invert_pose(world_from_cam[cj])
+                    e = _tag_errors(cam_from_world @ world_from_tag, cams[cj].intrinsics.K,
+                                    local[None], uvj[None])
+                    rms.append(float(np.sqrt(np.mean(np.minimum(e, 1e3) ** 2))))
+                rms = np.array(rms)
+                agree = rms < 10.0
+                score = (int(agree.sum()), float(rms[agree].sum()))
+                if score[0] > best_score[0] or (
+                    score[0] == best_score[0] and score[1] < best_score[1]
+                ):
+                    best, best_score = invert_pose(world_from_tag), score
+        if best is not None:
+            out[tid] = best
+    return out
+
+
+def _add_static_tags(graph, values, cams, statics, tag_from_world, local, n_rep, sigma, huber_k):
+    """Static landmarks: the same corner seen again by a static camera repeats its error, so
+    each of the N repeats carries sigma * sqrt(N) (docs/method.md, honest covariances)."""
+    if not statics:
+        return
+    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
+    for tid, T in tag_from_world.items():
+        values.insert(W(tid), pose3(T))
+        for c in range(4):
+            key = P(tid * 4 + c)
+            values.insert(key, gtsam.Point3(*local[c]))
+            graph.add(gtsam.PriorFactorPoint3(key, gtsam.Point3(*local[c]), pnoise))
+    cal = {
+        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
+        for ci, c in enumerate(cams)
+    }
+    cache = {}
+    for o in statics:
+        n = n_rep[(o.cam, o.tag_id)]
+        if n not in cache:
+            cache[n] = projection_noise(sigma * np.sqrt(n), huber_k / np.sqrt(n))
+        for c in range(4):
+            graph.add(
+                gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                    np.asarray(o.corners_px[c], dtype=float), cache[n], W(o.tag_id), X(o.cam),
+                    P(o.tag_id * 4 + c), cal[o.cam], False, False,
+                )
+            )
+
+
+def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) -> np.ndarray:
+    cam_from_tag = invert_pose(world_from_cam) @ invert_pose(tag_from_world[o.tag_id])
+    pc = local @ cam_from_tag[:3, :3].T + cam_from_tag[:3, 3]
+    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    return o.corners_px - uv
