@@ -60,6 +60,10 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             **{k: v for k, v in target.items() if k != "moving"},
             "reference_camera": world.get("reference_camera"),
             "solver": _build(SolverConfig, _section(cfg, "solver"), "solver"),
+            "use_depth": use_depth,
+            "depth_sigma_k_per_m": float(depth.get("sigma_k_per_m", 0.001)),
+            "depth_confidence_scale": float(depth.get("confidence_scale", 25.0)),
+            "depth_scale_sigma": float(depth.get("scale_sigma", 0.01)),
         },
         "target",
     )

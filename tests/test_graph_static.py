@@ -239,3 +239,37 @@ def test_tag_pose_refinement_absorbs_a_hand_built_box():
                 for c in res.cameras
             ]
     assert np.median(refined) < 0.8 * np.median(base), (np.median(base), np.median(refined))
+
+
+def test_moving_depth_factor_jacobians_match_numerical():
+    from extcal_graph.graph.factors import make_moving_depth_factor
+
+    rng = np.random.default_rng(1)
+    n = rng.normal(size=(6, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    rays = np.column_stack([rng.normal(0, 0.3, (6, 2)), np.ones(6)])
+    samples = DepthPlaneSamples.from_arrays(
+        rays, np.arange(6), n, rng.normal(0, 0.5, 6), np.full(6, 2.0)
+    )
+    f = make_moving_depth_factor(1, 2, 3, samples, np.full(6, 0.01), np.full(6, 1e9))
+    v = gtsam.Values()
+    v.insert(1, gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, 0.2, -0.3), gtsam.Point3(0.2, 0.1, -0.4)))
+    v.insert(2, gtsam.Pose3(gtsam.Rot3.RzRyRx(-0.2, 0.1, 0.05), gtsam.Point3(1.0, -2.0, 0.5)))
+    v.insert(3, 1.003)
+    lin = f.linearize(v)
+    A, b = lin.jacobian()
+    eps = 1e-6
+    num = []
+    for key, dim in ((1, 6), (2, 6), (3, 1)):
+        for j in range(dim):
+            d = np.zeros(dim)
+            d[j] = eps
+            vp, vm = gtsam.Values(v), gtsam.Values(v)
+            if key == 3:
+                vp.update(3, v.atDouble(3) + eps)
+                vm.update(3, v.atDouble(3) - eps)
+            else:
+                vp.update(key, v.atPose3(key).retract(d))
+                vm.update(key, v.atPose3(key).retract(-d))
+            num.append((f.unwhitenedError(vp) - f.unwhitenedError(vm)) / (2 * eps))
+    np.testing.assert_allclose(A, np.column_stack(num), rtol=1e-4, atol=1e-4)

@@ -81,3 +81,16 @@ def test_desynchronised_views_are_dropped():
     c = res.cameras[2]
     rot, trans = pose_error(c.world_from_cam, truth.world_from_cam["cam2"])
     assert trans < 0.001 and rot < 0.05
+
+
+def test_moving_target_depth_recovers_a_depth_scale_bias():
+    rig = ring_rig(4, 7)
+    rig.cameras[2].depth_scale = 1.006
+    obs, truth = simulate_moving_target(BOARD, rig, 60, 7, depth_k_per_m=0.001)
+    res, _ = calibrate_moving(obs, BOARD, MovingConfig())
+    assert abs(res.cameras[2].depth_scale - 1.006) < 0.001
+    assert abs(res.cameras[1].depth_scale - 1.0) < 0.001
+    for c in res.cameras:
+        rot, trans = pose_error(c.world_from_cam, truth.world_from_cam[c.name])
+        assert trans < 0.001 and rot < 0.05
+        assert c.n_depth_samples > 0

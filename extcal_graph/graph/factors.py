@@ -123,6 +123,40 @@ def make_depth_factor(
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), [pose_key, scale_key], error)
 
 
+def make_moving_depth_factor(
+    target_key: int,
+    pose_key: int,
+    scale_key: int,
+    samples: DepthPlaneSamples,
+    sigma_m: np.ndarray,
+    huber_k: np.ndarray,
+) -> gtsam.CustomFactor:
+    """Depth samples of one view of a moving target: planes in the target frame, the camera in
+    the target frame C = target_from_world * world_from_cam. With right perturbations,
+    d/d(world_from_cam) = d/dC and d/d(target_from_world) = d/dC * Ad(world_from_cam^-1)."""
+    inv_sigma = 1.0 / np.asarray(sigma_m, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        target_from_world = values.atPose3(target_key)
+        world_from_cam = values.atPose3(pose_key)
+        scale = values.atDouble(scale_key)
+        C = target_from_world.compose(world_from_cam)
+        res, Hc, Hs = depth_plane_residuals(C, scale, samples, H is not None)
+        e = res * inv_sigma
+        robust, d = huber_sqrt(e, huber_k)
+        if H is not None:
+            w = (d * inv_sigma)[:, None]
+            Hc = Hc * w
+            H[0] = Hc @ world_from_cam.inverse().AdjointMap()
+            H[1] = Hc
+            H[2] = Hs * w
+        return robust
+
+    n = len(samples.depth_m)
+    keys = [target_key, pose_key, scale_key]
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), keys, error)
+
+
 def projection_noise(sigma_px: float, huber_k: float) -> gtsam.noiseModel.Base:
     base = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)

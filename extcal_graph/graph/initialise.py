@@ -60,9 +60,13 @@ def _solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | 
 
 def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) -> list[np.ndarray]:
     """Both IPPE solutions for one planar tag (the ambiguity is resolved by the other tags)."""
+    # OpenCV 5.1's IPPE returns wrong poses (errors of ~100 px) for points on an axis-aligned
+    # plane off the origin, e.g. the box's top tag (z = 0.3, normal +z): solve with the corners
+    # relative to the tag centre, then move the poses back (tests/test_properties.py).
+    centre = np.asarray(obj4, dtype=np.float64).reshape(-1, 3).mean(axis=0)
     try:
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            np.ascontiguousarray(obj4, dtype=np.float64).reshape(-1, 1, 3),
+            np.ascontiguousarray(np.asarray(obj4, dtype=np.float64) - centre).reshape(-1, 1, 3),
             np.ascontiguousarray(img4, dtype=np.float64).reshape(-1, 1, 2),
             K,
             None,
@@ -70,7 +74,14 @@ def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) ->
         )
     except cv2.error:
         return []
-    return [make_pose(cv2.Rodrigues(r)[0], t.reshape(3)) for r, t in zip(rvecs, tvecs, strict=True)]
+    local_from_world = make_pose(np.eye(3), -centre)
+    poses = [make_pose(cv2.Rodrigues(r)[0], t.reshape(3)) @ local_from_world
+             for r, t in zip(rvecs, tvecs, strict=True)]  # fmt: skip
+    poses = [p for p in poses if np.all(np.isfinite(p))]
+    if not poses:  # IPPE gives NaN for an exactly fronto-parallel view
+        p = _solve_pnp(obj4, img4, K)
+        poses = [] if p is None else [p]
+    return poses
 
 
 def _tag_errors(

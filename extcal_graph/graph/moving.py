@@ -25,12 +25,17 @@ import numpy as np
 from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
-from extcal_graph.graph.factors import projection_noise
+from extcal_graph.graph.factors import (
+    DepthPlaneSamples,
+    make_moving_depth_factor,
+    projection_noise,
+)
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
+from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.markers import MarkerMap
-from extcal_graph.observations import CameraObservations
+from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
 
 X = gtsam.symbol_shorthand.X
@@ -38,6 +43,7 @@ O = gtsam.symbol_shorthand.O  # noqa: E741 - target pose of frame set k
 L = gtsam.symbol_shorthand.L
 W = gtsam.symbol_shorthand.W  # tag_from_world of a static tag (not on the target)
 P = gtsam.symbol_shorthand.P  # a static tag's corner in its own frame
+S = gtsam.symbol_shorthand.S  # depth scale of camera i
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,10 @@ class MovingConfig:
     drop_view_factor: float = 4.0  # worse than factor x the median view RMSE are dropped
     min_edge_support: int = 1  # frames two cameras must share to link them
     static_tag_size_m: float | None = None  # tags not on the target: static landmarks this size
+    use_depth: bool = True  # depth factors on the target's tag planes, where depth was sampled
+    depth_sigma_k_per_m: float = 0.001  # depth sigma model k z^2 (1 + confidence / scale)
+    depth_confidence_scale: float = 25.0
+    depth_scale_sigma: float = 0.01  # per-camera depth scale prior 1 +- this
     solver: SolverConfig = field(default_factory=SolverConfig)
 
 
@@ -64,6 +74,7 @@ class View:
     ids: np.ndarray
     corners_px: np.ndarray  # (M, 4, 2) kept tags
     corner_keep: np.ndarray  # (M, 4)
+    depth: DepthSamples | None = None  # samples on the view's (unique) target tags
     rmse_px: float = float("nan")
 
 
@@ -219,7 +230,13 @@ def calibrate_moving(
             if out is None:
                 continue
             T, ids, cp, keep = out
-            views.append(View(ci, int(fi), k, T, ids, cp, keep))
+            depth = None
+            if cfg.use_depth and len(f.depth):
+                uniq, counts = np.unique(f.ids, return_counts=True)
+                good = np.intersect1d(ids, uniq[counts == 1])
+                sel = np.isin(f.depth.tag_ids, good)
+                depth = f.depth.select(sel) if sel.any() else None
+            views.append(View(ci, int(fi), k, T, ids, cp, keep, depth))
     timings["view_pnp"] = time.perf_counter() - t_start
 
     # 3. camera graph: relative poses per edge from shared frame sets
@@ -293,20 +310,30 @@ def calibrate_moving(
         n_rep[(o.cam, o.tag_id)] = n_rep.get((o.cam, o.tag_id), 0) + 1
 
     sigma = cfg.corner_sigma_px
+    planes = tag_planes(corners_by_id)
+    depth_sigma_b: dict[int, float] = {}
+    depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
     values = report = None
     for pass_ in range(2):
         graph, initial = _build(
             cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, cfg.huber_k
         )
-        _add_static_tags(graph, initial, cams, statics, tag_from_world, static_local, n_rep,
-                         sigma, cfg.huber_k)
-        if pass_ == 1 and not dropped:
+        _add_static_tags(
+            graph, initial, cams, statics, tag_from_world, static_local, n_rep, sigma, cfg.huber_k
+        )
+        has_depth = _add_depth(
+            graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
+        )
+        if pass_ == 1 and not dropped and not has_depth:
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(_Problem(graph, initial), cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
         target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
         tag_from_world = {t: values.atPose3(W(t)).matrix() for t in tag_from_world}
+        depth_scale = {ci: values.atDouble(S(ci)) for ci in world_from_cam if values.exists(S(ci))}
+        if has_depth and pass_ == 0:
+            depth_sigma_b = _depth_sigma_b(cams, views, values, planes, cfg)
         res = {
             id(v): _view_residuals(
                 v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, corners_by_id
@@ -372,8 +399,15 @@ def calibrate_moving(
         # static landmarks count too: they also pin the camera down
         st = [o for o in statics if o.cam == ci]
         if st and T is not None:
-            r = np.concatenate([r, *(_static_residuals(o, cam.intrinsics.K, T,
-                                                       tag_from_world, static_local) for o in st)])
+            r = np.concatenate(
+                [
+                    r,
+                    *(
+                        _static_residuals(o, cam.intrinsics.K, T, tag_from_world, static_local)
+                        for o in st
+                    ),
+                ]
+            )
             tags |= {o.tag_id for o in st}
             distinct |= {(o.tag_id, c) for o in st for c in range(4)}
         results.append(
@@ -382,7 +416,7 @@ def calibrate_moving(
                 serial=cam.serial,
                 world_from_cam=T,
                 marginal=marginals.get(ci),
-                depth_scale=None,
+                depth_scale=depth_scale.get(ci),
                 n_frames=len(vs),
                 n_tags=len(tags),
                 n_corners=len(r),
@@ -394,7 +428,7 @@ def calibrate_moving(
                 else None,
                 depth_rmse_m=None,
                 depth_outlier_fraction=None,
-                n_depth_samples=0,
+                n_depth_samples=sum(len(v.depth) for v in vs if v.depth is not None),
                 depth_verify_before=DepthVerify(None, 0),
                 depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
@@ -523,8 +557,12 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
                 rms = []
                 for cj, uvj in med.items():
                     cam_from_world = invert_pose(world_from_cam[cj])
-                    e = _tag_errors(cam_from_world @ world_from_tag, cams[cj].intrinsics.K,
-                                    local[None], uvj[None])
+                    e = _tag_errors(
+                        cam_from_world @ world_from_tag,
+                        cams[cj].intrinsics.K,
+                        local[None],
+                        uvj[None],
+                    )
                     rms.append(float(np.sqrt(np.mean(np.minimum(e, 1e3) ** 2))))
                 rms = np.array(rms)
                 agree = rms < 10.0
@@ -562,8 +600,14 @@ def _add_static_tags(graph, values, cams, statics, tag_from_world, local, n_rep,
         for c in range(4):
             graph.add(
                 gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(o.corners_px[c], dtype=float), cache[n], W(o.tag_id), X(o.cam),
-                    P(o.tag_id * 4 + c), cal[o.cam], False, False,
+                    np.asarray(o.corners_px[c], dtype=float),
+                    cache[n],
+                    W(o.tag_id),
+                    X(o.cam),
+                    P(o.tag_id * 4 + c),
+                    cal[o.cam],
+                    False,
+                    False,
                 )
             )
 
@@ -573,3 +617,60 @@ def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) ->
     pc = local @ cam_from_tag[:3, :3].T + cam_from_tag[:3, 3]
     uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
     return o.corners_px - uv
+
+
+def _view_depth_samples(v: View, K: np.ndarray, planes) -> tuple[DepthPlaneSamples, np.ndarray]:
+    d = v.depth
+    rays = np.column_stack([d.uv_px, np.ones(len(d))]) @ np.linalg.inv(K).T
+    normals = np.stack([planes[int(t)][0] for t in d.tag_ids])
+    offsets = np.array([planes[int(t)][1] for t in d.tag_ids])
+    return DepthPlaneSamples.from_arrays(rays, d.tag_ids, normals, offsets, d.depth_m), d.depth_m
+
+
+def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
+    z = v.depth.depth_m
+    return cfg.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / cfg.depth_confidence_scale)
+
+
+def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
+    """Depth factors, one per view; each camera's depth scale with its prior. The target moves,
+    so views are independent: sigma = model sigma x the camera's measured level sigma_b."""
+    used = False
+    for v in views:
+        if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
+            continue
+        if not values.exists(S(v.cam)):
+            values.insert(S(v.cam), 1.0)
+            graph.add(
+                gtsam.PriorFactorDouble(
+                    S(v.cam), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, cfg.depth_scale_sigma)
+                )
+            )
+        samples, _ = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
+        sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
+        graph.add(
+            make_moving_depth_factor(
+                O(v.set_index), X(v.cam), S(v.cam), samples, sig, np.full(len(sig), cfg.huber_k)
+            )
+        )
+        used = True
+    return used
+
+
+def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
+    """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
+    from extcal_graph.graph.factors import depth_plane_residuals
+
+    per_cam: dict[int, list[np.ndarray]] = {}
+    for v in views:
+        if v.depth is None or not len(v.depth) or not values.exists(O(v.set_index)):
+            continue
+        samples, _ = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
+        C = values.atPose3(O(v.set_index)).compose(values.atPose3(X(v.cam)))
+        res, _, _ = depth_plane_residuals(C, values.atDouble(S(v.cam)), samples, False)
+        per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
+    out = {}
+    for ci, rs in per_cam.items():
+        r = np.concatenate(rs)
+        out[ci] = float(max(1.4826 * np.median(np.abs(r - np.median(r))), 0.05))
+    return out

@@ -11,7 +11,7 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.geometry import invert_pose, make_pose, rodrigues, transform_points
 from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face
-from extcal_graph.observations import CameraObservations, FrameObservation
+from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
 
 
@@ -65,9 +65,12 @@ def simulate_moving_target(
     min_facing_cos: float = 0.25,
     volume_m: float = 0.8,
     frame_period_ns: int = 33_333_333,
+    depth_k_per_m: float | None = None,
 ) -> tuple[list[CameraObservations], MovingTruth]:
     """The target waved through the volume around (0, 0, 1.2): random position, its printed side
-    turned towards a random azimuth (so different camera subsets see each frame)."""
+    turned towards a random azimuth (so different camera subsets see each frame). With
+    depth_k_per_m, each view also carries depth samples on a 6 x 6 grid inside every seen tag
+    (Z noise sigma = k z^2, fresh per frame, times the camera's depth_scale)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3A7]))
     ref = rig.cameras[0]
     ref_from_world = invert_pose(ref.world_from_cam)
@@ -102,6 +105,7 @@ def simulate_moving_target(
                     corner_sigma_px,
                     min_facing_cos,
                     frame_period_ns,
+                    depth_k_per_m,
                 )
             )
     obs = [
@@ -118,7 +122,9 @@ def simulate_moving_target(
     return obs, truth
 
 
-def _view(cam: SimCamera, pts_world, n_world, ids_all, k, rng, sigma, min_cos, period):
+def _view(
+    cam: SimCamera, pts_world, n_world, ids_all, k, rng, sigma, min_cos, period, depth_k=None
+):
     K = cam.intrinsics.K
     cam_from_world = invert_pose(cam.world_from_cam)
     eye = cam.world_from_cam[:3, 3]
@@ -138,4 +144,32 @@ def _view(cam: SimCamera, pts_world, n_world, ids_all, k, rng, sigma, min_cos, p
     ids = np.array(keep_ids, dtype=int)
     corners = np.stack(keep_c) if keep_c else np.zeros((0, 4, 2))
     ts = cam.time_offset_ns + k * period
-    return FrameObservation(k, ts, ids, corners)
+    depth = DepthSamples.empty()
+    if depth_k is not None and keep_ids:
+        g = np.linspace(0.15, 0.85, 6)
+        unit = np.array([(a, b) for b in g for a in g])
+        Kinv = np.linalg.inv(K)
+        tl, ul, zl, dl = [], [], [], []
+        by_id = {int(t): c for t, c in zip(ids_all, pts_world, strict=True)}
+        for j, tid in enumerate(keep_ids):
+            c = by_id[tid]
+            pts = c[0] + unit[:, :1] * (c[1] - c[0]) + unit[:, 1:] * (c[3] - c[0])
+            pc = transform_points(cam_from_world, pts)
+            uv = np.rint(pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]])
+            rays = np.column_stack([uv, np.ones(len(uv))]) @ Kinv.T
+            n_c = cam_from_world[:3, :3] @ n_world
+            p0 = transform_points(cam_from_world, c[:1])[0]
+            z = (n_c @ p0) / (rays @ n_c)
+            tl.append(np.full(len(z), tid))
+            ul.append(uv)
+            zl.append(cam.depth_scale * z + rng.normal(0, 1, len(z)) * depth_k * z**2)
+            dl.append(np.full(len(z), j))
+        z = np.concatenate(zl)
+        depth = DepthSamples(
+            np.concatenate(tl),
+            np.concatenate(ul),
+            z,
+            np.full(len(z), 10.0, np.float32),
+            np.concatenate(dl),
+        )
+    return FrameObservation(k, ts, ids, corners, depth)
