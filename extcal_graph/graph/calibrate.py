@@ -29,6 +29,8 @@ from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_cam
 from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
 from extcal_graph.graph.measurements import collect_corners, collect_depth
 from extcal_graph.graph.noise import (
+    shrunk_sigma,
+    systematic_mean_square,
     NoiseConfig,
     per_measurement_sigma,
     systematic_sigma,
@@ -310,7 +312,13 @@ def calibrate_observations(
             )
         )
     noise = {
-        "corner_sigma_systematic_px": float(sigma_b_c),
+        "corner_sigma_systematic_px": {
+            cams[ci].name: float(np.median(np.atleast_1d(sigma_b_c)[corners.cam == ci]))
+            if np.ndim(sigma_b_c)
+            else float(sigma_b_c)
+            for ci in world_from_cam
+            if (corners.cam == ci).any()
+        },
         "corner_sigma_temporal_px": float(sig_e_c),
         "depth_sigma_temporal_model_units": float(sig_e_d),
         "depth_sigma_systematic_model_units": {
@@ -343,16 +351,25 @@ def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:
 def _systematic_sigmas(
     corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg, extra_params: int = 0
 ):
-    """Pooled corner sigma_b (px) and per-camera depth sigma_b (model units) from residuals."""
+    """Corner sigma_b per measurement (px; each camera's own level shrunk towards the pooled
+    one, docs/method.md) and per-camera depth sigma_b (model units), from residuals."""
     res_c = corner_residuals_px(corners, poses, intrinsics) / corners.scale[:, None]
     ok = np.all(np.isfinite(res_c), axis=1)
-    sigma_b_c = systematic_sigma(
-        res_c[ok],
-        _regroup(corners.group[ok]),
-        sig_e_c,
-        6 * len(poses) + extra_params,
-        cfg.corner_sigma_floor_px,
+    ms_pool, _ = systematic_mean_square(
+        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params
     )
+    sigma_b_c = np.full(len(corners), max(np.sqrt(ms_pool), cfg.corner_sigma_floor_px))
+    if cfg.per_camera_corner_sigma:
+        for ci in poses:
+            sel = ok & (corners.cam == ci)
+            if sel.sum() < 4:
+                continue
+            ms_c, dof_c = systematic_mean_square(
+                res_c[sel], _regroup(corners.group[sel]), sig_e_c, 6
+            )
+            sigma_b_c[corners.cam == ci] = shrunk_sigma(
+                ms_c, dof_c, ms_pool, cfg.corner_sigma_prior_dof, cfg.corner_sigma_floor_px
+            )
     res_d = depth_residuals_m(depth, poses, scale, intrinsics) / np.maximum(
         depth.base_sigma_m, 1e-12
     )

@@ -29,6 +29,8 @@ class NoiseConfig:
     estimate_from_residuals: bool = True
     huber_k: float = 2.0  # Huber threshold in single-measurement sigmas
     view_angle_weighting: bool = True  # corner error scale 1 / cos(viewing angle of the tag)
+    per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
+    corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
 
 
 def group_sizes(group: np.ndarray) -> np.ndarray:
@@ -77,6 +79,24 @@ def temporal_sigma(values: np.ndarray, group: np.ndarray, scale: np.ndarray | No
     return float(1.4826 * np.median(np.abs(dev)))
 
 
+def systematic_mean_square(
+    residuals: np.ndarray, group: np.ndarray, sigma_e: float, n_params: int
+) -> tuple[float, int]:
+    """(mean square of sigma_b, its degrees of freedom) from residuals (already divided by a_k)
+    of the group means after a solve, corrected for the n_params they absorbed."""
+    if len(group) == 0:
+        return 0.0, 0
+    means = group_means(residuals, group).reshape(int(group.max()) + 1, -1)
+    dof = max(means.size - n_params, 1)
+    # robust mean square: clip at 4.5 robust sigmas so a surviving outlier does not dominate
+    robust = 1.4826 * np.median(np.abs(means))
+    clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
+    ms = float(np.sum(clipped**2)) / dof
+    sizes = np.bincount(group).astype(float)
+    ms -= sigma_e**2 * float(np.mean(1.0 / sizes))
+    return max(ms, 0.0), dof
+
+
 def systematic_sigma(
     residuals: np.ndarray,
     group: np.ndarray,
@@ -87,16 +107,18 @@ def systematic_sigma(
     """sigma_b from residuals (already divided by a_k) of the group means after a solve."""
     if len(group) == 0:
         return floor
-    means = group_means(residuals, group).reshape(int(group.max()) + 1, -1)
-    n_obs = means.size
-    dof = max(n_obs - n_params, 1)
-    # robust mean square: clip at 4.5 robust sigmas so a surviving outlier does not dominate
-    robust = 1.4826 * np.median(np.abs(means))
-    clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
-    ms = float(np.sum(clipped**2)) / dof
-    sizes = np.bincount(group).astype(float)
-    ms -= sigma_e**2 * float(np.mean(1.0 / sizes))
-    return float(max(np.sqrt(max(ms, 0.0)), floor))
+    ms, _ = systematic_mean_square(residuals, group, sigma_e, n_params)
+    return float(max(np.sqrt(ms), floor))
+
+
+def shrunk_sigma(
+    ms_own: float, dof_own: int, ms_pool: float, dof_prior: float, floor: float
+) -> float:
+    """A camera's own sigma_b estimate shrunk towards the pooled one: the pooled mean square
+    counts as dof_prior degrees of freedom (a camera with few corners leans on the pool; one
+    with many, or with clearly worse images, gets its own level)."""
+    ms = (dof_own * ms_own + dof_prior * ms_pool) / max(dof_own + dof_prior, 1e-9)
+    return float(max(np.sqrt(ms), floor))
 
 
 def per_measurement_sigma(
