@@ -37,6 +37,8 @@ noise:
   correlated_repeats: true       # honest sigmas for a static scene (docs/method.md)
   estimate_from_residuals: true
   huber_k: 2.0
+  view_angle_weighting: true     # corner sigma x 1 / cos(viewing angle)
+  per_camera_corner_sigma: true  # each camera's corner level, shrunk towards the pooled one
 
 graph:
   refine_tag_poses: false        # one pose per tag, prior at its map position
@@ -47,6 +49,7 @@ init:
   tag_inlier_px: 3.0
   corner_outlier_px: 2.0
   temporal_outlier_px: 1.0
+  max_view_angle_deg: 80.0       # tags seen more obliquely are rejected
 
 target:                  # docs/moving-target.md
   moving: false            # true: a hand-held board/wand, one target pose per frame
