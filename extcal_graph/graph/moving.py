@@ -58,6 +58,8 @@ class MovingConfig:
     drop_view_factor: float = 4.0  # worse than factor x the median view RMSE are dropped
     min_edge_support: int = 1  # frames two cameras must share to link them
     static_tag_size_m: float | None = None  # tags not on the target: static landmarks this size
+    min_strong_support: int = 5  # a camera placed by fewer shared frames is re-located by PnP
+    #                              on the static tags (when there are static tags)
     use_depth: bool = True  # depth factors on the target's tag planes, where depth was sampled
     depth_sigma_k_per_m: float = 0.001  # depth sigma model k z^2 (1 + confidence / scale)
     depth_confidence_scale: float = 25.0
@@ -274,6 +276,7 @@ def calibrate_moving(
 
     # 4. maximum-support spanning tree from the reference camera
     world_from_cam = {ref: np.eye(4)}
+    support = {ref: np.inf}  # shared frames on the tree edge that placed each camera
     while True:
         best = None
         for (i, j), (T_ij, n) in edges.items():
@@ -282,11 +285,13 @@ def calibrate_moving(
                     best = (i, j, n, T_ij)
         if best is None:
             break
-        i, j, _, T_ij = best
+        i, j, n, T_ij = best
         if i in world_from_cam:
             world_from_cam[j] = world_from_cam[i] @ T_ij
+            support[j] = n
         else:
             world_from_cam[i] = world_from_cam[j] @ invert_pose(T_ij)
+            support[i] = n
     timings["camera_graph"] = time.perf_counter() - t_start - timings["view_pnp"]
 
     # 5. target pose per frame set from its best view among solved cameras
@@ -301,6 +306,16 @@ def calibrate_moving(
     static_local = (
         _tag_local_corners(corners_by_id, cfg.static_tag_size_m) if cfg.static_tag_size_m else None
     )
+    if statics:
+        world_from_cam = _relocate_weak_cameras(
+            statics, cams, world_from_cam, support, ref, static_local, cfg.min_strong_support
+        )
+        target_from_world = {}
+        for k, vs in by_set.items():
+            vs = [v for v in vs if v.cam in world_from_cam]
+            if vs:
+                v = max(vs, key=lambda v: int(v.corner_keep.sum()))
+                target_from_world[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
     tag_from_world = (
         _init_static_tags(statics, cams, world_from_cam, static_local) if statics else {}
     )
@@ -538,6 +553,47 @@ def _tag_local_corners(corners_by_id: dict[int, np.ndarray], size_m: float) -> n
     return local * (size_m / np.mean(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
 
 
+def _relocate_weak_cameras(statics, cams, world_from_cam, support, ref, local, min_support):
+    """Cameras placed through few shared target frames (cam0 of the TagSLAM set sees the wand
+    once) are re-located by RANSAC PnP on the static tags as the well-placed cameras see them;
+    if the reference camera is such a camera, everything is re-expressed in its new pose."""
+    weak = [ci for ci in world_from_cam if support.get(ci, 0) < min_support]
+    strong = {ci: T for ci, T in world_from_cam.items() if ci not in weak}
+    if not weak or not strong:
+        return world_from_cam
+    tags = _init_static_tags([o for o in statics if o.cam in strong], cams, strong, local)
+    out = dict(world_from_cam)
+    for ci in weak:
+        obj, img = [], []
+        for tid in {o.tag_id for o in statics if o.cam == ci and o.tag_id in tags}:
+            uv = np.median(
+                np.stack([o.corners_px for o in statics if o.cam == ci and o.tag_id == tid]), axis=0
+            )
+            world_from_tag = invert_pose(tags[tid])
+            obj.append(local @ world_from_tag[:3, :3].T + world_from_tag[:3, 3])
+            img.append(uv)
+        if len(obj) < 2:
+            continue
+        try:
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(
+                np.concatenate(obj).reshape(-1, 1, 3),
+                np.concatenate(img).reshape(-1, 1, 2),
+                cams[ci].intrinsics.K,
+                None,
+                iterationsCount=200,
+                reprojectionError=3.0,
+                flags=cv2.SOLVEPNP_SQPNP,
+            )
+        except cv2.error:
+            continue
+        if ok and inl is not None and len(inl) >= 8:
+            out[ci] = invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+    if ref in weak:  # the world is the reference camera: re-anchor
+        ref_from_world = invert_pose(out[ref])
+        out = {ci: ref_from_world @ T for ci, T in out.items()}
+    return out
+
+
 def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndarray]:
     """tag_from_world of each static tag: both IPPE solutions of its median corners in every
     camera that sees it; the candidate that most cameras agree with (RMS < 10 px: initial camera
@@ -577,8 +633,9 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
 
 
 def _add_static_tags(graph, values, cams, statics, tag_from_world, local, n_rep, sigma, huber_k):
-    """Static landmarks: the same corner seen again by a static camera repeats its error, so
-    each of the N repeats carries sigma * sqrt(N) (docs/method.md, honest covariances)."""
+    """Static landmarks. A static camera seeing a static tag repeats the same measurement every
+    frame (its error repeats too: docs/method.md), so the N repeats enter as their median with
+    the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper."""
     if not statics:
         return
     pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
@@ -592,24 +649,29 @@ def _add_static_tags(graph, values, cams, statics, tag_from_world, local, n_rep,
         ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
         for ci, c in enumerate(cams)
     }
-    cache = {}
-    for o in statics:
-        n = n_rep[(o.cam, o.tag_id)]
-        if n not in cache:
-            cache[n] = projection_noise(sigma * np.sqrt(n), huber_k / np.sqrt(n))
+    noise = projection_noise(sigma, huber_k)
+    for (ci, tid), uv in _static_medians(statics).items():
         for c in range(4):
             graph.add(
                 gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(o.corners_px[c], dtype=float),
-                    cache[n],
-                    W(o.tag_id),
-                    X(o.cam),
-                    P(o.tag_id * 4 + c),
-                    cal[o.cam],
+                    np.asarray(uv[c], dtype=float),
+                    noise,
+                    W(tid),
+                    X(ci),
+                    P(tid * 4 + c),
+                    cal[ci],
                     False,
                     False,
                 )
             )
+
+
+def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
+    """(camera, tag) -> median corners over the frames that camera saw the tag in."""
+    groups: dict[tuple[int, int], list[np.ndarray]] = {}
+    for o in statics:
+        groups.setdefault((o.cam, o.tag_id), []).append(o.corners_px)
+    return {k: np.median(np.stack(v), axis=0) for k, v in groups.items()}
 
 
 def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) -> np.ndarray:
