@@ -17,6 +17,7 @@ from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
 from extcal_graph.pipeline import RunResult, calibrate, calibrate_with_ground
+from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
 from extcal_graph.report.json_out import result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
 
@@ -92,6 +93,37 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
     return streams, {"source": kind, "path": str(path)}
 
 
+def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stages):
+    """The fused point cloud (PLY beside the JSON) and its consistency block, if enabled."""
+    if not cfg.output.get("cloud", True):
+        return None
+    from extcal_graph.report.cloud import (
+        CloudConfig,
+        fused_cloud,
+        marker_map_in_world,
+        write_ply_atomic,
+    )
+
+    stages.begin("fusing the point cloud", "point cloud written")
+    ccfg = CloudConfig(
+        confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
+        pixel_stride=int(cfg.output.get("cloud_pixel_stride", 2)),
+    )
+    with stage("fusing the point cloud"):
+        pcd, extra["cloud"] = fused_cloud(
+            run_result.observations,
+            run_result.calibration.cameras,
+            marker_map_in_world(run_result.world, marker_map),
+            ccfg,
+        )
+    if len(pcd.points):
+        with signals_deferred():
+            ply = write_ply_atomic(pcd, out.with_name("cloud.ply"))
+        stages.wrote(ply)
+        extra["cloud"]["ply"] = ply.name
+    return pcd
+
+
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
@@ -111,21 +143,48 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
         streams, inputs = open_streams(cfg, marker_map)
         stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
                      f"{len(streams)} cameras read, detected and solved")  # fmt: skip
-        run_result = calibrate(streams, marker_map, pcfg)
+        totals = stream_totals(streams, pcfg.collect.max_frames)
+        with Progress("reading + detecting", totals) as progress:
+            run_result = calibrate(streams, marker_map, pcfg, progress=progress)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
-    doc = result_json(run_result.calibration, run_result.gates, inputs, world=run_result.world,
-                      extra=run_result.extra)  # fmt: skip
-    doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     out = cfg.output.get("json")
     if not out:
         base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
         out = base / "result.json"
+    out = Path(out)
+    extra = dict(run_result.extra)
+    pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
+    doc = result_json(
+        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra
+    )
+    doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     stages.begin("writing the result", "result written")
     with signals_deferred():  # the JSON is written whole or not at all
         path = write_json_atomic(doc, out)
     stages.wrote(path)
+    if cfg.output.get("html", True):
+        from extcal_graph.report.html import write_report
+
+        stages.begin("writing the report", "report written")
+        with stage("writing the report"), signals_deferred():
+            page = write_report(
+                doc,
+                run_result,
+                marker_map,
+                out.parent,
+                pcfg.gates,
+                confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
+            )
+        stages.wrote(page)
+    if pcd is not None:
+        from extcal_graph.report.cloud import show_preview
+
+        show_preview(pcd, bool(cfg.output.get("preview", False)))
     print(summary_table(run_result.calibration, run_result.gates))
+    worst = doc.get("cloud", {}).get("consistency", {}).get("max_median_nn_mm")
+    if worst is not None:
+        print(f"cloud: worst camera pair {worst:.2f} mm (median nearest neighbour on the object)")
     print(f"result: {path}")
     return int(ExitCode.OK if run_result.all_passed else ExitCode.GATE_FAILED)
 
@@ -149,6 +208,7 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 
 def main() -> None:
+    sys.argv[1:] = expand_flags(sys.argv[1:])
     _hydra_main()
 
 

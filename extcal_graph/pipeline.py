@@ -20,6 +20,7 @@ from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
+from extcal_graph.progress import stage
 from extcal_graph.sources.base import CameraStream
 
 log = logging.getLogger(__name__)
@@ -130,6 +131,7 @@ def calibrate(
     t0 = time.perf_counter()
     observations = observe(streams, cfg, progress)
     t_obs = time.perf_counter() - t0
-    result, gates, world, extra = calibrate_with_ground(observations, marker_map, cfg)
+    with stage("solving"):
+        result, gates, world, extra = calibrate_with_ground(observations, marker_map, cfg)
     timings = {"read_detect": t_obs, **result.timings_s}
     return RunResult(result, gates, observations, timings, world, extra)

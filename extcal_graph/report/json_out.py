@@ -101,6 +101,9 @@ def write_json_atomic(doc: dict, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a result is an ordinary file
     try:
         with os.fdopen(fd, "w") as f:
             json.dump(doc, f, indent=2, allow_nan=False)
