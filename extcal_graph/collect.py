@@ -142,4 +142,5 @@ def collect_camera(
         verify_image=verify["image"],
         verify_depth_m=verify["depth"],
         verify_confidence=verify["conf"],
+        raw_intrinsics=intr if distorted else None,
     )

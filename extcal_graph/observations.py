@@ -85,6 +85,7 @@ class CameraObservations:
     verify_image: np.ndarray | None = None
     verify_depth_m: np.ndarray | None = None
     verify_confidence: np.ndarray | None = None
+    raw_intrinsics: PinholeIntrinsics | None = None  # the lens model of the (distorted) images
 
     @property
     def n_detections(self) -> int:
