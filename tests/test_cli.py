@@ -91,3 +91,16 @@ def test_folder_source_without_path_is_a_usage_error(tmp_path):
     proc = run_cli("source=folder", cwd=tmp_path)
     assert proc.returncode == 2
     assert "source.path" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_multirun_with_the_joblib_launcher(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "extcal_graph.cli", "-m", "hydra/launcher=joblib",
+         "hydra.launcher.n_jobs=2", "source.seed=0,1", "source.cameras=2", "source.frames=2",
+         "output.html=false", "output.cloud=false", f"hydra.sweep.dir={tmp_path / 'mr'}"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    docs = [json.loads((tmp_path / "mr" / str(i) / "result.json").read_text()) for i in (0, 1)]
+    assert [d["inputs"]["seed"] for d in docs] == [0, 1]
+    assert all(d["all_passed"] for d in docs)
