@@ -296,12 +296,7 @@ def calibrate_moving(
 
     # 5. target pose per frame set from its best view among solved cameras
     views = [v for v in views if v.cam in world_from_cam]
-    target_from_world: dict[int, np.ndarray] = {}
-    for k, vs in by_set.items():
-        vs = [v for v in vs if v.cam in world_from_cam]
-        if vs:
-            v = max(vs, key=lambda v: int(v.corner_keep.sum()))
-            target_from_world[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
+    target_from_world = _target_poses(by_set, world_from_cam)
 
     static_local = (
         _tag_local_corners(corners_by_id, cfg.static_tag_size_m) if cfg.static_tag_size_m else None
@@ -310,12 +305,7 @@ def calibrate_moving(
         world_from_cam = _relocate_weak_cameras(
             statics, cams, world_from_cam, support, ref, static_local, cfg.min_strong_support
         )
-        target_from_world = {}
-        for k, vs in by_set.items():
-            vs = [v for v in vs if v.cam in world_from_cam]
-            if vs:
-                v = max(vs, key=lambda v: int(v.corner_keep.sum()))
-                target_from_world[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
+        target_from_world = _target_poses(by_set, world_from_cam)
     tag_from_world = (
         _init_static_tags(statics, cams, world_from_cam, static_local) if statics else {}
     )
@@ -537,6 +527,17 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
         uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         out.append(v.corners_px[i][v.corner_keep[i]] - uv)
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _target_poses(by_set: dict[int, list[View]], world_from_cam: dict) -> dict[int, np.ndarray]:
+    """target_from_world per frame set, from its view with the most kept corners."""
+    out = {}
+    for k, vs in by_set.items():
+        vs = [v for v in vs if v.cam in world_from_cam]
+        if vs:
+            v = max(vs, key=lambda v: int(v.corner_keep.sum()))
+            out[k] = v.target_from_cam @ invert_pose(world_from_cam[v.cam])
+    return out
 
 
 def _tag_local_corners(corners_by_id: dict[int, np.ndarray], size_m: float) -> np.ndarray:

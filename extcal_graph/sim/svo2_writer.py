@@ -28,7 +28,13 @@ from extcal_graph.sources.svo2 import (
     pack_frame_message,
     video_topic,
 )
-from extcal_graph.sources.zed_conf import MM_TO_M, ZED_MODES, CameraCalib, StereoCalib
+from extcal_graph.sources.zed_conf import (
+    MM_TO_M,
+    ZED_MODES,
+    CameraCalib,
+    StereoCalib,
+    rectify_transforms,
+)
 
 _ENCODERS = {"h264": "libx264", "h265": "libx265", "hevc": "libx265"}
 
@@ -217,19 +223,7 @@ def unrectify_pair(
     The inputs must be rendered with the rectified intrinsics that stereo_rectification(calib)
     reports; each raw pixel samples the rectified image where rectification sends it.
     """
-    size = (calib.width, calib.height)
-    R1, R2, P1, P2, *_ = cv2.stereoRectify(
-        calib.left.K,
-        calib.left.distortion,
-        calib.right.K,
-        calib.right.distortion,
-        size,
-        np.asarray(calib.right_from_left_R, dtype=float),
-        np.asarray(calib.right_from_left_t_m, dtype=float).reshape(3, 1),
-        flags=cv2.CALIB_ZERO_DISPARITY,
-        alpha=0,
-        newImageSize=size,
-    )
+    R1, R2, P1, P2 = rectify_transforms(calib)
     out = []
     for eye, R, P, img in ((calib.left, R1, P1, left_rect), (calib.right, R2, P2, right_rect)):
         u, v = np.meshgrid(np.arange(calib.width), np.arange(calib.height))

@@ -274,8 +274,11 @@ def read_zed_conf(
     )
 
 
-def stereo_rectification(calib: StereoCalib) -> Rectification:
-    """Rectify like Stereolabs' SDK-free samples: stereoRectify(CALIB_ZERO_DISPARITY, alpha=0)."""
+def rectify_transforms(
+    calib: StereoCalib,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(R1, R2, P1, P2) as Stereolabs' SDK-free samples compute them:
+    cv2.stereoRectify(..., CALIB_ZERO_DISPARITY, alpha=0)."""
     size = (calib.width, calib.height)
     R1, R2, P1, P2, _Q, _roi1, _roi2 = cv2.stereoRectify(
         calib.left.K,
@@ -289,6 +292,13 @@ def stereo_rectification(calib: StereoCalib) -> Rectification:
         alpha=0,
         newImageSize=size,
     )
+    return R1, R2, P1, P2
+
+
+def stereo_rectification(calib: StereoCalib) -> Rectification:
+    """Rectification maps, rectified intrinsics and baseline (see rectify_transforms)."""
+    size = (calib.width, calib.height)
+    R1, R2, P1, P2 = rectify_transforms(calib)
     map_l = cv2.initUndistortRectifyMap(
         calib.left.K, calib.left.distortion, R1, P1, size, cv2.CV_32FC1
     )
