@@ -458,10 +458,11 @@ class _Caster:
     def _panel(p: _CamPanel, x, y, best, label, refl) -> None:
         """Intersect rays with one panel; update best/label/refl (views) in place."""
         den = p.normal[0] * x + p.normal[1] * y + p.normal[2]
+        # rays parallel to the panel: t = inf, a and b NaN; the comparisons below reject them
         with np.errstate(divide="ignore", invalid="ignore"):
             t = p.plane_d / den
-        a = t * (p.axis_u[0] * x + p.axis_u[1] * y + p.axis_u[2]) - p.centre_u
-        b = t * (p.axis_v[0] * x + p.axis_v[1] * y + p.axis_v[2]) - p.centre_v
+            a = t * (p.axis_u[0] * x + p.axis_u[1] * y + p.axis_u[2]) - p.centre_u
+            b = t * (p.axis_v[0] * x + p.axis_v[1] * y + p.axis_v[2]) - p.centre_v
         hit = (t > _NEAR_M) & (t < best) & (np.abs(a) <= p.half_u) & (np.abs(b) <= p.half_v)
         if not np.any(hit):
             return
