@@ -47,15 +47,23 @@ class CameraInit:
 
 
 def _solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
-    """cam_from_world by SQPnP + LM refinement over all given correspondences."""
-    obj = np.ascontiguousarray(obj, dtype=np.float64).reshape(-1, 1, 3)
+    """cam_from_world by SQPnP + LM refinement over all given correspondences; None when the
+    points cannot determine a pose."""
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+    # relative to their centroid: OpenCV 5.1's SQPnP misses the pose of one tag on an
+    # axis-aligned plane off the origin (~0.6 % of single box tags, tests/test_properties.py)
+    centre = obj.mean(axis=0)
+    obj = np.ascontiguousarray(obj - centre).reshape(-1, 1, 3)
     img = np.ascontiguousarray(img, dtype=np.float64).reshape(-1, 1, 2)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
-    if not ok:
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            return None
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvec, tvec)
+    except cv2.error:  # degenerate input (e.g. 2 distinct points repeated): SQPnP asserts
         return None
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
-    return make_pose(R, tvec.reshape(3))
+    return make_pose(R, tvec.reshape(3)) @ make_pose(np.eye(3), -centre)
 
 
 def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) -> list[np.ndarray]:

@@ -1,0 +1,1265 @@
+#!/usr/bin/env python3
+"""Tables and plots of one benchmark run -> docs/benchmarks.md and docs/img/bench_*.png.
+
+Reads what scripts/bench/run_all.sh wrote into OUT (seeds/seed_XXXX.json + .npz from
+seed_job.py, speed.json from speed.py, run_info.json), pools the detector's measured error
+statistics into the measurement model, computes every camera's Cramer-Rao bound under it
+(extcal_graph.baselines.crlb), and writes the document.
+
+    uv run python scripts/bench/report.py --out outputs/bench --doc docs/benchmarks.md
+    uv run python scripts/bench/report.py machine outputs/bench/machine.json
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import re  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from collections import defaultdict  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+VARIANT_LABELS = {
+    "old_pnp_only": "old method, PnP stage only (no depth refinement)",
+    "old": "**old method** (latest frame, PnP, L-BFGS-B on plain squared depth residuals)",
+    "robust": "+ robust loss (Huber, 2 sigma)",
+    "robust_conf": "+ robust + confidence weighting",
+    "robust_conf_best": "+ robust + confidence + best frame",
+    "graph": "**joint graph** (extcal-graph defaults)",
+    "graph_no_depth": "joint graph without depth factors",
+    "old_opencv_subpix": "old method on OpenCV SUBPIX corners (not our edge fit)",
+}
+MAIN_VARIANTS = ["old", "robust", "robust_conf", "robust_conf_best", "graph"]
+FAULT_LABELS = {
+    "corner_outliers": "outlier corners (fraction of all corners, moved 3-15 px)",
+    "depth_outliers": "depth outliers (fraction of depth samples, Z exp(+-U(0.1, 0.7)), unflagged)",
+    "depth_scale_bias": "depth scale bias (measured Z = (1 + b) Z, all cameras)",
+    "duplicate_id_prints": "duplicate-id prints on the floor (rendered spare prints of map tags)",
+}
+OUTLIER_GATE = 5.0  # corner groups beyond this many robust sigmas: outliers of the core model
+CHI2_6 = {"mean": 6.0, "median": 5.348, "p95": 12.592, "p997": 20.062}
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _atomic_write(path: Path, data: bytes | str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data.encode() if isinstance(data, str) else data)
+    os.chmod(tmp, 0o644)
+    os.replace(tmp, path)
+
+
+def _f(x, nd: int = 3) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    x = float(x)
+    if x == 0:
+        return "0"
+    if abs(x) >= 100:
+        return f"{x:.0f}"
+    return f"{x:.{nd}g}"
+
+
+def _pct(a, q) -> float:
+    a = np.asarray([v for v in a if v is not None and np.isfinite(v)], dtype=float)
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def _table(header: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def machine_info() -> dict:
+    import cv2
+    import gtsam  # noqa: F401
+    import scipy
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem_gb = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                mem_gb = round(int(line.split()[1]) / 1024**2, 1)
+    except OSError:
+        pass
+
+    def git(*a: str) -> str:
+        try:
+            return subprocess.run(
+                ["git", *a], cwd=ROOT, capture_output=True, text=True, check=True
+            ).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            return "?"
+
+    from importlib.metadata import version
+
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "memory_gb": mem_gb,
+        "os": f"{platform.system()} {platform.release()}",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "opencv": cv2.__version__,
+        "gtsam": version("gtsam"),
+        "git_commit": git("rev-parse", "--short", "HEAD"),
+        "git_dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+        "git_modified": [
+            ln.split(maxsplit=1)[-1]
+            for ln in git("status", "--porcelain", "--untracked-files=no").splitlines()
+        ],
+        "loadavg": os.getloadavg(),
+    }
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def load_seeds(out: Path) -> tuple[list[dict], dict[int, dict]]:
+    docs, arrays = [], {}
+    for p in sorted((out / "seeds").glob("seed_*.json")):
+        d = json.loads(p.read_text())
+        docs.append(d)
+        with np.load(p.with_suffix(".npz")) as z:
+            arrays[d["seed"]] = {k: z[k] for k in z.files}
+    return docs, arrays
+
+
+def pooled_noise(arrays: dict[int, dict]):
+    """The measurement model from the detector's errors against the truth, all seeds pooled."""
+    from dataclasses import replace
+
+    from extcal_graph.baselines.crlb import (
+        GroupErrorStats,
+        MeasurementModel,
+        student_t_location_information,
+    )
+    from extcal_graph.markers import box_marker_map
+
+    def stats(kind: str) -> GroupErrorStats:
+        parts = []
+        for a in arrays.values():
+            cams = sorted({k.split("/")[1] for k in a if k.startswith(f"{kind}_stats/")})
+            for c in cams:
+                p = f"{kind}_stats/{c}/"
+                parts.append(
+                    GroupErrorStats(
+                        a[p + "mean"], a[p + "count"], a[p + "within_ss"], a[p + "keys"]
+                    )
+                )
+        return GroupErrorStats.concat(parts)
+
+    cs, ds = stats("corner"), stats("depth")
+    sb, se, bias, inl = cs.sigmas(gate=OUTLIER_GATE)
+    sb_all, se_all, _, _ = cs.sigmas()
+    kb, ke, kbias, _ = ds.sigmas()
+    robust = 1.4826 * np.median(np.abs(cs.mean - np.median(cs.mean, axis=0)), axis=0)
+    threshold = OUTLIER_GATE * robust  # the gate GroupErrorStats.sigmas applied
+    outliers: dict[tuple[int, str], set] = {}
+    cbi = box_marker_map().corners_by_id()
+    rows_angle = []  # (viewing angle of the tag in deg, outlier?, |mean error| x, y)
+    for seed, a in arrays.items():
+        for c in sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")}):
+            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
+            bad = np.any(np.abs(mean) > threshold, axis=1)
+            outliers[(seed, c)] = {(int(t), int(k)) for (t, k) in keys[bad]}
+            eye = a[f"design/{c}/world_from_cam"][:3, 3]
+            for (t, _), b, m in zip(keys, bad, mean, strict=True):
+                q = cbi[int(t)]
+                n = -np.cross(q[1] - q[0], q[3] - q[0])
+                v = eye - q.mean(axis=0)
+                cosang = n @ v / (np.linalg.norm(n) * np.linalg.norm(v))
+                ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
+                rows_angle.append((ang, float(b), abs(m[0]), abs(m[1])))
+    ra = np.array(rows_angle)
+    by_angle = []
+    for lo, hi in ((0, 45), (45, 60), (60, 70), (70, 80), (80, 90)):
+        sel = (ra[:, 0] >= lo) & (ra[:, 0] < hi)
+        core_sel = sel & (ra[:, 1] == 0)
+        if not sel.any():
+            continue
+        rms = float(np.sqrt(np.mean(ra[core_sel, 2:] ** 2))) if core_sel.any() else float("nan")
+        inv_cos = float(np.mean(1.0 / np.cos(np.radians(ra[sel, 0]))))
+        by_angle.append([f"{lo}-{hi}", int(sel.sum()), float(ra[sel, 1].mean()), rms, inv_cos])
+    # adjacent corners of one tag (they share an edge line in the edge fit): correlation of
+    # their systematic errors, per axis
+    corr = []
+    for a in arrays.values():
+        cams = sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")})
+        for c in cams:
+            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
+            lut = {(int(t), int(k)): m for (t, k), m in zip(keys, mean, strict=True)}
+            for (t, k), m in lut.items():
+                n = lut.get((t, (k + 1) % 4))
+                if (
+                    n is not None
+                    and np.all(np.abs(m) <= threshold)
+                    and np.all(np.abs(n) <= threshold)
+                ):
+                    corr.append(np.concatenate([m, n]))
+    corr = np.array(corr)
+    rho = (
+        [float(np.corrcoef(corr[:, i], corr[:, 2 + i])[0, 1]) for i in range(2)]
+        if len(corr) > 3
+        else [float("nan")] * 2
+    )
+    model = MeasurementModel(
+        corner_systematic_px=float(np.sqrt(np.mean(sb**2))),
+        corner_temporal_px=float(np.sqrt(np.mean(se**2))),
+        depth_static_k_per_m=float(kb[0]),
+        depth_temporal_k_per_m=float(ke[0]),
+    )
+    model_all = MeasurementModel(
+        corner_systematic_px=float(np.sqrt(np.mean(sb_all**2))),
+        corner_temporal_px=float(np.sqrt(np.mean(se_all**2))),
+        depth_static_k_per_m=float(kb[0]),
+        depth_temporal_k_per_m=float(ke[0]),
+    )
+    nu, t_scale, t_info = student_t_location_information(cs.mean)
+    model_t = replace(model_all, corner_group_information=t_info)
+    big = np.linalg.norm(cs.mean, axis=1)
+    info = {
+        "t_nu": nu,
+        "t_scale_px": t_scale,
+        "t_information_px2": t_info,
+        "t_equivalent_sigma_px": float(1.0 / np.sqrt(t_info)),
+        "corner_group_counts": np.unique(cs.count).tolist(),
+        "corner_groups": int(len(cs.count)),
+        "corner_measurements": int(cs.count.sum()),
+        "corner_outlier_groups": int((~inl).sum()),
+        "corner_outliers_by_view_angle": by_angle,
+        "corner_outlier_threshold_px": threshold.tolist(),
+        "corner_sigma_b_px": sb.tolist(),
+        "corner_sigma_e_px": se.tolist(),
+        "corner_sigma_b_all_px": sb_all.tolist(),
+        "corner_sigma_e_all_px": se_all.tolist(),
+        "corner_bias_px": bias.tolist(),
+        "corner_adjacent_corr": rho,
+        "corner_err_p50_p99_max_px": [
+            float(np.median(big)),
+            float(np.percentile(big, 99)),
+            float(big.max()),
+        ],
+        "depth_groups": int(len(ds.count)),
+        "depth_measurements": int(ds.count.sum()),
+        "depth_k_static": float(kb[0]),
+        "depth_k_temporal": float(ke[0]),
+        "depth_bias_k": float(kbias[0]),
+    }
+    return {"t": model_t, "core": model, "gauss": model_all}, outliers, info
+
+
+def bounds(arrays: dict[int, dict], models: dict, outliers) -> dict[tuple[int, str], dict]:
+    """Every camera's CRLB under three corner laws (see crlb_section): "t" (the measured
+    heavy-tailed law, every corner: the bound used), "gauss" (a Gaussian of the measured
+    variance, every corner) and "core" (the core Gaussian, outlier corners left out), plus two
+    sensitivities of the "t" bound (depth scale known, corners only)."""
+    from dataclasses import replace
+
+    from extcal_graph.baselines.crlb import CameraDesign, cramer_rao_bound
+
+    out = {}
+    for seed, a in arrays.items():
+        cams = sorted({k.split("/")[1] for k in a if k.startswith("design/")})
+        for c in cams:
+            full = CameraDesign.from_arrays(
+                c, {k.split("/")[2]: v for k, v in a.items() if k.startswith(f"design/{c}/")}
+            )
+            core = full.without_corners(outliers.get((seed, c), set()))
+            b = cramer_rao_bound(full, models["t"])
+            out[(seed, c)] = {
+                "bound": b,
+                "trans_mse_mm2": b.trans_mse_mm2,
+                "rot_mse_deg2": b.rot_mse_deg2,
+                "trans_mse_gauss_mm2": cramer_rao_bound(full, models["gauss"]).trans_mse_mm2,
+                "trans_mse_core_mm2": cramer_rao_bound(core, models["core"]).trans_mse_mm2,
+                "trans_mse_scale_known_mm2": cramer_rao_bound(
+                    full, replace(models["t"], depth_scale_prior_sigma=None)
+                ).trans_mse_mm2,
+                "trans_mse_corners_only_mm2": cramer_rao_bound(
+                    full, replace(models["t"], use_depth=False)
+                ).trans_mse_mm2,
+                "n_corner_groups": len(full.corner_counts),
+                "n_outlier_corners": len(full.corner_counts) - len(core.corner_counts),
+                "n_depth_groups": len(full.depth_counts),
+            }
+    return out
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def accuracy_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
+    rows = [r for d in docs for r in d["rows"]]
+    by_v = defaultdict(list)
+    for r in rows:
+        by_v[r["variant"]].append(r)
+    order = [v for v in VARIANT_LABELS if v in by_v]
+    table = []
+    summary = {}
+    for v in order:
+        rs = by_v[v]
+        ok = [r for r in rs if r.get("solved")]
+        t = [r["trans_err_mm"] for r in ok]
+        rot = [r["rot_err_deg"] for r in ok]
+        st = defaultdict(int)
+        for r in rs:
+            st[r["status"]] += 1
+        mse = np.mean(np.square(t)) if t else float("nan")
+        bound = np.mean([crlb[(r["seed"], r["camera"])]["trans_mse_mm2"] for r in ok]) if ok else 1
+        dvb = [1e3 * r["depth_verify_before_m"] for r in rs if r.get("depth_verify_before_m")]
+        dva = [1e3 * r["depth_verify_after_m"] for r in rs if r.get("depth_verify_after_m")]
+        it = [r["iterations"] for r in rs]
+        summary[v] = {
+            "median_trans_mm": _pct(t, 50),
+            "rms_trans_mm": float(np.sqrt(mse)),
+            "efficiency": float(mse / bound),
+            "n": len(rs),
+            "solved": len(ok),
+        }
+        table.append(
+            [
+                VARIANT_LABELS[v],
+                f"{len(ok)}/{len(rs)}",
+                ", ".join(f"{k} {n}" for k, n in sorted(st.items())),
+                _f(_pct(t, 50)),
+                _f(_pct(t, 95)),
+                _f(max(t) if t else None),
+                _f(_pct(rot, 50), 2),
+                _f(_pct(rot, 95), 2),
+                f"{_f(_pct(dvb, 50))} / {_f(_pct(dva, 50))}",
+                _f(_pct(it, 50)),
+                _f(mse / bound),
+            ]
+        )
+    head = [
+        "variant",
+        "solved",
+        "status",
+        "trans. median mm",
+        "p95 mm",
+        "max mm",
+        "rot. median deg",
+        "p95 deg",
+        "depth check before / after, median mm",
+        "iterations (median)",
+        "MSE / CRLB",
+    ]
+    s = [_table(head, table), ""]
+
+    cams = sorted({r["camera"] for r in rows})
+    per_cam = []
+    for v in order:
+        line = [VARIANT_LABELS[v].replace("**", "")]
+        for c in cams:
+            t = [r["trans_err_mm"] for r in by_v[v] if r["camera"] == c and r.get("solved")]
+            rr = [r["rot_err_deg"] for r in by_v[v] if r["camera"] == c and r.get("solved")]
+            line.append(f"{_f(_pct(t, 50))} mm, {_f(_pct(rr, 50), 2)} deg")
+        per_cam.append(line)
+    line = ["sqrt(CRLB), median"]
+    for c in cams:
+        b = [np.sqrt(v["trans_mse_mm2"]) for (_, cc), v in crlb.items() if cc == c]
+        line.append(f"{_f(_pct(b, 50))} mm")
+    per_cam.append(line)
+    s += [
+        "Per camera of the rig (median over the seeds; `camN` is the N-th camera of "
+        "`default_rig`, each seed places it differently):",
+        "",
+        _table(["variant"] + cams, per_cam),
+        "",
+    ]
+
+    # plot
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.5, 3.6), dpi=90)
+    data, labels = [], []
+    for v in order:
+        t = [r["trans_err_mm"] for r in by_v[v] if r.get("solved")]
+        data.append(np.maximum(t, 1e-4))
+        labels.append(v.replace("_", "\n"))
+    data.append([np.sqrt(v["trans_mse_mm2"]) for v in crlb.values()])
+    labels.append("sqrt\n(CRLB)")
+    ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={"markersize": 2})
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("translation error (mm)")
+    ax.set_title(
+        f"Default rig, {len({r['seed'] for r in rows})} seeds x {len(cams)} cameras "
+        "(box: quartiles, whiskers 5-95 %)",
+        fontsize=9,
+    )
+    ax.grid(True, which="both", axis="y", alpha=0.3)
+    fig.tight_layout()
+    _save(fig, img_dir / "bench_accuracy.png")
+    return "\n".join(s), summary
+
+
+def _save(fig, path: Path) -> None:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    data = buf.getvalue()
+    if len(data) > 200_000:
+        raise RuntimeError(f"{path.name} is {len(data)} bytes (> 200 kB)")
+    _atomic_write(path, data)
+
+
+def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
+    graph = [r for d in docs for r in d["rows"] if r["variant"] == "graph" and r.get("solved")]
+    cams = sorted({r["camera"] for r in graph})
+    lines = []
+    res = {}
+    for c in cams + ["all"]:
+        rs = [r for r in graph if c == "all" or r["camera"] == c]
+        e2 = np.array([r["trans_err_mm"] ** 2 for r in rs])
+
+        def b(key: str, rs=rs) -> np.ndarray:
+            return np.array([crlb[(r["seed"], r["camera"])][key] for r in rs])
+
+        bt = b("trans_mse_mm2")
+        er2 = np.array([r["rot_err_deg"] ** 2 for r in rs])
+        ratio = np.sqrt(e2 / bt)
+        eff = float(e2.mean() / bt.mean())
+        rng = np.random.default_rng(0)
+        ref = []  # what an efficient, unbiased estimator (error ~ N(0, CRLB)) would show
+        for r in rs:
+            ctt = crlb[(r["seed"], r["camera"])]["bound"].covariance[3:, 3:]
+            e = rng.multivariate_normal(np.zeros(3), ctt, 400)
+            ref.append(np.linalg.norm(e, axis=1) / np.sqrt(np.trace(ctt)))
+        tail = ratio > 3.0
+        has_out = np.array([crlb[(r["seed"], r["camera"])]["n_outlier_corners"] > 0 for r in rs])
+        res[c] = {
+            "tail_with_outlier_corners": float(has_out[tail].mean()) if tail.any() else 0.0,
+            "rest_with_outlier_corners": float(has_out[~tail].mean()) if (~tail).any() else 0.0,
+            "tail_share": float(tail.mean()),
+            "tail_mse_share": float(e2[tail].sum() / e2.sum()),
+            "median_ratio_efficient": float(np.median(np.concatenate(ref))),
+            "efficiency": eff,
+            "rms_ratio": float(np.sqrt(eff)),
+            "median_ratio": float(np.median(ratio)),
+            "efficiency_gauss": float(e2.mean() / b("trans_mse_gauss_mm2").mean()),
+            "efficiency_core": float(e2.mean() / b("trans_mse_core_mm2").mean()),
+        }
+        lines.append(
+            [
+                c,
+                len(rs),
+                _f(np.sqrt(e2.mean())),
+                _f(np.sqrt(bt.mean())),
+                _f(eff),
+                _f(np.sqrt(eff)),
+                f"{_f(np.median(ratio))} ({_f(res[c]['median_ratio_efficient'], 2)})",
+                _f(er2.mean() / b("rot_mse_deg2").mean()),
+                _f(res[c]["efficiency_gauss"]),
+                _f(res[c]["efficiency_core"]),
+            ]
+        )
+    mean = {
+        k: np.mean([v[k] for v in crlb.values()])
+        for k in (
+            "trans_mse_mm2",
+            "trans_mse_scale_known_mm2",
+            "trans_mse_corners_only_mm2",
+            "trans_mse_gauss_mm2",
+            "trans_mse_core_mm2",
+        )
+    }
+    ni = noise_info
+    thr = ni["corner_outlier_threshold_px"]
+    core, gauss = models["core"], models["gauss"]
+    s = [
+        "Measured noise of the simulator as the graph sees it: our detector's corners and the "
+        "depth samples against the truth, all seeds and cameras pooled "
+        f"({ni['corner_measurements']} corner measurements in {ni['corner_groups']} repeat "
+        f"groups of {'/'.join(str(n) for n in ni['corner_group_counts'])} frames, "
+        f"{ni['depth_measurements']} depth samples in {ni['depth_groups']} pixels).",
+        "",
+        _table(
+            ["corners", "x", "y"],
+            [
+                [
+                    "systematic sigma_b, every corner (px)",
+                    _f(ni["corner_sigma_b_all_px"][0]),
+                    _f(ni["corner_sigma_b_all_px"][1]),
+                ],
+                [
+                    "temporal sigma_e, every corner (px)",
+                    _f(ni["corner_sigma_e_all_px"][0]),
+                    _f(ni["corner_sigma_e_all_px"][1]),
+                ],
+                [
+                    f"systematic sigma_b, core (within {OUTLIER_GATE:g} robust sigmas)",
+                    _f(ni["corner_sigma_b_px"][0]),
+                    _f(ni["corner_sigma_b_px"][1]),
+                ],
+                [
+                    "temporal sigma_e, core",
+                    _f(ni["corner_sigma_e_px"][0]),
+                    _f(ni["corner_sigma_e_px"][1]),
+                ],
+                ["mean error, core (px)", _f(ni["corner_bias_px"][0]), _f(ni["corner_bias_px"][1])],
+                [
+                    "correlation of adjacent corners' systematic errors, core",
+                    _f(ni["corner_adjacent_corr"][0], 2),
+                    _f(ni["corner_adjacent_corr"][1], 2),
+                ],
+            ],
+        ),
+        "",
+        "The corner errors are heavy-tailed: the groups' systematic error has median "
+        f"{_f(ni['corner_err_p50_p99_max_px'][0])} px, 99th percentile "
+        f"{_f(ni['corner_err_p50_p99_max_px'][1])} px, maximum "
+        f"{_f(ni['corner_err_p50_p99_max_px'][2])} px; {ni['corner_outlier_groups']} of "
+        f"{ni['corner_groups']} groups lie beyond {OUTLIER_GATE:g} robust sigmas "
+        f"({_f(thr[0])} / {_f(thr[1])} px in x / y); by viewing angle see the table below. "
+        "A maximum-likelihood Student-t fit to the group means (both axes) gives "
+        f"nu = {_f(ni['t_nu'])}, scale {_f(ni['t_scale_px'])} px, i.e. a location information "
+        f"(nu + 1) / ((nu + 3) s^2) = {_f(ni['t_information_px2'])} /px^2 per axis and group "
+        f"(a Gaussian of sigma {_f(ni['t_equivalent_sigma_px'])} px would carry as much).",
+        "",
+        _table(
+            [
+                "viewing angle (deg)",
+                "corner groups",
+                "share beyond the core",
+                "core RMS systematic error per axis (px)",
+                "mean 1 / cos(angle)",
+                "core RMS / mean 1/cos (px)",
+            ],
+            [
+                [b[0], b[1], _f(b[2], 2), _f(b[3]), _f(b[4]), _f(b[3] / b[4])]
+                for b in ni["corner_outliers_by_view_angle"]
+            ],
+        ),
+        "",
+        "Three bounds are computed, all with the repeat-group structure:",
+        "",
+        "- **t (the bound used for the target)**: every corner, the measured Student-t law. "
+        "A CRLB under the error law the simulator really has (a t-loss ML estimator reaches "
+        "it asymptotically; the graph's Huber loss is not that estimator).",
+        f"- **Gaussian**: every corner, a Gaussian of the measured variance (sigma_b = "
+        f"{_f(gauss.corner_systematic_px)}, sigma_e = {_f(gauss.corner_temporal_px)} px): the "
+        "least informative law of that variance, so a robust estimator can beat it.",
+        f"- **core**: the core Gaussian (sigma_b = {_f(core.corner_systematic_px)}, sigma_e = "
+        f"{_f(core.corner_temporal_px)} px) on the core corners only, the outlier groups "
+        "removed by looking at the truth: the bound of an estimator told which corners are bad.",
+        "",
+        f"Depth: static k = {_f(ni['depth_k_static'])} /m, temporal k = "
+        f"{_f(ni['depth_k_temporal'])} /m (sigma = k Z^2; the simulator is configured with "
+        f"0.0008 and 0.0006), mean error {_f(ni['depth_bias_k'])} Z^2, Gaussian; the depth "
+        "scale is a nuisance parameter with the graph's prior 1 +- 1 %.",
+        "",
+        _table(
+            [
+                "camera",
+                "n",
+                "RMS trans. error mm",
+                "sqrt(mean CRLB t) mm",
+                "MSE / CRLB t",
+                "RMS / sqrt(CRLB t)",
+                "median err / sqrt(CRLB t) (an efficient estimator's)",
+                "rotation MSE / CRLB t",
+                "MSE / CRLB Gaussian",
+                "MSE / CRLB core",
+            ],
+            lines,
+        ),
+        "",
+        f"Mean translation bounds (mm^2): t {_f(mean['trans_mse_mm2'])}, Gaussian "
+        f"{_f(mean['trans_mse_gauss_mm2'])}, core {_f(mean['trans_mse_core_mm2'])}; the t bound "
+        f"with the depth scale known exactly {_f(mean['trans_mse_scale_known_mm2'])}, from the "
+        f"corners alone {_f(mean['trans_mse_corners_only_mm2'])}: at this corner precision the "
+        "depth samples add almost nothing to the pose (section 1 gives the two noise levels). "
+        "The median column compares each camera's error with its own bound; for an unbiased "
+        "estimator whose error follows the bound exactly it would be the value in brackets "
+        "(Monte Carlo from the same bounds), below 1 because the median of a norm is below "
+        "its RMS.",
+    ]
+    return "\n".join(s), res
+
+
+def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
+    from extcal_graph.baselines.crlb import nees
+
+    graph = [r for d in docs for r in d["rows"] if r["variant"] == "graph" and "nees" in r]
+    n = np.array([r["nees"] for r in graph])
+    n_crlb = []
+    for r in graph:
+        b = crlb[(r["seed"], r["camera"])]["bound"]
+        e = np.asarray(r["tangent_err"])
+        n_crlb.append(float(e @ np.linalg.solve(b.covariance, e)))
+    n_crlb = np.array(n_crlb)
+    del nees
+    et = np.array([r["trans_err_axes_mm"] for r in graph])
+    st = np.array([r["sigma_trans_mm"] for r in graph])
+    er = np.array([r["rot_err_axes_deg"] for r in graph])
+    sr = np.array([r["sigma_rot_deg"] for r in graph])
+    cov_t = np.mean(np.abs(et) < 3 * st, axis=0)
+    cov_r = np.mean(np.abs(er) < 3 * sr, axis=0)
+    rms_nt = np.sqrt(np.mean((et / st) ** 2, axis=0))
+    rms_nr = np.sqrt(np.mean((er / sr) ** 2, axis=0))
+    sig_ratio = [
+        np.sqrt(np.sum(np.square(r["sigma_trans_mm"])))
+        / np.sqrt(crlb[(r["seed"], r["camera"])]["trans_mse_mm2"])
+        for r in graph
+    ]
+    noise = [d["stats"][next(iter(d["stats"]))]["graph_noise"] for d in docs]
+
+    def flat(key: str) -> list[float]:  # a float, or one per camera
+        vals = [x[key] for x in noise]
+        return [float(w) for v in vals for w in (v.values() if isinstance(v, dict) else [v])]
+
+    gsb = flat("corner_sigma_systematic_px")
+    gse = flat("corner_sigma_temporal_px")
+
+    def q(a):
+        return [
+            _f(np.mean(a)),
+            _f(np.median(a)),
+            _f(np.percentile(a, 95)),
+            _f(np.mean(a > CHI2_6["p95"]), 2),
+            _f(np.mean(a > CHI2_6["p997"]), 2),
+        ]
+
+    s = [
+        _table(
+            ["covariance", "mean", "median", "p95", "share > 12.59", "share > 20.06"],
+            [
+                ["chi-square(6) (reference)", "6", "5.35", "12.59", "0.05", "0.003"],
+                ["graph marginal (reported)", *q(n)],
+                ["CRLB at the truth", *q(n_crlb)],
+            ],
+        ),
+        "",
+        _table(
+            ["per world axis", "x", "y", "z"],
+            [
+                ["translation: share within 3 sigma", *[_f(v, 3) for v in cov_t]],
+                ["translation: RMS(error / sigma)", *[_f(v) for v in rms_nt]],
+                ["rotation: share within 3 sigma", *[_f(v, 3) for v in cov_r]],
+                ["rotation: RMS(error / sigma)", *[_f(v) for v in rms_nr]],
+            ],
+        ),
+        "",
+        f"Reported translation sigma / sqrt(CRLB): median {_f(np.median(sig_ratio))} "
+        f"(p5 {_f(np.percentile(sig_ratio, 5))}, p95 {_f(np.percentile(sig_ratio, 95))}). "
+        f"The graph's own corner noise estimates (`noise` block of the result; sigma_b in "
+        "units of its per-corner scale 1 / cos(viewing angle), sigma_e in px): sigma_b median "
+        f"{_f(np.median(gsb))} (range {_f(min(gsb))}-{_f(max(gsb))}), sigma_e median "
+        f"{_f(np.median(gse))} px (range {_f(min(gse))}-{_f(max(gse))}); measured against the "
+        "truth: section 3.",
+    ]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy.stats import chi2
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.2), dpi=90)
+    bins = np.linspace(0, 25, 41)
+    ax.hist(np.minimum(n, 25), bins=bins, density=True, alpha=0.6, label="graph marginal")
+    ax.hist(
+        np.minimum(n_crlb, 25),
+        bins=bins,
+        density=True,
+        histtype="step",
+        lw=1.5,
+        label="CRLB at the truth",
+    )
+    x = np.linspace(0, 25, 200)
+    ax.plot(x, chi2.pdf(x, 6), "k-", lw=1.2, label="chi-square(6)")
+    ax.set_xlabel("NEES (values > 25 in the last bin)")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=8)
+    ax.set_title(f"NEES of the joint graph, {len(n)} cameras", fontsize=9)
+    fig.tight_layout()
+    _save(fig, img_dir / "bench_nees.png")
+    return "\n".join(s), {
+        "sigma_over_crlb_median": float(np.median(sig_ratio)),
+        "nees_mean": float(n.mean()),
+        "nees_crlb_mean": float(n_crlb.mean()),
+        "coverage_t": cov_t.tolist(),
+        "coverage_r": cov_r.tolist(),
+    }
+
+
+def opencv_section(docs) -> tuple[str, dict]:
+    rel = [r for d in docs for r in d["relative"]]
+    ok = [r for r in rel if "opencv_trans_err_mm" in r and "ours_trans_err_mm" in r]
+    fails = [r for r in rel if r.get("opencv_failure")]
+    ot = [r["opencv_trans_err_mm"] for r in ok]
+    ut = [r["ours_trans_err_mm"] for r in ok]
+    orr = [r["opencv_rot_err_deg"] for r in ok]
+    ur = [r["ours_rot_err_deg"] for r in ok]
+    ratio = [a / b for a, b in zip(ot, ut, strict=True) if b > 0]
+    wm = [r for r in rel if "whole_map_trans_err_mm" in r]
+    wm_t = [r["whole_map_trans_err_mm"] for r in wm]
+    wm_rms = [d["relative"][0].get("whole_map_rms_px") for d in docs if d["relative"]]
+    wm_rms = [v for v in wm_rms if v is not None and np.isfinite(v)]
+    rms = [d["relative"][0]["opencv_rms_px"] for d in docs if d["relative"]]
+    wall = [d["relative"][0]["opencv_wall_s"] for d in docs if d["relative"]]
+    s = [
+        _table(
+            [
+                "relative pose cam_i from cam0",
+                "pairs",
+                "trans. median mm",
+                "p95 mm",
+                "rot. median deg",
+                "p95 deg",
+            ],
+            [
+                [
+                    "OpenCV calibrateMultiview",
+                    len(ot),
+                    _f(_pct(ot, 50)),
+                    _f(_pct(ot, 95)),
+                    _f(_pct(orr, 50), 2),
+                    _f(_pct(orr, 95), 2),
+                ],
+                [
+                    "joint graph (ours)",
+                    len(ut),
+                    _f(_pct(ut, 50)),
+                    _f(_pct(ut, 95)),
+                    _f(_pct(ur, 50), 2),
+                    _f(_pct(ur, 95), 2),
+                ],
+            ],
+        ),
+        "",
+        f"Error ratio OpenCV / ours (translation, per camera pair): median {_f(np.median(ratio))}"
+        f", p5 {_f(np.percentile(ratio, 5))}, p95 {_f(np.percentile(ratio, 95))}; ratio of the "
+        f"medians {_f(_pct(ot, 50) / _pct(ut, 50))}. OpenCV failures: {len(fails)} of "
+        f"{len(rel)} pairs. OpenCV's final reprojection RMS: median {_f(np.median(rms))} px; "
+        f"wall time per rig median {_f(np.median(wall))} s.",
+        "",
+        "The documented input (the whole box as one pattern, unseen corners at (-1, -1)) on the "
+        f"same detections: final reprojection RMS median {_f(_pct(wm_rms, 50))} px (min "
+        f"{_f(min(wm_rms) if wm_rms else None)}), relative translation error median "
+        f"{_f(_pct(wm_t, 50))} mm over {len(wm_t)} pairs: it does not work in OpenCV 5.1.0.",
+    ]
+    return "\n".join(s), {"ratio_median": float(np.median(ratio))}
+
+
+def robustness_section(docs, img_dir: Path) -> str:
+    faults = [r for d in docs for r in d["faults"]]
+    clean = [
+        r
+        for d in docs
+        if d["faults"]
+        for r in d["rows"]
+        if r["variant"] in ("old", "robust_conf_best", "graph")
+    ]
+    seeds = sorted({r["seed"] for r in faults})
+    methods = ["old", "robust_conf_best", "graph"]
+    out = [
+        f"{len(seeds)} seeds (x 4 cameras) per level; level 0 is the clean run of the same "
+        "seeds. Cells: median / p95 translation error in mm, and the share of cameras solved "
+        "(old method: status ok; graph: every gate passed).",
+        "",
+    ]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(12, 3.0), dpi=85)
+    for ax, fault in zip(axes, FAULT_LABELS, strict=True):
+        levels = sorted({r["level"] for r in faults if r["fault"] == fault})
+        levels = [0] + levels
+        rows = []
+        curves = {m: [] for m in methods}
+        reasons: dict[str, int] = defaultdict(int)
+        for lv in levels:
+            line = [_f(lv * 100, 3) + " %" if fault != "duplicate_id_prints" else str(lv)]
+            for m in methods:
+                src = (
+                    clean
+                    if lv == 0
+                    else [r for r in faults if r["fault"] == fault and r["level"] == lv]
+                )
+                rs = [r for r in src if r["variant"] == m]
+                t = [r["trans_err_mm"] for r in rs if r.get("solved")]
+                good = sum(r["status"] == "ok" for r in rs)
+                if m == "graph":
+                    for r in rs:
+                        if r["status"] != "ok" and r.get("message"):
+                            first = r["message"].split(";")[0]
+                            reasons[re.sub(r"\d+(\.\d+)?(e-?\d+)?", "#", first)[:120]] += 1
+                line.append(f"{_f(_pct(t, 50))} / {_f(_pct(t, 95))} ({good}/{len(rs)})")
+                curves[m].append((_pct(t, 50), _pct(t, 90)))
+            rows.append(line)
+        out += [
+            f"**{FAULT_LABELS[fault]}**",
+            "",
+            _table(["level", "old method", "robust + conf + best frame", "joint graph"], rows),
+            "",
+        ]
+        if reasons:
+            top = sorted(reasons.items(), key=lambda kv: -kv[1])[:2]
+            out += [
+                "Graph gate failures, first reason: "
+                + "; ".join(f'"{k}" ({n})' for k, n in top)
+                + ".",
+                "",
+            ]
+        x = np.array(levels, dtype=float) * (1 if fault == "duplicate_id_prints" else 100)
+        for m, style in zip(methods, ("o-", "s--", "^-"), strict=True):
+            med = np.array([c[0] for c in curves[m]])
+            p90 = np.array([c[1] for c in curves[m]])
+            ax.plot(x, med, style, label=m, ms=4)
+            ax.fill_between(x, med, p90, alpha=0.15)
+        ax.set_yscale("log")
+        ax.set_title(fault.replace("_", " "), fontsize=9)
+        ax.set_xlabel("prints" if fault == "duplicate_id_prints" else "%")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("trans. error mm (median, to p90)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, img_dir / "bench_robustness.png")
+    return "\n".join(out)
+
+
+def speed_section(speed: dict, img_dir: Path) -> tuple[str, dict]:
+    rd = speed["read_detect"]
+    s = [
+        f"Read + detect ({rd['cameras']} cameras x {rd['frames_per_camera']} frames of 1920x1080, "
+        f"folder format: PNG images, .npy depth and confidence, {_f(rd['session_mb'])} MB; one "
+        "process; the files are read once untimed first, so the OS page cache is warm):",
+        "",
+        _table(
+            ["stage", "frames/s (wall)", "CPU s", "wall s"],
+            [
+                [
+                    "read only (sources.folder)",
+                    _f(rd["read"]["fps"]),
+                    _f(rd["read"]["cpu_s"]),
+                    _f(rd["read"]["wall_s"]),
+                ],
+                [
+                    "read + detect + depth samples (pipeline.observe)",
+                    _f(rd["read_detect"]["fps"]),
+                    _f(rd["read_detect"]["cpu_s"]),
+                    _f(rd["read_detect"]["wall_s"]),
+                ],
+                [
+                    "detect + depth samples, frames in memory",
+                    _f(rd["detect_in_memory"]["fps"]),
+                    _f(rd["detect_in_memory"]["cpu_s"]),
+                    _f(rd["detect_in_memory"]["wall_s"]),
+                ],
+            ],
+        ),
+        "",
+        "CPU time above wall time means more than one core at work: the folder reader decodes "
+        "in a prefetch thread (`open_session(prefetch=2)`) while the main thread detects.",
+        "",
+    ]
+    g = speed["graph"]
+    rows = []
+    for r in sorted(g, key=lambda r: (r["cameras"], r["frames"])):
+        b = r["best"]
+        rows.append(
+            [
+                r["cameras"],
+                r["frames"],
+                r["graph"]["projection_factors"],
+                r["graph"]["depth_samples"],
+                _f(b["initialise"] + b["measurements"]),
+                _f(b["build"]),
+                _f(b["solve"]),
+                r["lm_iterations"],
+                _f(b["marginals"]),
+                _f(b["total_s"]),
+                _f(b["cpu_s"]),
+                _f(r["peak_rss_mb"]),
+                _f(r["peak_rss_mb"] - r["rss_with_observations_mb"]),
+            ]
+        )
+    s += [
+        _table(
+            [
+                "cameras",
+                "frames",
+                "corner factors",
+                "depth samples",
+                "init + measurements s",
+                "build s",
+                "solve s",
+                "LM iterations",
+                "marginals s",
+                "total s",
+                "CPU s",
+                "peak RSS MB",
+                "peak - before MB",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    fr = sorted([r for r in g if r["cameras"] == 4], key=lambda r: r["frames"])
+    x = np.array([r["frames"] for r in fr], dtype=float)
+    fit = {}
+    for key in ("total_s", "build", "solve", "marginals"):
+        y = np.array([r["best"][key] for r in fr])
+        sel = x >= 30
+        if sel.sum() >= 2:
+            fit[key] = float(np.polyfit(np.log(x[sel]), np.log(np.maximum(y[sel], 1e-6)), 1)[0])
+    s.append(
+        "Log-log slope of time against frames (30 to the largest, 4 cameras): "
+        + ", ".join(f"{k} {_f(v, 2)}" for k, v in fit.items())
+        + " (1 = linear)."
+    )
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.3), dpi=90)
+    for key, st in (("total_s", "ko-"), ("build", "s--"), ("solve", "^--"), ("marginals", "v--")):
+        a1.plot(x, [r["best"][key] for r in fr], st, ms=4, label=key.replace("_s", ""))
+    ref = np.array([r["best"]["total_s"] for r in fr])
+    a1.plot(x, ref[-1] * x / x[-1], "k:", lw=1, label="linear")
+    a1.set_xscale("log")
+    a1.set_yscale("log")
+    a1.set_xlabel("frames per camera (4 cameras)")
+    a1.set_ylabel("seconds")
+    a1.legend(fontsize=7)
+    a1.grid(True, which="both", alpha=0.3)
+    cr = sorted([r for r in g if r["frames"] == 100], key=lambda r: r["cameras"])
+    xc = [r["cameras"] for r in cr]
+    for key, st in (("total_s", "ko-"), ("build", "s--"), ("solve", "^--"), ("marginals", "v--")):
+        a2.plot(xc, [r["best"][key] for r in cr], st, ms=4, label=key.replace("_s", ""))
+    a2.set_xlabel("cameras (100 frames each)")
+    a2.set_ylabel("seconds")
+    a2.grid(True, alpha=0.3)
+    a3 = a2.twinx()
+    a3.plot(xc, [r["peak_rss_mb"] for r in cr], "r.:", label="peak RSS")
+    a3.set_ylabel("peak RSS (MB)", color="r")
+    fig.tight_layout()
+    _save(fig, img_dir / "bench_scaling.png")
+    return "\n".join(s), fit
+
+
+# ----------------------------------------------------------------------------- document
+
+
+def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
+    docs, arrays = load_seeds(out)
+    if not docs:
+        raise SystemExit(f"no seeds/seed_*.json in {out}: run scripts/bench/run_all.sh first")
+    info = (
+        json.loads((out / "run_info.json").read_text()) if (out / "run_info.json").exists() else {}
+    )
+    machine = (
+        json.loads((out / "machine.json").read_text())
+        if (out / "machine.json").exists()
+        else machine_info()
+    )
+    models, outliers, noise_info = pooled_noise(arrays)
+    crlb = bounds(arrays, models, outliers)
+    acc_md, acc = accuracy_section(docs, crlb, img_dir)
+    crlb_md, eff = crlb_section(docs, crlb, noise_info, models)
+    nees_md, nees_res = nees_section(docs, crlb, img_dir)
+    ocv_md, ocv = opencv_section(docs)
+    rob_md = robustness_section(docs, img_dir)
+    speed = json.loads((out / "speed.json").read_text()) if (out / "speed.json").exists() else None
+    speed_md, slope = speed_section(speed, img_dir) if speed else ("(speed.json missing)", {})
+    seeds = sorted(d["seed"] for d in docs)
+    frames = docs[0]["config"]["frames"]
+    n_cams = len({r["camera"] for r in docs[0]["rows"]})
+
+    old_med = acc["old"]["median_trans_mm"]
+    g_med = acc["graph"]["median_trans_mm"]
+    ratio_old = g_med / old_med
+    rms_ratio = eff["all"]["rms_ratio"]
+    nees_mean = nees_res["nees_mean"]
+    med_ratio = eff["all"]["median_ratio"]
+    med_eff = eff["all"]["median_ratio_efficient"]
+
+    def ok(b: bool) -> str:
+        return "**met**" if b else "**not met**"
+
+    targets = _table(
+        ["target", "measured", ""],
+        [
+            [
+                "graph translation error <= 0.5 x the old method's (median camera, default rig)",
+                f"{_f(g_med)} mm vs {_f(old_med)} mm: {_f(ratio_old, 2)} x",
+                ok(ratio_old <= 0.5),
+            ],
+            [
+                "graph translation error <= 1.5 x the Cramer-Rao bound, median camera",
+                f"median of error / sqrt(CRLB) per camera = {_f(med_ratio)} (an efficient "
+                f"estimator: {_f(med_eff, 2)}, so {_f(med_ratio / med_eff, 2)} x that)",
+                ok(med_ratio <= 1.5),
+            ],
+            [
+                "the same over all cameras (RMS)",
+                f"RMS error / sqrt(mean CRLB) = {_f(rms_ratio)} (MSE / CRLB = "
+                f"{_f(eff['all']['efficiency'])})",
+                ok(rms_ratio <= 1.5),
+            ],
+            [
+                "NEES mean within [0.7, 1.5] x 6 = [4.2, 9]",
+                f"{_f(nees_mean)}",
+                ok(4.2 <= nees_mean <= 9.0),
+            ],
+        ],
+    )
+
+    dist = float(
+        np.median(
+            [
+                np.linalg.norm(arrays[seed][f"design/{cam}/world_from_cam"][:3, 3])
+                for seed, cam in crlb
+            ]
+        )
+    )  # the box centre is the world origin
+    fx = float(np.median([arrays[k[0]][f"design/{k[1]}/K"][0, 0] for k in crlb]))
+    k_tot = np.hypot(noise_info["depth_k_static"], noise_info["depth_k_temporal"])
+    px = models["core"].corner_systematic_px
+    med = {v: acc[v]["median_trans_mm"] for v in acc}
+    old_note = (
+        f"The old method ends further from the truth than its own PnP start (median "
+        f"{_f(med.get('old_pnp_only'))} mm after PnP, {_f(med.get('old'))} mm after the depth "
+        "refinement): the refinement drops the corners and fits the pose to depth alone, whose "
+        f"noise is sigma = k Z^2 = {_f(k_tot * dist**2 * 1e3, 2)} mm per sample at the median "
+        f"camera distance {_f(dist, 2)} m, repeated in every frame, while a corner's systematic "
+        f"error of {_f(px, 2)} px is {_f(px * dist / fx * 1e3, 2)} mm across the ray there. "
+        f"Along the ladder: robust loss {_f(med.get('robust'))} mm, + confidence weighting "
+        f"{_f(med.get('robust_conf'))} mm, + best frame {_f(med.get('robust_conf_best'))} mm "
+        f"(median); the joint graph {_f(med.get('graph'))} mm, without its depth factors "
+        f"{_f(med.get('graph_no_depth'))} mm. On OpenCV's SUBPIX corners the old method gives "
+        f"{_f(med.get('old_opencv_subpix'))} mm."
+    )
+    ba = noise_info["corner_outliers_by_view_angle"]
+    lo_b, hi_b = ba[0], max(ba, key=lambda b: b[1])  # steepest bin, most populated bin
+    a = eff["all"]
+    analysis = (
+        "**Where the targets are not met.** (1) The bound is missed in the tail, not in the "
+        f"typical camera: {_f(100 * a['tail_share'], 2)} % of the cameras have an error above "
+        f"3 x their own sqrt(CRLB), and they carry {_f(100 * a['tail_mse_share'], 2)} % of the "
+        f"total squared error. {_f(100 * a['tail_with_outlier_corners'], 2)} % of them (vs "
+        f"{_f(100 * a['rest_with_outlier_corners'], 2)} % of the other cameras) see at least one "
+        "corner whose systematic error is far outside the core of the detector's error law "
+        f"({noise_info['corner_outlier_groups']} of {noise_info['corner_groups']} corner "
+        "groups, section 3); "
+        "the graph's Huber loss bounds their influence but still lets each pull with 2 sigmas, "
+        "where the t-law the errors follow would all but ignore them (the t bound). (2) The "
+        f"NEES mean is {_f(nees_mean)}, below 6: the reported covariances are conservative "
+        f"(reported sigma / sqrt(CRLB) median {_f(nees_res['sigma_over_crlb_median'], 2)}), "
+        "coverage is kept (section 4). One cause is measured in section 3: the graph scales "
+        "each corner's sigma by 1 / cos(viewing angle), which grows from "
+        f"{_f(lo_b[4], 2)} ({lo_b[0]} deg) to {_f(hi_b[4], 2)} ({hi_b[0]} deg, the most "
+        "populated bin), while the measured core error grows from "
+        f"{_f(lo_b[3], 2)} to {_f(hi_b[3], 2)} px, i.e. "
+        f"{_f(hi_b[3] / lo_b[3], 2)} x instead of {_f(hi_b[4] / lo_b[4], 2)} x: relative to "
+        "the frontal corners, the grazing ones (the most numerous) are weighted as if "
+        f"{_f((hi_b[4] / lo_b[4]) / (hi_b[3] / lo_b[3]), 2)} x noisier than they are."
+    )
+    note = info.get("note", "")
+    dirty = (
+        "with uncommitted changes to " + ", ".join(machine.get("git_modified", []) or ["?"])
+        if machine.get("git_dirty")
+        else "clean"
+    )
+    cmd = info.get("command", "scripts/bench/run_all.sh")
+    stages = info.get("stages_s", {})
+    m = machine
+    head = f"""# Benchmarks: accuracy, the Cramer-Rao bound, the old method, OpenCV; speed
+
+Every table and plot on this page comes from one recorded run of
+
+    {cmd}
+
+on {m.get("cpu")}, {m.get("cores")} cores, {m.get("memory_gb")} GB RAM, {m.get("os")};
+Python {m.get("python")}, numpy {m.get("numpy")}, scipy {m.get("scipy")}, OpenCV
+{m.get("opencv")}, GTSAM {m.get("gtsam")}; extcal-graph at commit {m.get("git_commit")}
+({dirty}). {note} The machine was shared
+with other jobs (load average at the start {", ".join(_f(v, 2) for v in m.get("loadavg", []))}),
+so wall times are upper bounds; CPU times are given beside them.
+Wall time of the whole run: {_f(info.get("wall_s"))} s ({
+        ", ".join(f"{k} {_f(v)} s" for k, v in stages.items())
+    }). `run_all.sh` regenerates everything; outputs in `outputs/bench/` (not committed).
+
+**Set-up.** The default rig of the rendered simulator (`extcal_graph.sim.default_rig`,
+docs/simulator.md): {n_cams} ZED 2i cameras at 1920x1080 (fx = 1066 px), 2-3 m from the
+600 mm box with one 450 mm AprilTag 36h11 per face, {frames} frames per camera (the CLI's
+default session), blur sigma 0.7 px, sensor noise 1.5 grey levels, depth noise sigma = k Z^2
+(static k = 0.0008 /m, temporal 0.0006 /m), 2 % depth outliers (93 % flagged by confidence),
+3 % holes; seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} rigs, {len(seeds) * n_cams} cameras).
+Images are rendered and detected by our detector (edge-fit corners, docs/detection.md); every
+method below gets the same detections (`pipeline.observe`), except the row marked "OpenCV
+SUBPIX corners".
+
+## Targets
+
+{targets}
+
+{analysis}
+
+## 1. Accuracy matrix: the old method, its variants, the joint graph
+
+The old method is implemented as the seed ran it (`extcal_graph/baselines/legacy.py`):
+per camera, the latest frame with a detected map tag, `cv2.solvePnP` (ITERATIVE) on all its
+corners, then `scipy.optimize.minimize(method="L-BFGS-B")` over (rotation vector, translation
+offset) of PnP's pose, bounded to +-5 deg / +-5 cm, on the sum of plain squared depth
+residuals at the tag pixels (corners, 8 x 8 grid). The variants change one ingredient at a
+time, same optimiser and bounds: Huber loss at 2 depth sigmas (one sigma k Z^2 at the frame's
+median depth), then each residual weighted by the graph's depth model k Z^2 (1 + confidence /
+25), then the best frame (quality score of `graph/frame_select.py`) instead of the latest. The
+joint graph is `pipeline.calibrate_from_observations` with its defaults (all frames,
+reprojection + depth factors, depth scale, honest repeat-group noise model, Huber).
+Status: `ok`, `at_bound` (the solution sits on a +-5 deg / 5 cm bound), `not_converged`,
+`pnp_failed`; for the graph `ok` = every gate passed. "Depth check" is the seed's own check
+(5 x 5 median depth at the projected map corners vs the predicted Z, the `depth_verify` of the
+JSON), before (PnP / initial pose) and after. "MSE / CRLB" = mean squared translation error /
+mean Cramer-Rao bound (section 3).
+
+{acc_md}
+![Translation error per variant](img/bench_accuracy.png)
+
+{old_note}
+
+## 2. A peer on the same detections: OpenCV calibrateMultiview
+
+`extcal_graph/baselines/opencv_multiview.py`, intrinsics fixed (`CALIB_USE_INTRINSIC_GUESS`,
+`CALIB_FIX_INTRINSIC`), no distortion, all {frames} frames. OpenCV 5.1.0 cannot take the box as
+one partially seen pattern (its docstring promises unobserved points as (-1, -1), but its 5.1.0
+code feeds them to solvePnP: the solve ends at > 1000 px RMS, measured), so every tag is a
+4-point planar pattern of its own, one "view" per (frame, tag). OpenCV returns poses relative
+to camera 0; ours are compared on the same relative poses.
+
+{ocv_md}
+
+## 3. The limit: the Cramer-Rao bound
+
+`extcal_graph/baselines/crlb.py`. Fisher information J^T Sigma^-1 J at the true poses for the
+measurements the graph uses: every corner of every map tag the camera detected (within 1 px of
+the truth) and every depth sample on them (within 5 sigma of the true Z), with the repeat-group
+model of docs/method.md: a measurement is truth + b_g + e_k, b_g shared by all frames of its
+group (the same corner, the same depth pixel) and e_k fresh, so a group seen in N_g frames
+contributes J^T J / (sigma_b^2 + sigma_e^2 / N_g), not N_g times one frame. Parameters: the
+camera pose (GTSAM tangent, the chart of the marginals) and the depth scale. sigma_b and
+sigma_e are measured, not assumed: the corner errors of our detector against the exact
+projections, pooled over every seed of this run (below). Efficiency = mean squared error /
+CRLB.
+
+{crlb_md}
+
+## 4. Covariance consistency
+
+NEES = e^T C^-1 e per camera, e = the estimate's error in the GTSAM tangent at the truth, C the
+graph's reported 6x6 marginal (body frame); for an honest C it follows chi-square(6). The same
+errors normalised by the CRLB show what an efficient estimator with exact covariances would
+give. Coverage: the share of per-world-axis errors within 3 reported sigmas (0.997 expected).
+
+{nees_md}
+
+![NEES against chi-square(6)](img/bench_nees.png)
+
+## 5. Robustness
+
+Faults on top of the default rig. Outlier corners (`sim.faults.inject_outlier_corners`),
+depth outliers and the depth scale bias are injected into copies of the clean observations of
+the same seeds (so each level differs from the clean run by the fault alone); the depth
+outliers keep their confidence (the simulator's flagged outliers are already removed by the
+confidence threshold before any method sees them: these are the ones the threshold misses).
+Duplicate ids are rendered: 1 = a spare print of the top tag on the floor
+(`sim.spare_print_distractor`), 2 = that and a spare print of the front tag.
+
+{rob_md}
+![Robustness sweeps](img/bench_robustness.png)
+
+## 6. Speed and scaling
+
+`scripts/bench/speed.py`: sequential, each graph size in its own process (peak RSS = VmHWM of
+that process), best of 3 (1 above 300 frames). The graph sizes use the fast simulator
+(`sim.observations`, no rendering: the graph stage alone), default rig and noise.
+
+{speed_md}
+
+![Time against frames and cameras](img/bench_scaling.png)
+
+## Reproducing
+
+    scripts/bench/run_all.sh                 # everything, then this page
+    uv run python scripts/bench/seed_job.py seed=7          # one rig, all variants
+    uv run python scripts/bench/report.py --out outputs/bench --doc docs/benchmarks.md
+
+The seed matrix is a Hydra multirun (`scripts/bench/seed_job.py`, config
+`scripts/bench/conf/bench.yaml`, joblib launcher with 2 workers); speed is a plain sequential
+loop (see above). Raw per-camera rows: `outputs/bench/seeds/seed_XXXX.json`.
+"""
+    _atomic_write(doc_path, head)
+    summary = {
+        "accuracy": acc,
+        "efficiency": eff,
+        "nees": nees_res,
+        "opencv": ocv,
+        "noise": noise_info,
+        "slope": slope,
+    }
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    print(
+        json.dumps(
+            {
+                "graph_vs_old": ratio_old,
+                "rms_over_crlb": rms_ratio,
+                "nees_mean": nees_mean,
+                "opencv_ratio": ocv["ratio_median"],
+            }
+        )
+    )
+
+
+def main() -> int:
+    if len(sys.argv) >= 2 and sys.argv[1] == "machine":
+        _atomic_write(Path(sys.argv[2]), json.dumps(machine_info(), indent=1))
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("outputs/bench"))
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    ap.add_argument("--img", type=Path, default=None, help="default: <doc folder>/img")
+    args = ap.parse_args()
+    write_doc(args.out, args.doc, args.img or args.doc.parent / "img")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,311 @@
+#!/usr/bin/env python3
+"""False accepts: how often a camera whose true error is beyond the gates is reported as passing.
+
+For each fault type and seed, a 4-camera rig (default_rig, ZED 2i 1080p, 2-3 m from the 600 mm
+box) is simulated with the fault injected, calibrated with the default pipeline and gated:
+
+- none:       no fault (the control).
+- intrinsics: cam0 is calibrated with fx, fy off by 2 % (x1.02 on even seeds, x0.98 on odd)
+              while its observations came from the true intrinsics.
+- moved_tag:  one tag of the real object (drawn among the tags some camera sees) is 5 mm away
+              from its map position in a random 3D direction; calibrated with the nominal map.
+- depth_bias: cam0's depth reads 1 % long (x1.01, even seeds) or short (x0.99, odd); the
+              depth-scale prior (1 +- 1 %) is on, as by default.
+
+A camera's true error "exceeds the gates" when on some world axis its translation error is
+beyond 3 x gates.max_sigma_trans_mm or its rotation error beyond 3 x gates.max_sigma_rot_deg:
+the gates bound the sigma, so a passing camera may be off by up to ~3 allowed sigmas; passing
+beyond that is a false accept. The stricter count is "passing while some axis is beyond 3 x the
+camera's own reported sigma" (for honest Gaussian sigmas ~1.6 % of cameras are, by chance:
+6 axes x 0.27 %; the control row gives the measured base rate).
+
+The fast simulator (sim/observations.py: true projections + the rendered rig's corner and depth
+error model) runs the big sweep; --rendered runs the full renderer + detector instead (slower:
+use fewer seeds). Every run also evaluates the checks proposed in docs/reliability.md
+(PROPOSED): fail a camera whose estimated depth scale is more than 1.5 % from 1 (depth and image
+disagree on the distance: wrong intrinsics), and lower max_reprojection_rmse_px to 0.5.
+
+    python3 -m uv run python scripts/false_accept.py --rigs 200 --json /tmp/fa.json
+    python3 -m uv run python scripts/false_accept.py --rigs 10 --rendered --frames 3 -v
+    python3 -m uv run python scripts/false_accept.py --rigs 200 --refine-tags-mm 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
+from extcal_graph.gates import GateConfig
+from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map
+from extcal_graph.observations import CameraObservations
+from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
+from extcal_graph.sim.observations import ObservationNoise, simulate_observations, visible_tags
+from extcal_graph.sim.rig import RigSpec, default_rig
+
+FAULTS = ("none", "intrinsics", "moved_tag", "depth_bias")
+INTRINSICS_ERROR = 0.02
+TAG_SHIFT_M = 0.005
+DEPTH_BIAS = 0.01
+# proposed checks: |depth_scale - 1| beyond max_depth_scale_dev fails the camera; a tighter
+# reprojection gate
+PROPOSED = {"max_depth_scale_dev": 0.015, "max_reprojection_rmse_px": 0.5}
+
+
+def moved_tag_map(marker_map: MarkerMap, tag_id: int, shift_m: np.ndarray) -> MarkerMap:
+    """The real object: `marker_map` with tag `tag_id` displaced by `shift_m` (world axes)."""
+    faces = []
+    for f in marker_map.faces:
+        corners = f.corners_m.copy()
+        for k, i in enumerate(f.ids.astype(int)):
+            if i == tag_id:
+                corners[k] = corners[k] + shift_m
+        faces.append(MarkerFace(f.name, f.ids.copy(), corners))
+    return MarkerMap(faces, marker_map.has_face_metadata, dictionary=marker_map.dictionary)
+
+
+def scaled_focal(intr: PinholeIntrinsics, factor: float) -> PinholeIntrinsics:
+    return dataclasses.replace(intr, fx=intr.fx * factor, fy=intr.fy * factor)
+
+
+@dataclasses.dataclass
+class FaultCase:
+    """One simulated rig with its fault: the real object, the rig, which cameras carry it."""
+
+    fault: str
+    seed: int
+    rig: RigSpec
+    real_map: MarkerMap
+    faulty: set[str]
+    focal_factor: dict[str, float]
+    detail: str
+
+
+def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
+              intrinsics: PinholeIntrinsics | None = None) -> FaultCase:  # fmt: skip
+    """The rig and the real object for `fault` (deterministic by seed)."""
+    if fault not in FAULTS:
+        raise ValueError(f"fault {fault!r}: expected one of {FAULTS}")
+    rig = default_rig(nominal, n_cameras, seed, intrinsics=intrinsics)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xFA]))
+    sign = 1.0 if seed % 2 == 0 else -1.0
+    real, faulty, focal, detail = nominal, set(), {}, ""
+    cam0 = rig.cameras[0]
+    if fault == "intrinsics":
+        focal = {cam0.name: 1.0 + sign * INTRINSICS_ERROR}
+        faulty = {cam0.name}
+        detail = f"{cam0.name} fx, fy x{focal[cam0.name]:.2f}"
+    elif fault == "depth_bias":
+        cam0.depth_scale = 1.0 + sign * DEPTH_BIAS
+        faulty = {cam0.name}
+        detail = f"{cam0.name} depth x{cam0.depth_scale:.2f}"
+    elif fault == "moved_tag":
+        seen = {c.name: visible_tags(nominal, c.world_from_cam, c.intrinsics, 0.2)
+                for c in rig.cameras}  # fmt: skip
+        candidates = sorted({t for v in seen.values() for t in v})
+        tag = int(rng.choice(candidates))
+        d = rng.normal(size=3)
+        shift = TAG_SHIFT_M * d / np.linalg.norm(d)
+        real = moved_tag_map(nominal, tag, shift)
+        faulty = {n for n, v in seen.items() if tag in v}
+        detail = f"tag {tag} moved {np.round(shift * 1e3, 2).tolist()} mm"
+    return FaultCase(fault, seed, rig, real, faulty, focal, detail)
+
+
+def observations_fast(case: FaultCase, frames: int) -> list[CameraObservations]:
+    obs = simulate_observations(case.real_map, case.rig, frames, ObservationNoise(), case.seed)
+    for o in obs:
+        if o.name in case.focal_factor:
+            o.intrinsics = scaled_focal(o.intrinsics, case.focal_factor[o.name])
+    return obs
+
+
+def observations_rendered(case: FaultCase, frames: int, cfg: PipelineConfig):
+    from extcal_graph.sim import SimConfig, simulate_session
+    from extcal_graph.sources.base import InMemoryStream
+
+    session = simulate_session(case.real_map, case.rig, SimConfig(n_frames=frames, seed=case.seed))
+    streams = [
+        InMemoryStream(s.name, scaled_focal(s.intrinsics, case.focal_factor[s.name]),
+                       s.frame_list, s.serial) if s.name in case.focal_factor else s
+        for s in session.streams
+    ]  # fmt: skip
+    return observe(streams, cfg)
+
+
+def world_axis_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(translation error mm, rotation error deg) per world axis, as the sigmas are given."""
+    d_mm = (est[:3, 3] - truth[:3, 3]) * 1e3
+    dR = est[:3, :3] @ truth[:3, :3].T  # world-frame rotation error
+    rv = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2.0
+    return d_mm, np.degrees(np.arcsin(np.clip(rv, -1.0, 1.0)))
+
+
+def _per_camera(value: float | dict, name: str) -> float | None:
+    """A noise figure that is pooled (a number) or per camera (a dict by camera name)."""
+    value = value.get(name) if isinstance(value, dict) else value
+    return None if value is None else float(value)
+
+
+def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: int,
+             rendered: bool = False) -> list[dict]:  # fmt: skip
+    """Calibrate one faulty rig with the nominal map: one row per camera."""
+    obs = observations_rendered(case, frames, cfg) if rendered else observations_fast(case, frames)
+    result, gates = calibrate_from_observations(obs, nominal, cfg)
+    g = cfg.gates
+    rows = []
+    for cam in result.cameras:
+        row = {"fault": case.fault, "seed": case.seed, "camera": cam.name, "detail": case.detail,
+               "faulty": cam.name in case.faulty, "passed": gates[cam.name].passed,
+               "reasons": gates[cam.name].failed, "solved": cam.marginal is not None}  # fmt: skip
+        if cam.marginal is not None:
+            et, er = world_axis_errors(cam.world_from_cam, case.rig.camera(cam.name).world_from_cam)
+            st, sr = cam.marginal.sigma_trans_mm, cam.marginal.sigma_rot_deg
+            exceeds = bool(np.max(np.abs(et)) > 3 * g.max_sigma_trans_mm
+                           or np.max(np.abs(er)) > 3 * g.max_sigma_rot_deg)  # fmt: skip
+            beyond_own = bool(np.any(np.abs(et) > 3 * st) or np.any(np.abs(er) > 3 * sr))
+            scale = cam.depth_scale
+            row.update(
+                err_trans_mm=et.tolist(), err_rot_deg=er.tolist(),
+                sigma_trans_mm=st.tolist(), sigma_rot_deg=sr.tolist(),
+                max_err_trans_mm=float(np.max(np.abs(et))),
+                max_err_rot_deg=float(np.max(np.abs(er))),
+                exceeds_gates=exceeds, beyond_3_own_sigma=beyond_own,
+                depth_scale=scale, reprojection_rmse_px=cam.reprojection_rmse_px,
+                corner_sigma_px=_per_camera(result.noise["corner_sigma_systematic_px"], cam.name),
+                corner_sigma_temporal_px=float(result.noise["corner_sigma_temporal_px"]),
+                proposed_fails=proposed_reasons(scale, cam.reprojection_rmse_px),
+            )  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def proposed_reasons(depth_scale: float | None, reprojection_rmse_px: float | None) -> list[str]:
+    """Why the proposed extra checks would fail a camera that the current gates pass."""
+    out = []
+    dev = None if depth_scale is None else abs(depth_scale - 1.0)
+    if dev is not None and dev > PROPOSED["max_depth_scale_dev"]:
+        out.append(f"depth_scale {depth_scale:.4f}: depth and image disagree by {100 * dev:.1f} %")
+    rmse = reprojection_rmse_px
+    if rmse is not None and rmse > PROPOSED["max_reprojection_rmse_px"]:
+        out.append(f"reprojection_rmse_px {rmse:.3f} > {PROPOSED['max_reprojection_rmse_px']}")
+    return out
+
+
+def summarise(rows: Sequence[dict]) -> dict:
+    """Per fault: cameras, passed, exceeding the gates, false accepts (now and with PROPOSED)."""
+    out = {}
+    for fault in dict.fromkeys(r["fault"] for r in rows):
+        rs = [r for r in rows if r["fault"] == fault]
+        solved = [r for r in rs if r["solved"]]
+        fa = [r for r in solved if r["passed"] and r["exceeds_gates"]]
+        strict = [r for r in solved if r["passed"] and r["beyond_3_own_sigma"]]
+        passed_prop = [r for r in solved if r["passed"] and not r["proposed_fails"]]
+        faulty = [r for r in solved if r["faulty"]]
+        out[fault] = {
+            "rigs": len({r["seed"] for r in rs}),
+            "crashes": sum("crash" in r for r in rs),
+            "cameras": sum("crash" not in r for r in rs),
+            "faulty_cameras": len(faulty),
+            "passed": sum(r["passed"] for r in rs),
+            "exceeding_gates": sum(r["exceeds_gates"] for r in solved),
+            "false_accepts": len(fa),
+            "false_accept_rate": len(fa) / max(1, len(rs)),
+            "passed_beyond_3_own_sigma": len(strict),
+            "proposed_passed": len(passed_prop),
+            "proposed_false_accepts": sum(r["exceeds_gates"] for r in passed_prop),
+            "proposed_passed_beyond_3_own_sigma": sum(r["beyond_3_own_sigma"] for r in passed_prop),
+            "proposed_refuses_within_gates": sum(
+                r["passed"] and bool(r["proposed_fails"]) and not r["exceeds_gates"] for r in solved
+            ),
+            "faulty_max_err_trans_mm_median": (
+                float(np.median([r["max_err_trans_mm"] for r in faulty])) if faulty else None
+            ),
+            "faulty_max_err_trans_mm_max": (
+                float(np.max([r["max_err_trans_mm"] for r in faulty])) if faulty else None
+            ),
+            "faulty_depth_scale_dev_median": (
+                float(
+                    np.median(
+                        [abs(r["depth_scale"] - 1) for r in faulty if r["depth_scale"] is not None]
+                    )
+                )
+                if faulty
+                else None
+            ),  # fmt: skip
+        }
+    return out
+
+
+def pipeline_config(gates: GateConfig | None = None, tag_prior_mm: float | None = None):
+    """The default pipeline; with tag_prior_mm, tag poses are refined (graph.refine_tag_poses)
+    with that prior sigma."""
+    cfg = PipelineConfig(gates=gates or GateConfig())
+    if tag_prior_mm is None:
+        return cfg
+    graph = dataclasses.replace(cfg.calibration.graph, refine_tag_poses=True,
+                                tag_prior_sigma_mm=float(tag_prior_mm))  # fmt: skip
+    return dataclasses.replace(cfg, calibration=dataclasses.replace(cfg.calibration, graph=graph))
+
+
+def sweep(faults: Sequence[str], rigs: int, first_seed: int = 0, frames: int = 10,
+          rendered: bool = False, scale: float = 1.0, gates: GateConfig | None = None,
+          verbose: bool = False, tag_prior_mm: float | None = None) -> list[dict]:  # fmt: skip
+    nominal = box_marker_map()
+    cfg = pipeline_config(gates, tag_prior_mm)
+    intr = zed2i_1080p().scaled(scale) if scale != 1.0 else None
+    rows = []
+    for fault in faults:
+        for seed in range(first_seed, first_seed + rigs):
+            case = make_case(fault, seed, nominal, intrinsics=intr)
+            try:
+                new = run_case(case, nominal, cfg, frames, rendered)
+            except Exception as exc:  # a crash is a finding: count it, keep sweeping
+                new = [{"fault": fault, "seed": seed, "camera": "*", "crash": repr(exc),
+                        "faulty": False, "passed": False, "solved": False}]  # fmt: skip
+                print(f"{fault} seed {seed}: CRASH {exc!r}", file=sys.stderr, flush=True)
+            rows += new
+            if verbose:
+                worst = max((r.get("max_err_trans_mm", np.nan) for r in new), default=np.nan)
+                flags = "".join("F" if r["passed"] and r.get("exceeds_gates") else
+                                ("p" if r["passed"] else "x") for r in new)  # fmt: skip
+                print(f"{fault:10s} seed {seed:4d} {flags} worst {worst:7.2f} mm  {case.detail}",
+                      flush=True)  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--rigs", type=int, default=200, help="rigs per fault type")
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--faults", nargs="+", default=list(FAULTS), choices=FAULTS)
+    ap.add_argument("--rendered", action="store_true", help="render + detect instead of fast sim")
+    ap.add_argument("--scale", type=float, default=1.0, help="image resolution factor (rendered)")
+    ap.add_argument(
+        "--refine-tags-mm",
+        type=float,
+        default=None,
+        help="refine tag poses (graph.refine_tag_poses) with this prior sigma",
+    )
+    ap.add_argument("--json", help="write the summary and every row here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    rows = sweep(args.faults, args.rigs, args.first_seed, args.frames, args.rendered, args.scale,
+                 verbose=args.verbose, tag_prior_mm=args.refine_tags_mm)  # fmt: skip
+    summary = {"summary": summarise(rows), "wall_s": time.perf_counter() - t0, "args": vars(args)}
+    print(json.dumps(summary, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({**summary, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

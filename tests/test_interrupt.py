@@ -1,0 +1,183 @@
+"""SIGINT / SIGTERM: the run stops with exit 130, says what it finished, and leaves no result or
+temporary file (extcal_graph/interrupt.py, the atomic writers)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from extcal_graph.camera import zed2i_1080p
+from extcal_graph.errors import ExitCode
+from extcal_graph.interrupt import Interrupted, StageLog, signals_as_interrupt, signals_deferred
+from extcal_graph.markers import box_marker_map
+from extcal_graph.report.json_out import write_json_atomic
+from extcal_graph.sim import SimConfig, default_rig, simulate_session
+from extcal_graph.sources.folder import write_session
+
+REPO = Path(__file__).resolve().parents[1]
+FRAMES_CAM1 = 400  # a long second camera: the signal lands while it is being read
+
+
+def _send_self(signum: int) -> None:
+    os.kill(os.getpid(), signum)
+    for _ in range(40):  # the handler runs between bytecodes of the main thread
+        time.sleep(0.005)
+
+
+# ----------------------------------------------------------------------------- in process
+
+
+def test_sigterm_becomes_interrupted_and_the_handlers_are_restored():
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for signum, name in ((signal.SIGTERM, "SIGTERM"), (signal.SIGINT, "SIGINT")):
+        with pytest.raises(Interrupted) as info, signals_as_interrupt():
+            _send_self(signum)
+        assert isinstance(info.value, KeyboardInterrupt)
+        assert info.value.signal_name == name and info.value.signum == signum
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_a_deferred_signal_arrives_after_the_block_completes():
+    finished = []
+    with pytest.raises(Interrupted) as info, signals_as_interrupt():
+        with signals_deferred():
+            _send_self(signal.SIGTERM)
+            finished.append("write")
+        finished.append("after")  # never reached: the held signal is delivered first
+    assert finished == ["write"] and info.value.signal_name == "SIGTERM"
+    # nothing held: the block runs and nothing is raised
+    with signals_as_interrupt(), signals_deferred():
+        finished.append("quiet")
+    assert finished[-1] == "quiet"
+
+
+def test_signals_are_left_alone_outside_the_main_thread():
+    seen = []
+
+    def worker() -> None:
+        with signals_as_interrupt(), signals_deferred():
+            seen.append(signal.getsignal(signal.SIGTERM))
+
+    before = signal.getsignal(signal.SIGTERM)
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    assert seen == [before]
+
+
+def test_stage_log_says_what_finished():
+    log = StageLog()
+    assert "finished: nothing" in log.interrupted_message()
+    log.begin("loading the marker map", "marker map loaded")
+    log.begin("reading the recording", "recording read")
+    msg = log.interrupted_message(Interrupted(signal.SIGINT))
+    assert msg.splitlines()[0] == "interrupted by SIGINT while reading the recording"
+    assert "finished: marker map loaded\n" in msg and "no output was written" in msg
+    log.begin("writing the result", "result written")
+    log.wrote("/tmp/x/result.json")
+    msg = log.interrupted_message(Interrupted(signal.SIGTERM))
+    assert msg.splitlines()[0] == "interrupted by SIGTERM"
+    assert "finished: marker map loaded; recording read; result written" in msg
+    assert "complete outputs: /tmp/x/result.json" in msg
+
+
+class _InterruptingDict(dict):
+    """A JSON document whose serialisation is interrupted half-way (as a signal would)."""
+
+    def items(self):
+        for n, kv in enumerate(super().items()):
+            if n == 3:
+                raise Interrupted(signal.SIGTERM)
+            yield kv
+
+
+def test_an_interrupted_json_write_leaves_neither_the_file_nor_a_temporary(tmp_path):
+    doc = _InterruptingDict({f"k{i}": list(range(1000)) for i in range(10)})
+    target = tmp_path / "out" / "result.json"
+    with pytest.raises(Interrupted):
+        write_json_atomic(doc, target)
+    assert list(target.parent.iterdir()) == []
+    # an existing result is kept whole, not truncated
+    write_json_atomic({"old": 1}, target)
+    with pytest.raises(Interrupted):
+        write_json_atomic(doc, target)
+    assert target.read_text() == '{\n  "old": 1\n}\n'
+    assert [p.name for p in target.parent.iterdir()] == ["result.json"]
+
+
+# ----------------------------------------------------------------------------- the command
+
+
+@pytest.fixture(scope="module")
+def long_session(tmp_path_factory) -> Path:
+    """cam0: 3 frames; cam1: the same 3 images repeated as FRAMES_CAM1 frames (hard links)."""
+    root = tmp_path_factory.mktemp("interrupt") / "session"
+    mm = box_marker_map()
+    rig = default_rig(mm, 2, seed=1, intrinsics=zed2i_1080p().scaled(0.5))
+    write_session(root, simulate_session(mm, rig, SimConfig(n_frames=3, seed=1)).streams)
+    cam1 = root / "cam1"
+    rows = (cam1 / "frames.csv").read_text().splitlines()[1:]
+    t0 = int(rows[0].split(",")[1])
+    for k in range(3, FRAMES_CAM1):
+        for sub, ext in (("image", "png"), ("depth", "npy"), ("confidence", "npy")):
+            src = cam1 / sub / f"{k % 3:06d}.{ext}"
+            os.link(src, cam1 / sub / f"{k:06d}.{ext}")
+    csv = "index,timestamp_ns\n" + "".join(
+        f"{k},{t0 + k * 33_333_333}\n" for k in range(FRAMES_CAM1)
+    )
+    (cam1 / "frames.csv").write_text(csv)
+    return root
+
+
+def _interrupt_cli(session: Path, tmp_path: Path, signum: int) -> tuple[int, str, list[str]]:
+    """Start the command, wait for it to log that cam0 was read, send `signum`."""
+    out = tmp_path / "out" / "result.json"
+    cmd = [sys.executable, "-m", "extcal_graph.cli", "source=folder", f"source.path={session}",
+           f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    watchdog = threading.Timer(240, proc.kill)
+    watchdog.start()
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if "cam0: 3 frames read" in line:
+                proc.send_signal(signum)
+                break
+        rest_out, err = proc.communicate(timeout=120)
+    finally:
+        watchdog.cancel()
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, err, [*lines, *rest_out.splitlines()]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_command_stops_cleanly_mid_run(long_session, tmp_path, signum):
+    code, err, out_lines = _interrupt_cli(long_session, tmp_path, signum)
+    assert any("cam0: 3 frames read" in line for line in out_lines), out_lines
+    assert code == ExitCode.INTERRUPTED, err[-3000:]
+    assert "Traceback" not in err
+    name = signal.Signals(signum).name
+    lines = err.strip().splitlines()
+    assert lines[0] == f"interrupted by {name} while reading, detecting and solving (2 cameras)"
+    assert lines[1] == "  finished: marker map loaded; recording opened"
+    assert "no output was written" in lines[2]
+    assert not any("cam1:" in line and "frames read" in line for line in out_lines)
+    # no result, no temporary file anywhere under the run's folders
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    written = [p for p in tmp_path.rglob("*") if p.is_file()]  # .hydra/*.yaml and cli.log only
+    assert not [
+        p
+        for p in written
+        if p.name.startswith(".") or p.suffix in (".tmp", ".json", ".ply", ".html")
+    ]

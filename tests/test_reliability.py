@@ -1,0 +1,176 @@
+"""Degenerate rigs are refused (each affected camera fails its gate with the reason, the others
+are still calibrated) and no faulty camera is reported as passing (docs/reliability.md).
+
+The one-tag, no-tag and two-corner cameras on the fast simulator are in tests/test_graph_static.py;
+here one rendered rig holds every degenerate camera at once, end to end through detection."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from extcal_graph.camera import zed2i_1080p
+from extcal_graph.gates import GateConfig
+from extcal_graph.geometry import make_pose, pose_error
+from extcal_graph.markers import box_marker_map
+from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
+from extcal_graph.sim import (
+    Distractor,
+    RigSpec,
+    SimConfig,
+    camera_looking_at,
+    default_rig,
+    simulate_session,
+)
+
+MAP = box_marker_map()
+FLOOR_Z = -0.3
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("false_accept", REPO / "scripts/false_accept.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["false_accept"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+FA = _load_script()
+
+
+def _eye(azimuth_deg: float, elevation_deg: float, r: float) -> np.ndarray:
+    a, e = np.radians(azimuth_deg), np.radians(elevation_deg)
+    return r * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+
+
+def _floor_print(marker_id: int, x: float, y: float) -> Distractor:
+    return Distractor(marker_id, make_pose(np.eye(3), [x, y, FLOOR_Z + 3e-4]), 0.45)
+
+
+@pytest.fixture(scope="module")
+def degenerate_rig():
+    """Two good cameras plus one camera per degenerate case, rendered at 960x540, 3 frames."""
+    intr = zed2i_1080p().scaled(0.5)
+    good = default_rig(MAP, 2, seed=2, intrinsics=intr).cameras
+    bad = [
+        # faces the front tag head-on at the box's mid-height: one planar tag only
+        camera_looking_at("one_tag", np.array([0.0, -2.5, 0.0]), np.zeros(3), intr),
+        # front tag at 10 deg, the right and top tags at >= 80 deg: grazing
+        camera_looking_at("grazing", _eye(-80.0, 5.0, 2.5), np.zeros(3), intr),
+        # looks away from the object at the bare floor
+        camera_looking_at("away", np.array([2.5, 0.0, 1.0]), np.array([5.0, 0.0, FLOOR_Z]), intr),
+        # sees only a tag of another object (id 40 is not in the map): not linked to the others
+        camera_looking_at(
+            "foreign", np.array([0.0, 1.8, 1.0]), np.array([0.0, 3.0, FLOOR_Z]), intr
+        ),  # fmt: skip
+        # sees only a spare print of map tag 23 on the floor: a duplicate id in the scene
+        camera_looking_at(
+            "spare_only", np.array([0.0, -1.8, 1.0]), np.array([0.0, -3.0, FLOOR_Z]), intr
+        ),  # fmt: skip
+        # front tag at 25 deg, the right tag at 75 deg: steep but usable, must stay honest
+        camera_looking_at("steep", _eye(-68.0, 5.0, 2.5), np.zeros(3), intr),
+    ]
+    rig = RigSpec(cameras=[*good, *bad], floor_offset_m=FLOOR_Z)
+    prints = (_floor_print(40, 0.0, 3.0), _floor_print(23, 0.0, -3.0))
+    session = simulate_session(MAP, rig, SimConfig(n_frames=3, seed=2, distractors=prints))
+    # half resolution, 3 frames: the good cameras' sigmas are 1-2 mm, so the gates are the defaults
+    cfg = PipelineConfig(gates=GateConfig())
+    obs = observe(session.streams, cfg)
+    result, gates = calibrate_from_observations(obs, MAP, cfg)
+    return session, obs, {c.name: c for c in result.cameras}, gates
+
+
+def test_good_cameras_are_calibrated_despite_the_degenerate_ones(degenerate_rig):
+    session, _, cams, gates = degenerate_rig
+    for name in ("cam0", "cam1"):
+        assert gates[name].passed, gates[name].failed
+        rot, trans = pose_error(cams[name].world_from_cam, session.truth.world_from_cam[name])
+        assert trans < 0.005 and rot < 0.1, (name, trans, rot)
+
+
+@pytest.mark.parametrize(
+    ("camera", "reason"),
+    [("one_tag", "saw 1 tag(s) of the marker map (min_tags 2)"),
+     ("grazing", "saw 1 tag(s) of the marker map (min_tags 2)"),
+     ("away", "no tag of the marker map was detected in any frame"),
+     ("foreign", "no tag of the marker map was detected in any frame"),
+     ("spare_only", "saw 1 tag(s) of the marker map (min_tags 2)")],
+)  # fmt: skip
+def test_each_degenerate_camera_fails_its_gate_with_the_reason(degenerate_rig, camera, reason):
+    _, obs, _, gates = degenerate_rig
+    assert not gates[camera].passed
+    assert any(reason in r for r in gates[camera].failed), gates[camera].failed
+
+
+def test_a_tag_seen_at_75_deg_is_used_with_an_honest_sigma(degenerate_rig):
+    session, obs, cams, gates = degenerate_rig
+    seen = sorted({int(i) for o in obs if o.name == "steep" for f in o.frames for i in f.ids})
+    assert seen == [24, 26]
+    cam = cams["steep"]
+    assert gates["steep"].passed, gates["steep"].failed
+    truth = session.truth.world_from_cam["steep"]
+    err_mm = (cam.world_from_cam[:3, 3] - truth[:3, 3]) * 1e3
+    assert np.all(np.abs(err_mm) < 3 * cam.marginal.sigma_trans_mm), (err_mm, cam.marginal)
+
+
+def test_what_the_degenerate_cameras_actually_saw(degenerate_rig):
+    """The scenes are what their names say (so the reasons above are for the right cause)."""
+    _, obs, _, _ = degenerate_rig
+    seen = {o.name: sorted({int(i) for f in o.frames for i in f.ids}) for o in obs}
+    assert seen["one_tag"] == [24]
+    assert seen["grazing"] == [24]  # the right and top tags at >= 80 deg are not usable
+    assert seen["away"] == []
+    assert seen["foreign"] == [40]
+    assert seen["spare_only"] == [23]
+
+
+# ----------------------------------------------------------------------------- false accepts
+
+
+@pytest.fixture(scope="module")
+def sweep_rows():
+    """20 fast-simulated rigs per fault type (the script's sweep, docs/reliability.md)."""
+    return FA.sweep(FA.FAULTS, rigs=20, frames=10)
+
+
+def _summary(rows, fault):
+    return FA.summarise([r for r in rows if r["fault"] == fault])[fault]
+
+
+@pytest.mark.parametrize("fault", ["none", "depth_bias"])
+def test_no_fault_and_depth_bias_pass_without_false_accepts(sweep_rows, fault):
+    s = _summary(sweep_rows, fault)
+    assert s["crashes"] == 0 and s["cameras"] == 80 and s["passed"] == 80
+    assert s["exceeding_gates"] == 0 and s["false_accepts"] == 0
+    assert s["passed_beyond_3_own_sigma"] <= 4  # ~1.6 % of cameras by chance with honest sigmas
+
+
+def test_moved_tag_is_refused_or_harmless_with_the_proposed_checks(sweep_rows):
+    s = _summary(sweep_rows, "moved_tag")
+    assert s["crashes"] == 0
+    assert s["exceeding_gates"] > 0  # the fault is real: some cameras are > 9 mm off
+    assert s["proposed_false_accepts"] == 0
+
+
+def test_wrong_intrinsics_show_as_a_depth_scale_the_proposed_check_refuses(sweep_rows):
+    rows = [r for r in sweep_rows if r["fault"] == "intrinsics"]
+    faulty = [r for r in rows if r["faulty"]]
+    healthy = [r for r in rows if not r["faulty"]]
+    assert len(faulty) == 20
+    # a 2 % focal error puts the camera 30-50 mm off: far beyond what the gates allow
+    assert all(r["exceeds_gates"] and r["max_err_trans_mm"] > 20 for r in faulty)
+    # depth disagrees with the image by ~2 %: the estimated depth scale shows it
+    assert all(abs(r["depth_scale"] - 1) > 0.017 for r in faulty)
+    assert all(abs(r["depth_scale"] - 1) < 0.005 for r in healthy)
+    assert _summary(sweep_rows, "intrinsics")["proposed_false_accepts"] == 0
+
+
+@pytest.mark.xfail(strict=True, reason="known: the current gates pass a camera whose intrinsics "
+                   "are 2 % off (docs/reliability.md, proposed depth-scale gate)")  # fmt: skip
+def test_current_gates_refuse_wrong_intrinsics(sweep_rows):
+    assert _summary(sweep_rows, "intrinsics")["false_accepts"] == 0
