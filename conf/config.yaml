@@ -37,11 +37,13 @@ noise:
   correlated_repeats: true       # honest sigmas for a static scene (docs/method.md)
   estimate_from_residuals: true
   huber_k: 2.0
-  view_angle_weighting: true     # corner sigma x 1 / cos(viewing angle)
+  view_angle_weighting: true     # corner sigma x cos(viewing angle)^-view_angle_exponent
+  view_angle_exponent: 0.5
   per_camera_corner_sigma: true  # each camera's corner level, shrunk towards the pooled one
 
 graph:
   refine_tag_poses: false        # one pose per tag, prior at its map position
+  corner_loss: cauchy            # robust loss of the reprojection factors: cauchy | huber
   tag_prior_sigma_mm: 1.0
   tag_prior_sigma_deg: 0.2
 

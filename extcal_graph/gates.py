@@ -17,6 +17,7 @@ class GateConfig:
     min_tags: int = 2
     min_corners: int = 8  # distinct map corners seen
     max_depth_rmse_m: float = 0.05  # depth residual RMSE in the graph (skipped without depth)
+    max_depth_scale_dev: float = 0.015  # |depth_scale - 1|: depth and image disagree on distance
 
 
 @dataclass
@@ -61,5 +62,12 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
     if cam.depth_rmse_m is not None and cam.depth_rmse_m > cfg.max_depth_rmse_m:
         reasons.append(
             f"depth_rmse_m {cam.depth_rmse_m:.4f} > max_depth_rmse_m {cfg.max_depth_rmse_m}"
+        )
+    if cam.depth_scale is not None and abs(cam.depth_scale - 1.0) > cfg.max_depth_scale_dev:
+        reasons.append(
+            f"depth_scale {cam.depth_scale:.4f}: depth and image disagree on the distance by "
+            f"{100 * abs(cam.depth_scale - 1.0):.1f} % (max_depth_scale_dev "
+            f"{cfg.max_depth_scale_dev}): check the intrinsics (focal length, resolution) and the "
+            "depth units"
         )
     return GateResult(passed=not reasons, failed=reasons)

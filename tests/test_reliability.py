@@ -170,7 +170,5 @@ def test_wrong_intrinsics_show_as_a_depth_scale_the_proposed_check_refuses(sweep
     assert _summary(sweep_rows, "intrinsics")["proposed_false_accepts"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="known: the current gates pass a camera whose intrinsics "
-                   "are 2 % off (docs/reliability.md, proposed depth-scale gate)")  # fmt: skip
 def test_current_gates_refuse_wrong_intrinsics(sweep_rows):
     assert _summary(sweep_rows, "intrinsics")["false_accepts"] == 0

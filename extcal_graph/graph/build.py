@@ -41,6 +41,7 @@ class GraphConfig:
     refine_tag_poses: bool = False  # one pose per tag, prior at its map position
     tag_prior_sigma_mm: float = 1.0
     tag_prior_sigma_deg: float = 0.2
+    corner_loss: str = "cauchy"  # robust loss of the reprojection factors: cauchy | huber
 
 
 @dataclass
@@ -159,7 +160,7 @@ def build_graph(
         nkey = (round(sig, 6), round(hk, 4))
         noise = noise_cache.get(nkey)
         if noise is None:
-            noise = noise_cache[nkey] = projection_noise(sig, hk)
+            noise = noise_cache[nkey] = projection_noise(sig, hk, cfg.corner_loss)
         pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
         if cfg.refine_tag_poses:
             graph.add(

@@ -29,10 +29,10 @@ from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_cam
 from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
 from extcal_graph.graph.measurements import collect_corners, collect_depth
 from extcal_graph.graph.noise import (
-    shrunk_sigma,
-    systematic_mean_square,
     NoiseConfig,
     per_measurement_sigma,
+    shrunk_sigma,
+    systematic_mean_square,
     systematic_sigma,
     temporal_sigma,
 )
@@ -154,7 +154,11 @@ def calibrate_observations(
 
     t0 = time.perf_counter()
     corners = collect_corners(
-        list(cams), inits, corners_by_id, min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0
+        list(cams),
+        inits,
+        corners_by_id,
+        min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0,
+        exponent=cfg.noise.view_angle_exponent,
     )
     depth = collect_depth(
         list(cams),
@@ -196,7 +200,15 @@ def calibrate_observations(
     if cfg.noise.estimate_from_residuals and solvable:
         scale0 = _initial_depth_scales(depth, solvable, intrinsics)
         sigma_b_c, sigma_b_d = _systematic_sigmas(
-            corners, depth, solvable, scale0, intrinsics, sig_e_c, sig_e_d, cfg.noise
+            corners,
+            depth,
+            solvable,
+            scale0,
+            intrinsics,
+            sig_e_c,
+            sig_e_d,
+            cfg.noise,
+            corner_loss=cfg.graph.corner_loss,
         )
         hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
     else:
@@ -240,6 +252,7 @@ def calibrate_observations(
                 sig_e_d,
                 cfg.noise,
                 extra_params=6 * len(problem.tag_key_of),
+                corner_loss=cfg.graph.corner_loss,
             )
             hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
             problem = build_graph(
@@ -349,14 +362,24 @@ def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:
 
 
 def _systematic_sigmas(
-    corners, depth, poses, scale, intrinsics, sig_e_c, sig_e_d, cfg, extra_params: int = 0
+    corners,
+    depth,
+    poses,
+    scale,
+    intrinsics,
+    sig_e_c,
+    sig_e_d,
+    cfg,
+    extra_params: int = 0,
+    corner_loss: str = "huber",
 ):
     """Corner sigma_b per measurement (px; each camera's own level shrunk towards the pooled
     one, docs/method.md) and per-camera depth sigma_b (model units), from residuals."""
     res_c = corner_residuals_px(corners, poses, intrinsics) / corners.scale[:, None]
     ok = np.all(np.isfinite(res_c), axis=1)
+    core = corner_loss == "cauchy"
     ms_pool, _ = systematic_mean_square(
-        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params
+        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params, core
     )
     sigma_b_c = np.full(len(corners), max(np.sqrt(ms_pool), cfg.corner_sigma_floor_px))
     if cfg.per_camera_corner_sigma:
@@ -365,7 +388,7 @@ def _systematic_sigmas(
             if sel.sum() < 4:
                 continue
             ms_c, dof_c = systematic_mean_square(
-                res_c[sel], _regroup(corners.group[sel]), sig_e_c, 6
+                res_c[sel], _regroup(corners.group[sel]), sig_e_c, 6, core
             )
             sigma_b_c[corners.cam == ci] = shrunk_sigma(
                 ms_c, dof_c, ms_pool, cfg.corner_sigma_prior_dof, cfg.corner_sigma_floor_px

@@ -157,9 +157,12 @@ def make_moving_depth_factor(
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), keys, error)
 
 
-def projection_noise(sigma_px: float, huber_k: float) -> gtsam.noiseModel.Base:
+def projection_noise(sigma_px: float, k: float, loss: str = "huber") -> gtsam.noiseModel.Base:
+    """Isotropic pixel noise with a robust loss of threshold k (whitened units)."""
     base = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
-    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), base)
+    m = gtsam.noiseModel.mEstimator
+    estimator = m.Cauchy.Create(k) if loss == "cauchy" else m.Huber.Create(k)
+    return gtsam.noiseModel.Robust.Create(estimator, base)
 
 
 def make_projection_factor(

@@ -84,9 +84,10 @@ def collect_corners(
     corners_by_id: dict[int, np.ndarray],
     min_cos: float = 0.2,
     unrefined_scale: float = 10.0,
+    exponent: float = 1.0,
 ) -> CornerMeasurements:
     """Every kept corner of every frame. Corner errors grow as a tag is seen more obliquely
-    (its edges are foreshortened), so each carries the scale a_k = 1 / max(cos, min_cos);
+    (its edges are foreshortened), so each carries the scale a_k = max(cos, min_cos)^-exponent;
     a corner the edge fit could not refine (the detector's SUBPIX fallback, ~10x the error on
     blurred corners: docs/detection.md) carries unrefined_scale times that."""
     cam_l, frame_l, tag_l, corner_l, uv_l, pt_l, sc_l = [], [], [], [], [], [], []
@@ -99,7 +100,7 @@ def collect_corners(
         ):
             for i in np.flatnonzero(m):
                 tid = int(f.ids[i])
-                a = 1.0 / max(cos_of[tid], min_cos)
+                a = max(cos_of[tid], min_cos) ** -exponent
                 refined = f.corner_refined[i] if f.corner_refined is not None else None
                 for c in np.flatnonzero(keep[i]):
                     cam_l.append(ci)

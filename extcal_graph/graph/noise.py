@@ -28,7 +28,8 @@ class NoiseConfig:
     correlated_repeats: bool = True  # False = treat frames as independent (dishonest baseline)
     estimate_from_residuals: bool = True
     huber_k: float = 2.0  # Huber threshold in single-measurement sigmas
-    view_angle_weighting: bool = True  # corner error scale 1 / cos(viewing angle of the tag)
+    view_angle_weighting: bool = True  # corner error scale cos(viewing angle)^-exponent
+    view_angle_exponent: float = 0.5  # measured: error grows ~1.4x from <45 to 70-80 deg
     per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
     corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
 
@@ -80,18 +81,27 @@ def temporal_sigma(values: np.ndarray, group: np.ndarray, scale: np.ndarray | No
 
 
 def systematic_mean_square(
-    residuals: np.ndarray, group: np.ndarray, sigma_e: float, n_params: int
+    residuals: np.ndarray,
+    group: np.ndarray,
+    sigma_e: float,
+    n_params: int,
+    core_only: bool = False,
 ) -> tuple[float, int]:
     """(mean square of sigma_b, its degrees of freedom) from residuals (already divided by a_k)
-    of the group means after a solve, corrected for the n_params they absorbed."""
+    of the group means after a solve, corrected for the n_params they absorbed.
+
+    core_only: the scale of the distribution's core (1.4826 MAD), for a redescending loss that
+    takes the heavy tail out of the solve; else the mean square clipped at 4.5 robust sigmas."""
     if len(group) == 0:
         return 0.0, 0
     means = group_means(residuals, group).reshape(int(group.max()) + 1, -1)
     dof = max(means.size - n_params, 1)
-    # robust mean square: clip at 4.5 robust sigmas so a surviving outlier does not dominate
     robust = 1.4826 * np.median(np.abs(means))
-    clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
-    ms = float(np.sum(clipped**2)) / dof
+    if core_only:
+        ms = robust**2 * means.size / dof
+    else:
+        clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
+        ms = float(np.sum(clipped**2)) / dof
     sizes = np.bincount(group).astype(float)
     ms -= sigma_e**2 * float(np.mean(1.0 / sizes))
     return max(ms, 0.0), dof
