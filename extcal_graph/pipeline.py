@@ -6,6 +6,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from extcal_graph.collect import CollectConfig, collect_camera
 from extcal_graph.detect import DetectConfig
@@ -80,6 +81,29 @@ def calibrate_from_observations(
     return result, gates
 
 
+PROBE_DICTIONARIES = (
+    "DICT_APRILTAG_36h11", "DICT_APRILTAG_25h9", "DICT_APRILTAG_16h5", "DICT_4X4_1000",
+    "DICT_5X5_1000", "DICT_6X6_1000", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+)  # fmt: skip
+
+
+def _other_dictionaries(observations: list[CameraObservations], detect: DetectConfig) -> list[str]:
+    """Dictionaries whose tags appear in the cameras' first frames (when ours found none)."""
+    from dataclasses import replace
+
+    from extcal_graph.detect import detect_tags
+
+    found = []
+    for name in PROBE_DICTIONARIES:
+        if name == detect.dictionary:
+            continue
+        probe = replace(detect, dictionary=name, refinement="none")
+        if any(o.verify_image is not None and len(detect_tags(o.verify_image, probe).ids)
+               for o in observations):  # fmt: skip
+            found.append(name)
+    return found
+
+
 def calibrate_with_ground(
     observations: list[CameraObservations],
     marker_map: MarkerMap,
@@ -90,11 +114,19 @@ def calibrate_with_ground(
     ground plan (docs/ground.md); target.moving: the moving-target graph (docs/moving-target.md).
     Gates are evaluated in the final world frame (they use per-world-axis sigmas)."""
     if not any(o.n_detections for o in observations):
+        names = ", ".join(f"{o.name} ({o.n_frames_read} frames)" for o in observations)
+        others = _other_dictionaries(observations, cfg.detect)
+        hint = (
+            f"the images hold tags of {', '.join(others)}: set detect.dictionary={others[0]}"
+            if others
+            else f"check that the dictionary ({cfg.detect.dictionary}) matches the printed tags, "
+            "that the object is in view and in focus, and that the images are not too dark"
+        )
+        sources = sorted({o.source for o in observations if o.source})
         raise NoDataError(
-            None,
-            "no tag was detected in any frame of any camera",
-            f"check that the dictionary ({cfg.detect.dictionary}) matches the printed tags, that "
-            "the object is in view and in focus, and that the images are not too dark",
+            Path(sources[0]) if len(sources) == 1 else None,
+            f"no tag of {cfg.detect.dictionary} was detected in any frame of any camera: {names}",
+            hint,
         )
     if cfg.moving_target:
         if cfg.ground.auto_align:

@@ -296,8 +296,9 @@ def test_recording_with_zero_detections(session, tmp_path, capsys):
     _blank_images(session, "cam1")
     code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
     assert_user_error(
-        code, err, out, ExitCode.NO_DATA, None, "no tag was detected", "DICT_APRILTAG_36h11"
-    )
+        code, err, out, ExitCode.NO_DATA, None,
+        "no tag of DICT_APRILTAG_36h11 was detected", "cam0 (", "dictionary",
+    )  # fmt: skip
 
 
 def test_one_camera_without_detections_fails_its_gate_the_other_passes(session, tmp_path, capsys):
@@ -321,8 +322,9 @@ def test_tags_from_another_dictionary(tmp_path, capsys):
     write_session(root, simulate_session(MAP, rig, cfg).streams)
     code, _, err, out = run_cli(tmp_path, capsys, *folder_args(root))
     assert_user_error(
-        code, err, out, ExitCode.NO_DATA, None, "no tag was detected", "DICT_APRILTAG_36h11"
-    )
+        code, err, out, ExitCode.NO_DATA, None,
+        "no tag of DICT_APRILTAG_36h11 was detected", "set detect.dictionary=DICT_4X4_1000",
+    )  # fmt: skip
     # the same recording with the right dictionary calibrates
     code, _, err, out = run_cli(
         tmp_path, capsys, *folder_args(root), "detect.dictionary=DICT_4X4_50"
