@@ -568,7 +568,7 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
         "",
         "- **t (the bound used for the target)**: every corner, the measured Student-t law. "
         "A CRLB under the error law the simulator really has (a t-loss ML estimator reaches "
-        "it asymptotically; the graph's Huber loss is not that estimator).",
+        "it asymptotically; the graph's Cauchy loss is close to, but not, that estimator).",
         f"- **Gaussian**: every corner, a Gaussian of the measured variance (sigma_b = "
         f"{_f(gauss.corner_systematic_px)}, sigma_e = {_f(gauss.corner_temporal_px)} px): the "
         "least informative law of that variance, so a robust estimator can beat it.",
@@ -676,7 +676,7 @@ def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         f"Reported translation sigma / sqrt(CRLB): median {_f(np.median(sig_ratio))} "
         f"(p5 {_f(np.percentile(sig_ratio, 5))}, p95 {_f(np.percentile(sig_ratio, 95))}). "
         f"The graph's own corner noise estimates (`noise` block of the result; sigma_b in "
-        "units of its per-corner scale 1 / cos(viewing angle), sigma_e in px): sigma_b median "
+        "units of its per-corner scale cos(viewing angle)^-0.5, sigma_e in px): sigma_b median "
         f"{_f(np.median(gsb))} (range {_f(min(gsb))}-{_f(max(gsb))}), sigma_e median "
         f"{_f(np.median(gse))} px (range {_f(min(gse))}-{_f(max(gse))}); measured against the "
         "truth: section 3.",
@@ -1079,18 +1079,15 @@ def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
         "corner whose systematic error is far outside the core of the detector's error law "
         f"({noise_info['corner_outlier_groups']} of {noise_info['corner_groups']} corner "
         "groups, section 3); "
-        "the graph's Huber loss bounds their influence but still lets each pull with 2 sigmas, "
-        "where the t-law the errors follow would all but ignore them (the t bound). (2) The "
+        "the graph's Cauchy loss (noise.huber_k = 2 sigmas) down-weights them but cannot tell "
+        "a corner 3-5 sigmas off in a camera that sees only 12 corners from a good one. (2) The "
         f"NEES mean is {_f(nees_mean)}, below 6: the reported covariances are conservative "
         f"(reported sigma / sqrt(CRLB) median {_f(nees_res['sigma_over_crlb_median'], 2)}), "
-        "coverage is kept (section 4). One cause is measured in section 3: the graph scales "
-        "each corner's sigma by 1 / cos(viewing angle), which grows from "
-        f"{_f(lo_b[4], 2)} ({lo_b[0]} deg) to {_f(hi_b[4], 2)} ({hi_b[0]} deg, the most "
-        "populated bin), while the measured core error grows from "
-        f"{_f(lo_b[3], 2)} to {_f(hi_b[3], 2)} px, i.e. "
-        f"{_f(hi_b[3] / lo_b[3], 2)} x instead of {_f(hi_b[4] / lo_b[4], 2)} x: relative to "
-        "the frontal corners, the grazing ones (the most numerous) are weighted as if "
-        f"{_f((hi_b[4] / lo_b[4]) / (hi_b[3] / lo_b[3]), 2)} x noisier than they are."
+        "coverage is kept (section 4). Measured in section 3: the core corner error grows "
+        f"{_f(hi_b[3] / lo_b[3], 2)} x from {lo_b[0]} to {hi_b[0]} deg; the graph's viewing-angle "
+        "model cos^-0.5 (noise.view_angle_exponent) was set from that table. A likely cause of the "
+        "rest, not measured separately: sigma_b is the core scale of the group-mean residuals with "
+        "the heavy tail's share of the error still in it (the price of not trusting the tail)."
     )
     note = info.get("note", "")
     dirty = (
@@ -1144,7 +1141,8 @@ time, same optimiser and bounds: Huber loss at 2 depth sigmas (one sigma k Z^2 a
 median depth), then each residual weighted by the graph's depth model k Z^2 (1 + confidence /
 25), then the best frame (quality score of `graph/frame_select.py`) instead of the latest. The
 joint graph is `pipeline.calibrate_from_observations` with its defaults (all frames,
-reprojection + depth factors, depth scale, honest repeat-group noise model, Huber).
+reprojection + depth factors, depth scale, honest repeat-group noise model, Cauchy loss on
+corners, Huber on depth).
 Status: `ok`, `at_bound` (the solution sits on a +-5 deg / 5 cm bound), `not_converged`,
 `pnp_failed`; for the graph `ok` = every gate passed. "Depth check" is the seed's own check
 (5 x 5 median depth at the projected map corners vs the predicted Z, the `depth_verify` of the
