@@ -121,6 +121,8 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
             ply = write_ply_atomic(pcd, out.with_name("cloud.ply"))
         stages.wrote(ply)
         extra["cloud"]["ply"] = ply.name
+    else:
+        stages.done("point cloud skipped (no valid depth)")
     return pcd
 
 
