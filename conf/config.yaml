@@ -70,6 +70,7 @@ ground:                  # docs/ground.md
 world:
   up: +Y                   # world up axis after ground alignment: +Y (seed) or +Z (ROS)
   reference_camera: null   # target.moving: the world is this camera (default: the first)
+  reference_frame: null    # target.moving: or the target at this frame of the reference camera
 
 debug: false
 

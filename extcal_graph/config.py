@@ -59,6 +59,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
         {
             **{k: v for k, v in target.items() if k != "moving"},
             "reference_camera": world.get("reference_camera"),
+            "reference_frame": world.get("reference_frame"),
             "solver": _build(SolverConfig, _section(cfg, "solver"), "solver"),
             "use_depth": use_depth,
             "depth_sigma_k_per_m": float(depth.get("sigma_k_per_m", 0.001)),

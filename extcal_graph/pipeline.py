@@ -136,12 +136,22 @@ def calibrate_with_ground(
             )
         result, moving = calibrate_moving(observations, marker_map, cfg.moving)
         gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-        world = {
-            "frame": "reference_camera",
-            "reference_camera": moving.reference_camera,
-            "description": f"the camera frame of {moving.reference_camera} (x right, y down, z "
-            "forward); covariances are relative to it",
-        }
+        if cfg.moving.reference_frame is None:
+            world = {
+                "frame": "reference_camera",
+                "reference_camera": moving.reference_camera,
+                "description": f"the camera frame of {moving.reference_camera} (x right, y down, "
+                "z forward); covariances are relative to it",
+            }
+        else:
+            world = {
+                "frame": "target",
+                "reference_camera": moving.reference_camera,
+                "reference_frame": int(cfg.moving.reference_frame),
+                "description": f"the target's frame (the marker map's) at frame "
+                f"{cfg.moving.reference_frame} of {moving.reference_camera}; covariances are "
+                "relative to it",
+            }
         return result, gates, world, {"moving_target": moving.to_json()}
     plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
     result = calibrate_observations(

@@ -94,3 +94,23 @@ def test_moving_target_depth_recovers_a_depth_scale_bias():
         rot, trans = pose_error(c.world_from_cam, truth.world_from_cam[c.name])
         assert trans < 0.001 and rot < 0.05
         assert c.n_depth_samples > 0
+
+
+def test_world_can_be_the_target_at_a_chosen_frame():
+    from extcal_graph.geometry import invert_pose
+
+    rig = ring_rig(4, 8)
+    obs, truth = simulate_moving_target(BOARD, rig, 60, 8)
+    k = next(i for i, f in enumerate(obs[0].frames) if len(f.ids))
+    res, _ = calibrate_moving(
+        obs, BOARD, MovingConfig(reference_frame=obs[0].frames[k].frame_index)
+    )
+    target_from_ref = invert_pose(truth.world_from_target[k])  # truth world = cam0
+    for c in res.cameras:
+        expected = target_from_ref @ truth.world_from_cam[c.name]
+        rot, trans = pose_error(c.world_from_cam, expected)
+        # one view of the board defines the world: mm-level, and inside the reported sigma
+        assert trans < 0.005 and rot < 0.1, (c.name, trans, rot)
+        d_mm = (c.world_from_cam[:3, 3] - expected[:3, 3]) * 1e3
+        assert np.all(np.abs(d_mm) < 3.5 * c.marginal.sigma_trans_mm), (d_mm, c.marginal)
+        assert c.marginal.sigma_trans_mm.max() > 0.1  # no camera is the gauge now

@@ -22,6 +22,7 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
@@ -49,6 +50,7 @@ S = gtsam.symbol_shorthand.S  # depth scale of camera i
 @dataclass(frozen=True)
 class MovingConfig:
     reference_camera: str | None = None  # world = this camera (default: the first)
+    reference_frame: int | None = None  # or: world = the target at this frame (its index)
     sync_tolerance_ns: int | None = None  # default: half a frame period
     corner_sigma_px: float = 0.3  # prior; re-estimated from the residuals of a first solve
     corner_sigma_floor_px: float = 0.02
@@ -314,6 +316,14 @@ def calibrate_moving(
     for o in statics:
         n_rep[(o.cam, o.tag_id)] = n_rep.get((o.cam, o.tag_id), 0) + 1
 
+    anchor_set = _anchor_set(cfg.reference_frame, sync, cams, ref, target_from_world)
+    if anchor_set is not None:  # world = the target at that frame: re-express the initial values
+        world_from_target = invert_pose(target_from_world[anchor_set])
+        target_from_new = target_from_world[anchor_set]
+        world_from_cam = {ci: target_from_new @ T for ci, T in world_from_cam.items()}
+        target_from_world = {k: T @ world_from_target for k, T in target_from_world.items()}
+        tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
+
     sigma = cfg.corner_sigma_px
     planes = tag_planes(corners_by_id)
     depth_sigma_b: dict[int, float] = {}
@@ -322,7 +332,15 @@ def calibrate_moving(
     values = report = None
     for pass_ in range(2):
         graph, initial = _build(
-            cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, cfg.huber_k
+            cams,
+            views,
+            world_from_cam,
+            target_from_world,
+            corners_by_id,
+            ref,
+            sigma,
+            cfg.huber_k,
+            anchor_set,
         )
         _add_static_tags(
             graph, initial, cams, statics, tag_from_world, static_local, n_rep, sigma, cfg.huber_k
@@ -471,14 +489,30 @@ class _Problem:
     initial: gtsam.Values
 
 
-def _build(cams, views, world_from_cam, target_from_world, corners_by_id, ref, sigma, huber_k):
+def _build(
+    cams,
+    views,
+    world_from_cam,
+    target_from_world,
+    corners_by_id,
+    ref,
+    sigma,
+    huber_k,
+    anchor_set=None,
+):
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for ci, T in world_from_cam.items():
         values.insert(X(ci), pose3(T))
+    # the gauge: the reference camera, or the target at the reference frame, held in place
+    anchor_key, anchor_pose = (
+        (X(ref), world_from_cam[ref])
+        if anchor_set is None
+        else (O(anchor_set), target_from_world[anchor_set])
+    )
     graph.add(
         gtsam.PriorFactorPose3(
-            X(ref), pose3(world_from_cam[ref]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+            anchor_key, pose3(anchor_pose), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
         )
     )
     for k, T in target_from_world.items():
@@ -527,6 +561,25 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
         uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         out.append(v.corners_px[i][v.corner_keep[i]] - uv)
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _anchor_set(reference_frame, sync, cams, ref, target_from_world) -> int | None:
+    """The synced frame set holding the reference camera's frame `reference_frame`."""
+    if reference_frame is None:
+        return None
+    col = sync.matches[:, ref]
+    for k in np.flatnonzero(col >= 0):
+        if cams[ref].frames[int(col[k])].frame_index == int(reference_frame):
+            if k not in target_from_world:
+                break
+            return int(k)
+    raise ConfigError(
+        None,
+        f"world.reference_frame={reference_frame}: the target was not seen in that frame of "
+        f"{cams[ref].name}",
+        "choose a frame where the reference camera sees the target (see moving_target.per_view_"
+        "rmse_px in a previous result) or use world.reference_camera only",
+    )
 
 
 def _target_poses(by_set: dict[int, list[View]], world_from_cam: dict) -> dict[int, np.ndarray]:
