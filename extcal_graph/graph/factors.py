@@ -97,6 +97,14 @@ def depth_plane_residuals(
     return res, H_pose, z_pred[:, None]
 
 
+def _robust_whitened(
+    res: np.ndarray, inv_sigma: np.ndarray, huber_k: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(robust whitened residuals, (P, 1) factor turning residual Jacobians into theirs)."""
+    robust, d = huber_sqrt(res * inv_sigma, huber_k)
+    return robust, (d * inv_sigma)[:, None]
+
+
 def make_depth_factor(
     pose_key: int,
     scale_key: int,
@@ -111,10 +119,8 @@ def make_depth_factor(
         pose = values.atPose3(pose_key)
         scale = values.atDouble(scale_key)
         res, Hp, Hs = depth_plane_residuals(pose, scale, samples, H is not None)
-        e = res * inv_sigma
-        robust, d = huber_sqrt(e, huber_k)
+        robust, w = _robust_whitened(res, inv_sigma, huber_k)
         if H is not None:
-            w = (d * inv_sigma)[:, None]
             H[0] = Hp * w
             H[1] = Hs * w
         return robust
@@ -142,10 +148,8 @@ def make_moving_depth_factor(
         scale = values.atDouble(scale_key)
         C = target_from_world.compose(world_from_cam)
         res, Hc, Hs = depth_plane_residuals(C, scale, samples, H is not None)
-        e = res * inv_sigma
-        robust, d = huber_sqrt(e, huber_k)
+        robust, w = _robust_whitened(res, inv_sigma, huber_k)
         if H is not None:
-            w = (d * inv_sigma)[:, None]
             Hc = Hc * w
             H[0] = Hc @ world_from_cam.inverse().AdjointMap()
             H[1] = Hc
