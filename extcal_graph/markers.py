@@ -44,6 +44,20 @@ BOX_FACE_FRAMES = {
 }
 
 
+def tag_normal(corners_m: np.ndarray) -> np.ndarray:
+    """Outward unit normal of one tag from its corners (TL, TR, BR, BL seen from outside:
+    TL->TR is "right", TL->BL is "down", and right x down points into the object)."""
+    c = np.asarray(corners_m, dtype=float)
+    n = -np.cross(c[1] - c[0], c[3] - c[0])
+    return n / np.linalg.norm(n)
+
+
+def tag_viewing_cos(corners_m: np.ndarray, eye_m: np.ndarray) -> float:
+    """cos of the angle between a tag's outward normal and its direction to a viewpoint."""
+    v = np.asarray(eye_m, dtype=float) - np.asarray(corners_m, dtype=float).mean(axis=0)
+    return float(tag_normal(corners_m) @ v / np.linalg.norm(v))
+
+
 @dataclass
 class MarkerFace:
     """One rigid face of the object: tag ids and their corners (N, 4, 3) in metres."""
@@ -55,10 +69,7 @@ class MarkerFace:
     @property
     def normal(self) -> np.ndarray:
         """Outward unit normal of the face, from its first tag's corner winding."""
-        c = self.corners_m[0]
-        n = np.cross(c[1] - c[0], c[3] - c[0])
-        # TL->TR is "right", TL->BL is "down" as seen from outside: right x down points inward.
-        return -n / np.linalg.norm(n)
+        return tag_normal(self.corners_m[0])
 
     @property
     def centre_m(self) -> np.ndarray:
@@ -677,12 +688,6 @@ def _tag_shape_errors(c: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, flo
     return worst, sides, diagonals, off_plane
 
 
-def _tag_normal(c: np.ndarray) -> np.ndarray:
-    """Outward normal of one tag (TL->TR right x TL->BL down points inward, as MarkerFace)."""
-    n = -np.cross(c[1] - c[0], c[3] - c[0])
-    return n / np.linalg.norm(n)
-
-
 def _check_geometry(faces: list[_Face], path: Path | None, has_meta: bool) -> list[str]:
     """Raise InputError for non-finite, millimetre-looking or non-square tags; return warnings."""
     tags = [(f, int(i), f.corners_m[k]) for f in faces for k, i in enumerate(f.ids)]
@@ -755,7 +760,7 @@ def _check_geometry(faces: list[_Face], path: Path | None, has_meta: bool) -> li
         centred = pts - pts.mean(axis=0)
         plane_normal = np.linalg.svd(centred)[2][-1]
         dist = np.abs(centred @ plane_normal)
-        normals = np.array([_tag_normal(c) for c in f.corners_m])
+        normals = np.array([tag_normal(c) for c in f.corners_m])
         tilt_deg = np.degrees(np.arccos(np.clip(np.abs(normals @ plane_normal), 0.0, 1.0)))
         if dist.max() > COPLANAR_TOLERANCE_M or tilt_deg.max() > COPLANAR_TILT_DEG:
             far_tag = int(f.ids[int(np.argmax(dist)) // 4])
@@ -780,7 +785,7 @@ def _check_geometry(faces: list[_Face], path: Path | None, has_meta: bool) -> li
             )
 
     centres = np.array([c.mean(axis=0) for _, _, c in tags])
-    normals = np.array([_tag_normal(c) for _, _, c in tags])
+    normals = np.array([tag_normal(c) for _, _, c in tags])
     spread = np.linalg.svd(normals - normals.mean(axis=0))[1]
     if len(tags) > 1 and spread[0] > 1e-3:  # tags facing different directions: a solid object
         centroid = centres.mean(axis=0)

@@ -13,6 +13,7 @@ import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, make_pose, project_points
+from extcal_graph.markers import tag_viewing_cos
 from extcal_graph.observations import CameraObservations
 
 
@@ -217,13 +218,8 @@ def initialise_camera(
     track_err = _tag_errors(cam_from_world, K, obj, img)
     track_ok = np.median(track_err, axis=1) < cfg.tag_inlier_px
     eye = invert_pose(cam_from_world)[:3, 3]
-    for t, o in enumerate(obj):
-        n = -np.cross(o[1] - o[0], o[3] - o[0])
-        v = eye - o.mean(axis=0)
-        if n @ v < np.cos(np.radians(cfg.max_view_angle_deg)) * np.linalg.norm(n) * np.linalg.norm(
-            v
-        ):
-            track_ok[t] = False
+    min_cos = np.cos(np.radians(cfg.max_view_angle_deg))
+    track_ok &= np.array([tag_viewing_cos(o, eye) >= min_cos for o in obj])
     n_tag_rej = n_corner_rej = 0
     sq = []
     for tr, ok in zip(tracks, track_ok, strict=True):

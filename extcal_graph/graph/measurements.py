@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.graph.initialise import CameraInit
+from extcal_graph.markers import tag_normal, tag_viewing_cos
 from extcal_graph.observations import CameraObservations
 
 
@@ -65,17 +66,9 @@ def tag_planes(corners_by_id: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarr
     """Plane (n, d) with n.X + d = 0 of every tag, n pointing out of the face."""
     planes = {}
     for tag_id, c in corners_by_id.items():
-        n = -np.cross(c[1] - c[0], c[3] - c[0])
-        n /= np.linalg.norm(n)
+        n = tag_normal(c)
         planes[tag_id] = (n, -float(n @ c.mean(axis=0)))
     return planes
-
-
-def viewing_cos(world_from_cam: np.ndarray, corners_m: np.ndarray) -> float:
-    """cos of the angle between a tag's outward normal and its direction to the camera."""
-    n = -np.cross(corners_m[1] - corners_m[0], corners_m[3] - corners_m[0])
-    v = world_from_cam[:3, 3] - corners_m.mean(axis=0)
-    return float(n @ v / (np.linalg.norm(n) * np.linalg.norm(v)))
 
 
 def collect_corners(
@@ -94,7 +87,9 @@ def collect_corners(
     for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
         if not init.ok:
             continue
-        cos_of = {t: viewing_cos(init.world_from_cam, c) for t, c in corners_by_id.items()}
+        cos_of = {
+            t: tag_viewing_cos(c, init.world_from_cam[:3, 3]) for t, c in corners_by_id.items()
+        }
         for fi, (f, m, keep) in enumerate(
             zip(cam.frames, init.tag_inliers, init.corner_keep, strict=True)
         ):

@@ -13,7 +13,7 @@ import numpy as np
 
 from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sim.rig import RigSpec
 
@@ -35,10 +35,7 @@ def visible_tags(marker_map: MarkerMap, world_from_cam: np.ndarray, intr, min_co
     cam_from_world = invert_pose(world_from_cam)
     out = []
     for tid, c in marker_map.corners_by_id().items():
-        n = -np.cross(c[1] - c[0], c[3] - c[0])
-        n /= np.linalg.norm(n)
-        v = eye - c.mean(axis=0)
-        if n @ v < min_cos * np.linalg.norm(v):
+        if tag_viewing_cos(c, eye) < min_cos:
             continue
         uv = project_points(intr.K, cam_from_world, c)
         if np.all((uv >= 0) & (uv <= [intr.width - 1, intr.height - 1])):

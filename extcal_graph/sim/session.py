@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.sim.render import (
     Distractor,
     RenderedView,
@@ -495,9 +495,7 @@ def _visible_corners(
     """Projected (4, 2) corners if the tag is seen whole by the camera, else None."""
     intr = cam.intrinsics
     centre = corners_world.mean(axis=0)
-    normal = np.cross(corners_world[1] - corners_world[0], corners_world[3] - corners_world[0])
-    normal = -normal / np.linalg.norm(normal)  # outward (see MarkerFace.normal)
-    if float(np.dot(normal, cam.centre_world - centre)) <= 0.0:
+    if tag_viewing_cos(corners_world, cam.centre_world) <= 0.0:
         return None
     pts = np.vstack([corners_world, centre[None]])
     uv, pc = _project(cam, pts)
