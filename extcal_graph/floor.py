@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
-from extcal_graph.geometry import invert_pose, transform_points
+from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
 from extcal_graph.markers import MarkerMap
 from extcal_graph.open3d_loader import open3d
 
@@ -123,7 +123,7 @@ def object_pixel_mask(
     if np.any(pc[:, 2] < 0.05):
         return mask
     K = intrinsics.K
-    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    uv = pinhole_pixels(K, pc)
     hull = cv2.convexHull(np.clip(uv, -1e5, 1e5).astype(np.float32)).astype(np.int32)
     m8 = np.zeros(mask.shape, np.uint8)
     cv2.fillConvexPoly(m8, hull, 1)

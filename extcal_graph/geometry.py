@@ -67,10 +67,14 @@ def pose_error(
     return rotation_angle_deg(dR), float(np.linalg.norm(dt))
 
 
+def pinhole_pixels(K: np.ndarray, points_cam: np.ndarray) -> np.ndarray:
+    """Pinhole projection (no distortion, no skew) of (N, 3) camera-frame points to (N, 2) px."""
+    pc = np.asarray(points_cam, dtype=float)
+    return pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+
+
 def project_points(
     K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray
 ) -> np.ndarray:
     """Pinhole projection (no distortion) of (N, 3) world points; returns (N, 2) pixels."""
-    pc = transform_points(cam_from_world, points_world)
-    uv = pc[:, :2] / pc[:, 2:3]
-    return uv * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+    return pinhole_pixels(K, transform_points(cam_from_world, points_world))

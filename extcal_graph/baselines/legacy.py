@@ -31,7 +31,13 @@ from scipy.optimize import minimize
 
 from extcal_graph.collect import frame_quality
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
-from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
+from extcal_graph.geometry import (
+    invert_pose,
+    make_pose,
+    pinhole_pixels,
+    project_points,
+    transform_points,
+)
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations, FrameObservation
@@ -290,7 +296,7 @@ def depth_verify_rmse_m(
     pc = transform_points(invert_pose(world_from_cam), np.concatenate([cbi[t] for t in ids]))
     pc = pc[pc[:, 2] > 1e-6]
     K = cam.intrinsics.K
-    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    uv = pinhole_pixels(K, pc)
     h, w = cam.verify_depth_m.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
     z = median_depth_5x5(cam.verify_depth_m, uv[inside], cfg or DepthSamplingConfig())

@@ -15,6 +15,7 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from extcal_graph.geometry import pinhole_pixels
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
@@ -243,7 +244,7 @@ def corner_residuals_px(
         pc = (corners.point_m[sel] - t) @ R
         K = intrinsics[ci].K
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+            uv = pinhole_pixels(K, pc)
         out[sel] = corners.uv_px[sel] - uv
     return out
 

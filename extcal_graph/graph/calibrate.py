@@ -9,11 +9,10 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import gtsam
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
-from extcal_graph.geometry import invert_pose, transform_points
+from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
 from extcal_graph.graph.build import (
     GraphConfig,
     S,
@@ -111,7 +110,7 @@ def _depth_verify(
     front = pc[:, 2] > 1e-6
     pc = pc[front]
     K = cam.intrinsics.K
-    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    uv = pinhole_pixels(K, pc)
     z_meas = median_depth_5x5(cam.verify_depth_m, uv, cfg)
     ok = np.isfinite(z_meas)
     if not ok.any():
@@ -419,7 +418,3 @@ def inlier_rmse(residuals: np.ndarray, n_sigma: float = 4.0) -> tuple[float, flo
 def _regroup(group: np.ndarray) -> np.ndarray:
     _, inv = np.unique(group, return_inverse=True)
     return inv.reshape(-1)
-
-
-def values_pose(values: gtsam.Values, ci: int) -> np.ndarray:
-    return values.atPose3(X(ci)).matrix()

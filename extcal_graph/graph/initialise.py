@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, make_pose, project_points
 from extcal_graph.markers import tag_viewing_cos
 from extcal_graph.observations import CameraObservations
@@ -263,29 +262,3 @@ def initialise_camera(
     if n_kept < cfg.min_corners:
         out.reason = f"only {n_kept} corners agree with the marker map (need {cfg.min_corners})"
     return out
-
-
-def _temporal_consistency(
-    cam: CameraObservations,
-    tag_inliers: list[np.ndarray],
-    corner_keep: list[np.ndarray],
-    max_px: float,
-) -> None:
-    """Static scene: a corner far from its own median over frames is an outlier (in place)."""
-    by_id: dict[int, list[tuple[int, int]]] = {}
-    for fi, (f, m) in enumerate(zip(cam.frames, tag_inliers, strict=True)):
-        for i in np.flatnonzero(m):
-            by_id.setdefault(int(f.ids[i]), []).append((fi, int(i)))
-    for members in by_id.values():
-        if len(members) < 3:
-            continue
-        pts = np.stack([cam.frames[fi].corners_px[i] for fi, i in members])  # (n, 4, 2)
-        med = np.median(pts, axis=0)
-        dev = np.linalg.norm(pts - med, axis=2)  # (n, 4)
-        for (fi, i), d in zip(members, dev, strict=True):
-            corner_keep[fi][i] &= d < max_px
-
-
-def camera_intrinsics_ok(intr: PinholeIntrinsics) -> bool:
-    vals = np.array([intr.fx, intr.fy, intr.cx, intr.cy], dtype=float)
-    return bool(np.all(np.isfinite(vals)) and intr.fx > 0 and intr.fy > 0)

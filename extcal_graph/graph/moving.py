@@ -23,7 +23,7 @@ import gtsam_unstable
 import numpy as np
 
 from extcal_graph.errors import ConfigError
-from extcal_graph.geometry import invert_pose, make_pose
+from extcal_graph.geometry import invert_pose, make_pose, pinhole_pixels
 from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.factors import (
@@ -312,9 +312,6 @@ def calibrate_moving(
         _init_static_tags(statics, cams, world_from_cam, static_local) if statics else {}
     )
     statics = [o for o in statics if o.tag_id in tag_from_world and o.cam in world_from_cam]
-    n_rep = {}
-    for o in statics:
-        n_rep[(o.cam, o.tag_id)] = n_rep.get((o.cam, o.tag_id), 0) + 1
 
     anchor_set = _anchor_set(cfg.reference_frame, sync, cams, ref, target_from_world)
     if anchor_set is not None:  # world = the target at that frame: re-express the initial values
@@ -343,7 +340,7 @@ def calibrate_moving(
             anchor_set,
         )
         _add_static_tags(
-            graph, initial, cams, statics, tag_from_world, static_local, n_rep, sigma, cfg.huber_k
+            graph, initial, cams, statics, tag_from_world, static_local, sigma, cfg.huber_k
         )
         has_depth = _add_depth(
             graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
@@ -461,7 +458,6 @@ def calibrate_moving(
         {"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]), "inliers": n}
         for (i, j), (_, n) in sorted(edges.items())
     ]
-    moving_kwargs = {"static_tags": len(tag_from_world)}
     moving = MovingReport(
         names[ref],
         len(by_set),
@@ -471,7 +467,7 @@ def calibrate_moving(
         [[names[i] for i in sorted(c)] for c in comps],
         per_view,
         sigma,
-        **moving_kwargs,
+        static_tags=len(tag_from_world),
     )
     noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
     size = {
@@ -558,7 +554,7 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
     for i, tid in enumerate(v.ids):
         obj = corners_by_id[int(tid)][v.corner_keep[i]]
         pc = obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3]
-        uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        uv = pinhole_pixels(K, pc)
         out.append(v.corners_px[i][v.corner_keep[i]] - uv)
     return np.concatenate(out) if out else np.zeros((0, 2))
 
@@ -686,7 +682,7 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
     return out
 
 
-def _add_static_tags(graph, values, cams, statics, tag_from_world, local, n_rep, sigma, huber_k):
+def _add_static_tags(graph, values, cams, statics, tag_from_world, local, sigma, huber_k):
     """Static landmarks. A static camera seeing a static tag repeats the same measurement every
     frame (its error repeats too: docs/method.md), so the N repeats enter as their median with
     the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper."""
@@ -731,7 +727,7 @@ def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
 def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) -> np.ndarray:
     cam_from_tag = invert_pose(world_from_cam) @ invert_pose(tag_from_world[o.tag_id])
     pc = local @ cam_from_tag[:3, :3].T + cam_from_tag[:3, 3]
-    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    uv = pinhole_pixels(K, pc)
     return o.corners_px - uv
 
 

@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from extcal_graph.camera import PinholeIntrinsics
-from extcal_graph.geometry import invert_pose
+from extcal_graph.geometry import invert_pose, pinhole_pixels
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -94,7 +94,7 @@ def camera_residuals(
 def project(K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray) -> np.ndarray:
     pc = points_world @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        return pinhole_pixels(K, pc)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,7 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
-from extcal_graph.geometry import invert_pose, make_pose, rodrigues, transform_points
+from extcal_graph.geometry import (
+    invert_pose,
+    make_pose,
+    pinhole_pixels,
+    rodrigues,
+    transform_points,
+)
 from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
@@ -136,7 +142,7 @@ def _view(
         pc = transform_points(cam_from_world, c)
         if np.any(pc[:, 2] <= 0.1):
             continue
-        uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        uv = pinhole_pixels(K, pc)
         if np.any(uv < 0) or np.any(uv > [cam.intrinsics.width - 1, cam.intrinsics.height - 1]):
             continue
         keep_ids.append(int(tid))
@@ -155,7 +161,7 @@ def _view(
             c = by_id[tid]
             pts = c[0] + unit[:, :1] * (c[1] - c[0]) + unit[:, 1:] * (c[3] - c[0])
             pc = transform_points(cam_from_world, pts)
-            uv = np.rint(pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]])
+            uv = np.rint(pinhole_pixels(K, pc))
             rays = np.column_stack([uv, np.ones(len(uv))]) @ Kinv.T
             n_c = cam_from_world[:3, :3] @ n_world
             p0 = transform_points(cam_from_world, c[:1])[0]
