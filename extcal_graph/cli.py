@@ -55,9 +55,7 @@ def load_detections(cfg: DictConfig) -> list:
         read_detections_parquet,
     )
 
-    path = cfg.source.get("path")
-    if path in (None, "???"):
-        raise ConfigError(None, "source=detections needs a path", "add source.path=BAG_OR_PARQUET")
+    path = _source_path(cfg)
     intr = cfg.source.get("intrinsics")
     intr = Path(intr) if intr else None
     reader = read_detections_parquet if str(path).endswith(".parquet") else read_apriltag_bag
@@ -77,20 +75,22 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
         )
         inputs = {"source": "sim", "seed": int(cfg.source.seed), "cameras": int(cfg.source.cameras)}
         return session.streams, inputs
+    from extcal_graph.sources.discover import open_source
+
+    path = _source_path(cfg)
+    options = {
+        k: v for k, v in OmegaConf.to_container(cfg.source).items() if k not in ("kind", "path")
+    }
+    return open_source(kind, path, **options), {"source": kind, "path": str(path)}
+
+
+def _source_path(cfg: DictConfig) -> str | list[str]:
+    """source.path (a file, a folder or a list of them), or a usage error naming the key."""
+    kind = cfg.source.kind
     path = cfg.source.get("path")
     if path in (None, "???"):
         raise ConfigError(None, f"source={kind} needs a path", f"add source.path=... for {kind}")
-    if kind == "folder":
-        from extcal_graph.sources.folder import open_session
-
-        streams = open_session(Path(path))
-    else:
-        from extcal_graph.sources.discover import open_source
-
-        options = {k: v for k, v in OmegaConf.to_container(cfg.source).items()
-                   if k not in ("kind", "path")}  # fmt: skip
-        streams = open_source(kind, path, **options)
-    return streams, {"source": kind, "path": str(path)}
+    return OmegaConf.to_container(path) if OmegaConf.is_config(path) else str(path)
 
 
 def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stages):
