@@ -28,7 +28,7 @@ from extcal_graph.geometry import make_pose
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
-from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -252,6 +252,7 @@ class GroundPlan:
     floor_skipped: dict[int, str] = field(default_factory=dict)  # camera index -> reason
     extra_factors: list[FactorAdder] = field(default_factory=list)
     camera_names: list[str] = field(default_factory=list)
+    inits: list[CameraInit] | None = None  # the initial PnP it ran (reused by the graph)
     reason: str = ""  # why there is no alignment
 
     @property
@@ -277,19 +278,16 @@ def plan_ground(
                           reason="ground.auto_align is false")  # fmt: skip
     init_cfg = init_cfg if init_cfg is not None else InitConfig()
     corners_by_id = marker_map.corners_by_id()
-    poses: dict[int, np.ndarray] = {}
-    for ci, o in enumerate(observations):
-        init = initialise_camera(o, corners_by_id, init_cfg)
-        if init.ok:
-            poses[ci] = init.world_from_cam
+    inits = [initialise_camera(o, corners_by_id, init_cfg) for o in observations]
+    poses = {ci: init.world_from_cam for ci, init in enumerate(inits) if init.ok}
     down = np.array([T[:3, 1] for T in poses.values()]) if poses else None
     face = select_ground_face(marker_map, cfg, down)
     if face is None:
         reason = ("the marker map has no face metadata" if not marker_map.has_face_metadata
                   else "no camera pose to choose the ground face")  # fmt: skip
-        return GroundPlan(None, cfg.up, None, camera_names=names, reason=reason)
+        return GroundPlan(None, cfg.up, None, camera_names=names, reason=reason, inits=inits)
     plan = GroundPlan(face, cfg.up, aligned_world_from_map(marker_map, face, cfg.up),
-                      camera_names=names)  # fmt: skip
+                      camera_names=names, inits=inits)  # fmt: skip
     if not cfg.floor_factor:
         plan.floor_skipped = {ci: "ground.floor_factor is false" for ci in range(len(names))}
         return plan

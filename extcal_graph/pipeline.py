@@ -155,7 +155,11 @@ def calibrate_with_ground(
         return result, gates, world, {"moving_target": moving.to_json()}
     plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
     result = calibrate_observations(
-        observations, marker_map, cfg.calibration, [*extra_factors, *plan.extra_factors]
+        observations,
+        marker_map,
+        cfg.calibration,
+        [*extra_factors, *plan.extra_factors],
+        inits=plan.inits,
     )
     result, world, ground = finish_ground(result, plan)
     gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}

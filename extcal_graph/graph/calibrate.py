@@ -136,12 +136,16 @@ def calibrate_observations(
     marker_map: MarkerMap,
     cfg: CalibrationConfig,
     extra_factors: Sequence[FactorAdder] = (),
+    inits: Sequence[CameraInit] | None = None,
 ) -> CalibrationResult:
-    """Jointly calibrate every camera in one graph (static object = world)."""
+    """Jointly calibrate every camera in one graph (static object = world). `inits`: initial
+    PnP results already computed with cfg.init for these cameras (e.g. by the ground plan)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     corners_by_id = marker_map.corners_by_id()
-    inits: list[CameraInit] = [initialise_camera(c, corners_by_id, cfg.init) for c in cams]
+    if inits is None:
+        inits = [initialise_camera(c, corners_by_id, cfg.init) for c in cams]
+    inits = list(inits)
     if cfg.best_k is not None:
         pairs = [
             keep_best_frames(c, i, corners_by_id, cfg.best_k)
