@@ -194,7 +194,7 @@ def calibrate_observations(
     # temporal scatter inside repeat groups
     sig_e_c = temporal_sigma(corners.uv_px, corners.group, corners.scale)
     sig_e_d = temporal_sigma(depth.depth_m, depth.group, np.maximum(depth.base_sigma_m, 1e-12))
-    sigma_b_c = cfg.noise.corner_sigma_px
+    sigma_b_c = np.full(len(corners), cfg.noise.corner_sigma_px)
     sigma_b_d = np.ones(len(depth))
     hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
 
@@ -238,7 +238,7 @@ def calibrate_observations(
         )
         timings["build"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        values, report = solve(problem, cfg.solver)
+        values, report = solve(problem.graph, problem.initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
         scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
         if problem.tag_key_of and cfg.noise.estimate_from_residuals:
@@ -269,7 +269,7 @@ def calibrate_observations(
                 initial_scale=scale or None,
                 extra_factors=extra_factors,
             )
-            values, report = solve(problem, cfg.solver)
+            values, report = solve(problem.graph, problem.initial, cfg.solver)
             world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
             scale = {
                 ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))
@@ -329,9 +329,7 @@ def calibrate_observations(
         )
     noise = {
         "corner_sigma_systematic_px": {
-            cams[ci].name: float(np.median(np.atleast_1d(sigma_b_c)[corners.cam == ci]))
-            if np.ndim(sigma_b_c)
-            else float(sigma_b_c)
+            cams[ci].name: float(np.median(sigma_b_c[corners.cam == ci]))
             for ci in world_from_cam
             if (corners.cam == ci).any()
         },

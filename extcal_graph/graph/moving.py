@@ -347,7 +347,7 @@ def calibrate_moving(
         )
         if pass_ == 1 and not dropped and not has_depth:
             break  # same views, one common sigma: the solution is unchanged, only its weight
-        values, report = solve(_Problem(graph, initial), cfg.solver)
+        values, report = solve(graph, initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
         target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
         tag_from_world = {t: values.atPose3(W(t)).matrix() for t in tag_from_world}
@@ -477,12 +477,6 @@ def calibrate_moving(
     }
     timings["total"] = time.perf_counter() - t_start
     return CalibrationResult(results, report, noise, timings, size), moving
-
-
-@dataclass
-class _Problem:
-    graph: gtsam.NonlinearFactorGraph
-    initial: gtsam.Values
 
 
 def _build(

@@ -7,8 +7,6 @@ from dataclasses import asdict, dataclass
 
 import gtsam
 
-from extcal_graph.graph.build import GraphProblem
-
 
 @dataclass(frozen=True)
 class SolverConfig:
@@ -32,7 +30,9 @@ class SolveReport:
         return asdict(self)
 
 
-def solve(problem: GraphProblem, cfg: SolverConfig) -> tuple[gtsam.Values, SolveReport]:
+def solve(
+    graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, cfg: SolverConfig
+) -> tuple[gtsam.Values, SolveReport]:
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
@@ -41,11 +41,11 @@ def solve(problem: GraphProblem, cfg: SolverConfig) -> tuple[gtsam.Values, Solve
     if cfg.verbose:
         params.setVerbosityLM("SUMMARY")
     t0 = time.perf_counter()
-    initial_error = problem.graph.error(problem.initial)
-    optimizer = gtsam.LevenbergMarquardtOptimizer(problem.graph, problem.initial, params)
+    initial_error = graph.error(initial)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
     values = optimizer.optimize()
     wall = time.perf_counter() - t0
-    final_error = problem.graph.error(values)
+    final_error = graph.error(values)
     iters = optimizer.iterations()
     lam = optimizer.lambda_()
     if lam >= cfg.lambda_upper_bound:
