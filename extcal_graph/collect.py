@@ -10,13 +10,13 @@ from __future__ import annotations
 import heapq
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth, valid_depth_mask
-from extcal_graph.detect import DetectConfig, TagTracker
+from extcal_graph.detect import DetectConfig, TagTracker, detect_charuco_corners
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sources.base import CameraStream
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
@@ -60,8 +60,11 @@ def collect_camera(
     depth_cfg: DepthSamplingConfig,
     cfg: CollectConfig,
     progress: Callable[[int], None] | None = None,
+    charuco: Sequence = (),
 ) -> CameraObservations:
-    """Detect and sample one camera's recording into CameraObservations (ideal pinhole)."""
+    """Detect and sample one camera's recording into CameraObservations (ideal pinhole).
+    charuco: the marker map's ChArUco boards (`MarkerMap.charuco`), whose chessboard corners
+    are detected too."""
     intr = stream.intrinsics
     distorted = not intr.is_rectified
     tracker = TagTracker(
@@ -85,6 +88,9 @@ def collect_camera(
         corners = det.corners_px
         if distorted and len(det.ids):
             corners = undistort_corners_px(corners, intr)
+        chess = detect_charuco_corners(frame.image, charuco, det)
+        if distorted and len(chess):
+            chess.corners_px = undistort_corners_px(chess.corners_px[:, None, :], intr)[:, 0, :]
         depth = DepthSamples.empty()
         if cfg.use_depth and frame.depth_m is not None and len(det.ids):
             depth = sample_tag_depth(
@@ -107,6 +113,8 @@ def collect_camera(
             corner_refined=det.corner_refined,
             blur_px=blur,
             valid_depth_ratio=ratio,
+            chessboard_ids=chess.ids,
+            chessboard_px=chess.corners_px,
         )
         q = frame_quality(4 * len(det.ids), blur, ratio)
         if len(det.ids):

@@ -45,6 +45,11 @@ class FloorConfig:
     height_sigma_floor_m: float = 0.002
     huber_k: float = 3.0  # of the floor factor (whitened units)
     seed: int = 0  # Open3D's RANSAC seed, for repeatable runs
+    # No expected plane (target.moving): the floor is the dominant plane facing the camera's up
+    up_tolerance_deg: float = 45.0  # plane normal vs the camera's up (-y), else not the floor
+    max_planes: int = 4  # planes peeled off by RANSAC while looking for the floor
+    ambiguity_ratio: float = 0.5  # a distinct up-facing plane with this share of the floor's
+    #                               inliers makes the floor ambiguous (a table, a platform)
 
 
 @dataclass
@@ -332,3 +337,102 @@ def _block_systematic(
         return 0.0, 0.0
     var_tilt = max(float(np.mean(tilt_excess)), 0.0) / len(tilt_excess)
     return var_tilt, max(float(np.mean(off_excess)), 0.0)
+
+
+CAMERA_UP = np.array([0.0, -1.0, 0.0])  # an upright camera's up: image up, -y
+
+
+def find_floor_candidate(
+    depth_m: np.ndarray,
+    confidence: np.ndarray | None,
+    intrinsics: PinholeIntrinsics,
+    cfg: FloorConfig | None = None,
+    exclude_mask: np.ndarray | None = None,
+    exclude_box_cam: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, float] | str:
+    """The floor without a predicted plane: (normal_cam, height_m) or the reason there is none.
+
+    Planes are peeled off by RANSAC (largest first, up to cfg.max_planes); the floor is the
+    largest whose normal is within cfg.up_tolerance_deg of the camera's up (-y). Ambiguous (a
+    reason) when another up-facing plane, more than max_angle_deg or max_height_diff_m away from
+    it, has at least cfg.ambiguity_ratio of its inliers (a table top, a platform)."""
+    cfg = cfg if cfg is not None else FloorConfig()
+    if depth_m is None:
+        return "no depth map"
+    pts, _ = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask)
+    if exclude_box_cam is not None and len(pts):
+        box_from_cam, lo, hi = exclude_box_cam
+        pb = transform_points(box_from_cam, pts)
+        pts = pts[~np.all((pb >= lo) & (pb <= hi), axis=1)]
+    if len(pts) < max(cfg.min_inliers, 3):
+        return f"only {len(pts)} valid depth points (need {cfg.min_inliers})"
+    o3d = open3d()
+    o3d.utility.random.seed(int(cfg.seed))
+    cos_tol = np.cos(np.radians(cfg.up_tolerance_deg))
+    found: list[tuple[np.ndarray, float, int]] = []  # up-facing planes: (n, h, inliers)
+    others: list[str] = []
+    rest = pts
+    for _ in range(max(int(cfg.max_planes), 1)):
+        if len(rest) < max(cfg.min_inliers, 3):
+            break
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
+        model, idx = pcd.segment_plane(cfg.ransac_threshold_m, 3, int(cfg.ransac_iterations))
+        model = np.asarray(model, dtype=float).reshape(4)
+        norm = np.linalg.norm(model[:3])
+        if len(idx) < cfg.min_inliers or norm < 1e-12:
+            break
+        n, h = model[:3] / norm, model[3] / norm
+        if h < 0:  # towards the camera
+            n, h = -n, -h
+        angle = float(np.degrees(np.arccos(np.clip(n @ CAMERA_UP, -1.0, 1.0))))
+        if n @ CAMERA_UP >= cos_tol:
+            same = [i for i, (n2, h2, _) in enumerate(found) if _same_plane(n, h, n2, h2, cfg)]
+            if same:  # the noisy far part of a plane already found (outside the threshold)
+                n2, h2, c2 = found[same[0]]
+                found[same[0]] = (n2, h2, c2 + len(idx))
+            else:
+                found.append((n, h, len(idx)))
+        else:
+            others.append(f"{len(idx)} points at {angle:.0f} deg")
+        keep = np.ones(len(rest), dtype=bool)
+        keep[np.asarray(idx, dtype=int)] = False
+        rest = rest[keep]
+    if not found:
+        seen = f" (planes found: {', '.join(others)})" if others else ""
+        return (
+            f"no plane within {cfg.up_tolerance_deg:.0f} deg of the camera's up (-y){seen}: the "
+            "floor is not in view, or the camera is not upright (ground.floor.up_tolerance_deg)"
+        )
+    found.sort(key=lambda f: -f[2])
+    n, h, count = found[0]
+    if len(found) > 1 and found[1][2] >= cfg.ambiguity_ratio * count:
+        n2, h2, c2 = found[1]
+        return (
+            f"ambiguous floor: two up-facing planes of similar size ({count} and {c2} points, "
+            f"{1e3 * abs(h - h2):.0f} mm apart in height, "
+            f"{np.degrees(np.arccos(np.clip(n @ n2, -1, 1))):.1f} deg apart)"
+        )
+    return n, float(h)
+
+
+def _same_plane(n, h, n2, h2, cfg: FloorConfig) -> bool:
+    angle = float(np.degrees(np.arccos(np.clip(n @ n2, -1.0, 1.0))))
+    return angle <= cfg.max_angle_deg and abs(h - h2) <= cfg.max_height_diff_m
+
+
+def fit_floor_without_prior(
+    depth_m: np.ndarray,
+    confidence: np.ndarray | None,
+    intrinsics: PinholeIntrinsics,
+    cfg: FloorConfig | None = None,
+    exclude_mask: np.ndarray | None = None,
+    exclude_box_cam: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> FloorFit | str:
+    """find_floor_candidate, then the full fit (band, RANSAC, weighted refinement, covariance,
+    checks) of fit_floor_or_reason around that candidate."""
+    cand = find_floor_candidate(depth_m, confidence, intrinsics, cfg, exclude_mask,
+                                exclude_box_cam)  # fmt: skip
+    if isinstance(cand, str):
+        return cand
+    return fit_floor_or_reason(depth_m, confidence, intrinsics, cand, exclude_mask, cfg,
+                               exclude_box_cam)  # fmt: skip

@@ -208,6 +208,37 @@ def aligned_world_from_map(marker_map: MarkerMap, face: GroundFace, up: str) -> 
     return make_pose(R, -R @ np.asarray(face.centre_map, dtype=float))
 
 
+def floor_world_from_frame(
+    normal: np.ndarray,
+    offset_m: float,
+    origin: np.ndarray,
+    heading: np.ndarray,
+    up: str,
+    fallback_heading: np.ndarray | None = None,
+) -> np.ndarray:
+    """world_from_frame of a ground frame from a floor {x : normal . x + offset_m = 0} given in
+    some frame (normal pointing up): origin = `origin` projected on the floor, height 0 on the
+    floor, `up` along the normal, world +X (+Y when up is +-X) = `heading` projected on the
+    floor (`fallback_heading` instead when heading is within 45 deg of vertical)."""
+    axis, sign = parse_up(up)
+    u_w = np.zeros(3)
+    u_w[axis] = sign
+    a_w = np.zeros(3)
+    a_w[1 if axis == 0 else 0] = 1.0
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    ref = np.asarray(heading, dtype=float)
+    steep = abs(ref @ n) > np.cos(np.radians(45.0)) * np.linalg.norm(ref)
+    if steep and fallback_heading is not None:
+        ref = np.asarray(fallback_heading, dtype=float)
+    h = ref - (ref @ n) * n
+    h /= np.linalg.norm(h)
+    R = np.column_stack([a_w, u_w, np.cross(a_w, u_w)]) @ np.vstack([h, n, np.cross(h, n)])
+    o = np.asarray(origin, dtype=float)
+    foot = o - (n @ o + float(offset_m)) * n
+    return make_pose(R, -R @ foot)
+
+
 def realign_result(result: CalibrationResult, world_from_map: np.ndarray) -> CalibrationResult:
     """The result with every pose in the aligned world. Body-frame covariances are unchanged
     (GTSAM perturbs poses on the right); world-axis sigmas are recomputed in the new axes."""

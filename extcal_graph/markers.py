@@ -20,7 +20,7 @@ import logging
 import os
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +76,65 @@ class MarkerFace:
         return self.corners_m.reshape(-1, 3).mean(axis=0)
 
 
+@dataclass(frozen=True)
+class CharucoSpec:
+    """A ChArUco board on one face of the map, by its OpenCV parameters, so its chessboard
+    corners (the saddle points between the black squares) can be detected and used as points.
+
+    cols x rows squares of side square_m, markers of side marker_m with ids marker_ids (OpenCV
+    order), dictionary an OpenCV name. object_from_board maps OpenCV's board frame (origin at
+    the printed top-left corner, x right, y down, z into the board) into the map's frame.
+    Chessboard corner k (OpenCV's charuco id, row-major over the (cols-1) x (rows-1) inner
+    corners) sits at ((k % (cols-1) + 1) * square_m, (k // (cols-1) + 1) * square_m, 0) in the
+    board frame; its map-wide point id is the board's first_point_id + k.
+    """
+
+    face: str
+    cols: int
+    rows: int
+    square_m: float
+    marker_m: float
+    dictionary: str
+    marker_ids: tuple[int, ...]
+    legacy_pattern: bool = False
+    object_from_board: tuple[float, ...] = tuple(np.eye(4).ravel().tolist())  # 4x4 row-major
+    first_point_id: int = 0
+
+    @property
+    def n_points(self) -> int:
+        return (self.cols - 1) * (self.rows - 1)
+
+    @property
+    def point_ids(self) -> np.ndarray:
+        return self.first_point_id + np.arange(self.n_points)
+
+    def board_points_m(self) -> np.ndarray:
+        """(K, 3) chessboard corners in the board frame, in charuco id order."""
+        k = np.arange(self.n_points)
+        n = self.cols - 1
+        return np.column_stack(
+            [(k % n + 1) * self.square_m, (k // n + 1) * self.square_m, np.zeros(len(k))]
+        )
+
+    def points_m(self) -> np.ndarray:
+        """(K, 3) chessboard corners in the map's (object) frame."""
+        T = np.asarray(self.object_from_board, dtype=float).reshape(4, 4)
+        return self.board_points_m() @ T[:3, :3].T + T[:3, 3]
+
+    def to_json(self) -> dict:
+        return {
+            "face": self.face,
+            "cols": self.cols,
+            "rows": self.rows,
+            "square_m": self.square_m,
+            "marker_m": self.marker_m,
+            "dictionary": self.dictionary,
+            "marker_ids": list(self.marker_ids),
+            "legacy_pattern": self.legacy_pattern,
+            "object_from_board": np.asarray(self.object_from_board).reshape(4, 4).tolist(),
+        }
+
+
 @dataclass
 class MarkerMap:
     """All faces of a calibration object. `has_face_metadata` is False when the map had no
@@ -87,10 +146,26 @@ class MarkerMap:
     source: Path | None = None
     warnings: list[str] = field(default_factory=list)
     dictionary: str | None = None  # e.g. "DICT_APRILTAG_36h11" when the file records it
+    # ChArUco boards of the map (their chessboard corners are extra points); first_point_id is
+    # renumbered in list order, so point ids are unique across the map.
+    charuco: list[CharucoSpec] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        first, boards = 0, []
+        for b in self.charuco:
+            boards.append(replace(b, first_point_id=first))
+            first += b.n_points
+        self.charuco = boards
 
     @property
     def ids(self) -> np.ndarray:
         return np.concatenate([f.ids for f in self.faces]).astype(int)
+
+    def chessboard_points_by_id(self) -> dict[int, np.ndarray]:
+        """Map-wide chessboard point id -> (3,) metres in the object frame (empty: no ChArUco)."""
+        return {
+            int(i): p for b in self.charuco for i, p in zip(b.point_ids, b.points_m(), strict=True)
+        }
 
     def corners_by_id(self) -> dict[int, np.ndarray]:
         return {int(i): f.corners_m[k] for f in self.faces for k, i in enumerate(f.ids.astype(int))}
@@ -186,6 +261,8 @@ def load_marker_map(path: str | Path) -> MarkerMap:
     table = _read_parquet(path)
     faces, has_face_metadata, warnings = _faces_from_table(table, path)
     warnings += _check_geometry(faces, path, has_face_metadata)
+    charuco = _charuco_from_metadata(table.schema.metadata, path)
+    _check_charuco(charuco, faces, path)
     for w in warnings:
         logger.warning("%s: %s", path, w)
     return MarkerMap(
@@ -194,6 +271,7 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         source=path,
         warnings=warnings,
         dictionary=_dictionary_from_metadata(table.schema.metadata),
+        charuco=charuco,
     )
 
 
@@ -219,6 +297,7 @@ def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
     try:
         _check_faces(faces, path, marker_map.has_face_metadata)
         _check_geometry(faces, path, marker_map.has_face_metadata)
+        _check_charuco(marker_map.charuco, faces, path)
     except InputError as e:
         raise ValueError(f"refusing to write {path}: {e.problem}") from None
 
@@ -238,6 +317,8 @@ def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
     }
     if marker_map.dictionary:
         info["dictionary"] = marker_map.dictionary
+    if marker_map.charuco:
+        info["charuco_boards"] = [b.to_json() for b in marker_map.charuco]
     table = pa.table(columns, metadata={FORMAT_METADATA_KEY: json.dumps(info).encode()})
     with _atomic_output(path) as tmp:
         pq.write_table(table, tmp)
@@ -250,7 +331,9 @@ def validate_marker_map(marker_map: MarkerMap) -> list[str]:
         for k, f in enumerate(marker_map.faces)
     ]
     _check_faces(faces, marker_map.source, marker_map.has_face_metadata)
-    return _check_geometry(faces, marker_map.source, marker_map.has_face_metadata)
+    warnings = _check_geometry(faces, marker_map.source, marker_map.has_face_metadata)
+    _check_charuco(marker_map.charuco, faces, marker_map.source)
+    return warnings
 
 
 def marker_map_summary(marker_map: MarkerMap) -> str:
@@ -408,6 +491,99 @@ def _dictionary_from_metadata(metadata: dict[bytes, bytes] | None) -> str | None
         return str(info["dictionary"]) if info.get("dictionary") else None
     except (KeyError, ValueError, TypeError, AttributeError):
         return None
+
+
+CHARUCO_FIX = (
+    "the `charuco_boards` entry of the parquet metadata `extcal_graph.marker_map` lists each "
+    "board's face, cols, rows, square_m, marker_m, dictionary, marker_ids (and optionally "
+    "legacy_pattern, object_from_board); rewrite the map with scripts/make_board_map.py, see "
+    f"{DOC}"
+)
+
+
+def _charuco_from_metadata(metadata: dict[bytes, bytes] | None, path: Path) -> list[CharucoSpec]:
+    """The ChArUco boards recorded in the metadata ([] when there are none)."""
+    try:
+        info = json.loads((metadata or {})[FORMAT_METADATA_KEY])
+    except (KeyError, ValueError, TypeError):
+        return []
+    boards = info.get("charuco_boards") if isinstance(info, dict) else None
+    if boards is None:
+        return []
+    if not isinstance(boards, list):
+        raise InputError(path, "metadata `charuco_boards` is not a list", CHARUCO_FIX)
+    out = []
+    for k, b in enumerate(boards):
+        try:
+            T = np.asarray(b.get("object_from_board", np.eye(4).tolist()), dtype=float)
+            spec = CharucoSpec(
+                face=str(b["face"]),
+                cols=int(b["cols"]),
+                rows=int(b["rows"]),
+                square_m=float(b["square_m"]),
+                marker_m=float(b["marker_m"]),
+                dictionary=str(b["dictionary"]),
+                marker_ids=tuple(int(i) for i in b["marker_ids"]),
+                legacy_pattern=bool(b.get("legacy_pattern", False)),
+                object_from_board=tuple(T.reshape(16).tolist()),
+            )
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise InputError(
+                path, f"metadata `charuco_boards` entry {k} is malformed ({e!r})", CHARUCO_FIX
+            ) from None
+        out.append(spec)
+    return out
+
+
+def _check_charuco(boards: list[CharucoSpec], faces: list[_Face], path: Path | None) -> None:
+    """Each board names a face of the map whose markers sit where OpenCV's board of those
+    parameters puts them (within SQUARE_TOLERANCE_M), so its chessboard corners are right."""
+    if not boards:
+        return
+    from extcal_graph.boards import charuco_board_from_spec  # cv2 only when there are boards
+
+    by_name = {f.name: f for f in faces}
+    for k, b in enumerate(boards):
+        what = f"ChArUco board {k} (face '{b.face}')"
+        face = by_name.get(b.face)
+        if face is None:
+            raise InputError(
+                path, f"{what}: the map has no face '{b.face}'", "name the board's face"
+            )
+        T = np.asarray(b.object_from_board, dtype=float).reshape(4, 4)
+        rigid = np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6) and np.allclose(
+            T[3], [0, 0, 0, 1]
+        )
+        if not (rigid and np.all(np.isfinite(T))):
+            raise InputError(path, f"{what}: object_from_board is not a rigid 4x4", CHARUCO_FIX)
+        try:
+            board = charuco_board_from_spec(b)
+        except ValueError as e:
+            raise InputError(path, f"{what}: {e}", CHARUCO_FIX) from None
+        face_corners = {int(i): c for i, c in zip(face.ids, face.corners_m, strict=True)}
+        missing = [i for i in b.marker_ids if i not in face_corners]
+        if missing:
+            raise InputError(
+                path,
+                f"{what}: marker id{'s' * (len(missing) > 1)} {', '.join(map(str, missing[:8]))} "
+                f"of the board {'are' if len(missing) > 1 else 'is'} not on that face",
+                CHARUCO_FIX,
+            )
+        obj = np.asarray(board.getObjPoints(), dtype=float).reshape(-1, 4, 3)
+        obj = obj @ T[:3, :3].T + T[:3, 3]
+        dev = [
+            (float(np.abs(face_corners[i] - o).max()), i)
+            for i, o in zip(b.marker_ids, obj, strict=True)
+        ]
+        worst, worst_id = max(dev)
+        if worst > SQUARE_TOLERANCE_M:
+            raise InputError(
+                path,
+                f"{what}: marker id {worst_id} is {1000 * worst:.2f} mm from where a "
+                f"{b.cols} x {b.rows} board of {1000 * b.square_m:g} mm squares and "
+                f"{1000 * b.marker_m:g} mm markers (legacy_pattern={b.legacy_pattern}) puts it",
+                "the board parameters must describe the face's markers: " + CHARUCO_FIX,
+            )
 
 
 def _faces_from_table(table: pa.Table, path: Path) -> tuple[list[_Face], bool, list[str]]:

@@ -53,7 +53,11 @@ class DepthSamples:
 
 @dataclass
 class FrameObservation:
-    """One frame of one camera: tags (ids (M,), corners_px (M, 4, 2), TL TR BR BL) and depth."""
+    """One frame of one camera: tags (ids (M,), corners_px (M, 4, 2), TL TR BR BL) and depth.
+
+    chessboard_ids (P,) / chessboard_px (P, 2): ChArUco chessboard corners seen in the frame
+    (map-wide point ids, `MarkerMap.chessboard_points_by_id`); empty without ChArUco boards.
+    """
 
     frame_index: int
     timestamp_ns: int
@@ -63,6 +67,8 @@ class FrameObservation:
     corner_refined: np.ndarray | None = None  # (M, 4) False: the detector's fallback corner
     blur_px: float = float("nan")  # median edge blur sigma of the frame's tags (sharpness)
     valid_depth_ratio: float = float("nan")  # share of valid depth around the tags
+    chessboard_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    chessboard_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def n_tags(self) -> int:

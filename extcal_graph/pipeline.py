@@ -18,6 +18,7 @@ from extcal_graph.graph.calibrate import (
     calibrate_observations,
 )
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -56,11 +57,17 @@ def observe(
     streams: Sequence[CameraStream],
     cfg: PipelineConfig,
     progress: Callable[[str, int], None] | None = None,
+    marker_map: MarkerMap | None = None,
 ) -> list[CameraObservations]:
+    """Detect every stream; with a marker_map holding ChArUco boards their chessboard corners
+    are detected too."""
     out = []
+    charuco = marker_map.charuco if marker_map is not None else []
     for s in streams:
         cb = (lambda n, name=s.name: progress(name, n)) if progress else None
-        out.append(collect_camera(s, cfg.detect, cfg.calibration.depth_sampling, cfg.collect, cb))
+        out.append(
+            collect_camera(s, cfg.detect, cfg.calibration.depth_sampling, cfg.collect, cb, charuco)
+        )
         log.info(
             "%s: %d frames read, %d tag detections",
             s.name,
@@ -129,13 +136,17 @@ def calibrate_with_ground(
             hint,
         )
     if cfg.moving_target:
-        if cfg.ground.auto_align:
-            log.warning(
-                "ground.auto_align is not supported with target.moving yet: the world is "
-                "the reference camera"
-            )
-        result, moving = calibrate_moving(observations, marker_map, cfg.moving)
+        floor = plan_moving_ground(observations, marker_map, cfg.ground, cfg.moving)
+        result, moving = calibrate_moving(
+            observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
+        )
+        result, world, ground = finish_moving_ground(result, floor)
         gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
+        more = {"moving_target": moving.to_json()}
+        if cfg.ground.auto_align:
+            more["ground"] = ground
+        if world is not None:
+            return result, gates, world, more
         if cfg.moving.reference_frame is None:
             world = {
                 "frame": "reference_camera",
@@ -152,7 +163,7 @@ def calibrate_with_ground(
                 f"{cfg.moving.reference_frame} of {moving.reference_camera}; covariances are "
                 "relative to it",
             }
-        return result, gates, world, {"moving_target": moving.to_json()}
+        return result, gates, world, more
     plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
     result = calibrate_observations(
         observations,
@@ -175,7 +186,7 @@ def calibrate(
     """Detect, build one graph over all cameras and frames, solve, gate."""
     cfg = PipelineConfig() if cfg is None else cfg
     t0 = time.perf_counter()
-    observations = observe(streams, cfg, progress)
+    observations = observe(streams, cfg, progress, marker_map)
     t_obs = time.perf_counter() - t0
     with stage("solving"):
         result, gates, world, extra = calibrate_with_ground(observations, marker_map, cfg)

@@ -15,6 +15,7 @@ connected component are reported with what is missing, never solved into nonsens
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -28,6 +29,7 @@ from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
+    FactorAdder,
     make_moving_depth_factor,
     projection_noise,
 )
@@ -45,6 +47,7 @@ L = gtsam.symbol_shorthand.L
 W = gtsam.symbol_shorthand.W  # tag_from_world of a static tag (not on the target)
 P = gtsam.symbol_shorthand.P  # a static tag's corner in its own frame
 S = gtsam.symbol_shorthand.S  # depth scale of camera i
+Q = gtsam.symbol_shorthand.Q  # a ChArUco chessboard corner of the target (its map point id)
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,8 @@ class MovingConfig:
     depth_sigma_k_per_m: float = 0.001  # depth sigma model k z^2 (1 + confidence / scale)
     depth_confidence_scale: float = 25.0
     depth_scale_sigma: float = 0.01  # per-camera depth scale prior 1 +- this
+    use_chessboard: bool = True  # ChArUco chessboard corners as extra points, where detected
+    chessboard_sigma_px: float = 0.3  # prior; re-estimated from residuals as its own level
     solver: SolverConfig = field(default_factory=SolverConfig)
 
 
@@ -80,6 +85,8 @@ class View:
     corner_keep: np.ndarray  # (M, 4)
     depth: DepthSamples | None = None  # samples on the view's (unique) target tags
     rmse_px: float = float("nan")
+    chess_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    chess_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # kept, (P, 2)
 
 
 @dataclass
@@ -105,6 +112,9 @@ class MovingReport:
     per_view_rmse_px: dict[str, list[float]]
     corner_sigma_px: float
     static_tags: int = 0
+    chessboard_points: int = 0  # ChArUco chessboard corner factors in the final graph
+    chessboard_points_dropped: int = 0  # detected but > view_inlier_px from their view's PnP
+    chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
 
     def to_json(self) -> dict:
         return self.__dict__.copy()
@@ -201,14 +211,23 @@ def _names(names: list[str], idx) -> str:
 
 
 def calibrate_moving(
-    cams: list[CameraObservations], target: MarkerMap, cfg: MovingConfig
+    cams: list[CameraObservations],
+    target: MarkerMap,
+    cfg: MovingConfig,
+    extra_factors: Sequence[FactorAdder] = (),
+    on_solved: Callable[[gtsam.NonlinearFactorGraph, gtsam.Values], None] | None = None,
 ) -> tuple[CalibrationResult, MovingReport]:
-    """Jointly calibrate the cameras from a moving target (world = the reference camera)."""
+    """Jointly calibrate the cameras from a moving target (world = the reference camera).
+
+    extra_factors: called with (graph, initial values) after each pass's factors are in (the
+    floor of graph/moving_ground.py); on_solved: called with the final graph and values."""
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = [c.name for c in cams]
     ref = names.index(cfg.reference_camera) if cfg.reference_camera else 0
     corners_by_id = target.corners_by_id()
+    chess_by_id = target.chessboard_points_by_id() if cfg.use_chessboard else {}
+    n_chess_dropped = 0
 
     # 1. sync frames across cameras into frame sets
     ts = {c.name: np.array([f.timestamp_ns for f in c.frames], dtype=np.int64) for c in cams}
@@ -234,13 +253,21 @@ def calibrate_moving(
             if out is None:
                 continue
             T, ids, cp, keep = out
+            T, chess_ids, chess_px, n_out = _view_chessboard(
+                f, T, ids, cp, keep, corners_by_id, chess_by_id, cams[ci].intrinsics.K, cfg
+            )
+            n_chess_dropped += n_out
             depth = None
             if cfg.use_depth and len(f.depth):
                 uniq, counts = np.unique(f.ids, return_counts=True)
                 good = np.intersect1d(ids, uniq[counts == 1])
                 sel = np.isin(f.depth.tag_ids, good)
                 depth = f.depth.select(sel) if sel.any() else None
-            views.append(View(ci, int(fi), k, T, ids, cp, keep, depth))
+            views.append(
+                View(
+                    ci, int(fi), k, T, ids, cp, keep, depth, chess_ids=chess_ids, chess_px=chess_px
+                )
+            )
     timings["view_pnp"] = time.perf_counter() - t_start
 
     # 3. camera graph: relative poses per edge from shared frame sets
@@ -322,12 +349,15 @@ def calibrate_moving(
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
     sigma = cfg.corner_sigma_px
+    chess_sigma = cfg.chessboard_sigma_px
+    has_chess = any(len(v.chess_ids) for v in views)
     planes = tag_planes(corners_by_id)
     depth_sigma_b: dict[int, float] = {}
     depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
     values = report = None
-    for pass_ in range(2):
+    last_pass = 2 if has_chess else 1  # two sigma levels: one more pass for them to settle
+    for pass_ in range(last_pass + 1):
         graph, initial = _build(
             cams,
             views,
@@ -338,6 +368,8 @@ def calibrate_moving(
             sigma,
             cfg.huber_k,
             anchor_set,
+            chess_by_id,
+            chess_sigma,
         )
         _add_static_tags(
             graph, initial, cams, statics, tag_from_world, static_local, sigma, cfg.huber_k
@@ -345,7 +377,9 @@ def calibrate_moving(
         has_depth = _add_depth(
             graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
         )
-        if pass_ == 1 and not dropped and not has_depth:
+        for add in extra_factors:
+            add(graph, initial)
+        if pass_ == 1 and not dropped and not has_depth and not has_chess and not extra_factors:
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(graph, initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
@@ -362,7 +396,7 @@ def calibrate_moving(
         }
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
-        if pass_ == 1:
+        if pass_ == last_pass:
             break
         med = float(np.median([v.rmse_px for v in views]))
         limit = max(cfg.drop_view_rmse_px, cfg.drop_view_factor * med)
@@ -380,14 +414,31 @@ def calibrate_moving(
                 keep_views.append(v)
         views = keep_views
         r = np.concatenate([res[id(v)] for v in views])
-        n_obs = r.size
+        rc = np.concatenate(
+            [np.zeros((0, 2))]
+            + [
+                _chess_residuals(
+                    v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, chess_by_id
+                )
+                for v in views
+            ]
+        )
+        n_obs = r.size + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
-        sigma = max(float(np.sqrt(np.sum(r**2) / max(n_obs - n_par, 1))), cfg.corner_sigma_floor_px)
+        # the degrees of freedom shared out over both levels (corners only: n - p)
+        dof = max(n_obs - n_par, 1) / n_obs
+        sigma = max(float(np.sqrt(np.sum(r**2) / (r.size * dof))), cfg.corner_sigma_floor_px)
+        if rc.size:
+            chess_sigma = max(
+                float(np.sqrt(np.sum(rc**2) / (rc.size * dof))), cfg.corner_sigma_floor_px
+            )
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()
     marginals, marg_fail = camera_marginals(graph, values, sorted(world_from_cam))
     failures.update(marg_fail)
+    if on_solved is not None:
+        on_solved(graph, values)
     timings["marginals"] = time.perf_counter() - t0
 
     results = []
@@ -468,8 +519,13 @@ def calibrate_moving(
         per_view,
         sigma,
         static_tags=len(tag_from_world),
+        chessboard_points=sum(len(v.chess_ids) for v in views),
+        chessboard_points_dropped=n_chess_dropped,
+        chessboard_sigma_px=chess_sigma if has_chess else None,
     )
     noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
+    if has_chess:
+        noise["chessboard_sigma_px"] = chess_sigma
     size = {
         "projection_factors": graph.size(),
         "target_poses": len(target_from_world),
@@ -489,6 +545,8 @@ def _build(
     sigma,
     huber_k,
     anchor_set=None,
+    chess_by_id=None,
+    chess_sigma=None,
 ):
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
@@ -537,7 +595,80 @@ def _build(
                         False,
                     )
                 )
+    # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
+    chess_noise = projection_noise(chess_sigma, huber_k) if chess_sigma else None
+    for v in views:
+        if v.set_index not in target_from_world or not len(v.chess_ids):
+            continue
+        for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
+            key = Q(int(pid))
+            if not values.exists(key):
+                p = gtsam.Point3(*chess_by_id[int(pid)])
+                values.insert(key, p)
+                graph.add(gtsam.PriorFactorPoint3(key, p, pnoise))
+            graph.add(
+                gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                    np.asarray(uv, dtype=float),
+                    chess_noise,
+                    O(v.set_index),
+                    X(v.cam),
+                    key,
+                    cal[v.cam],
+                    False,
+                    False,
+                )
+            )
     return graph, values
+
+
+def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
+    """The view's chessboard corners within view_inlier_px of its PnP pose, and the pose
+    refined on its kept tag corners plus those points: (target_from_cam, ids, px, n dropped)."""
+    empty = np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    if not chess_by_id or not len(f.chessboard_ids):
+        return (T, *empty, 0)
+    uniq, counts = np.unique(f.chessboard_ids, return_counts=True)
+    once = set(int(i) for i in uniq[counts == 1])
+    sel = np.array([int(i) in once and int(i) in chess_by_id for i in f.chessboard_ids], bool)
+    pids = np.asarray(f.chessboard_ids, dtype=np.int64)[sel]
+    px = np.asarray(f.chessboard_px, dtype=float).reshape(-1, 2)[sel]
+    if not len(pids):
+        return (T, *empty, 0)
+    obj = np.stack([chess_by_id[int(i)] for i in pids])
+
+    def errors(target_from_cam):
+        cam_from_target = invert_pose(target_from_cam)
+        uv = pinhole_pixels(K, obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3])
+        return np.linalg.norm(px - uv, axis=1)
+
+    ok = errors(T) < cfg.view_inlier_px
+    if ok.any():
+        tag_obj = np.stack([corners_by_id[int(i)] for i in ids])[keep]
+        all_obj = np.concatenate([tag_obj, obj[ok]])
+        all_px = np.concatenate([cp[keep], px[ok]])
+        cam_from_target = invert_pose(T)
+        rvec = cv2.Rodrigues(cam_from_target[:3, :3])[0]
+        tvec = cam_from_target[:3, 3].reshape(3, 1).copy()
+        try:
+            rvec, tvec = cv2.solvePnPRefineLM(
+                all_obj.reshape(-1, 1, 3), all_px.reshape(-1, 1, 2), K, None, rvec, tvec
+            )
+            T_new = invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+            if np.all(np.isfinite(T_new)):
+                T = T_new
+                ok = errors(T) < cfg.view_inlier_px
+        except cv2.error:
+            pass
+    return T, pids[ok], px[ok], int((~ok).sum())
+
+
+def _chess_residuals(v: View, K, world_from_cam, target_from_world, chess_by_id) -> np.ndarray:
+    if not len(v.chess_ids) or v.set_index not in target_from_world:
+        return np.zeros((0, 2))
+    cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
+    obj = np.stack([chess_by_id[int(i)] for i in v.chess_ids])
+    uv = pinhole_pixels(K, obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3])
+    return v.chess_px - uv
 
 
 def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id) -> np.ndarray:

@@ -16,7 +16,7 @@ from extcal_graph.geometry import (
     rodrigues,
     transform_points,
 )
-from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face
+from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face, tag_normal
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
 
@@ -41,6 +41,8 @@ class MovingTruth:
     world_from_cam: dict[str, np.ndarray]  # world = the reference camera's frame
     world_from_target: list[np.ndarray]  # per frame
     reference_camera: str
+    floor_up: np.ndarray | None = None  # with a floor: {x : floor_up . x = floor_offset_m} in
+    floor_offset_m: float | None = None  # the world (the reference camera), floor_up upwards
 
 
 def ring_rig(
@@ -72,17 +74,31 @@ def simulate_moving_target(
     volume_m: float = 0.8,
     frame_period_ns: int = 33_333_333,
     depth_k_per_m: float | None = None,
+    floor: tuple[np.ndarray, float] | None = None,
+    chessboard_sigma_px: float | None = None,
 ) -> tuple[list[CameraObservations], MovingTruth]:
     """The target waved through the volume around (0, 0, 1.2): random position, its printed side
     turned towards a random azimuth (so different camera subsets see each frame). With
     depth_k_per_m, each view also carries depth samples on a 6 x 6 grid inside every seen tag
-    (Z noise sigma = k z^2, fresh per frame, times the camera's depth_scale)."""
+    (Z noise sigma = k z^2, fresh per frame, times the camera's depth_scale). With floor =
+    (up, offset_m), the plane {x : up . x = offset_m} of the rig's world (up: unit, upwards):
+    every camera also gets a full depth map (verify_depth_m) of its frame with the most tags,
+    the floor and the target's tag area in it, same noise model (k = depth_k_per_m or 0.001).
+    A map with ChArUco boards also yields their chessboard corners (FrameObservation
+    chessboard_ids/_px, noise chessboard_sigma_px, default corner_sigma_px) in views that see
+    tags, facing the camera and inside the image. A planar map whose printed side is not +z
+    (OpenCV boards: -z) is turned so that its printed side takes the place of +z."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3A7]))
     ref = rig.cameras[0]
     ref_from_world = invert_pose(ref.world_from_cam)
     cbi = target.corners_by_id()
     ids_all = np.array(sorted(cbi))
     pts_target = np.stack([cbi[i] for i in ids_all])  # (T, 4, 3)
+    chess = target.chessboard_points_by_id()
+    chess_ids = np.array(sorted(chess), dtype=np.int64)
+    chess_target = np.stack([chess[i] for i in chess_ids]) if chess else np.zeros((0, 3))
+    chess_sigma = corner_sigma_px if chessboard_sigma_px is None else chessboard_sigma_px
+    align = _printed_side_to_z(pts_target)
     poses = []
     frames = {c.name: [] for c in rig.cameras}
     for k in range(n_frames):
@@ -95,10 +111,13 @@ def simulate_moving_target(
         x /= np.linalg.norm(x)
         y = np.cross(z_out, x)
         R = np.column_stack([x, y, z_out]) @ rodrigues(np.array([0, 0, rng.normal(0, 0.3)]))
+        n_world = R[:, 2]  # the printed side faces z_out
+        if align is not None:
+            R = R @ align
         world_from_target = make_pose(R, pos)
         poses.append(world_from_target)
         pts_world = transform_points(world_from_target, pts_target.reshape(-1, 3)).reshape(-1, 4, 3)
-        n_world = R[:, 2]
+        chess_world = transform_points(world_from_target, chess_target)
         for cam in rig.cameras:
             frames[cam.name].append(
                 _view(
@@ -114,6 +133,11 @@ def simulate_moving_target(
                     depth_k_per_m,
                 )
             )
+            if len(chess_ids) and len(frames[cam.name][-1].ids):
+                _add_chessboard(
+                    frames[cam.name][-1], cam, chess_world, chess_ids, n_world, rng, chess_sigma,
+                    min_facing_cos,
+                )  # fmt: skip
     obs = [
         CameraObservations(
             c.name, c.intrinsics, frames[c.name], serial=c.serial, n_frames_read=n_frames
@@ -125,7 +149,78 @@ def simulate_moving_target(
         [ref_from_world @ p for p in poses],
         ref.name,
     )
+    if floor is not None:
+        up_w, offset = np.asarray(floor[0], dtype=float), float(floor[1])
+        k_m = depth_k_per_m if depth_k_per_m is not None else 0.001
+        for cam, o in zip(rig.cameras, obs, strict=True):
+            best = max(range(n_frames), key=lambda i: (len(o.frames[i].ids), -i))
+            o.verify_frame_index = o.frames[best].frame_index
+            o.verify_depth_m = _floor_depth_map(
+                cam, up_w, offset, poses[best], pts_target, k_m, rng
+            )
+            o.verify_confidence = np.full(o.verify_depth_m.shape, 10.0, np.float32)
+        truth.floor_up = ref_from_world[:3, :3] @ up_w
+        truth.floor_offset_m = float(offset - up_w @ ref.world_from_cam[:3, 3])
     return obs, truth
+
+
+def _floor_depth_map(cam: SimCamera, up_w, offset, world_from_target, pts_target, k, rng):
+    """(H, W) float32 Z depth of the floor and the target's tag area (its corners' bounding
+    rectangle in its best-fit plane), times depth_scale, plus N(0, k z^2); NaN where neither."""
+    K = cam.intrinsics
+    ru = ((np.arange(K.width) - K.cx) / K.fx)[None, :]  # ray (ru, rv, 1): its parameter is Z
+    rv = ((np.arange(K.height) - K.cy) / K.fy)[:, None]
+
+    def dot_ray(n):  # rays . n, spelled out (tall 3-wide matrix products are slow here)
+        return ru * n[0] + rv * n[1] + n[2]
+
+    R, eye = cam.world_from_cam[:3, :3], cam.world_from_cam[:3, 3]
+    target_from_cam = invert_pose(world_from_target) @ cam.world_from_cam
+    Rt, tt = target_from_cam[:3, :3], target_from_cam[:3, 3]
+    pts = pts_target.reshape(-1, 3)
+    c = pts.mean(axis=0)
+    axes = np.linalg.svd(pts - c)[2]  # rows: in-plane, in-plane, normal (a planar target)
+    ext = (pts - c) @ axes[:2].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = (offset - up_w @ eye) / dot_ray(R.T @ up_w)
+        z[~(z > 0)] = np.inf
+        zb = (axes[2] @ (c - tt)) / dot_ray(Rt.T @ axes[2])
+        on = zb > 0
+        for a, lo, hi in zip(axes[:2], ext.min(axis=0), ext.max(axis=0), strict=True):
+            ca = Rt.T @ a  # in-plane coordinate of the ray's hit: zb (rays . ca) + a . (tt - c)
+            s = zb * dot_ray(ca) + a @ (tt - c)
+            on &= (s >= lo) & (s <= hi)
+    z = np.where(on & (zb < z), zb, z)
+    z = np.where(np.isfinite(z) & (z < 20.0), z, np.nan)
+    noise = rng.standard_normal(z.shape, dtype=np.float32)
+    return (cam.depth_scale * z + noise * (k * z * z)).astype(np.float32)
+
+
+def _printed_side_to_z(pts_target: np.ndarray) -> np.ndarray | None:
+    """Rotation taking +z to a planar map's common tag normal (printed side), or None when that
+    normal is +z already or the tags do not share one."""
+    normals = np.array([tag_normal(c) for c in pts_target])
+    n = normals[0]
+    if not np.allclose(normals, n, atol=1e-9) or n[2] > 1 - 1e-9:
+        return None
+    if n[2] < -1 + 1e-9:
+        return np.diag([1.0, -1.0, -1.0])
+    axis = np.cross([0.0, 0.0, 1.0], n)
+    return rodrigues(axis / np.linalg.norm(axis) * np.arccos(np.clip(n[2], -1.0, 1.0)))
+
+
+def _add_chessboard(obs, cam, pts_world, ids, n_world, rng, sigma, min_cos) -> None:
+    """Chessboard corners of a view: facing the camera, in front of it and inside the image."""
+    eye = cam.world_from_cam[:3, 3]
+    v = eye - pts_world
+    facing = v @ n_world >= min_cos * np.linalg.norm(v, axis=1)
+    pc = transform_points(invert_pose(cam.world_from_cam), pts_world)
+    front = pc[:, 2] > 0.1
+    uv = pinhole_pixels(cam.intrinsics.K, np.where(front[:, None], pc, 1.0))
+    size = np.array([cam.intrinsics.width - 1, cam.intrinsics.height - 1])
+    ok = facing & front & np.all((uv >= 0) & (uv <= size), axis=1)
+    obs.chessboard_ids = ids[ok]
+    obs.chessboard_px = uv[ok] + rng.normal(0, sigma, (int(ok.sum()), 2))
 
 
 def _view(
