@@ -33,12 +33,16 @@ depth:
 
 noise:
   corner_sigma_px: 0.15          # prior systematic corner sigma (re-estimated from residuals)
-  corner_sigma_floor_px: 0.005
+  corner_sigma_floor_px: 0.001
+  corner_model: edges            # a tag's 4 corners as 4 fitted lines (docs/method.md) | corners
+  edge_length_exponent: 0.5      # edge line sigma x (edge length / 100 px)^-exponent
   correlated_repeats: true       # honest sigmas for a static scene (docs/method.md)
   estimate_from_residuals: true
+  reestimate_after_solve: true   # sigma_b again at the robust joint solution, then re-solve
   huber_k: 2.0
   view_angle_weighting: true     # corner sigma x cos(viewing angle)^-view_angle_exponent
-  view_angle_exponent: 0.5
+  view_angle_exponent: 0.5       # across the foreshortening direction
+  view_angle_exponent_along: 0.0 # along it
   per_camera_corner_sigma: true  # each camera's corner level, shrunk towards the pooled one
 
 graph:

@@ -40,7 +40,7 @@ from extcal_graph.observations import CameraObservations
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations
 from extcal_graph.sim.rig import default_rig
 
-NOISE = ObservationNoise()
+NOISE = ObservationNoise(corner_error_model="corners")  # the CRLB models iid corners
 MODEL = MeasurementModel(
     corner_systematic_px=NOISE.corner_systematic_px,
     corner_temporal_px=NOISE.corner_temporal_px,
@@ -198,6 +198,7 @@ def test_crlb_matches_the_graph_marginal_when_the_graph_knows_the_noise(mm, rigs
         noise=replace(
             cfg.noise,
             corner_sigma_px=NOISE.corner_systematic_px,
+            corner_model="corners",
             estimate_from_residuals=False,
             huber_k=50.0,
             view_angle_weighting=False,

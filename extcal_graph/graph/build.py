@@ -16,6 +16,7 @@ import gtsam_unstable
 import numpy as np
 
 from extcal_graph.geometry import pinhole_pixels
+from extcal_graph.graph.edges import EdgeMeasurements, camera_rows, make_edge_factor
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
@@ -56,6 +57,7 @@ class GraphProblem:
     tag_key_of: dict[int, int] = field(default_factory=dict)
     tag_centre_m: dict[int, np.ndarray] = field(default_factory=dict)
     n_projection_factors: int = 0
+    n_edge_rows: int = 0
     n_depth_factors: int = 0
     n_depth_samples: int = 0
 
@@ -122,8 +124,12 @@ def build_graph(
     cfg: GraphConfig,
     initial_scale: dict[int, float] | None = None,
     extra_factors: Sequence[FactorAdder] = (),
+    edges: EdgeMeasurements | None = None,
+    edge_robust_k: np.ndarray | None = None,
 ) -> GraphProblem:
-    """All cameras in `initial_world_from_cam` with their corner and depth measurements."""
+    """All cameras in `initial_world_from_cam` with their corner and depth measurements.
+    With `edges` (graph/edges.py; static object only), the corners of fully seen tags enter as
+    edge line parameters and only the other corners as projection factors."""
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     cams = sorted(initial_world_from_cam)
@@ -131,6 +137,31 @@ def build_graph(
         values.insert(X(ci), pose3(initial_world_from_cam[ci]))
 
     in_graph = np.isin(corners.cam, cams)
+    n_edge_rows = 0
+    if edges is not None and len(edges):
+        if cfg.refine_tag_poses:
+            raise ValueError("edge measurements need fixed map points (refine_tag_poses=False)")
+        for ci in cams:
+            rows, used, local_a, local_b = camera_rows(edges, corners, ci)
+            if not len(rows):
+                continue
+            graph.add(
+                make_edge_factor(
+                    X(ci),
+                    intrinsics[ci].K,
+                    corners.point_m[used],
+                    corners.uv_px[used],
+                    local_a,
+                    local_b,
+                    edges.kind[rows],
+                    edges.normal_px[rows],
+                    edges.sigma[rows],
+                    np.asarray(edge_robust_k, dtype=float)[rows],
+                    cfg.corner_loss,
+                )
+            )
+            n_edge_rows += len(rows)
+        in_graph &= ~edges.covered
     tag_key_of, tag_centre = {}, {}
     if cfg.refine_tag_poses:
         tag_key_of, tag_centre = _add_tag_poses(graph, values, corners, in_graph, cfg)
@@ -158,10 +189,13 @@ def build_graph(
         ci = int(corners.cam[k])
         sig = float(corners.sigma_px[k])
         hk = float(corner_huber_k[k])
-        nkey = (round(sig, 6), round(hk, 4))
-        noise = noise_cache.get(nkey)
-        if noise is None:
-            noise = noise_cache[nkey] = projection_noise(sig, hk, cfg.corner_loss)
+        if abs(float(corners.sigma_along_px[k]) - sig) <= 1e-9 * sig:
+            nkey = (round(sig, 6), round(hk, 4))
+            noise = noise_cache.get(nkey)
+            if noise is None:
+                noise = noise_cache[nkey] = projection_noise(sig, hk, cfg.corner_loss)
+        else:
+            noise = projection_noise(corners.covariance_px2(k), hk, cfg.corner_loss)
         pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
         if cfg.refine_tag_poses:
             graph.add(
@@ -226,6 +260,7 @@ def build_graph(
         tag_key_of=tag_key_of,
         tag_centre_m=tag_centre,
         n_projection_factors=n_proj,
+        n_edge_rows=n_edge_rows,
         n_depth_factors=n_depth_f,
         n_depth_samples=n_depth_s,
     )

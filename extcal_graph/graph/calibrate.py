@@ -22,6 +22,14 @@ from extcal_graph.graph.build import (
     depth_residuals_m,
     refined_corner_points,
 )
+from extcal_graph.graph.edges import (
+    ANGLE,
+    END,
+    OFFSET,
+    EdgeMeasurements,
+    collect_edges,
+    group_leverages,
+)
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.frame_select import keep_best_frames
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
@@ -123,6 +131,9 @@ def _weights(corners, depth, cfg: NoiseConfig, sigma_b_corner, sigma_b_depth, si
     corners.sigma_px, single_c = per_measurement_sigma(
         corners.scale, corners.group, sigma_b_corner, sig_e_c, cfg.correlated_repeats
     )
+    corners.sigma_along_px, _ = per_measurement_sigma(
+        corners.scale_along, corners.group, sigma_b_corner, sig_e_c, cfg.correlated_repeats
+    )
     depth.sigma_m, single_d = per_measurement_sigma(
         depth.base_sigma_m, depth.group, sigma_b_depth, sig_e_d, cfg.correlated_repeats
     )
@@ -162,6 +173,7 @@ def calibrate_observations(
         corners_by_id,
         min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0,
         exponent=cfg.noise.view_angle_exponent,
+        exponent_along=cfg.noise.view_angle_exponent_along,
     )
     depth = collect_depth(
         list(cams),
@@ -171,6 +183,13 @@ def calibrate_observations(
         cfg.noise.depth_confidence_scale,
     )
     intrinsics = [c.intrinsics for c in cams]
+    edges = (
+        collect_edges(
+            corners, _predicted_corners(cams, inits, corners_by_id), cfg.noise.edge_length_exponent
+        )
+        if cfg.noise.corner_model == "edges" and not cfg.graph.refine_tag_poses
+        else None
+    )
 
     # cameras that cannot enter the graph at all
     failures: dict[int, str] = {}
@@ -192,11 +211,19 @@ def calibrate_observations(
     solvable = {ci: inits[ci].world_from_cam for ci in range(len(cams)) if ci not in failures}
 
     # temporal scatter inside repeat groups
-    sig_e_c = temporal_sigma(corners.uv_px, corners.group, corners.scale)
+    sig_e_c = temporal_sigma(corners.unit_residuals(corners.uv_px), corners.group)
     sig_e_d = temporal_sigma(depth.depth_m, depth.group, np.maximum(depth.base_sigma_m, 1e-12))
     sigma_b_c = np.full(len(corners), cfg.noise.corner_sigma_px)
     sigma_b_d = np.ones(len(depth))
     hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+    hk_e = sig_e_e = sigma_b_e = None
+    if edges is not None:
+        unit_e = _edge_unit_residuals(edges, corners, solvable, intrinsics)
+        sig_e_e = _edge_temporal_sigmas(edges, unit_e)
+        # an isotropic corner sigma s puts s / sqrt(2) on each line parameter
+        sigma_b_e = np.full(len(edges), cfg.noise.corner_sigma_px / np.sqrt(2.0))
+        sigma_b_e[edges.kind == END] = cfg.noise.corner_sigma_px
+        hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
 
     # sigma_b from the residuals at the initial poses: in the static mode each initial pose is
     # already the reprojection least-squares optimum of its camera (PnP refined on all inliers)
@@ -214,6 +241,10 @@ def calibrate_observations(
             corner_loss=cfg.graph.corner_loss,
         )
         hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+        if edges is not None:
+            unit_e = _edge_unit_residuals(edges, corners, solvable, intrinsics, standardise=True)
+            sigma_b_e = _edge_systematic(edges, unit_e, sig_e_e, solvable, cfg.noise)
+            hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
     else:
         scale0 = {}
     timings["measurements"] = time.perf_counter() - t0
@@ -235,15 +266,20 @@ def calibrate_observations(
             cfg.graph,
             initial_scale=scale0 or None,
             extra_factors=extra_factors,
+            edges=edges,
+            edge_robust_k=hk_e,
         )
         timings["build"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         values, report = solve(problem.graph, problem.initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
         scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
-        if problem.tag_key_of and cfg.noise.estimate_from_residuals:
-            # map errors were part of the residuals at the initial poses: re-estimate sigma_b
-            # with the refined tags, then solve again
+        if cfg.noise.estimate_from_residuals and (
+            problem.tag_key_of or cfg.noise.reestimate_after_solve
+        ):
+            # the initial poses are least-squares fits, pulled by the heavy tail of the corner
+            # errors, and map errors were part of their residuals: re-estimate sigma_b at the
+            # robust joint solution (with the refined tags), then solve again
             moved = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
             sigma_b_c, sigma_b_d = _systematic_sigmas(
                 moved,
@@ -258,6 +294,12 @@ def calibrate_observations(
                 corner_loss=cfg.graph.corner_loss,
             )
             hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
+            if edges is not None:
+                unit_e = _edge_unit_residuals(
+                    edges, corners, world_from_cam, intrinsics, standardise=True
+                )
+                sigma_b_e = _edge_systematic(edges, unit_e, sig_e_e, world_from_cam, cfg.noise)
+                hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
             problem = build_graph(
                 intrinsics,
                 world_from_cam,
@@ -268,6 +310,8 @@ def calibrate_observations(
                 cfg.graph,
                 initial_scale=scale or None,
                 extra_factors=extra_factors,
+                edges=edges,
+                edge_robust_k=hk_e,
             )
             values, report = solve(problem.graph, problem.initial, cfg.solver)
             world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
@@ -341,7 +385,17 @@ def calibrate_observations(
             if (depth.cam == ci).any()
         },
         "correlated_repeats": cfg.noise.correlated_repeats,
+        "corner_model": "edges" if edges is not None else "corners",
     }
+    if edges is not None and len(edges):
+        for label, kind in (("offset", OFFSET), ("angle", ANGLE)):
+            sel = edges.kind == kind
+            noise[f"edge_{label}_sigma_temporal_px"] = float(sig_e_e[sel][0]) if sel.any() else 0.0
+            noise[f"edge_{label}_sigma_systematic_px"] = {
+                cams[ci].name: float(np.median(sigma_b_e[sel & (edges.cam == ci)]))
+                for ci in world_from_cam
+                if (sel & (edges.cam == ci)).any()
+            }
     size = {
         "projection_factors": problem.n_projection_factors if problem else 0,
         "depth_factors": problem.n_depth_factors if problem else 0,
@@ -376,7 +430,7 @@ def _systematic_sigmas(
 ):
     """Corner sigma_b per measurement (px; each camera's own level shrunk towards the pooled
     one, docs/method.md) and per-camera depth sigma_b (model units), from residuals."""
-    res_c = corner_residuals_px(corners, poses, intrinsics) / corners.scale[:, None]
+    res_c = corners.unit_residuals(corner_residuals_px(corners, poses, intrinsics))
     ok = np.all(np.isfinite(res_c), axis=1)
     core = corner_loss == "cauchy"
     ms_pool, _ = systematic_mean_square(
@@ -405,6 +459,91 @@ def _systematic_sigmas(
                 res_d[sel], _regroup(depth.group[sel]), sig_e_d, 4, cfg.depth_sigma_floor
             )
     return sigma_b_c, sigma_b_d
+
+
+def _predicted_corners(cams, inits, corners_by_id) -> dict[tuple[int, int], np.ndarray]:
+    """(camera, tag) -> the tag's 4 map corners projected with the camera's initial pose."""
+    out = {}
+    for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
+        if not init.ok:
+            continue
+        cam_from_world = invert_pose(init.world_from_cam)
+        for tid, c in corners_by_id.items():
+            pc = transform_points(cam_from_world, c)
+            if np.all(pc[:, 2] > 1e-6):
+                out[(ci, int(tid))] = pinhole_pixels(cam.intrinsics.K, pc)
+    return out
+
+
+def _edge_unit_residuals(
+    edges: EdgeMeasurements, corners, poses, intrinsics, standardise: bool = False
+) -> np.ndarray:
+    """(R,) edge line-parameter residuals in units of their scale (NaN: camera not posed);
+    standardise: divided by sqrt(1 - leverage) of their group (`edges.group_leverages`)."""
+    res = edges.residuals(corner_residuals_px(corners, poses, intrinsics)) / edges.scale
+    if standardise:
+        res = res / np.sqrt(1.0 - group_leverages(edges, corners, poses, intrinsics))
+    return res
+
+
+def _edge_temporal_sigmas(edges: EdgeMeasurements, unit_res: np.ndarray) -> np.ndarray:
+    """(R,) sigma_e per row: the within-group scatter, pooled per kind (offset, angle)."""
+    out = np.zeros(len(edges))
+    level = {}
+    for kind in (OFFSET, ANGLE):
+        sel = (edges.kind == kind) & np.isfinite(unit_res)
+        level[kind] = temporal_sigma(unit_res[sel], _regroup(edges.group[sel])) if sel.any() else 0
+        out[edges.kind == kind] = level[kind]
+    out[edges.kind == END] = np.hypot(level[OFFSET], level[ANGLE])
+    return out
+
+
+def _edge_systematic(
+    edges: EdgeMeasurements, unit_res: np.ndarray, sig_e: np.ndarray, poses: dict, cfg
+) -> np.ndarray:
+    """(R,) sigma_b per row in units of the row's scale: per kind, each camera's level shrunk
+    towards the pooled one, as for corners (core scale: the loss is redescending)."""
+    floor = cfg.corner_sigma_floor_px
+    sigma_b = np.full(len(edges), floor)
+    for kind in (OFFSET, ANGLE):
+        of_kind = edges.kind == kind
+        ok = of_kind & np.isfinite(unit_res)
+        if not ok.any():
+            continue
+        se = float(sig_e[of_kind][0])
+        ms_pool, _ = systematic_mean_square(
+            unit_res[ok], _regroup(edges.group[ok]), se, 0, core_only=True
+        )
+        sigma_b[of_kind] = max(np.sqrt(ms_pool), floor)
+        if not cfg.per_camera_corner_sigma:
+            continue
+        for ci in poses:
+            sel = ok & (edges.cam == ci)
+            if sel.sum() < 4:
+                continue
+            ms_c, dof_c = systematic_mean_square(
+                unit_res[sel], _regroup(edges.group[sel]), se, 0, core_only=True
+            )
+            sigma_b[of_kind & (edges.cam == ci)] = shrunk_sigma(
+                ms_c, dof_c, ms_pool, cfg.corner_sigma_prior_dof, floor
+            )
+    # an END row is one corner's displacement: offset +- angle, their variances add
+    for ci in np.unique(edges.cam[edges.kind == END]):
+        of_cam = edges.cam == ci
+        levels = [sigma_b[of_cam & (edges.kind == k)] for k in (OFFSET, ANGLE)]
+        pooled = [sigma_b[edges.kind == k] for k in (OFFSET, ANGLE)]
+        lv = [float(v[0]) if len(v) else (float(p[0]) if len(p) else floor)
+              for v, p in zip(levels, pooled, strict=True)]  # fmt: skip
+        sigma_b[of_cam & (edges.kind == END)] = np.hypot(*lv)
+    return sigma_b
+
+
+def _edge_weights(edges: EdgeMeasurements, cfg, sigma_b: np.ndarray, sig_e: np.ndarray):
+    """Set the edge rows' graph sigmas; return their robust thresholds (whitened units)."""
+    edges.sigma, single = per_measurement_sigma(
+        edges.scale, edges.group, sigma_b, sig_e, cfg.correlated_repeats
+    )
+    return cfg.huber_k * single / np.maximum(edges.sigma, 1e-12)
 
 
 def inlier_rmse(residuals: np.ndarray, n_sigma: float = 4.0) -> tuple[float, float]:

@@ -161,9 +161,15 @@ def make_moving_depth_factor(
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), keys, error)
 
 
-def projection_noise(sigma_px: float, k: float, loss: str = "huber") -> gtsam.noiseModel.Base:
-    """Isotropic pixel noise with a robust loss of threshold k (whitened units)."""
-    base = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
+def projection_noise(
+    sigma_px: float | np.ndarray, k: float, loss: str = "huber"
+) -> gtsam.noiseModel.Base:
+    """Pixel noise (a sigma, isotropic, or a 2x2 covariance in px^2) with a robust loss of
+    threshold k (whitened units)."""
+    if np.ndim(sigma_px) == 2:
+        base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(sigma_px, dtype=float))
+    else:
+        base = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma_px))
     m = gtsam.noiseModel.mEstimator
     estimator = m.Cauchy.Create(k) if loss == "cauchy" else m.Huber.Create(k)
     return gtsam.noiseModel.Robust.Create(estimator, base)

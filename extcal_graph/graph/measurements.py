@@ -25,11 +25,44 @@ class CornerMeasurements:
     uv_px: np.ndarray  # (K, 2)
     point_m: np.ndarray  # (K, 3) the corner in the marker map (object/world) frame
     group: np.ndarray  # (K,) repeat group id
-    sigma_px: np.ndarray  # (K,) per-measurement sigma used in the graph (set by noise model)
-    scale: np.ndarray  # (K,) known error scale a_k: 1 / cos(viewing angle of the tag)
+    sigma_px: np.ndarray  # (K,) graph sigma across the foreshortening (set by the noise model)
+    scale: np.ndarray  # (K,) known error scale across the foreshortening: cos(view angle)^-p
+    along_px: np.ndarray  # (K, 2) unit image direction in which the tag is foreshortened
+    scale_along: np.ndarray  # (K,) known error scale along that direction: cos^-p_along
+    sigma_along_px: np.ndarray  # (K,) graph sigma along it (set by the noise model)
+    refined: np.ndarray  # (K,) bool: the edge fit refined this corner (else SUBPIX fallback)
 
     def __len__(self) -> int:
         return int(self.cam.shape[0])
+
+    def unit_residuals(self, residuals_px: np.ndarray) -> np.ndarray:
+        """(K, 2) residuals in units of each corner's error scale: [along, across] the
+        foreshortening direction, divided by scale_along and scale."""
+        d = self.along_px
+        along = np.sum(residuals_px * d, axis=1)
+        across = residuals_px[:, 1] * d[:, 0] - residuals_px[:, 0] * d[:, 1]
+        return np.column_stack([along / self.scale_along, across / self.scale])
+
+    def covariance_px2(self, k: int) -> np.ndarray:
+        """2x2 pixel covariance of measurement k from its sigmas along / across."""
+        d = self.along_px[k]
+        axes = np.array([[d[0], -d[1]], [d[1], d[0]]])  # columns: along, across
+        return axes @ np.diag([self.sigma_along_px[k] ** 2, self.sigma_px[k] ** 2]) @ axes.T
+
+
+def foreshortening_direction(
+    K: np.ndarray, cam_from_world: np.ndarray, point_m: np.ndarray, normal: np.ndarray
+) -> np.ndarray:
+    """Unit image direction in which a tag at point_m with outward normal is compressed by
+    perspective: the image of a small step along the normal (x right, y down)."""
+    R, t = cam_from_world[:3, :3], cam_from_world[:3, 3]
+    p0 = R @ point_m + t
+    p1 = R @ (point_m + 1e-3 * normal) + t
+    u0 = (K @ p0)[:2] / p0[2]
+    u1 = (K @ p1)[:2] / p1[2]
+    d = u1 - u0
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-12 else np.array([1.0, 0.0])
 
 
 @dataclass
@@ -78,26 +111,45 @@ def collect_corners(
     min_cos: float = 0.2,
     unrefined_scale: float = 10.0,
     exponent: float = 1.0,
+    exponent_along: float | None = None,
 ) -> CornerMeasurements:
-    """Every kept corner of every frame. Corner errors grow as a tag is seen more obliquely
-    (its edges are foreshortened), so each carries the scale a_k = max(cos, min_cos)^-exponent;
-    a corner the edge fit could not refine (the detector's SUBPIX fallback, ~10x the error on
-    blurred corners: docs/detection.md) carries unrefined_scale times that."""
+    """Every kept corner of every frame. A tag seen obliquely is compressed in the image along
+    one direction (`foreshortening_direction`); the edges running along it get shorter, so the
+    corner error across it grows, with the scale a_k = max(cos, min_cos)^-exponent, while the
+    error along it hardly changes (scale max(cos, min_cos)^-exponent_along; default: the same
+    as across, an isotropic model). A corner the edge fit could not refine (the detector's
+    SUBPIX fallback, ~10x the error on blurred corners: docs/detection.md) carries
+    unrefined_scale times both."""
+    exponent_along = exponent if exponent_along is None else exponent_along
     cam_l, frame_l, tag_l, corner_l, uv_l, pt_l, sc_l = [], [], [], [], [], [], []
+    dir_l, sa_l, ref_l = [], [], []
+    normal_of = {t: tag_normal(c) for t, c in corners_by_id.items()}
     for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
         if not init.ok:
             continue
         cos_of = {
             t: tag_viewing_cos(c, init.world_from_cam[:3, 3]) for t, c in corners_by_id.items()
         }
+        cam_from_world = np.linalg.inv(init.world_from_cam)
+        K = cam.intrinsics.K
+        dir_of: dict[tuple[int, int], np.ndarray] = {}
         for fi, (f, m, keep) in enumerate(
             zip(cam.frames, init.tag_inliers, init.corner_keep, strict=True)
         ):
             for i in np.flatnonzero(m):
                 tid = int(f.ids[i])
                 a = max(cos_of[tid], min_cos) ** -exponent
+                a_along = max(cos_of[tid], min_cos) ** -exponent_along
                 refined = f.corner_refined[i] if f.corner_refined is not None else None
                 for c in np.flatnonzero(keep[i]):
+                    if (tid, int(c)) not in dir_of:
+                        dir_of[(tid, int(c))] = foreshortening_direction(
+                            K, cam_from_world, corners_by_id[tid][c], normal_of[tid]
+                        )
+                    unrefined = not (refined is None or refined[c])
+                    dir_l.append(dir_of[(tid, int(c))])
+                    ref_l.append(not unrefined)
+                    sa_l.append(a_along * unrefined_scale if unrefined else a_along)
                     cam_l.append(ci)
                     frame_l.append(fi)
                     tag_l.append(tid)
@@ -119,6 +171,10 @@ def collect_corners(
         group=_group_ids(cam_a, tag_a, corner_a),
         sigma_px=np.ones(k),
         scale=np.asarray(sc_l, float),
+        along_px=np.asarray(dir_l, float).reshape(k, 2),
+        scale_along=np.asarray(sa_l, float),
+        sigma_along_px=np.ones(k),
+        refined=np.asarray(ref_l, bool).reshape(k),
     )
 
 

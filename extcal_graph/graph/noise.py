@@ -21,15 +21,19 @@ import numpy as np
 @dataclass(frozen=True)
 class NoiseConfig:
     corner_sigma_px: float = 0.15  # prior systematic corner sigma before residuals are known
-    corner_sigma_floor_px: float = 0.005  # never claim corners better than this
+    corner_sigma_floor_px: float = 0.001  # never claim corners (or edges) better than this
     depth_sigma_k_per_m: float = 0.001  # depth sigma = k * z^2 * (1 + confidence / scale)
     depth_confidence_scale: float = 25.0
     depth_sigma_floor: float = 0.3  # in units of the depth model sigma
     correlated_repeats: bool = True  # False = treat frames as independent (dishonest baseline)
+    corner_model: str = "edges"  # edges: a tag's 4 corners as 4 lines (graph/edges.py) | corners
+    edge_length_exponent: float = 0.5  # edge rows' error scale (length / 100 px)^-exponent
     estimate_from_residuals: bool = True
+    reestimate_after_solve: bool = True  # sigma_b again at the robust joint solution, re-solve
     huber_k: float = 2.0  # Huber threshold in single-measurement sigmas
     view_angle_weighting: bool = True  # corner error scale cos(viewing angle)^-exponent
-    view_angle_exponent: float = 0.5  # measured: error grows ~1.4x from <45 to 70-80 deg
+    view_angle_exponent: float = 0.5  # across the foreshortening: cos(view angle)^-0.5
+    view_angle_exponent_along: float = 0.0  # along it: measured flat (docs/method.md)
     per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
     corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
 

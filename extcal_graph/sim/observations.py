@@ -20,8 +20,12 @@ from extcal_graph.sim.rig import RigSpec
 
 @dataclass(frozen=True)
 class ObservationNoise:
-    corner_systematic_px: float = 0.12
+    corner_systematic_px: float = 0.12  # per corner and image axis at a 100 px edge
     corner_temporal_px: float = 0.06
+    # edges: each tag edge is a fitted line with an offset and an angle error (sigma ~ L^-1/2
+    # in the edge length L), the structure the rendered detector shows (docs/method.md);
+    # corners: independent errors per corner and axis, whatever the tag's size in the image
+    corner_error_model: str = "edges"
     depth_k_per_m: float = 0.001  # depth sigma = k z^2
     depth_static_fraction: float = 0.7  # share of the depth variance that repeats every frame
     depth_grid_n: int = 8
@@ -40,6 +44,31 @@ def visible_tags(marker_map: MarkerMap, world_from_cam: np.ndarray, intr, min_co
         uv = project_points(intr.K, cam_from_world, c)
         if np.all((uv >= 0) & (uv <= [intr.width - 1, intr.height - 1])):
             out.append(tid)
+    return out
+
+
+def corner_errors(
+    rng: np.random.Generator, uv_px: np.ndarray, sigma_px: float, noise: ObservationNoise
+) -> np.ndarray:
+    """(4, 2) errors of one tag's corners (TL, TR, BR, BL), per `noise.corner_error_model`.
+
+    edges: edge e from corner a to b (unit normal n_e, length L) gets an offset o_e and an
+    end displacement d_e (angle x L / 2), sigmas sigma/2 and sigma*sqrt(3)/2 times
+    (L / 100 px)^-1/2 (a line fitted to samples spread evenly along it); the corners then
+    satisfy n_e . err_a = o_e - d_e and n_e . err_b = o_e + d_e."""
+    if noise.corner_error_model == "corners":
+        return rng.normal(0, sigma_px, (4, 2))
+    t = np.roll(uv_px, -1, axis=0) - uv_px  # edge e runs from corner e to corner e + 1
+    length = np.maximum(np.linalg.norm(t, axis=1), 1.0)
+    n = np.column_stack([-t[:, 1], t[:, 0]]) / length[:, None]
+    s = sigma_px * (length / 100.0) ** -0.5
+    o = rng.normal(0, 1, 4) * s / 2
+    d = rng.normal(0, 1, 4) * s * np.sqrt(3) / 2
+    out = np.empty((4, 2))
+    for c in range(4):
+        e_in, e_out = (c - 1) % 4, c  # corner c ends edge c - 1 and starts edge c
+        A = np.stack([n[e_in], n[e_out]])
+        out[c] = np.linalg.solve(A, [o[e_in] + d[e_in], o[e_out] - d[e_out]])
     return out
 
 
@@ -62,8 +91,8 @@ def simulate_observations(
         T = cam.world_from_cam
         cfw = invert_pose(T)
         vis = visible_tags(marker_map, T, intr, noise.min_facing_cos)
-        bias = {t: rng.normal(0, noise.corner_systematic_px, (4, 2)) for t in vis}
         true_uv = {t: project_points(K, cfw, cbi[t]) for t in vis}
+        bias = {t: corner_errors(rng, true_uv[t], noise.corner_systematic_px, noise) for t in vis}
         # depth pixels (fixed over frames) and their true Z
         d_tag, d_uv, d_z = [], [], []
         for t in vis:
@@ -87,7 +116,9 @@ def simulate_observations(
             corners = (
                 np.stack(
                     [
-                        true_uv[t] + bias[t] + rng.normal(0, noise.corner_temporal_px, (4, 2))
+                        true_uv[t]
+                        + bias[t]
+                        + corner_errors(rng, true_uv[t], noise.corner_temporal_px, noise)
                         for t in vis
                     ]
                 )

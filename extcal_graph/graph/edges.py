@@ -1,0 +1,270 @@
+"""Tag edges as the measurements: the corner error model of an edge-fitting detector.
+
+Our detector (docs/detection.md) fits a line to each of a tag's four edges and takes the
+corners as the lines' intersections. A fitted line has two independent errors: its offset
+(position at the edge's centre) and its angle; an angle error moves the two end corners in
+opposite directions. So the four corners of a tag are correlated (adjacent corners' errors
+along the shared edge's normal: about -0.5), and a per-corner independent noise model
+overstates how badly the tag's mean position is known and understates its shape.
+
+This module re-expresses the corner measurements of every (camera, frame, tag) with all four
+corners as eight line parameters, which are independent under that model. For edge e from
+corner a to corner b (TL->TR->BR->BL->TL) with unit image normal n_e and the corner residuals
+r = measured - projected (px):
+
+    offset_e = n_e . (r_a + r_b) / 2        angle_e = n_e . (r_b - r_a) / 2
+
+(angle_e is the angle error times half the edge length: the displacement it causes at the
+ends). A line fitted to m edge samples of noise sigma has offset and end-displacement sigmas
+proportional to sigma / sqrt(m), and m grows with the edge length L in pixels, so both carry
+the known scale (L / 100 px)^-1/2 (`EDGE_REFERENCE_PX`); their levels are estimated from the
+residuals separately (docs/method.md). Corners independent and isotropic, the two levels come
+out equal and the model reduces to the per-corner one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from extcal_graph.graph.factors import huber_sqrt
+from extcal_graph.graph.measurements import CornerMeasurements, _group_ids
+
+EDGE_REFERENCE_PX = 100.0
+OFFSET, ANGLE, END = 0, 1, 2
+_EDGE_CORNERS = ((0, 1), (1, 2), (2, 3), (3, 0))  # top, right, bottom, left
+
+
+@dataclass
+class EdgeMeasurements:
+    """Line-parameter rows of tag edges; each row refers to one or two corner measurements."""
+
+    cam: np.ndarray  # (R,)
+    frame: np.ndarray  # (R,)
+    tag_id: np.ndarray  # (R,)
+    edge: np.ndarray  # (R,) 0..3 = top, right, bottom, left
+    kind: np.ndarray  # (R,) OFFSET, ANGLE, or END (one corner of an edge whose other is missing)
+    corner_a: np.ndarray  # (R,) row in CornerMeasurements of the edge's first corner
+    corner_b: np.ndarray  # (R,) ... and of its second (END rows: the same corner twice)
+    normal_px: np.ndarray  # (R, 2) unit image normal of the edge (from the initial pose)
+    length_px: np.ndarray  # (R,)
+    scale: np.ndarray  # (R,) known error scale (length / EDGE_REFERENCE_PX)^-exponent
+    group: np.ndarray  # (R,) repeat group: same camera, tag, edge, kind and corner
+    sigma: np.ndarray  # (R,) graph sigma (px), set by the noise model
+    covered: np.ndarray  # (K,) bool: corner measurements represented by these rows
+
+    def __len__(self) -> int:
+        return int(self.cam.shape[0])
+
+    def residuals(self, corner_residuals_px: np.ndarray) -> np.ndarray:
+        """(R,) line-parameter residuals (px) from (K, 2) corner residuals."""
+        pa = np.sum(self.normal_px * corner_residuals_px[self.corner_a], axis=1)
+        pb = np.sum(self.normal_px * corner_residuals_px[self.corner_b], axis=1)
+        return _coefficient_a(self.kind) * pa + 0.5 * pb
+
+
+def _coefficient_a(kind: np.ndarray) -> np.ndarray:
+    """Weight of the first corner's normal residual (the second's is 1/2): offset = mean,
+    angle = half difference, END (a == b) = the corner's own normal residual."""
+    return np.where(kind == ANGLE, -0.5, 0.5)
+
+
+def collect_edges(
+    corners: CornerMeasurements,
+    predicted_uv_px: dict[tuple[int, int], np.ndarray],
+    length_exponent: float = 0.5,
+) -> EdgeMeasurements:
+    """Line-parameter rows for every (camera, frame, tag): an edge with both corners measured
+    gives an OFFSET and an ANGLE row, an edge with one gives an END row (that corner's
+    displacement along the edge normal: offset +- angle, variance the sum of theirs).
+
+    Only corners refined by the edge fit enter (the others stay per-corner measurements,
+    `covered` False). predicted_uv_px[(cam, tag)]: the tag's 4 corners projected with the
+    initial pose, for the edges' normals and lengths (also where a corner is missing).
+    Scale of a row: (L / EDGE_REFERENCE_PX)^-length_exponent."""
+    key = (corners.cam.astype(np.int64) * 1_000_003 + corners.frame) * 100_003 + corners.tag_id
+    usable = corners.refined
+    order = np.flatnonzero(usable)[np.lexsort((corners.corner[usable], key[usable]))]
+    k_sorted = key[order]
+    starts = np.flatnonzero(np.r_[True, np.diff(k_sorted) != 0]) if len(order) else []
+    ends = np.r_[starts[1:], len(order)] if len(order) else []
+    rows: dict[str, list] = {n: [] for n in ("a", "b", "edge", "kind", "normal", "length")}
+    covered = np.zeros(len(corners), bool)
+    for s, e in zip(starts, ends, strict=True):
+        idx = order[s:e]
+        at = {int(corners.corner[i]): int(i) for i in idx}
+        pred = predicted_uv_px.get((int(corners.cam[idx[0]]), int(corners.tag_id[idx[0]])))
+        if pred is None:
+            continue
+        covered[idx] = True
+        for ei, (ca, cb) in enumerate(_EDGE_CORNERS):
+            t = pred[cb] - pred[ca]
+            length = float(np.linalg.norm(t))
+            normal = np.array([-t[1], t[0]]) / max(length, 1e-9)
+            if ca in at and cb in at:
+                pairs = [(at[ca], at[cb], OFFSET), (at[ca], at[cb], ANGLE)]
+            elif ca in at or cb in at:
+                c = at.get(ca, at.get(cb))
+                pairs = [(c, c, END)]
+            else:
+                continue
+            for a, b, kind in pairs:
+                rows["a"].append(a)
+                rows["b"].append(b)
+                rows["edge"].append(ei)
+                rows["kind"].append(kind)
+                rows["normal"].append(normal)
+                rows["length"].append(length)
+    a = np.asarray(rows["a"], int)
+    b = np.asarray(rows["b"], int)
+    edge = np.asarray(rows["edge"], int)
+    kind = np.asarray(rows["kind"], int)
+    length = np.asarray(rows["length"], float)
+    cam = corners.cam[a]
+    tag = corners.tag_id[a]
+    return EdgeMeasurements(
+        cam=cam,
+        frame=corners.frame[a],
+        tag_id=tag,
+        edge=edge,
+        kind=kind,
+        corner_a=a,
+        corner_b=b,
+        normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
+        length_px=length,
+        scale=(np.maximum(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent,
+        group=(_group_ids(cam, tag, edge, kind, corners.corner[a]) if len(a) else np.zeros(0, int)),
+        sigma=np.ones(len(a)),
+        covered=covered,
+    )
+
+
+def cauchy_sqrt(e: np.ndarray, k: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Residual whose square is 2 * Cauchy(e) = k^2 log(1 + (e/k)^2), and its derivative."""
+    u2 = (e / k) ** 2
+    out = np.sign(e) * k * np.sqrt(np.log1p(u2))
+    small = np.abs(out) < 1e-12
+    d = np.where(small, 1.0, (e / (1.0 + u2)) / np.where(small, 1.0, out))
+    return out, d
+
+
+def edge_rows(
+    world_from_cam: np.ndarray,
+    K: np.ndarray,
+    points_m: np.ndarray,
+    uv_px: np.ndarray,
+    edges_a: np.ndarray,
+    edges_b: np.ndarray,
+    kind: np.ndarray,
+    normal_px: np.ndarray,
+    want_jacobian: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(R,) line-parameter residuals (px, unwhitened) of one camera's edge rows and their
+    (R, 6) Jacobian wrt the pose (GTSAM tangent [w, v], right perturbation T Exp(xi)).
+
+    edges_a / edges_b index points_m / uv_px (the camera's corners)."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    ca = _coefficient_a(kind)
+    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    pc = (points_m - t) @ R
+    z = np.maximum(pc[:, 2], 1e-6)  # a point behind the camera: a large, finite error
+    iz = 1.0 / z
+    pred = np.column_stack([fx * pc[:, 0] * iz + cx, fy * pc[:, 1] * iz + cy])
+    r = uv_px - pred
+    pa = np.sum(normal_px * r[edges_a], axis=1)
+    pb = np.sum(normal_px * r[edges_b], axis=1)
+    res = ca * pa + 0.5 * pb
+    if not want_jacobian:
+        return res, None
+    # d pc = pc x w - v
+    du = np.zeros((len(pc), 2, 3))
+    du[:, 0, 0] = fx * iz
+    du[:, 0, 2] = -fx * pc[:, 0] * iz * iz
+    du[:, 1, 1] = fy * iz
+    du[:, 1, 2] = -fy * pc[:, 1] * iz * iz
+    skew = np.zeros((len(pc), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2] = -pc[:, 2], pc[:, 1]
+    skew[:, 1, 0], skew[:, 1, 2] = pc[:, 2], -pc[:, 0]
+    skew[:, 2, 0], skew[:, 2, 1] = -pc[:, 1], pc[:, 0]
+    J = np.concatenate([du @ skew, -du], axis=2)  # (C, 2, 6) d pred / d xi
+    ja = np.einsum("rk,rkj->rj", normal_px, J[edges_a])
+    jb = np.einsum("rk,rkj->rj", normal_px, J[edges_b])
+    return res, -(ca[:, None] * ja + 0.5 * jb)
+
+
+def camera_rows(edges: EdgeMeasurements, corners: CornerMeasurements, ci: int):
+    """(rows, used corners, local a, local b) of camera ci's edge rows."""
+    rows = np.flatnonzero(edges.cam == ci)
+    used, local = np.unique(np.r_[edges.corner_a[rows], edges.corner_b[rows]], return_inverse=True)
+    return rows, used, local[: len(rows)], local[len(rows) :]
+
+
+def group_leverages(
+    edges: EdgeMeasurements,
+    corners: CornerMeasurements,
+    poses: dict[int, np.ndarray],
+    intrinsics,
+) -> np.ndarray:
+    """(R,) leverage of each row's repeat group in its camera's pose fit (the same for every
+    row of a group). A group's mean residual has variance sigma_g^2 (1 - h_g): the pose absorbs
+    that share (mostly from the offsets: a shifted tag looks like a moved camera), so the
+    residuals are divided by sqrt(1 - h_g) before their scale is estimated."""
+    h = np.zeros(len(edges))
+    if not len(edges):
+        return h
+    n = np.bincount(edges.group).astype(float)
+    for ci, T in poses.items():
+        rows, used, la, lb = camera_rows(edges, corners, ci)
+        if len(rows) < 7:
+            continue
+        _, J = edge_rows(
+            T, intrinsics[ci].K, corners.point_m[used], corners.uv_px[used], la, lb,
+            edges.kind[rows], edges.normal_px[rows],
+        )  # fmt: skip
+        g, inv = np.unique(edges.group[rows], return_inverse=True)
+        Jg = np.zeros((len(g), 6))
+        np.add.at(Jg, inv, J)
+        Jg /= np.bincount(inv)[:, None]
+        sigma_g = np.zeros(len(g))
+        sigma_g[inv] = edges.sigma[rows] / np.sqrt(n[edges.group[rows]])
+        Jw = Jg / np.maximum(sigma_g, 1e-12)[:, None]
+        info = Jw.T @ Jw
+        try:
+            hg = np.einsum("gi,ij,gj->g", Jw, np.linalg.inv(info), Jw)
+        except np.linalg.LinAlgError:
+            continue
+        h[rows] = np.clip(hg[inv], 0.0, 0.95)
+    return h
+
+
+def make_edge_factor(
+    pose_key: int,
+    K: np.ndarray,
+    points_m: np.ndarray,
+    uv_px: np.ndarray,
+    edges_a: np.ndarray,
+    edges_b: np.ndarray,
+    kind: np.ndarray,
+    normal_px: np.ndarray,
+    sigma: np.ndarray,
+    robust_k: np.ndarray,
+    loss: str = "cauchy",
+) -> gtsam.CustomFactor:
+    """One factor for the edge rows of one camera (static object: points_m are constants),
+    robust per row (Cauchy or Huber, threshold robust_k in whitened units)."""
+    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
+    robustify = cauchy_sqrt if loss == "cauchy" else huber_sqrt
+    points_m = np.ascontiguousarray(points_m, dtype=float)
+    uv_px = np.asarray(uv_px, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        T = values.atPose3(pose_key).matrix()
+        res, J = edge_rows(T, K, points_m, uv_px, edges_a, edges_b, kind, normal_px, H is not None)
+        robust, d = robustify(res * inv_sigma, robust_k)
+        if H is not None:
+            H[0] = J * (inv_sigma * d)[:, None]
+        return robust
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(kind)), [pose_key], error)

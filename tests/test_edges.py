@@ -1,0 +1,167 @@
+"""The edge-line corner model (graph/edges.py): conventions, Jacobians, and what it buys."""
+
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from extcal_graph.baselines.crlb import tangent_error
+from extcal_graph.geometry import invert_pose, project_points
+from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+from extcal_graph.graph.edges import ANGLE, END, OFFSET, cauchy_sqrt, collect_edges, edge_rows
+from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.measurements import collect_corners
+from extcal_graph.markers import box_marker_map
+from extcal_graph.sim.observations import ObservationNoise, corner_errors, simulate_observations
+from extcal_graph.sim.rig import default_rig
+
+MAP = box_marker_map()
+
+
+def _square_px(size: float = 160.0) -> np.ndarray:
+    c = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]) * size + [500.0, 400.0]
+    return c
+
+
+def test_simulated_edge_errors_are_the_line_parameters_the_graph_reads():
+    """sim.corner_errors draws offsets (sigma/2) and angle end displacements (sigma*sqrt(3)/2)
+    per edge; EdgeMeasurements.residuals must read back exactly those laws, uncorrelated."""
+    rng = np.random.default_rng(0)
+    uv = _square_px(100.0)
+    noise = ObservationNoise()
+    errs = np.stack([corner_errors(rng, uv, 0.2, noise) for _ in range(20000)])
+    off = np.zeros((len(errs), 4))
+    ang = np.zeros((len(errs), 4))
+    for e in range(4):
+        a, b = e, (e + 1) % 4
+        t = uv[b] - uv[a]
+        n = np.array([-t[1], t[0]]) / np.linalg.norm(t)
+        pa, pb = errs[:, a] @ n, errs[:, b] @ n
+        off[:, e], ang[:, e] = (pa + pb) / 2, (pb - pa) / 2
+    assert np.allclose(off.std(axis=0), 0.1, rtol=0.03)
+    assert np.allclose(ang.std(axis=0), 0.2 * np.sqrt(3) / 2, rtol=0.03)
+    corr = np.corrcoef(np.column_stack([off, ang]).T)
+    assert np.abs(corr - np.eye(8)).max() < 0.03
+    # adjacent corners along the shared edge's normal: (1 - 3) / (1 + 3) = -0.5
+    n_top = np.array([0.0, 1.0])
+    assert np.corrcoef(errs[:, 0] @ n_top, errs[:, 1] @ n_top)[0, 1] == pytest.approx(
+        -0.5, abs=0.03
+    )
+
+
+def _one_camera():
+    rig = default_rig(MAP, 1, 3)
+    cam = rig.cameras[0]
+    obs = simulate_observations(MAP, rig, 2, ObservationNoise(), 3)
+    cbi = MAP.corners_by_id()
+    init = initialise_camera(obs[0], cbi, InitConfig())
+    corners = collect_corners(obs, [init], cbi)
+    cam_from_world = invert_pose(init.world_from_cam)
+    predicted = {
+        (0, t): project_points(cam.intrinsics.K, cam_from_world, c) for t, c in cbi.items()
+    }
+    return cam, corners, predicted
+
+
+def test_edge_rows_read_offsets_and_angles_from_corner_residuals():
+    cam, corners, predicted = _one_camera()
+    edges = collect_edges(corners, predicted)
+    assert edges.covered.sum() >= 8 and len(edges) == 2 * int(edges.covered.sum())
+    res = np.zeros((len(corners), 2))
+    # move the two corners of one top edge by 0.3 px along its normal: offset 0.3, angle 0
+    row = np.flatnonzero((edges.edge == 0) & (edges.kind == OFFSET))[0]
+    a, b = edges.corner_a[row], edges.corner_b[row]
+    res[a] = res[b] = 0.3 * edges.normal_px[row]
+    r = edges.residuals(res)
+    same = (edges.corner_a == a) & (edges.corner_b == b)
+    assert r[same & (edges.kind == OFFSET)] == pytest.approx([0.3])
+    assert r[same & (edges.kind == ANGLE)] == pytest.approx([0.0], abs=1e-12)
+    # opposite moves: a pure angle
+    res[a], res[b] = -0.2 * edges.normal_px[row], 0.2 * edges.normal_px[row]
+    r = edges.residuals(res)
+    assert r[same & (edges.kind == OFFSET)] == pytest.approx([0.0], abs=1e-12)
+    assert r[same & (edges.kind == ANGLE)] == pytest.approx([0.2])
+
+
+def test_edge_jacobian_matches_numerical_differentiation():
+    cam, corners, predicted = _one_camera()
+    edges = collect_edges(corners, predicted)
+    rows = np.flatnonzero(edges.cam == 0)
+    used, local = np.unique(np.r_[edges.corner_a[rows], edges.corner_b[rows]], return_inverse=True)
+    la, lb = local[: len(rows)], local[len(rows) :]
+    args = (cam.intrinsics.K, corners.point_m[used], corners.uv_px[used], la, lb,
+            edges.kind[rows], edges.normal_px[rows])  # fmt: skip
+    T = cam.world_from_cam
+    res0, J = edge_rows(T, *args)
+    num = np.zeros_like(J)
+    pose = gtsam.Pose3(T)
+    for j in range(6):
+        xi = np.zeros(6)
+        xi[j] = 1e-6
+        rp, _ = edge_rows(pose.retract(xi).matrix(), *args, want_jacobian=False)
+        rm, _ = edge_rows(pose.retract(-xi).matrix(), *args, want_jacobian=False)
+        num[:, j] = (rp - rm) / 2e-6
+    assert np.abs(J - num).max() < 1e-4 * max(1.0, np.abs(num).max())
+    # the residual matches a direct projection of the map corners
+    uv = project_points(cam.intrinsics.K, invert_pose(T), corners.point_m[used])
+    r = corners.uv_px[used] - uv
+    direct = np.where(
+        edges.kind[rows] == OFFSET,
+        0.5 * (np.sum(edges.normal_px[rows] * (r[la] + r[lb]), axis=1)),
+        0.5 * (np.sum(edges.normal_px[rows] * (r[lb] - r[la]), axis=1)),
+    )
+    assert np.allclose(res0, direct, atol=1e-9)
+
+
+def test_cauchy_sqrt_squares_to_the_cauchy_loss_and_has_its_derivative():
+    e = np.linspace(-8, 8, 161)
+    k = 2.0
+    out, d = cauchy_sqrt(e, k)
+    assert np.allclose(out**2, k**2 * np.log1p((e / k) ** 2))
+    h = 1e-6
+    num = (cauchy_sqrt(e + h, k)[0] - cauchy_sqrt(e - h, k)[0]) / (2 * h)
+    ok = np.abs(e) > 1e-3
+    assert np.allclose(d[ok], num[ok], rtol=1e-5)
+    assert cauchy_sqrt(np.array([0.0]), k)[1][0] == 1.0
+
+
+def _fast_rigs(n: int):
+    return [(default_rig(MAP, 4, s), s) for s in range(n)]
+
+
+def test_edge_model_is_more_accurate_and_honest_on_line_structured_corner_errors():
+    """Fast-simulated rigs whose corner errors come from fitted edge lines (the structure of
+    the rendered detector): the edge model beats the per-corner model on the truth and its
+    NEES stays near chi-square(6)'s mean."""
+    base = CalibrationConfig()
+    corners_cfg = replace(base, noise=replace(base.noise, corner_model="corners"))
+    err = {"edges": [], "corners": []}
+    nees = []
+    for rig, seed in _fast_rigs(10):
+        obs = simulate_observations(MAP, rig, 10, ObservationNoise(), seed)
+        for name, cfg in (("edges", base), ("corners", corners_cfg)):
+            res = calibrate_observations(obs, MAP, cfg)
+            for c in res.cameras:
+                truth = rig.camera(c.name).world_from_cam
+                err[name].append(np.linalg.norm(c.world_from_cam[:3, 3] - truth[:3, 3]) * 1e3)
+                if name == "edges":
+                    e = tangent_error(c.world_from_cam, truth)
+                    nees.append(float(e @ np.linalg.solve(c.marginal.covariance, e)))
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    assert rms["edges"] < 0.95 * rms["corners"], rms
+    assert 3.0 < np.mean(nees) < 9.0, np.mean(nees)
+
+
+def test_an_unrefined_corner_stays_per_corner_and_its_edges_keep_end_rows():
+    cam, corners, predicted = _one_camera()
+    first_tag = (corners.cam == 0) & (corners.frame == 0) & (corners.tag_id == corners.tag_id[0])
+    k = np.flatnonzero(first_tag)[0]
+    refined = corners.refined.copy()
+    refined[k] = False
+    edges = collect_edges(replace(corners, refined=refined), predicted)
+    assert not edges.covered[k] and edges.covered[first_tag].sum() == 3
+    rows = (edges.cam == 0) & (edges.frame == 0) & (edges.tag_id == corners.tag_id[0])
+    # the two edges through the unrefined corner keep one END row each from their other corner
+    assert sorted(edges.kind[rows].tolist()) == [OFFSET, OFFSET, ANGLE, ANGLE, END, END]
+    assert k not in edges.corner_a[rows] and k not in edges.corner_b[rows]
