@@ -398,6 +398,7 @@ def calibrate_observations(
             }
     size = {
         "projection_factors": problem.n_projection_factors if problem else 0,
+        "edge_rows": problem.n_edge_rows if problem else 0,
         "depth_factors": problem.n_depth_factors if problem else 0,
         "depth_samples": problem.n_depth_samples if problem else 0,
         "cameras": len(problem.cam_indices) if problem else 0,

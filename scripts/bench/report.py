@@ -896,7 +896,7 @@ def speed_section(speed: dict, img_dir: Path) -> tuple[str, dict]:
             [
                 r["cameras"],
                 r["frames"],
-                r["graph"]["projection_factors"],
+                r["graph"]["projection_factors"] + r["graph"].get("edge_rows", 0),
                 r["graph"]["depth_samples"],
                 _f(b["initialise"] + b["measurements"]),
                 _f(b["build"]),
