@@ -246,3 +246,22 @@ def test_opencv_multiview_on_the_same_detections(mm, rigs):
         ),
     ]
     assert "calibrateMultiview" in calibrate_multiview_opencv(blind, mm).failure
+
+
+def test_edge_law_bound_equals_the_corner_bound_for_independent_corners(mm, rigs):
+    """Independent isotropic corners of sigma s are edge offsets and angles of s / sqrt(2),
+    independent: the edge-law Fisher information then matches the corner one up to the
+    projected tags' corners not being right angles."""
+    from extcal_graph.baselines.crlb import fisher_information
+
+    rig, obs = rigs[0]
+    s = 0.1
+    corners = MeasurementModel(s, 1e-9, 1e-3, 1e-3, use_depth=False)
+    edges = replace(corners, edge_offset_information=2 / s**2, edge_angle_information=2 / s**2,
+                    edge_length_exponent=0.0)  # fmt: skip
+    for cam in obs:
+        d = camera_design(cam, rig.camera(cam.name).world_from_cam, mm)
+        Fc, Fe = fisher_information(d, corners), fisher_information(d, edges)
+        ratio = np.trace(np.linalg.inv(Fe)[3:, 3:]) / np.trace(np.linalg.inv(Fc)[3:, 3:])
+        assert ratio == pytest.approx(1.0, abs=0.15)
+        assert not np.allclose(Fc, Fe)  # different laws, not the same code path

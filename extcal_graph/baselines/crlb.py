@@ -43,6 +43,11 @@ class MeasurementModel:
     # Fisher information (1/px^2, per axis) of one corner group's mean under a non-Gaussian law
     # (student_t_location_information); None: the Gaussian 1 / (sigma_b^2 + sigma_e^2 / N_g)
     corner_group_information: float | None = None
+    # corner errors as edge lines (graph/edges.py): the information (1/px^2) of one edge
+    # offset / angle group mean at the reference edge length; None: independent corners
+    edge_offset_information: float | None = None
+    edge_angle_information: float | None = None
+    edge_length_exponent: float = 0.5
 
 
 @dataclass
@@ -61,6 +66,8 @@ class CameraDesign:
     depth_plane_normal: np.ndarray  # (D, 3)
     depth_plane_offset: np.ndarray  # (D,)
     depth_counts: np.ndarray  # (D,)
+    tag_ids: np.ndarray | None = None  # (T,) the tags with a corner in the design
+    tag_corners_m: np.ndarray | None = None  # (T, 4, 3) their map corners (world)
 
     def without_corners(self, keys: set[tuple[int, int]]) -> CameraDesign:
         """The design with the given (tag, corner) groups left out (outlier corners)."""
@@ -75,7 +82,7 @@ class CameraDesign:
         )
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v) for k, v in self.__dict__.items() if k != "name"}
+        return {k: np.asarray(v) for k, v in self.__dict__.items() if k != "name" and v is not None}
 
     @staticmethod
     def from_arrays(name: str, a: dict[str, np.ndarray]) -> CameraDesign:
@@ -96,6 +103,7 @@ class CameraDesign:
                     "depth_counts",
                 )
             },
+            **{k: np.asarray(a[k]) for k in ("tag_ids", "tag_corners_m") if k in a},
         )
 
 
@@ -181,6 +189,7 @@ def camera_design(
             depth_n[key] = depth_n.get(key, 0) + 1
     ck = sorted(corner_n)
     dk = sorted(depth_n)
+    tags = sorted({t for t, _ in ck})
     return CameraDesign(
         name=cam.name,
         world_from_cam=np.asarray(world_from_cam, dtype=float),
@@ -193,6 +202,8 @@ def camera_design(
         depth_plane_normal=np.array([planes[t][0] for t, _, _ in dk]).reshape(-1, 3),
         depth_plane_offset=np.array([planes[t][1] for t, _, _ in dk], dtype=float),
         depth_counts=np.array([depth_n[k] for k in dk], dtype=int),
+        tag_ids=np.array(tags, dtype=int),
+        tag_corners_m=np.array([cbi[t] for t in tags]).reshape(-1, 4, 3),
     )
 
 
@@ -235,10 +246,43 @@ def depth_jacobians(
     return scale * z, J
 
 
+def edge_rows_information(design: CameraDesign, model: MeasurementModel) -> np.ndarray:
+    """(6, 6) information of the corners under the edge-line law (graph/edges.py): per tag
+    edge with both corners in the design an offset and an angle row, with one an END row
+    (variance of the offset + that of the angle); rows independent, each weighted by its
+    group information / scale^2, scale = (L / 100 px)^-exponent with L the true edge length."""
+    from extcal_graph.graph.edges import EDGE_REFERENCE_PX
+
+    F = np.zeros((6, 6))
+    if design.tag_ids is None or not len(design.corner_counts):
+        return F
+    present = {(int(t), int(c)) for t, c in design.corner_keys}
+    i_off, i_ang = model.edge_offset_information, model.edge_angle_information
+    for tid, q in zip(design.tag_ids, design.tag_corners_m, strict=True):
+        J = corner_jacobians(design.world_from_cam, design.K, q)  # (4, 2, 6)
+        uv = project_points(design.K, invert_pose(design.world_from_cam), q)
+        for a, b in ((0, 1), (1, 2), (2, 3), (3, 0)):
+            t = uv[b] - uv[a]
+            length = float(np.linalg.norm(t))
+            n = np.array([-t[1], t[0]]) / length
+            s2 = ((max(length, 1.0) / EDGE_REFERENCE_PX) ** -model.edge_length_exponent) ** 2
+            ja, jb = n @ J[a], n @ J[b]
+            has_a, has_b = (int(tid), a) in present, (int(tid), b) in present
+            if has_a and has_b:
+                for row, info in ((0.5 * (ja + jb), i_off), (0.5 * (jb - ja), i_ang)):
+                    F += np.outer(row, row) * info / s2
+            elif has_a or has_b:
+                row = ja if has_a else jb
+                F += np.outer(row, row) / ((1.0 / i_off + 1.0 / i_ang) * s2)
+    return F
+
+
 def fisher_information(design: CameraDesign, model: MeasurementModel) -> np.ndarray:
     """F over (xi, s) (7x7), or over xi (6x6) when the scale is known or depth unused."""
     F = np.zeros((7, 7))
-    if len(design.corner_counts):
+    if model.edge_offset_information is not None and model.edge_angle_information is not None:
+        F[:6, :6] += edge_rows_information(design, model)
+    elif len(design.corner_counts):
         Jc = corner_jacobians(design.world_from_cam, design.K, design.corner_points_m)
         if model.corner_group_information is not None:
             w = np.full(len(design.corner_counts), model.corner_group_information)
@@ -385,6 +429,41 @@ def corner_error_stats(
             for c in np.flatnonzero(np.linalg.norm(err, axis=1) < gate_px):
                 keys.append((int(tid), int(c)))
                 vals.append(err[c])
+    return _group_stats(keys, vals)
+
+
+def edge_error_stats(
+    cam: CameraObservations,
+    world_from_cam: np.ndarray,
+    marker_map: MarkerMap,
+    gate_px: float = 1.0,
+    length_exponent: float = 0.5,
+) -> GroupErrorStats:
+    """Edge line parameters of the detected corners against the truth (graph/edges.py: offset
+    = n . (e_a + e_b) / 2, angle = n . (e_b - e_a) / 2, n the true edge normal), in units of the
+    row scale (L / 100 px)^-length_exponent, grouped by (tag, edge, kind 0 offset / 1 angle);
+    edges with a corner beyond gate_px of the truth are left out."""
+    from extcal_graph.graph.edges import EDGE_REFERENCE_PX
+
+    truth = true_corners_px(marker_map, world_from_cam, cam.intrinsics.K)
+    keys, vals = [], []
+    for f in cam.frames:
+        for i, tid in enumerate(f.ids):
+            tp = truth.get(int(tid))
+            if tp is None:
+                continue
+            err = f.corners_px[i] - tp
+            ok = np.linalg.norm(err, axis=1) < gate_px
+            for e, (a, b) in enumerate(((0, 1), (1, 2), (2, 3), (3, 0))):
+                if not (ok[a] and ok[b]):
+                    continue
+                t = tp[b] - tp[a]
+                length = float(np.linalg.norm(t))
+                n = np.array([-t[1], t[0]]) / length
+                scale = (max(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent
+                pa, pb = n @ err[a], n @ err[b]
+                keys += [(int(tid), e, 0), (int(tid), e, 1)]
+                vals += [[0.5 * (pa + pb) / scale], [0.5 * (pb - pa) / scale]]
     return _group_stats(keys, vals)
 
 

@@ -173,7 +173,7 @@ def pooled_noise(arrays: dict[int, dict]):
                 )
         return GroupErrorStats.concat(parts)
 
-    cs, ds = stats("corner"), stats("depth")
+    cs, ds, es = stats("corner"), stats("depth"), stats("edge")
     sb, se, bias, inl = cs.sigmas(gate=OUTLIER_GATE)
     sb_all, se_all, _, _ = cs.sigmas()
     kb, ke, kbias, _ = ds.sigmas()
@@ -241,6 +241,44 @@ def pooled_noise(arrays: dict[int, dict]):
     )
     nu, t_scale, t_info = student_t_location_information(cs.mean)
     model_t = replace(model_all, corner_group_information=t_info)
+    # the edge-line law (graph/edges.py): offsets and angles, in units of (L / 100 px)^-1/2
+    edge = {}
+    for kind, label in ((0, "offset"), (1, "angle")):
+        sel = es.keys[:, 2] == kind
+        part = GroupErrorStats(es.mean[sel], es.count[sel], es.within_ss[sel], es.keys[sel])
+        e_sb, e_se, e_bias, e_inl = part.sigmas(gate=OUTLIER_GATE)
+        e_nu, e_scale, e_info = student_t_location_information(part.mean)
+        edge[label] = {
+            "groups": int(sel.sum()),
+            "sigma_b": float(e_sb[0]),
+            "sigma_e": float(e_se[0]),
+            "bias": float(e_bias[0]),
+            "outlier_groups": int((~e_inl).sum()),
+            "t_nu": e_nu,
+            "t_scale": e_scale,
+            "t_information": e_info,
+        }
+    # independence of the 8 line parameters of a tag (the model's assumption), core groups
+    vecs = []
+    for a in arrays.values():
+        for c in sorted({k.split("/")[1] for k in a if k.startswith("edge_stats/")}):
+            keys, mean = a[f"edge_stats/{c}/keys"], a[f"edge_stats/{c}/mean"]
+            by = {tuple(int(v) for v in k): float(m[0]) for k, m in zip(keys, mean, strict=True)}
+            for t in sorted({int(k[0]) for k in keys}):
+                v = [by.get((t, e, kd)) for kd in (0, 1) for e in range(4)]
+                if all(x is not None for x in v):
+                    vecs.append(v)
+    vecs = np.array(vecs)
+    if len(vecs) > 8:
+        core_v = np.all(np.abs(vecs) < OUTLIER_GATE * 1.4826 * np.median(np.abs(vecs), 0), 1)
+        cm = np.corrcoef(vecs[core_v].T)
+        edge["max_abs_corr"] = float(np.max(np.abs(cm - np.eye(8))))
+        edge["tags"] = int(core_v.sum())
+    model_edges = replace(
+        model_all,
+        edge_offset_information=edge["offset"]["t_information"],
+        edge_angle_information=edge["angle"]["t_information"],
+    )
     big = np.linalg.norm(cs.mean, axis=1)
     info = {
         "t_nu": nu,
@@ -270,7 +308,9 @@ def pooled_noise(arrays: dict[int, dict]):
         "depth_k_temporal": float(ke[0]),
         "depth_bias_k": float(kbias[0]),
     }
-    return {"t": model_t, "core": model, "gauss": model_all}, outliers, info
+    info["edge"] = edge
+    models = {"edges_t": model_edges, "t": model_t, "core": model, "gauss": model_all}
+    return models, outliers, info
 
 
 def bounds(arrays: dict[int, dict], models: dict, outliers) -> dict[tuple[int, str], dict]:
@@ -290,18 +330,19 @@ def bounds(arrays: dict[int, dict], models: dict, outliers) -> dict[tuple[int, s
                 c, {k.split("/")[2]: v for k, v in a.items() if k.startswith(f"design/{c}/")}
             )
             core = full.without_corners(outliers.get((seed, c), set()))
-            b = cramer_rao_bound(full, models["t"])
+            b = cramer_rao_bound(full, models["edges_t"])
             out[(seed, c)] = {
                 "bound": b,
                 "trans_mse_mm2": b.trans_mse_mm2,
                 "rot_mse_deg2": b.rot_mse_deg2,
+                "trans_mse_iid_t_mm2": cramer_rao_bound(full, models["t"]).trans_mse_mm2,
                 "trans_mse_gauss_mm2": cramer_rao_bound(full, models["gauss"]).trans_mse_mm2,
                 "trans_mse_core_mm2": cramer_rao_bound(core, models["core"]).trans_mse_mm2,
                 "trans_mse_scale_known_mm2": cramer_rao_bound(
-                    full, replace(models["t"], depth_scale_prior_sigma=None)
+                    full, replace(models["edges_t"], depth_scale_prior_sigma=None)
                 ).trans_mse_mm2,
                 "trans_mse_corners_only_mm2": cramer_rao_bound(
-                    full, replace(models["t"], use_depth=False)
+                    full, replace(models["edges_t"], use_depth=False)
                 ).trans_mse_mm2,
                 "n_corner_groups": len(full.corner_counts),
                 "n_outlier_corners": len(full.corner_counts) - len(core.corner_counts),
@@ -470,6 +511,7 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
             "rms_ratio": float(np.sqrt(eff)),
             "median_ratio": float(np.median(ratio)),
             "efficiency_gauss": float(e2.mean() / b("trans_mse_gauss_mm2").mean()),
+            "efficiency_iid_t": float(e2.mean() / b("trans_mse_iid_t_mm2").mean()),
             "efficiency_core": float(e2.mean() / b("trans_mse_core_mm2").mean()),
         }
         lines.append(
@@ -482,6 +524,7 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
                 _f(np.sqrt(eff)),
                 f"{_f(np.median(ratio))} ({_f(res[c]['median_ratio_efficient'], 2)})",
                 _f(er2.mean() / b("rot_mse_deg2").mean()),
+                _f(res[c]["efficiency_iid_t"]),
                 _f(res[c]["efficiency_gauss"]),
                 _f(res[c]["efficiency_core"]),
             ]
@@ -494,6 +537,7 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
             "trans_mse_corners_only_mm2",
             "trans_mse_gauss_mm2",
             "trans_mse_core_mm2",
+            "trans_mse_iid_t_mm2",
         )
     }
     ni = noise_info
@@ -564,11 +608,54 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
             ],
         ),
         "",
-        "Three bounds are computed, all with the repeat-group structure:",
+        "The corner errors are not independent: adjacent corners' errors along their shared "
+        "edge's normal are anti-correlated (the table above), because our detector fits a "
+        "line to each edge and an angle error of a line moves its two end corners in opposite "
+        "directions (docs/method.md, 'Corners as edge lines'). Expressed as each edge's offset "
+        "and angle (graph/edges.py; in units of (L / 100 px)^-1/2, L the edge length), the same "
+        "errors:",
         "",
-        "- **t (the bound used for the target)**: every corner, the measured Student-t law. "
-        "A CRLB under the error law the simulator really has (a t-loss ML estimator reaches "
-        "it asymptotically; the graph's Cauchy loss is close to, but not, that estimator).",
+        _table(
+            [
+                "edge line parameter",
+                "groups",
+                "sigma_b core (px)",
+                "sigma_e (px)",
+                f"groups beyond {OUTLIER_GATE:g} robust sigmas",
+                "Student-t nu",
+                "t scale (px)",
+                "t information (/px^2)",
+            ],
+            [
+                [
+                    lab,
+                    e["groups"],
+                    _f(e["sigma_b"]),
+                    _f(e["sigma_e"]),
+                    e["outlier_groups"],
+                    _f(e["t_nu"]),
+                    _f(e["t_scale"]),
+                    _f(e["t_information"]),
+                ]
+                for lab, e in ((k, ni["edge"][k]) for k in ("offset", "angle"))
+            ],
+        ),  # fmt: skip
+        "",
+        f"The 8 line parameters of a tag are independent to within |correlation| <= "
+        f"{_f(ni['edge'].get('max_abs_corr', float('nan')), 2)} ({ni['edge'].get('tags', 0)} "
+        "tags in a camera, core groups): the law the graph's edge model assumes.",
+        "",
+        "Four bounds are computed, all with the repeat-group structure:",
+        "",
+        "- **edge t (the bound used for the target)**: every corner, as edge line parameters "
+        "with their measured Student-t laws (an edge with one corner detected: that corner's "
+        "displacement along the edge normal, variance offset + angle). The CRLB under the error "
+        "law the simulator really has (a t-loss ML estimator reaches it asymptotically; the "
+        "graph's Cauchy loss is close to, but not, that estimator).",
+        "- **iid t**: every corner independent, the measured Student-t law of the corner "
+        "groups: the bound the corners would give if their errors were independent (it is "
+        "not a bound for the real, correlated errors: an estimator that models the "
+        "correlation can beat it).",
         f"- **Gaussian**: every corner, a Gaussian of the measured variance (sigma_b = "
         f"{_f(gauss.corner_systematic_px)}, sigma_e = {_f(gauss.corner_temporal_px)} px): the "
         "least informative law of that variance, so a robust estimator can beat it.",
@@ -586,18 +673,20 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
                 "camera",
                 "n",
                 "RMS trans. error mm",
-                "sqrt(mean CRLB t) mm",
+                "sqrt(mean CRLB t) mm (edge t)",
                 "MSE / CRLB t",
                 "RMS / sqrt(CRLB t)",
                 "median err / sqrt(CRLB t) (an efficient estimator's)",
                 "rotation MSE / CRLB t",
+                "MSE / CRLB iid t",
                 "MSE / CRLB Gaussian",
                 "MSE / CRLB core",
             ],
             lines,
         ),
         "",
-        f"Mean translation bounds (mm^2): t {_f(mean['trans_mse_mm2'])}, Gaussian "
+        f"Mean translation bounds (mm^2): edge t {_f(mean['trans_mse_mm2'])}, iid t "
+        f"{_f(mean['trans_mse_iid_t_mm2'])}, Gaussian "
         f"{_f(mean['trans_mse_gauss_mm2'])}, core {_f(mean['trans_mse_core_mm2'])}; the t bound "
         f"with the depth scale known exactly {_f(mean['trans_mse_scale_known_mm2'])}, from the "
         f"corners alone {_f(mean['trans_mse_corners_only_mm2'])}: at this corner precision the "

@@ -229,7 +229,12 @@ def _fault_rows(obs, mm, truth, pcfg, methods, seed, fault, level) -> list[dict]
 
 
 def run_seed(cfg: DictConfig) -> dict:
-    from extcal_graph.baselines.crlb import camera_design, corner_error_stats, depth_error_stats
+    from extcal_graph.baselines.crlb import (
+        camera_design,
+        corner_error_stats,
+        depth_error_stats,
+        edge_error_stats,
+    )
     from extcal_graph.baselines.legacy import VARIANTS
     from extcal_graph.detect import DetectConfig
     from extcal_graph.graph.build import GraphConfig
@@ -286,7 +291,8 @@ def run_seed(cfg: DictConfig) -> dict:
             arrays[f"design/{cam.name}/{k}"] = v
         cs = corner_error_stats(cam, T, mm)
         ds = depth_error_stats(cam, T, mm, depth_scale=scale[cam.name])
-        for tag, st in (("corner", cs), ("depth", ds)):
+        es = edge_error_stats(cam, T, mm)
+        for tag, st in (("corner", cs), ("depth", ds), ("edge", es)):
             arrays[f"{tag}_stats/{cam.name}/mean"] = st.mean
             arrays[f"{tag}_stats/{cam.name}/count"] = st.count
             arrays[f"{tag}_stats/{cam.name}/within_ss"] = st.within_ss
