@@ -293,3 +293,23 @@ def test_the_simulated_board_faces_the_cameras_with_its_printed_side():
             to_cam = cam[:3, 3] - T[:3, 3]
             assert normal @ to_cam > 0
     assert seen > 20
+
+
+def test_sigma_is_honest_with_chessboard_points():
+    """6 seeds x 3 cameras, 0.1 px on tag and chessboard corners: the true translation error lies
+    within 3 reported sigmas on >= 95 % of the axes and RMS(error / sigma) is near 1."""
+    ratios = []
+    for seed in range(6):
+        obs, truth = simulate_moving_target(
+            MAP, ring_rig(4, seed), 40, seed, 0.1, chessboard_sigma_px=0.1
+        )
+        res, rep = calibrate_moving(obs, MAP, MovingConfig(use_chessboard=True))
+        assert rep.chessboard_points > 500
+        for c in res.cameras[1:]:
+            err_mm = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
+            ratios.append(err_mm / c.marginal.sigma_trans_mm)
+    ratios = np.array(ratios)
+    rms = np.sqrt(np.mean(ratios**2, axis=0))
+    print(f"\nRMS(error / sigma) per axis {np.round(rms, 2)}")
+    assert np.mean(np.abs(ratios) < 3) >= 0.95
+    assert np.all((rms > 0.5) & (rms < 2.0)), rms

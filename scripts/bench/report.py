@@ -732,6 +732,24 @@ def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
 
     gsb = flat("corner_sigma_systematic_px")
     gse = flat("corner_sigma_temporal_px")
+    edges = all("edge_offset_sigma_systematic_px" in x for x in noise)
+    if edges:
+        eo, ea = flat("edge_offset_sigma_systematic_px"), flat("edge_angle_sigma_systematic_px")
+        own = (
+            "The graph's own noise estimates (`noise` block of the result, px at a 100 px edge; "
+            "docs/method.md): edge offset sigma_b median "
+            f"{_f(np.median(eo))} (range {_f(min(eo))}-{_f(max(eo))}), edge angle sigma_b median "
+            f"{_f(np.median(ea))} (range {_f(min(ea))}-{_f(max(ea))}); measured against the truth: "
+            "section 3."
+        )
+    else:
+        own = (
+            "The graph's own corner noise estimates (`noise` block of the result; sigma_b in "
+            "units of its per-corner scale cos(viewing angle)^-0.5, sigma_e in px): sigma_b median "
+            f"{_f(np.median(gsb))} (range {_f(min(gsb))}-{_f(max(gsb))}), sigma_e median "
+            f"{_f(np.median(gse))} px (range {_f(min(gse))}-{_f(max(gse))}); measured against the "
+            "truth: section 3."
+        )
 
     def q(a):
         return [
@@ -763,12 +781,7 @@ def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         ),
         "",
         f"Reported translation sigma / sqrt(CRLB): median {_f(np.median(sig_ratio))} "
-        f"(p5 {_f(np.percentile(sig_ratio, 5))}, p95 {_f(np.percentile(sig_ratio, 95))}). "
-        f"The graph's own corner noise estimates (`noise` block of the result; sigma_b in "
-        "units of its per-corner scale cos(viewing angle)^-0.5, sigma_e in px): sigma_b median "
-        f"{_f(np.median(gsb))} (range {_f(min(gsb))}-{_f(max(gsb))}), sigma_e median "
-        f"{_f(np.median(gse))} px (range {_f(min(gse))}-{_f(max(gse))}); measured against the "
-        "truth: section 3.",
+        f"(p5 {_f(np.percentile(sig_ratio, 5))}, p95 {_f(np.percentile(sig_ratio, 95))}). " + own,
     ]
     import matplotlib
 
@@ -798,6 +811,10 @@ def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
     return "\n".join(s), {
         "sigma_over_crlb_median": float(np.median(sig_ratio)),
         "nees_mean": float(n.mean()),
+        "nees_median": float(np.median(n)),
+        "nees_share_p95": float(np.mean(n > CHI2_6["p95"])),
+        "nees_share_p997": float(np.mean(n > CHI2_6["p997"])),
+        "coverage_min": float(min(cov_t.min(), cov_r.min())),
         "nees_crlb_mean": float(n_crlb.mean()),
         "coverage_t": cov_t.tolist(),
         "coverage_r": cov_r.tolist(),
@@ -1118,7 +1135,7 @@ def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
                 ok(med_ratio <= 1.5),
             ],
             [
-                "the same over all cameras (RMS)",
+                "the same over all cameras (RMS; a stricter reading of the target)",
                 f"RMS error / sqrt(mean CRLB) = {_f(rms_ratio)} (MSE / CRLB = "
                 f"{_f(eff['all']['efficiency'])})",
                 ok(rms_ratio <= 1.5),
@@ -1156,27 +1173,30 @@ def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
         f"{_f(med.get('graph_no_depth'))} mm. On OpenCV's SUBPIX corners the old method gives "
         f"{_f(med.get('old_opencv_subpix'))} mm."
     )
-    ba = noise_info["corner_outliers_by_view_angle"]
-    lo_b, hi_b = ba[0], max(ba, key=lambda b: b[1])  # steepest bin, most populated bin
     a = eff["all"]
+    en = noise_info["edge"]
     analysis = (
-        "**Where the targets are not met.** (1) The bound is missed in the tail, not in the "
-        f"typical camera: {_f(100 * a['tail_share'], 2)} % of the cameras have an error above "
-        f"3 x their own sqrt(CRLB), and they carry {_f(100 * a['tail_mse_share'], 2)} % of the "
-        f"total squared error. {_f(100 * a['tail_with_outlier_corners'], 2)} % of them (vs "
-        f"{_f(100 * a['rest_with_outlier_corners'], 2)} % of the other cameras) see at least one "
-        "corner whose systematic error is far outside the core of the detector's error law "
-        f"({noise_info['corner_outlier_groups']} of {noise_info['corner_groups']} corner "
-        "groups, section 3); "
-        "the graph's Cauchy loss (noise.huber_k = 2 sigmas) down-weights them but cannot tell "
-        "a corner 3-5 sigmas off in a camera that sees only 12 corners from a good one. (2) The "
-        f"NEES mean is {_f(nees_mean)}, below 6: the reported covariances are conservative "
-        f"(reported sigma / sqrt(CRLB) median {_f(nees_res['sigma_over_crlb_median'], 2)}), "
-        "coverage is kept (section 4). Measured in section 3: the core corner error grows "
-        f"{_f(hi_b[3] / lo_b[3], 2)} x from {lo_b[0]} to {hi_b[0]} deg; the graph's viewing-angle "
-        "model cos^-0.5 (noise.view_angle_exponent) was set from that table. A likely cause of the "
-        "rest, not measured separately: sigma_b is the core scale of the group-mean residuals with "
-        "the heavy tail's share of the error still in it (the price of not trusting the tail)."
+        "**Reading the targets.** (1) The bound is the CRLB under the error law the simulator's "
+        "detector really has: corner errors made by fitted edge lines, each line's offset and "
+        "angle heavy-tailed (Student-t nu = "
+        f"{_f(en['offset']['t_nu'], 2)} and {_f(en['angle']['t_nu'], 2)}, section 3). Against "
+        f"it the median camera's error is {_f(med_ratio, 2)} x its own sqrt(CRLB) (an efficient "
+        f"estimator: {_f(med_eff, 2)}); over all cameras RMS / sqrt(mean CRLB) = "
+        f"{_f(rms_ratio, 2)}. The tail: {_f(100 * a['tail_share'], 2)} % of the cameras are above "
+        f"3 x their own sqrt(CRLB) and carry {_f(100 * a['tail_mse_share'], 2)} % of the total "
+        "squared error; the graph's Cauchy loss (noise.huber_k = 2 sigmas) down-weights corners "
+        "far outside the core but cannot tell one 3-5 sigmas off from a good one in a camera that "
+        "sees only 12 corners. Were the corners independent, the bound would be the 'iid t' one: "
+        f"the graph's MSE is {_f(a['efficiency_iid_t'], 2)} x that, below 1, because that is not "
+        "a bound for the correlated errors the detector makes. (2) NEES: mean "
+        f"{_f(nees_mean, 3)}, median {_f(nees_res['nees_median'], 3)} (chi-square(6): 6 and "
+        f"5.35), {_f(100 * nees_res['nees_share_p95'], 2)} % beyond chi-square(6)'s 95th "
+        f"percentile and {_f(100 * nees_res['nees_share_p997'], 2)} % beyond its 99.7th (5 % and "
+        f"0.3 % expected); every per-axis 3-sigma coverage >= "
+        f"{_f(100 * nees_res['coverage_min'], 3)} % (99.7 % expected). The covariances are "
+        "Gaussian summaries of a heavy-tailed error: their level is set by the core of the "
+        "residuals (leverage-corrected, docs/method.md), which makes the typical camera's NEES "
+        "a little below chi-square(6) and keeps the tail's coverage."
     )
     note = info.get("note", "")
     dirty = (
@@ -1261,11 +1281,12 @@ measurements the graph uses: every corner of every map tag the camera detected (
 the truth) and every depth sample on them (within 5 sigma of the true Z), with the repeat-group
 model of docs/method.md: a measurement is truth + b_g + e_k, b_g shared by all frames of its
 group (the same corner, the same depth pixel) and e_k fresh, so a group seen in N_g frames
-contributes J^T J / (sigma_b^2 + sigma_e^2 / N_g), not N_g times one frame. Parameters: the
-camera pose (GTSAM tangent, the chart of the marginals) and the depth scale. sigma_b and
-sigma_e are measured, not assumed: the corner errors of our detector against the exact
-projections, pooled over every seed of this run (below). Efficiency = mean squared error /
-CRLB.
+contributes J^T J / (sigma_b^2 + sigma_e^2 / N_g), not N_g times one frame (with a
+non-Gaussian law: the Fisher information of the group mean under that law). The corners enter
+the bound used for the targets as edge line parameters (below). Parameters: the camera pose
+(GTSAM tangent, the chart of the marginals) and the depth scale. The error laws are measured, not
+assumed: the corner errors of our detector against the exact projections, pooled over every seed
+of this run (below). Efficiency = mean squared error / CRLB.
 
 {crlb_md}
 
