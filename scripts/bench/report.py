@@ -158,6 +158,7 @@ def pooled_noise(arrays: dict[int, dict]):
         MeasurementModel,
         student_t_location_information,
     )
+    from extcal_graph.geometry import invert_pose, project_points
     from extcal_graph.markers import box_marker_map
 
     def stats(kind: str) -> GroupErrorStats:
@@ -222,6 +223,28 @@ def pooled_noise(arrays: dict[int, dict]):
                 ):
                     corr.append(np.concatenate([m, n]))
     corr = np.array(corr)
+    # the same pairs along their shared edge's normal (true normal), per edge of the tag
+    along = {e: [] for e in range(4)}
+    for a in arrays.values():
+        for c in sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")}):
+            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
+            T, K = a[f"design/{c}/world_from_cam"], a[f"design/{c}/K"]
+            lut = {(int(t), int(k)): m for (t, k), m in zip(keys, mean, strict=True)}
+            for t in sorted({int(t) for t, _ in keys}):
+                uv = project_points(K, invert_pose(T), cbi[t])
+                for e in range(4):
+                    ma, mb = lut.get((t, e)), lut.get((t, (e + 1) % 4))
+                    if ma is None or mb is None:
+                        continue
+                    if np.any(np.abs(ma) > threshold) or np.any(np.abs(mb) > threshold):
+                        continue
+                    d = uv[(e + 1) % 4] - uv[e]
+                    n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+                    along[e].append((n @ ma, n @ mb))
+    rho_normal = [
+        float(np.corrcoef(np.array(v).T)[0, 1]) if len(v) > 3 else float("nan")
+        for v in along.values()
+    ]
     rho = (
         [float(np.corrcoef(corr[:, i], corr[:, 2 + i])[0, 1]) for i in range(2)]
         if len(corr) > 3
@@ -297,6 +320,7 @@ def pooled_noise(arrays: dict[int, dict]):
         "corner_sigma_e_all_px": se_all.tolist(),
         "corner_bias_px": bias.tolist(),
         "corner_adjacent_corr": rho,
+        "corner_adjacent_corr_along_edge_normal": rho_normal,
         "corner_err_p50_p99_max_px": [
             float(np.median(big)),
             float(np.percentile(big, 99)),
@@ -608,8 +632,10 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
             ],
         ),
         "",
-        "The corner errors are not independent: adjacent corners' errors along their shared "
-        "edge's normal are anti-correlated (the table above), because our detector fits a "
+        "The corner errors are not independent: adjacent corners' errors are anti-correlated (the "
+        "table above), along their shared edge's normal at "
+        + " / ".join(_f(v, 2) for v in ni["corner_adjacent_corr_along_edge_normal"])
+        + " (top / right / bottom / left edge, core groups), because our detector fits a "
         "line to each edge and an angle error of a line moves its two end corners in opposite "
         "directions (docs/method.md, 'Corners as edge lines'). Expressed as each edge's offset "
         "and angle (graph/edges.py; in units of (L / 100 px)^-1/2, L the edge length), the same "
