@@ -165,3 +165,16 @@ def test_an_unrefined_corner_stays_per_corner_and_its_edges_keep_end_rows():
     # the two edges through the unrefined corner keep one END row each from their other corner
     assert sorted(edges.kind[rows].tolist()) == [OFFSET, OFFSET, ANGLE, ANGLE, END, END]
     assert k not in edges.corner_a[rows] and k not in edges.corner_b[rows]
+
+
+def test_our_detector_on_rendered_frames_has_the_edge_line_structure():
+    """The same check on the rendered simulator with our edge-fit detector (one seed)."""
+    from extcal_graph.graph.edges import temporal_edge_correlation
+    from extcal_graph.pipeline import PipelineConfig, observe
+    from extcal_graph.sim import SimConfig, simulate_session
+
+    sess = simulate_session(MAP, default_rig(MAP, 4, 0), SimConfig(n_frames=10, seed=0))
+    r = temporal_edge_correlation(observe(sess.streams, PipelineConfig()))
+    assert r.n_groups >= 10
+    assert np.all(r.along_normal < -0.3), r.along_normal
+    assert abs(r.control) < 0.15

@@ -337,6 +337,22 @@ def bundle_adjust(
     return rig_from_cam, medians
 
 
+def test_real_apriltag_corner_noise_has_the_edge_line_structure(aviary):
+    """The graph's corner model (graph/edges.py): corners are intersections of fitted edge
+    lines, so an edge's two end corners scatter in opposite directions along its normal. On
+    the real detections (AprilTag 3; the static wall tags, frame to frame) they do; the control
+    pair (one corner along the edge, the other along the normal) does not correlate."""
+    from extcal_graph.graph.edges import temporal_edge_correlation
+
+    wand_ids = {int(i) for i in aviary.wand.corners_by_id()}
+    r = temporal_edge_correlation(aviary.obs, wand_ids)
+    print(f"\nreal corner scatter along edge normals: {np.round(r.along_normal, 3)}, "
+          f"control {r.control:.3f}, {r.n_groups} (camera, tag) groups")  # fmt: skip
+    assert r.n_groups > 100 and r.n_samples > 5000
+    assert np.all(r.along_normal < -0.25), r.along_normal
+    assert abs(r.control) < 0.1
+
+
 def test_apriltag_object_corners_are_tagslam_order():
     h = WAND_TAG_SIZE_M / 2
     np.testing.assert_array_equal(

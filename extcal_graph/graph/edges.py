@@ -268,3 +268,72 @@ def make_edge_factor(
         return robust
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(kind)), [pose_key], error)
+
+
+@dataclass
+class EdgeCorrelation:
+    """Frame-to-frame corner scatter of static tags, along each edge's normal."""
+
+    along_normal: np.ndarray  # (4,) corr(n . dev_a, n . dev_b) per edge (top, right, bottom, left)
+    control: float  # corr(t . dev_a, n . dev_b): the edge direction against the normal (~0)
+    n_groups: int  # (camera, tag) groups used
+    n_samples: int  # frame pairs per edge (median over the edges)
+    sigma_px: np.ndarray  # (4,) 1.4826 MAD of the normal deviations per edge
+
+
+def temporal_edge_correlation(
+    cams,
+    exclude_ids: set[int] = frozenset(),
+    min_frames: int = 10,
+    max_motion_px: float = 2.0,
+    gate_sigmas: float = 5.0,
+) -> EdgeCorrelation:
+    """Does a detector's corner noise have the edge-line structure this module models?
+
+    For every (camera, tag) seen in >= min_frames frames without moving (every corner within
+    max_motion_px of its median: a static tag in a static camera), the corners' deviations from
+    their medians are projected on each edge's normal; under the edge-line model (fitted lines,
+    independent offset and angle) the two end corners of an edge correlate negatively,
+    (s_o^2 - s_a^2) / (s_o^2 + s_a^2), -0.5 for evenly spread edge samples; for independent
+    corners 0. Deviations beyond gate_sigmas robust sigmas are left out."""
+    pairs: dict[int, list] = {e: [] for e in range(4)}
+    control: list = []
+    n_groups = 0
+    for cam in cams:
+        by: dict[int, list] = {}
+        for f in cam.frames:
+            for i, t in enumerate(f.ids):
+                if int(t) not in exclude_ids:
+                    by.setdefault(int(t), []).append(f.corners_px[i])
+        for lst in by.values():
+            if len(lst) < min_frames:
+                continue
+            a = np.asarray(lst, dtype=float)
+            med = np.median(a, axis=0)
+            if np.max(np.linalg.norm(a - med, axis=2)) > max_motion_px:
+                continue
+            n_groups += 1
+            dev = a - med
+            for e, (ca, cb) in enumerate(_EDGE_CORNERS):
+                d = med[cb] - med[ca]
+                d = d / np.linalg.norm(d)
+                n = np.array([-d[1], d[0]])
+                pairs[e] += list(zip(dev[:, ca] @ n, dev[:, cb] @ n, strict=True))
+                control += list(zip(dev[:, ca] @ d, dev[:, cb] @ n, strict=True))
+
+    def corr(v) -> tuple[float, float, int]:
+        v = np.asarray(v, dtype=float).reshape(-1, 2)
+        if len(v) < 4:
+            return float("nan"), float("nan"), len(v)
+        s = 1.4826 * np.median(np.abs(v))
+        core = np.all(np.abs(v) <= gate_sigmas * max(s, 1e-12), axis=1)
+        return float(np.corrcoef(v[core].T)[0, 1]), float(s), int(core.sum())
+
+    per_edge = [corr(pairs[e]) for e in range(4)]
+    return EdgeCorrelation(
+        along_normal=np.array([c[0] for c in per_edge]),
+        control=corr(control)[0],
+        n_groups=n_groups,
+        n_samples=int(np.median([c[2] for c in per_edge])),
+        sigma_px=np.array([c[1] for c in per_edge]),
+    )
