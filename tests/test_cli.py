@@ -93,6 +93,21 @@ def test_folder_source_without_path_is_a_usage_error(tmp_path):
     assert "source.path" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("noise.corner_model=lines", "noise.corner_model"),
+        ("graph.corner_loss=l2", "graph.corner_loss"),
+    ],
+)
+def test_an_unknown_model_choice_is_a_usage_error(tmp_path, override, key):
+    out = tmp_path / "r.json"
+    proc = run_cli(override, f"output.json={out}", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert key in proc.stderr and "use " in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
 def test_multirun_with_the_joblib_launcher(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "extcal_graph.cli", "-m", "hydra/launcher=joblib",

@@ -15,6 +15,7 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pinhole_pixels
 from extcal_graph.graph.edges import EdgeMeasurements, camera_rows, make_edge_factor
 from extcal_graph.graph.factors import (
@@ -44,6 +45,14 @@ class GraphConfig:
     tag_prior_sigma_mm: float = 1.0
     tag_prior_sigma_deg: float = 0.2
     corner_loss: str = "cauchy"  # robust loss of the reprojection factors: cauchy | huber
+
+    def __post_init__(self) -> None:
+        if self.corner_loss not in ("cauchy", "huber"):
+            raise ConfigError(
+                None,
+                f"graph.corner_loss={self.corner_loss!r} is unknown",
+                "use cauchy or huber (docs/method.md)",
+            )
 
 
 @dataclass

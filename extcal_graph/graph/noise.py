@@ -17,6 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from extcal_graph.errors import ConfigError
+
+CORNER_MODELS = ("edges", "corners")
+
 
 @dataclass(frozen=True)
 class NoiseConfig:
@@ -36,6 +40,14 @@ class NoiseConfig:
     view_angle_exponent_along: float = 0.0  # along it: measured flat (docs/method.md)
     per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
     corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
+
+    def __post_init__(self) -> None:
+        if self.corner_model not in CORNER_MODELS:
+            raise ConfigError(
+                None,
+                f"noise.corner_model={self.corner_model!r} is unknown",
+                f"use one of {', '.join(CORNER_MODELS)} (docs/method.md)",
+            )
 
 
 def group_sizes(group: np.ndarray) -> np.ndarray:
