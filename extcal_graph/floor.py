@@ -11,6 +11,7 @@ normal_cam. See docs/ground.md.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import cv2
@@ -436,3 +437,21 @@ def fit_floor_without_prior(
         return cand
     return fit_floor_or_reason(depth_m, confidence, intrinsics, cand, exclude_mask, cfg,
                                exclude_box_cam)  # fmt: skip
+
+
+def record_floor_result(
+    name: str,
+    ci: int,
+    out: FloorFit | str,
+    fits: dict[int, FloorFit],
+    skipped: dict[int, str],
+    log: logging.Logger,
+) -> None:
+    """File camera ci's floor fit (or the reason there is none) and log it on `log`."""
+    if isinstance(out, FloorFit):
+        fits[ci] = out
+        log.info("%s: floor found, %d inliers, residual RMS %.1f mm, height %.3f m", name,
+                 out.n_inliers, 1e3 * out.residual_rms_m, out.height_m)  # fmt: skip
+    else:
+        skipped[ci] = out
+        log.info("%s: no floor factor: %s", name, out)

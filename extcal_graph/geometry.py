@@ -78,3 +78,35 @@ def project_points(
 ) -> np.ndarray:
     """Pinhole projection (no distortion) of (N, 3) world points; returns (N, 2) pixels."""
     return pinhole_pixels(K, transform_points(cam_from_world, points_world))
+
+
+def pixels_and_pose_jacobians(
+    world_from_cam: np.ndarray,
+    K: np.ndarray,
+    points_world: np.ndarray,
+    min_z: float = 1e-6,
+    jacobians: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, 2) pinhole pixels of world points and (N, 2, 6) their derivative wrt the camera
+    pose in GTSAM's tangent [w, v] (right perturbation world_from_cam * Exp(xi)).
+
+    p_c = R^T (p - t); with R' = R Exp(w), t' = t + R v: d p_c = p_c x w - v. Points with
+    z < min_z are clamped there (a point behind the camera: large, finite values)."""
+    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
+    pc = (np.asarray(points_world, dtype=float) - t) @ R
+    z = np.maximum(pc[:, 2], min_z)
+    iz = 1.0 / z
+    fx, fy = K[0, 0], K[1, 1]
+    uv = np.column_stack([fx * pc[:, 0] * iz + K[0, 2], fy * pc[:, 1] * iz + K[1, 2]])
+    if not jacobians:
+        return uv, None
+    du = np.zeros((len(pc), 2, 3))
+    du[:, 0, 0] = fx * iz
+    du[:, 0, 2] = -fx * pc[:, 0] * iz * iz
+    du[:, 1, 1] = fy * iz
+    du[:, 1, 2] = -fy * pc[:, 1] * iz * iz
+    sk = np.zeros((len(pc), 3, 3))
+    sk[:, 0, 1], sk[:, 0, 2] = -pc[:, 2], pc[:, 1]
+    sk[:, 1, 0], sk[:, 1, 2] = pc[:, 2], -pc[:, 0]
+    sk[:, 2, 0], sk[:, 2, 1] = -pc[:, 1], pc[:, 0]
+    return uv, np.concatenate([du @ sk, -du], axis=2)

@@ -23,6 +23,7 @@ from extcal_graph.floor import (
     expected_floor_cam,
     fit_floor_or_reason,
     object_pixel_mask,
+    record_floor_result,
 )
 from extcal_graph.geometry import make_pose
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
@@ -343,13 +344,7 @@ def plan_ground(
             cfg=fcfg,
             exclude_box_cam=(T, lo - fcfg.object_margin_m, hi + fcfg.object_margin_m),
         )
-        if isinstance(out, FloorFit):
-            plan.floor_fits[ci] = out
-            log.info("%s: floor found, %d inliers, residual RMS %.1f mm, height %.3f m", o.name,
-                     out.n_inliers, 1e3 * out.residual_rms_m, out.height_m)  # fmt: skip
-        else:
-            plan.floor_skipped[ci] = out
-            log.info("%s: no floor factor: %s", o.name, out)
+        record_floor_result(o.name, ci, out, plan.floor_fits, plan.floor_skipped, log)
     plan.extra_factors = floor_factor_adders(plan.floor_fits, floor, fcfg.huber_k)
     return plan
 

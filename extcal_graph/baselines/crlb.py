@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from extcal_graph.geometry import invert_pose, project_points, skew
+from extcal_graph.geometry import invert_pose, pixels_and_pose_jacobians, project_points
 from extcal_graph.graph.marginals import world_axis_sigmas
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap
@@ -209,19 +209,7 @@ def camera_design(
 
 def corner_jacobians(world_from_cam: np.ndarray, K: np.ndarray, points_m: np.ndarray) -> np.ndarray:
     """(G, 2, 6) d pixel / d xi for world points, xi the body-frame tangent of world_from_cam."""
-    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
-    pc = (points_m - t) @ R  # R^T (p - t)
-    x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
-    fx, fy = K[0, 0], K[1, 1]
-    du = np.zeros((len(pc), 2, 3))
-    du[:, 0, 0] = fx / z
-    du[:, 0, 2] = -fx * x / z**2
-    du[:, 1, 1] = fy / z
-    du[:, 1, 2] = -fy * y / z**2
-    dpc = np.zeros((len(pc), 3, 6))
-    dpc[:, :, :3] = np.stack([skew(p) for p in pc])
-    dpc[:, :, 3:] = -np.eye(3)
-    return du @ dpc
+    return pixels_and_pose_jacobians(world_from_cam, K, points_m)[1]
 
 
 def depth_jacobians(
@@ -418,18 +406,22 @@ def corner_error_stats(
 ) -> GroupErrorStats:
     """Detected minus true corner (px, per axis), grouped by (tag, corner); corners further than
     gate_px from the truth (outliers, a duplicate print) are left out."""
-    truth = true_corners_px(marker_map, world_from_cam, cam.intrinsics.K)
     keys, vals = [], []
+    for tid, err, _ in _detection_errors(cam, world_from_cam, marker_map):
+        for c in np.flatnonzero(np.linalg.norm(err, axis=1) < gate_px):
+            keys.append((tid, int(c)))
+            vals.append(err[c])
+    return _group_stats(keys, vals)
+
+
+def _detection_errors(cam: CameraObservations, world_from_cam: np.ndarray, marker_map: MarkerMap):
+    """(tag id, (4, 2) detected - true corners, (4, 2) true corners) of every map-tag detection."""
+    truth = true_corners_px(marker_map, world_from_cam, cam.intrinsics.K)
     for f in cam.frames:
         for i, tid in enumerate(f.ids):
             tp = truth.get(int(tid))
-            if tp is None:
-                continue
-            err = f.corners_px[i] - tp
-            for c in np.flatnonzero(np.linalg.norm(err, axis=1) < gate_px):
-                keys.append((int(tid), int(c)))
-                vals.append(err[c])
-    return _group_stats(keys, vals)
+            if tp is not None:
+                yield int(tid), f.corners_px[i] - tp, tp
 
 
 def edge_error_stats(
@@ -445,25 +437,19 @@ def edge_error_stats(
     edges with a corner beyond gate_px of the truth are left out."""
     from extcal_graph.graph.edges import EDGE_REFERENCE_PX
 
-    truth = true_corners_px(marker_map, world_from_cam, cam.intrinsics.K)
     keys, vals = [], []
-    for f in cam.frames:
-        for i, tid in enumerate(f.ids):
-            tp = truth.get(int(tid))
-            if tp is None:
+    for tid, err, tp in _detection_errors(cam, world_from_cam, marker_map):
+        ok = np.linalg.norm(err, axis=1) < gate_px
+        for e, (a, b) in enumerate(((0, 1), (1, 2), (2, 3), (3, 0))):
+            if not (ok[a] and ok[b]):
                 continue
-            err = f.corners_px[i] - tp
-            ok = np.linalg.norm(err, axis=1) < gate_px
-            for e, (a, b) in enumerate(((0, 1), (1, 2), (2, 3), (3, 0))):
-                if not (ok[a] and ok[b]):
-                    continue
-                t = tp[b] - tp[a]
-                length = float(np.linalg.norm(t))
-                n = np.array([-t[1], t[0]]) / length
-                scale = (max(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent
-                pa, pb = n @ err[a], n @ err[b]
-                keys += [(int(tid), e, 0), (int(tid), e, 1)]
-                vals += [[0.5 * (pa + pb) / scale], [0.5 * (pb - pa) / scale]]
+            t = tp[b] - tp[a]
+            length = float(np.linalg.norm(t))
+            n = np.array([-t[1], t[0]]) / length
+            scale = (max(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent
+            pa, pb = n @ err[a], n @ err[b]
+            keys += [(tid, e, 0), (tid, e, 1)]
+            vals += [[0.5 * (pa + pb) / scale], [0.5 * (pb - pa) / scale]]
     return _group_stats(keys, vals)
 
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from extcal_graph.geometry import pixels_and_pose_jacobians
 from extcal_graph.graph.factors import huber_sqrt
 from extcal_graph.graph.measurements import CornerMeasurements, _group_ids
 
@@ -165,30 +166,14 @@ def edge_rows(
     (R, 6) Jacobian wrt the pose (GTSAM tangent [w, v], right perturbation T Exp(xi)).
 
     edges_a / edges_b index points_m / uv_px (the camera's corners)."""
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     ca = _coefficient_a(kind)
-    R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
-    pc = (points_m - t) @ R
-    z = np.maximum(pc[:, 2], 1e-6)  # a point behind the camera: a large, finite error
-    iz = 1.0 / z
-    pred = np.column_stack([fx * pc[:, 0] * iz + cx, fy * pc[:, 1] * iz + cy])
+    pred, J = pixels_and_pose_jacobians(world_from_cam, K, points_m, jacobians=want_jacobian)
     r = uv_px - pred
     pa = np.sum(normal_px * r[edges_a], axis=1)
     pb = np.sum(normal_px * r[edges_b], axis=1)
     res = ca * pa + 0.5 * pb
     if not want_jacobian:
         return res, None
-    # d pc = pc x w - v
-    du = np.zeros((len(pc), 2, 3))
-    du[:, 0, 0] = fx * iz
-    du[:, 0, 2] = -fx * pc[:, 0] * iz * iz
-    du[:, 1, 1] = fy * iz
-    du[:, 1, 2] = -fy * pc[:, 1] * iz * iz
-    skew = np.zeros((len(pc), 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2] = -pc[:, 2], pc[:, 1]
-    skew[:, 1, 0], skew[:, 1, 2] = pc[:, 2], -pc[:, 0]
-    skew[:, 2, 0], skew[:, 2, 1] = -pc[:, 1], pc[:, 0]
-    J = np.concatenate([du @ skew, -du], axis=2)  # (C, 2, 6) d pred / d xi
     ja = np.einsum("rk,rkj->rj", normal_px, J[edges_a])
     jb = np.einsum("rk,rkj->rj", normal_px, J[edges_b])
     return res, -(ca[:, None] * ja + 0.5 * jb)

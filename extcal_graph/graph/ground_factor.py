@@ -62,6 +62,16 @@ def floor_residual(
     return res, H_pose, H_scale
 
 
+def floor_noise(fit: FloorFit, huber_k: float | None) -> gtsam.noiseModel.Base:
+    """The fit's 3x3 covariance [tilt_1, tilt_2, height], Huber-robust when huber_k is set."""
+    noise: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(fit.covariance))
+    if huber_k:
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise
+        )
+    return noise
+
+
 def make_floor_factor(
     pose_key: int,
     scale_key: int | None,
@@ -70,11 +80,7 @@ def make_floor_factor(
     huber_k: float | None = 3.0,
 ) -> gtsam.CustomFactor:
     """One 3-dimensional factor on a camera pose (and its depth scale, when it has one)."""
-    noise: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(fit.covariance))
-    if huber_k:
-        noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise
-        )
+    noise = floor_noise(fit, huber_k)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose3(pose_key)

@@ -21,8 +21,14 @@ from dataclasses import dataclass, field
 import gtsam
 import numpy as np
 
-from extcal_graph.floor import FloorFit, fit_floor_without_prior, object_pixel_mask
+from extcal_graph.floor import (
+    FloorFit,
+    fit_floor_without_prior,
+    object_pixel_mask,
+    record_floor_result,
+)
 from extcal_graph.graph.calibrate import CalibrationResult
+from extcal_graph.graph.ground_factor import floor_noise
 from extcal_graph.graph.moving import MovingConfig, S, X, _view_pose
 from extcal_graph.ground import (
     GroundConfig,
@@ -82,11 +88,7 @@ def make_floor_plane_factor(
     pose_key: int, scale_key: int | None, fit: FloorFit, huber_k: float | None = 3.0
 ) -> gtsam.CustomFactor:
     """One 3-dimensional factor on (x<i>, [s<i>], f0)."""
-    noise: gtsam.noiseModel.Base = gtsam.noiseModel.Gaussian.Covariance(np.asarray(fit.covariance))
-    if huber_k:
-        noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(huber_k), noise
-        )
+    noise = floor_noise(fit, huber_k)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         s = values.atDouble(scale_key) if scale_key is not None else 1.0
@@ -280,13 +282,7 @@ def plan_moving_ground(
                 box = (target_from_cam, lo, hi)
         out = fit_floor_without_prior(o.verify_depth_m, o.verify_confidence, o.intrinsics, fcfg,
                                       mask, box)  # fmt: skip
-        if isinstance(out, FloorFit):
-            plan.floor_fits[ci] = out
-            log.info("%s: floor found, %d inliers, residual RMS %.1f mm, height %.3f m", o.name,
-                     out.n_inliers, 1e3 * out.residual_rms_m, out.height_m)  # fmt: skip
-        else:
-            plan.floor_skipped[ci] = out
-            log.info("%s: no floor factor: %s", o.name, out)
+        record_floor_result(o.name, ci, out, plan.floor_fits, plan.floor_skipped, log)
     return plan
 
 
