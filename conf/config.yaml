@@ -63,6 +63,7 @@ target:                  # docs/moving-target.md
   drop_view_rmse_px: 1.5   # views (camera, frame) that do not fit are dropped...
   drop_view_factor: 4.0    # ...when also worse than this x the median view
   static_tag_size_m: null  # tags not on the target become static landmarks of this size (m)
+  corner_model: edges      # each view's tags as fitted edge lines (docs/moving-target.md) | corners
 
 ground:                  # docs/ground.md
   auto_align: false        # express the result in a floor frame (opt-in)

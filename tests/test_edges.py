@@ -178,3 +178,40 @@ def test_our_detector_on_rendered_frames_has_the_edge_line_structure():
     assert r.n_groups >= 10
     assert np.all(r.along_normal < -0.3), r.along_normal
     assert abs(r.control) < 0.15
+
+
+def test_moving_edge_factor_jacobians_match_numerical_differentiation():
+    """The per-view factor on (target_from_world, world_from_cam): GTSAM's linearisation
+    against central differences of its error under each key's retraction."""
+    from extcal_graph.graph.edges import make_moving_edge_factor, view_edges
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    obs, truth = simulate_moving_target(board, ring_rig(2, 0), 12, 0, 0.2)
+    cam = obs[0]
+    f = next(f for f in cam.frames if len(f.ids) >= 4)
+    T_wc = truth.world_from_cam[cam.name]
+    T_tw = invert_pose(truth.world_from_target[f.frame_index])
+    keep = np.ones((len(f.ids), 4), bool)
+    keep[0, 1] = False  # one missing corner: END rows too
+    view = view_edges(f.ids, f.corners_px, keep, board.corners_by_id(), T_tw @ T_wc,
+                      cam.intrinsics.K)  # fmt: skip
+    assert (view.kind == END).sum() == 2
+    O, X = gtsam.symbol("o", 0), gtsam.symbol("x", 0)
+    factor = make_moving_edge_factor(O, X, cam.intrinsics.K, view, 0.05 * view.scale, 1e6)
+    values = gtsam.Values()
+    values.insert(O, gtsam.Pose3(T_tw))
+    values.insert(X, gtsam.Pose3(T_wc))
+    A, b = factor.linearize(values).jacobian()
+    for block, key in enumerate((O, X)):
+        num = np.zeros((len(view), 6))
+        for j in range(6):
+            xi = np.zeros(6)
+            xi[j] = 1e-7
+            e = []
+            for sign in (1, -1):
+                v = gtsam.Values(values)
+                v.update(key, values.atPose3(key).retract(sign * xi))
+                e.append(factor.whitenedError(v))
+            num[:, j] = (np.asarray(e[0]) - np.asarray(e[1])) / 2e-7
+        assert np.allclose(A[:, 6 * block : 6 * block + 6], num, rtol=1e-4, atol=1e-3)

@@ -72,6 +72,30 @@ def _coefficient_a(kind: np.ndarray) -> np.ndarray:
     return np.where(kind == ANGLE, -0.5, 0.5)
 
 
+def tag_rows(at: dict[int, int], predicted_uv_px: np.ndarray, rows: dict[str, list]) -> None:
+    """Append one tag's line-parameter rows to `rows` (lists "a", "b", "edge", "kind",
+    "normal", "length"). at: corner index 0..3 -> the measurement's row of that corner (only the
+    corners measured); predicted_uv_px: the tag's 4 corners projected (normals, lengths)."""
+    for ei, (ca, cb) in enumerate(_EDGE_CORNERS):
+        t = predicted_uv_px[cb] - predicted_uv_px[ca]
+        length = float(np.linalg.norm(t))
+        normal = np.array([-t[1], t[0]]) / max(length, 1e-9)
+        if ca in at and cb in at:
+            pairs = [(at[ca], at[cb], OFFSET), (at[ca], at[cb], ANGLE)]
+        elif ca in at or cb in at:
+            c = at.get(ca, at.get(cb))
+            pairs = [(c, c, END)]
+        else:
+            continue
+        for a, b, kind in pairs:
+            rows["a"].append(a)
+            rows["b"].append(b)
+            rows["edge"].append(ei)
+            rows["kind"].append(kind)
+            rows["normal"].append(normal)
+            rows["length"].append(length)
+
+
 def collect_edges(
     corners: CornerMeasurements,
     predicted_uv_px: dict[tuple[int, int], np.ndarray],
@@ -100,24 +124,7 @@ def collect_edges(
         if pred is None:
             continue
         covered[idx] = True
-        for ei, (ca, cb) in enumerate(_EDGE_CORNERS):
-            t = pred[cb] - pred[ca]
-            length = float(np.linalg.norm(t))
-            normal = np.array([-t[1], t[0]]) / max(length, 1e-9)
-            if ca in at and cb in at:
-                pairs = [(at[ca], at[cb], OFFSET), (at[ca], at[cb], ANGLE)]
-            elif ca in at or cb in at:
-                c = at.get(ca, at.get(cb))
-                pairs = [(c, c, END)]
-            else:
-                continue
-            for a, b, kind in pairs:
-                rows["a"].append(a)
-                rows["b"].append(b)
-                rows["edge"].append(ei)
-                rows["kind"].append(kind)
-                rows["normal"].append(normal)
-                rows["length"].append(length)
+        tag_rows(at, pred, rows)
     a = np.asarray(rows["a"], int)
     b = np.asarray(rows["b"], int)
     edge = np.asarray(rows["edge"], int)
@@ -322,3 +329,93 @@ def temporal_edge_correlation(
         n_samples=int(np.median([c[2] for c in per_edge])),
         sigma_px=np.array([c[1] for c in per_edge]),
     )
+
+
+@dataclass
+class ViewEdges:
+    """The edge rows of one view of a moving target (points in the target frame)."""
+
+    points_m: np.ndarray  # (C, 3) the view's kept corners, target frame
+    uv_px: np.ndarray  # (C, 2) measured
+    a: np.ndarray  # (R,) into points_m / uv_px
+    b: np.ndarray
+    kind: np.ndarray
+    normal_px: np.ndarray  # (R, 2)
+    scale: np.ndarray  # (R,)
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+    def unit_residuals(self, target_from_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """(R,) residuals in units of their scale at a pose."""
+        res, _ = edge_rows(target_from_cam, K, self.points_m, self.uv_px, self.a, self.b,
+                           self.kind, self.normal_px, want_jacobian=False)  # fmt: skip
+        return res / self.scale
+
+
+def view_edges(
+    ids: np.ndarray,
+    corners_px: np.ndarray,
+    corner_keep: np.ndarray,
+    corners_by_id: dict[int, np.ndarray],
+    target_from_cam: np.ndarray,
+    K: np.ndarray,
+    length_exponent: float = 0.5,
+) -> ViewEdges:
+    """Edge rows of one view: every kept tag's edges, normals from the pose's projection."""
+    cam_from_target = np.linalg.inv(target_from_cam)
+    rows: dict[str, list] = {n: [] for n in ("a", "b", "edge", "kind", "normal", "length")}
+    pts, uv = [], []
+    for i, tid in enumerate(ids):
+        keep = np.flatnonzero(corner_keep[i])
+        if not len(keep):
+            continue
+        q = corners_by_id[int(tid)]
+        at = {}
+        for c in keep:
+            at[int(c)] = len(pts)
+            pts.append(q[c])
+            uv.append(corners_px[i, c])
+        pc = q @ cam_from_target[:3, :3].T + cam_from_target[:3, 3]
+        pred = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+        tag_rows(at, pred, rows)
+    length = np.asarray(rows["length"], float)
+    return ViewEdges(
+        points_m=np.asarray(pts, float).reshape(-1, 3),
+        uv_px=np.asarray(uv, float).reshape(-1, 2),
+        a=np.asarray(rows["a"], int),
+        b=np.asarray(rows["b"], int),
+        kind=np.asarray(rows["kind"], int),
+        normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
+        scale=(np.maximum(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent,
+    )
+
+
+def make_moving_edge_factor(
+    target_key: int,
+    pose_key: int,
+    K: np.ndarray,
+    view: ViewEdges,
+    sigma: np.ndarray,
+    huber_k: float,
+) -> gtsam.CustomFactor:
+    """The edge rows of one view of a moving target, Huber-robust per row: the camera in the
+    target frame is C = target_from_world * world_from_cam; with right perturbations
+    d/d(world_from_cam) = d/dC and d/d(target_from_world) = d/dC Ad(world_from_cam^-1)."""
+    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        target_from_world = values.atPose3(target_key)
+        world_from_cam = values.atPose3(pose_key)
+        C = target_from_world.compose(world_from_cam).matrix()
+        res, J = edge_rows(C, K, view.points_m, view.uv_px, view.a, view.b, view.kind,
+                           view.normal_px, H is not None)  # fmt: skip
+        robust, d = huber_sqrt(res * inv_sigma, huber_k)
+        if H is not None:
+            Jw = J * (inv_sigma * d)[:, None]
+            H[0] = Jw @ world_from_cam.inverse().AdjointMap()
+            H[1] = Jw
+        return robust
+
+    noise = gtsam.noiseModel.Unit.Create(len(view))
+    return gtsam.CustomFactor(noise, [target_key, pose_key], error)

@@ -27,6 +27,13 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, pinhole_pixels
 from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
+from extcal_graph.graph.edges import (
+    ANGLE,
+    OFFSET,
+    ViewEdges,
+    make_moving_edge_factor,
+    view_edges,
+)
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
@@ -36,6 +43,7 @@ from extcal_graph.graph.factors import (
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.measurements import tag_planes
+from extcal_graph.graph.noise import CORNER_MODELS
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations, DepthSamples
@@ -71,7 +79,17 @@ class MovingConfig:
     depth_scale_sigma: float = 0.01  # per-camera depth scale prior 1 +- this
     use_chessboard: bool = True  # ChArUco chessboard corners as extra points, where detected
     chessboard_sigma_px: float = 0.3  # prior; re-estimated from residuals as its own level
+    corner_model: str = "edges"  # edges: each view's tags as fitted edge lines (graph/edges.py)
+    edge_length_exponent: float = 0.5  # edge line sigma x (edge length / 100 px)^-exponent
     solver: SolverConfig = field(default_factory=SolverConfig)
+
+    def __post_init__(self) -> None:
+        if self.corner_model not in CORNER_MODELS:
+            raise ConfigError(
+                None,
+                f"target.corner_model={self.corner_model!r} is unknown",
+                f"use one of {', '.join(CORNER_MODELS)} (docs/moving-target.md)",
+            )
 
 
 @dataclass
@@ -115,6 +133,7 @@ class MovingReport:
     chessboard_points: int = 0  # ChArUco chessboard corner factors in the final graph
     chessboard_points_dropped: int = 0  # detected but > view_inlier_px from their view's PnP
     chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
+    edge_sigma_px: dict | None = None  # corner_model=edges: offset / angle levels at 100 px
 
     def to_json(self) -> dict:
         return self.__dict__.copy()
@@ -350,13 +369,20 @@ def calibrate_moving(
 
     sigma = cfg.corner_sigma_px
     chess_sigma = cfg.chessboard_sigma_px
+    # edge model: one level per kind, the corner prior spread over the two line parameters
+    edge_sigma = (
+        {OFFSET: sigma / np.sqrt(2.0), ANGLE: sigma / np.sqrt(2.0)}
+        if cfg.corner_model == "edges"
+        else None
+    )
     has_chess = any(len(v.chess_ids) for v in views)
     planes = tag_planes(corners_by_id)
     depth_sigma_b: dict[int, float] = {}
     depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
     values = report = None
-    last_pass = 2 if has_chess else 1  # two sigma levels: one more pass for them to settle
+    # two or more sigma levels: one more pass for them to settle
+    last_pass = 2 if has_chess or edge_sigma is not None else 1
     for pass_ in range(last_pass + 1):
         graph, initial = _build(
             cams,
@@ -370,6 +396,8 @@ def calibrate_moving(
             anchor_set,
             chess_by_id,
             chess_sigma,
+            edge_sigma,
+            cfg.edge_length_exponent,
         )
         _add_static_tags(
             graph, initial, cams, statics, tag_from_world, static_local, sigma, cfg.huber_k
@@ -379,7 +407,14 @@ def calibrate_moving(
         )
         for add in extra_factors:
             add(graph, initial)
-        if pass_ == 1 and not dropped and not has_depth and not has_chess and not extra_factors:
+        if (
+            pass_ == 1
+            and not dropped
+            and not has_depth
+            and not has_chess
+            and not extra_factors
+            and edge_sigma is None
+        ):
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(graph, initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
@@ -423,11 +458,33 @@ def calibrate_moving(
                 for v in views
             ]
         )
-        n_obs = r.size + rc.size
+        unit_e = kind_e = None
+        if edge_sigma is not None:
+            ve = [(_view_edges(v, cams, world_from_cam, target_from_world, corners_by_id, cfg), v)
+                  for v in views]  # fmt: skip
+            unit_e = np.concatenate(
+                [np.zeros(0)]
+                + [
+                    e.unit_residuals(
+                        target_from_world[v.set_index] @ world_from_cam[v.cam],
+                        cams[v.cam].intrinsics.K,
+                    )
+                    for e, v in ve
+                ]
+            )
+            kind_e = np.concatenate([np.zeros(0, int)] + [e.kind for e, _ in ve])
+        n_obs = (r.size if unit_e is None else len(unit_e)) + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
-        # the degrees of freedom shared out over both levels (corners only: n - p)
+        # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
         sigma = max(float(np.sqrt(np.sum(r**2) / (r.size * dof))), cfg.corner_sigma_floor_px)
+        if unit_e is not None:
+            for kind in (OFFSET, ANGLE):
+                u = unit_e[kind_e == kind]
+                if len(u):
+                    edge_sigma[kind] = max(
+                        float(np.sqrt(np.sum(u**2) / (len(u) * dof))), cfg.corner_sigma_floor_px
+                    )
         if rc.size:
             chess_sigma = max(
                 float(np.sqrt(np.sum(rc**2) / (rc.size * dof))), cfg.corner_sigma_floor_px
@@ -522,10 +579,17 @@ def calibrate_moving(
         chessboard_points=sum(len(v.chess_ids) for v in views),
         chessboard_points_dropped=n_chess_dropped,
         chessboard_sigma_px=chess_sigma if has_chess else None,
+        edge_sigma_px=(
+            {"offset": edge_sigma[OFFSET], "angle": edge_sigma[ANGLE]} if edge_sigma else None
+        ),
     )
     noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
     if has_chess:
         noise["chessboard_sigma_px"] = chess_sigma
+    if edge_sigma is not None:
+        noise["corner_model"] = "edges"
+        noise["edge_offset_sigma_px"] = edge_sigma[OFFSET]
+        noise["edge_angle_sigma_px"] = edge_sigma[ANGLE]
     size = {
         "projection_factors": graph.size(),
         "target_poses": len(target_from_world),
@@ -547,6 +611,8 @@ def _build(
     anchor_set=None,
     chess_by_id=None,
     chess_sigma=None,
+    edge_sigma=None,
+    edge_length_exponent=0.5,
 ):
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
@@ -574,6 +640,23 @@ def _build(
     noise = projection_noise(sigma, huber_k)
     for v in views:
         if v.set_index not in target_from_world:
+            continue
+        if edge_sigma is not None:
+            K = cams[v.cam].intrinsics.K
+            T = target_from_world[v.set_index] @ world_from_cam[v.cam]
+            e = view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K,
+                           edge_length_exponent)  # fmt: skip
+            if len(e):
+                level = np.where(
+                    e.kind == OFFSET,
+                    edge_sigma[OFFSET],
+                    np.where(e.kind == ANGLE, edge_sigma[ANGLE], np.hypot(*edge_sigma.values())),
+                )
+                graph.add(
+                    make_moving_edge_factor(
+                        O(v.set_index), X(v.cam), K, e, level * e.scale, huber_k
+                    )  # fmt: skip
+                )
             continue
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
@@ -619,6 +702,12 @@ def _build(
                 )
             )
     return graph, values
+
+
+def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, cfg) -> ViewEdges:
+    T = target_from_world[v.set_index] @ world_from_cam[v.cam]
+    return view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T,
+                      cams[v.cam].intrinsics.K, cfg.edge_length_exponent)  # fmt: skip
 
 
 def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
