@@ -400,7 +400,17 @@ def calibrate_moving(
             cfg.edge_length_exponent,
         )
         _add_static_tags(
-            graph, initial, cams, statics, tag_from_world, static_local, sigma, cfg.huber_k
+            graph,
+            initial,
+            cams,
+            statics,
+            tag_from_world,
+            static_local,
+            sigma,
+            cfg.huber_k,
+            world_from_cam,
+            edge_sigma,
+            cfg.edge_length_exponent,
         )
         has_depth = _add_depth(
             graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
@@ -647,16 +657,8 @@ def _build(
             e = view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K,
                            edge_length_exponent)  # fmt: skip
             if len(e):
-                level = np.where(
-                    e.kind == OFFSET,
-                    edge_sigma[OFFSET],
-                    np.where(e.kind == ANGLE, edge_sigma[ANGLE], np.hypot(*edge_sigma.values())),
-                )
-                graph.add(
-                    make_moving_edge_factor(
-                        O(v.set_index), X(v.cam), K, e, level * e.scale, huber_k
-                    )  # fmt: skip
-                )
+                sig = _edge_level(e, edge_sigma) * e.scale
+                graph.add(make_moving_edge_factor(O(v.set_index), X(v.cam), K, e, sig, huber_k))
             continue
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
@@ -702,6 +704,14 @@ def _build(
                 )
             )
     return graph, values
+
+
+def _edge_level(e: ViewEdges, edge_sigma: dict[int, float]) -> np.ndarray:
+    """(R,) the level of each row's kind (END: offset and angle variances added)."""
+    end = float(np.hypot(edge_sigma[OFFSET], edge_sigma[ANGLE]))
+    return np.where(
+        e.kind == OFFSET, edge_sigma[OFFSET], np.where(e.kind == ANGLE, edge_sigma[ANGLE], end)
+    )
 
 
 def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, cfg) -> ViewEdges:
@@ -896,15 +906,38 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
     return out
 
 
-def _add_static_tags(graph, values, cams, statics, tag_from_world, local, sigma, huber_k):
+def _add_static_tags(
+    graph,
+    values,
+    cams,
+    statics,
+    tag_from_world,
+    local,
+    sigma,
+    huber_k,
+    world_from_cam=None,
+    edge_sigma=None,
+    edge_length_exponent=0.5,
+):
     """Static landmarks. A static camera seeing a static tag repeats the same measurement every
     frame (its error repeats too: docs/method.md), so the N repeats enter as their median with
-    the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper."""
+    the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper.
+    With edge_sigma (the edge-line model), one edge factor per (camera, tag) on its median."""
     if not statics:
         return
-    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
     for tid, T in tag_from_world.items():
         values.insert(W(tid), pose3(T))
+    if edge_sigma is not None:
+        for (ci, tid), uv in _static_medians(statics).items():
+            K = cams[ci].intrinsics.K
+            T = tag_from_world[tid] @ world_from_cam[ci]
+            e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
+                           edge_length_exponent)  # fmt: skip
+            sig = _edge_level(e, edge_sigma) * e.scale
+            graph.add(make_moving_edge_factor(W(tid), X(ci), K, e, sig, huber_k))
+        return
+    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
+    for tid in tag_from_world:
         for c in range(4):
             key = P(tid * 4 + c)
             values.insert(key, gtsam.Point3(*local[c]))
