@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate every benchmark of docs/benchmarks.md from scratch, then the page itself.
 #
-#   scripts/bench/run_all.sh                 # 50 seeds, 2 workers: about 20-30 min on 2 cores
+#   scripts/bench/run_all.sh                 # 50 seeds, 2 workers: about 4-5 min on 2 cores
 #   BENCH_SEEDS=8 scripts/bench/run_all.sh   # a quick look (the page then says 8 seeds)
 #
 # Stages: machine info; the seed matrix (Hydra multirun of scripts/bench/seed_job.py, joblib
