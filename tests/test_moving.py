@@ -114,3 +114,30 @@ def test_world_can_be_the_target_at_a_chosen_frame():
         d_mm = (c.world_from_cam[:3, 3] - expected[:3, 3]) * 1e3
         assert np.all(np.abs(d_mm) < 3.5 * c.marginal.sigma_trans_mm), (d_mm, c.marginal)
         assert c.marginal.sigma_trans_mm.max() > 0.1  # no camera is the gauge now
+
+
+def test_edge_model_is_honest_on_edge_line_corner_noise():
+    """Corner noise made by fitted edge lines (what AprilTag and our detector show): the default
+    edge model's sigmas match the errors, the per-corner model's are larger
+    (scripts/eval_moving_corner_models.py has the figures over more seeds)."""
+    from extcal_graph.sim.observations import ObservationNoise, corner_errors
+
+    ratios = {"edges": [], "corners": []}
+    for seed in range(5):
+        obs, truth = simulate_moving_target(BOARD, ring_rig(4, seed), 40, seed, 0.0)
+        rng = np.random.default_rng(100 + seed)
+        for o in obs:
+            for f in o.frames:
+                for i in range(len(f.ids)):
+                    f.corners_px[i] = f.corners_px[i] + corner_errors(
+                        rng, f.corners_px[i], 0.15, ObservationNoise()
+                    )
+        for model in ratios:
+            res, _ = calibrate_moving(obs, BOARD, MovingConfig(corner_model=model))
+            for c in res.cameras[1:]:
+                err_mm = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
+                ratios[model].append(err_mm / c.marginal.sigma_trans_mm)
+    rms = {m: float(np.sqrt(np.mean(np.square(r)))) for m, r in ratios.items()}
+    print(f"\nRMS(error / sigma): {rms}")
+    assert 0.7 < rms["edges"] < 1.4, rms
+    assert rms["corners"] < rms["edges"], rms  # the per-corner model overstates the sigma
