@@ -159,6 +159,7 @@ def pooled_noise(arrays: dict[int, dict]):
         student_t_location_information,
     )
     from extcal_graph.geometry import invert_pose, project_points
+    from extcal_graph.graph.measurements import foreshortening_direction
     from extcal_graph.markers import box_marker_map
 
     def stats(kind: str) -> GroupErrorStats:
@@ -182,20 +183,25 @@ def pooled_noise(arrays: dict[int, dict]):
     threshold = OUTLIER_GATE * robust  # the gate GroupErrorStats.sigmas applied
     outliers: dict[tuple[int, str], set] = {}
     cbi = box_marker_map().corners_by_id()
-    rows_angle = []  # (viewing angle of the tag in deg, outlier?, |mean error| x, y)
+    # (viewing angle of the tag in deg, outlier?, |mean error| x, y, along / across the
+    # foreshortening direction, measurements.foreshortening_direction)
+    rows_angle = []
     for seed, a in arrays.items():
         for c in sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")}):
             keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
             bad = np.any(np.abs(mean) > threshold, axis=1)
             outliers[(seed, c)] = {(int(t), int(k)) for (t, k) in keys[bad]}
-            eye = a[f"design/{c}/world_from_cam"][:3, 3]
-            for (t, _), b, m in zip(keys, bad, mean, strict=True):
+            T, K = a[f"design/{c}/world_from_cam"], a[f"design/{c}/K"]
+            eye = T[:3, 3]
+            for (t, k), b, m in zip(keys, bad, mean, strict=True):
                 q = cbi[int(t)]
                 n = -np.cross(q[1] - q[0], q[3] - q[0])
                 v = eye - q.mean(axis=0)
                 cosang = n @ v / (np.linalg.norm(n) * np.linalg.norm(v))
                 ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-                rows_angle.append((ang, float(b), abs(m[0]), abs(m[1])))
+                d = foreshortening_direction(K, invert_pose(T), q[int(k)], n / np.linalg.norm(n))
+                along, across = m @ d, m[1] * d[0] - m[0] * d[1]
+                rows_angle.append((ang, float(b), abs(m[0]), abs(m[1]), abs(along), abs(across)))
     ra = np.array(rows_angle)
     by_angle = []
     for lo, hi in ((0, 45), (45, 60), (60, 70), (70, 80), (80, 90)):
@@ -203,9 +209,13 @@ def pooled_noise(arrays: dict[int, dict]):
         core_sel = sel & (ra[:, 1] == 0)
         if not sel.any():
             continue
-        rms = float(np.sqrt(np.mean(ra[core_sel, 2:] ** 2))) if core_sel.any() else float("nan")
+
+        def core_rms(cols, core_sel=core_sel):
+            return float(np.sqrt(np.mean(ra[core_sel][:, cols] ** 2))) if core_sel.any() else np.nan
+
         inv_cos = float(np.mean(1.0 / np.cos(np.radians(ra[sel, 0]))))
-        by_angle.append([f"{lo}-{hi}", int(sel.sum()), float(ra[sel, 1].mean()), rms, inv_cos])
+        by_angle.append([f"{lo}-{hi}", int(sel.sum()), float(ra[sel, 1].mean()),
+                         core_rms([2, 3]), inv_cos, core_rms([4]), core_rms([5])])  # fmt: skip
     # adjacent corners of one tag (they share an edge line in the edge fit): correlation of
     # their systematic errors, per axis
     corr = []
@@ -625,9 +635,11 @@ def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
                 "core RMS systematic error per axis (px)",
                 "mean 1 / cos(angle)",
                 "core RMS / mean 1/cos (px)",
+                "core RMS along the foreshortening (px)",
+                "core RMS across it (px)",
             ],
             [
-                [b[0], b[1], _f(b[2], 2), _f(b[3]), _f(b[4]), _f(b[3] / b[4])]
+                [b[0], b[1], _f(b[2], 2), _f(b[3]), _f(b[4]), _f(b[3] / b[4]), _f(b[5]), _f(b[6])]
                 for b in ni["corner_outliers_by_view_angle"]
             ],
         ),
