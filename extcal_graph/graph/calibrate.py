@@ -213,40 +213,31 @@ def calibrate_observations(
     # temporal scatter inside repeat groups
     sig_e_c = temporal_sigma(corners.unit_residuals(corners.uv_px), corners.group)
     sig_e_d = temporal_sigma(depth.depth_m, depth.group, np.maximum(depth.base_sigma_m, 1e-12))
+    sig_e_e = None
     sigma_b_c = np.full(len(corners), cfg.noise.corner_sigma_px)
     sigma_b_d = np.ones(len(depth))
-    hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
-    hk_e = sig_e_e = sigma_b_e = None
+    sigma_b_e = None
     if edges is not None:
-        unit_e = _edge_unit_residuals(edges, corners, solvable, intrinsics)
-        sig_e_e = _edge_temporal_sigmas(edges, unit_e)
+        sig_e_e = _edge_temporal_sigmas(edges, _edge_unit_residuals(edges, corners, solvable,
+                                                                    intrinsics))  # fmt: skip
         # an isotropic corner sigma s puts s / sqrt(2) on each line parameter
         sigma_b_e = np.full(len(edges), cfg.noise.corner_sigma_px / np.sqrt(2.0))
         sigma_b_e[edges.kind == END] = cfg.noise.corner_sigma_px
-        hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
+    sig_e = (sig_e_c, sig_e_d, sig_e_e)
+    # the prior weights first: the edge leverages of the first estimate use them
+    hk_c, hk_d, hk_e = _all_weights(corners, depth, edges, cfg.noise, sigma_b_c, sigma_b_d,
+                                    sigma_b_e, sig_e)  # fmt: skip
 
     # sigma_b from the residuals at the initial poses: in the static mode each initial pose is
     # already the reprojection least-squares optimum of its camera (PnP refined on all inliers)
+    scale0: dict[int, float] = {}
     if cfg.noise.estimate_from_residuals and solvable:
         scale0 = _initial_depth_scales(depth, solvable, intrinsics)
-        sigma_b_c, sigma_b_d = _systematic_sigmas(
-            corners,
-            depth,
-            solvable,
-            scale0,
-            intrinsics,
-            sig_e_c,
-            sig_e_d,
-            cfg.noise,
-            corner_loss=cfg.graph.corner_loss,
+        sigma_b_c, sigma_b_d, sigma_b_e = _estimate_levels(
+            corners, depth, edges, solvable, scale0, intrinsics, sig_e, cfg
         )
-        hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
-        if edges is not None:
-            unit_e = _edge_unit_residuals(edges, corners, solvable, intrinsics, standardise=True)
-            sigma_b_e = _edge_systematic(edges, unit_e, sig_e_e, solvable, cfg.noise)
-            hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
-    else:
-        scale0 = {}
+        hk_c, hk_d, hk_e = _all_weights(corners, depth, edges, cfg.noise, sigma_b_c, sigma_b_d,
+                                        sigma_b_e, sig_e)  # fmt: skip
     timings["measurements"] = time.perf_counter() - t0
 
     report = None
@@ -254,71 +245,45 @@ def calibrate_observations(
     problem = None
     world_from_cam: dict[int, np.ndarray] = {}
     scale: dict[int, float] = {}
-    t0 = time.perf_counter()
-    if solvable:
+    timings["build"] = timings["solve"] = 0.0
+    poses, initial_scale = solvable, scale0
+    for pass_ in range(2 if solvable else 0):
+        t0 = time.perf_counter()
         problem = build_graph(
             intrinsics,
-            solvable,
+            poses,
             corners,
             depth,
             hk_c,
             hk_d,
             cfg.graph,
-            initial_scale=scale0 or None,
+            initial_scale=initial_scale or None,
             extra_factors=extra_factors,
             edges=edges,
             edge_robust_k=hk_e,
         )
-        timings["build"] = time.perf_counter() - t0
+        timings["build"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         values, report = solve(problem.graph, problem.initial, cfg.solver)
         world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
         scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
-        if cfg.noise.estimate_from_residuals and (
+        timings["solve"] += time.perf_counter() - t0
+        again = cfg.noise.estimate_from_residuals and (
             problem.tag_key_of or cfg.noise.reestimate_after_solve
-        ):
-            # the initial poses are least-squares fits, pulled by the heavy tail of the corner
-            # errors, and map errors were part of their residuals: re-estimate sigma_b at the
-            # robust joint solution (with the refined tags), then solve again
-            moved = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
-            sigma_b_c, sigma_b_d = _systematic_sigmas(
-                moved,
-                depth,
-                world_from_cam,
-                scale,
-                intrinsics,
-                sig_e_c,
-                sig_e_d,
-                cfg.noise,
-                extra_params=6 * len(problem.tag_key_of),
-                corner_loss=cfg.graph.corner_loss,
-            )
-            hk_c, hk_d = _weights(corners, depth, cfg.noise, sigma_b_c, sigma_b_d, sig_e_c, sig_e_d)
-            if edges is not None:
-                unit_e = _edge_unit_residuals(
-                    edges, corners, world_from_cam, intrinsics, standardise=True
-                )
-                sigma_b_e = _edge_systematic(edges, unit_e, sig_e_e, world_from_cam, cfg.noise)
-                hk_e = _edge_weights(edges, cfg.noise, sigma_b_e, sig_e_e)
-            problem = build_graph(
-                intrinsics,
-                world_from_cam,
-                corners,
-                depth,
-                hk_c,
-                hk_d,
-                cfg.graph,
-                initial_scale=scale or None,
-                extra_factors=extra_factors,
-                edges=edges,
-                edge_robust_k=hk_e,
-            )
-            values, report = solve(problem.graph, problem.initial, cfg.solver)
-            world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
-            scale = {
-                ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))
-            }
-    timings["solve"] = time.perf_counter() - t0
+        )
+        if pass_ == 1 or not again:
+            break
+        # the initial poses are least-squares fits, pulled by the heavy tail of the corner
+        # errors, and map errors were part of their residuals: re-estimate sigma_b at the
+        # robust joint solution (with the refined tags), then solve again
+        moved = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
+        sigma_b_c, sigma_b_d, sigma_b_e = _estimate_levels(
+            moved, depth, edges, world_from_cam, scale, intrinsics, sig_e, cfg,
+            extra_params=6 * len(problem.tag_key_of),
+        )  # fmt: skip
+        hk_c, hk_d, hk_e = _all_weights(corners, depth, edges, cfg.noise, sigma_b_c, sigma_b_d,
+                                        sigma_b_e, sig_e)  # fmt: skip
+        poses, initial_scale = world_from_cam, scale
 
     t0 = time.perf_counter()
     marginals: dict[int, CameraMarginal] = {}
@@ -474,6 +439,31 @@ def _predicted_corners(cams, inits, corners_by_id) -> dict[tuple[int, int], np.n
             if np.all(pc[:, 2] > 1e-6):
                 out[(ci, int(tid))] = pinhole_pixels(cam.intrinsics.K, pc)
     return out
+
+
+def _all_weights(corners, depth, edges, cfg: NoiseConfig, sigma_b_c, sigma_b_d, sigma_b_e, sig_e):
+    """Set every measurement's graph sigma from its levels; return the robust thresholds of
+    corners, depth samples and edge rows (None without edges). sig_e: (corner, depth, edge)."""
+    hk_c, hk_d = _weights(corners, depth, cfg, sigma_b_c, sigma_b_d, sig_e[0], sig_e[1])
+    hk_e = _edge_weights(edges, cfg, sigma_b_e, sig_e[2]) if edges is not None else None
+    return hk_c, hk_d, hk_e
+
+
+def _estimate_levels(
+    corners, depth, edges, poses, scale, intrinsics, sig_e, cfg: CalibrationConfig,
+    extra_params: int = 0,
+):  # fmt: skip
+    """(sigma_b of the corners, of the depth samples, of the edge rows or None) from the
+    residuals at `poses` (docs/method.md, "Honest covariances")."""
+    sigma_b_c, sigma_b_d = _systematic_sigmas(
+        corners, depth, poses, scale, intrinsics, sig_e[0], sig_e[1], cfg.noise,
+        extra_params=extra_params, corner_loss=cfg.graph.corner_loss,
+    )  # fmt: skip
+    sigma_b_e = None
+    if edges is not None:
+        unit_e = _edge_unit_residuals(edges, corners, poses, intrinsics, standardise=True)
+        sigma_b_e = _edge_systematic(edges, unit_e, sig_e[2], poses, cfg.noise)
+    return sigma_b_c, sigma_b_d, sigma_b_e
 
 
 def _edge_unit_residuals(
