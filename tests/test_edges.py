@@ -9,7 +9,15 @@ import pytest
 from extcal_graph.baselines.crlb import tangent_error
 from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
-from extcal_graph.graph.edges import ANGLE, END, OFFSET, cauchy_sqrt, collect_edges, edge_rows
+from extcal_graph.graph.edges import (
+    ANGLE,
+    END,
+    OFFSET,
+    camera_edges,
+    cauchy_sqrt,
+    collect_edges,
+    edge_rows,
+)
 from extcal_graph.graph.initialise import InitConfig, initialise_camera
 from extcal_graph.graph.measurements import collect_corners
 from extcal_graph.markers import box_marker_map
@@ -87,11 +95,9 @@ def test_edge_rows_read_offsets_and_angles_from_corner_residuals():
 def test_edge_jacobian_matches_numerical_differentiation():
     cam, corners, predicted = _one_camera()
     edges = collect_edges(corners, predicted)
-    rows = np.flatnonzero(edges.cam == 0)
-    used, local = np.unique(np.r_[edges.corner_a[rows], edges.corner_b[rows]], return_inverse=True)
-    la, lb = local[: len(rows)], local[len(rows) :]
-    args = (cam.intrinsics.K, corners.point_m[used], corners.uv_px[used], la, lb,
-            edges.kind[rows], edges.normal_px[rows])  # fmt: skip
+    rows, local = camera_edges(edges, corners, 0)
+    la, lb = local.a, local.b
+    args = (cam.intrinsics.K, local)
     T = cam.world_from_cam
     res0, J = edge_rows(T, *args)
     num = np.zeros_like(J)
@@ -104,8 +110,8 @@ def test_edge_jacobian_matches_numerical_differentiation():
         num[:, j] = (rp - rm) / 2e-6
     assert np.abs(J - num).max() < 1e-4 * max(1.0, np.abs(num).max())
     # the residual matches a direct projection of the map corners
-    uv = project_points(cam.intrinsics.K, invert_pose(T), corners.point_m[used])
-    r = corners.uv_px[used] - uv
+    uv = project_points(cam.intrinsics.K, invert_pose(T), local.points_m)
+    r = local.uv_px - uv
     direct = np.where(
         edges.kind[rows] == OFFSET,
         0.5 * (np.sum(edges.normal_px[rows] * (r[la] + r[lb]), axis=1)),
@@ -183,7 +189,7 @@ def test_our_detector_on_rendered_frames_has_the_edge_line_structure():
 def test_moving_edge_factor_jacobians_match_numerical_differentiation():
     """The per-view factor on (target_from_world, world_from_cam): GTSAM's linearisation
     against central differences of its error under each key's retraction."""
-    from extcal_graph.graph.edges import make_moving_edge_factor, view_edges
+    from extcal_graph.graph.edges import make_edge_factor, view_edges
     from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
     board = grid_board_map()
@@ -198,7 +204,7 @@ def test_moving_edge_factor_jacobians_match_numerical_differentiation():
                       cam.intrinsics.K)  # fmt: skip
     assert (view.kind == END).sum() == 2
     O, X = gtsam.symbol("o", 0), gtsam.symbol("x", 0)
-    factor = make_moving_edge_factor(O, X, cam.intrinsics.K, view, 0.05 * view.scale, 1e6)
+    factor = make_edge_factor(cam.intrinsics.K, view, 0.05 * view.scale, 1e6, X, O, "huber")
     values = gtsam.Values()
     values.insert(O, gtsam.Pose3(T_tw))
     values.insert(X, gtsam.Pose3(T_wc))

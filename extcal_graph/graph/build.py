@@ -17,7 +17,7 @@ import numpy as np
 
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pinhole_pixels
-from extcal_graph.graph.edges import EdgeMeasurements, camera_rows, make_edge_factor
+from extcal_graph.graph.edges import EdgeMeasurements, camera_edges, make_edge_factor
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
@@ -151,22 +151,17 @@ def build_graph(
         if cfg.refine_tag_poses:
             raise ValueError("edge measurements need fixed map points (refine_tag_poses=False)")
         for ci in cams:
-            rows, used, local_a, local_b = camera_rows(edges, corners, ci)
+            rows, local = camera_edges(edges, corners, ci)
             if not len(rows):
                 continue
             graph.add(
                 make_edge_factor(
-                    X(ci),
                     intrinsics[ci].K,
-                    corners.point_m[used],
-                    corners.uv_px[used],
-                    local_a,
-                    local_b,
-                    edges.kind[rows],
-                    edges.normal_px[rows],
+                    local,
                     edges.sigma[rows],
                     np.asarray(edge_robust_k, dtype=float)[rows],
-                    cfg.corner_loss,
+                    X(ci),
+                    loss=cfg.corner_loss,
                 )
             )
             n_edge_rows += len(rows)

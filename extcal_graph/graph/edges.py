@@ -158,39 +158,61 @@ def cauchy_sqrt(e: np.ndarray, k: np.ndarray | float) -> tuple[np.ndarray, np.nd
     return out, d
 
 
-def edge_rows(
-    world_from_cam: np.ndarray,
-    K: np.ndarray,
-    points_m: np.ndarray,
-    uv_px: np.ndarray,
-    edges_a: np.ndarray,
-    edges_b: np.ndarray,
-    kind: np.ndarray,
-    normal_px: np.ndarray,
-    want_jacobian: bool = True,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(R,) line-parameter residuals (px, unwhitened) of one camera's edge rows and their
-    (R, 6) Jacobian wrt the pose (GTSAM tangent [w, v], right perturbation T Exp(xi)).
+@dataclass
+class LocalEdges:
+    """Edge rows of one factor (one camera of a static object, one view of a moving target, one
+    static tag in one camera) with their own corners: the object points in the frame the
+    factor's pose maps from, and the measured pixels."""
 
-    edges_a / edges_b index points_m / uv_px (the camera's corners)."""
-    ca = _coefficient_a(kind)
-    pred, J = pixels_and_pose_jacobians(world_from_cam, K, points_m, jacobians=want_jacobian)
-    r = uv_px - pred
-    pa = np.sum(normal_px * r[edges_a], axis=1)
-    pb = np.sum(normal_px * r[edges_b], axis=1)
+    points_m: np.ndarray  # (C, 3)
+    uv_px: np.ndarray  # (C, 2) measured
+    a: np.ndarray  # (R,) rows' first corner, into points_m / uv_px
+    b: np.ndarray  # (R,) rows' second corner (END rows: a == b)
+    kind: np.ndarray  # (R,)
+    normal_px: np.ndarray  # (R, 2)
+    scale: np.ndarray  # (R,)
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+    def unit_residuals(self, object_from_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """(R,) residuals in units of their scale at a pose."""
+        return edge_rows(object_from_cam, K, self, want_jacobian=False)[0] / self.scale
+
+
+def edge_rows(
+    object_from_cam: np.ndarray, K: np.ndarray, rows: LocalEdges, want_jacobian: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """(R,) line-parameter residuals (px, unwhitened) of the rows and their (R, 6) Jacobian wrt
+    the pose (GTSAM tangent [w, v], right perturbation T Exp(xi))."""
+    ca = _coefficient_a(rows.kind)
+    pred, J = pixels_and_pose_jacobians(object_from_cam, K, rows.points_m, jacobians=want_jacobian)
+    r = rows.uv_px - pred
+    pa = np.sum(rows.normal_px * r[rows.a], axis=1)
+    pb = np.sum(rows.normal_px * r[rows.b], axis=1)
     res = ca * pa + 0.5 * pb
     if not want_jacobian:
         return res, None
-    ja = np.einsum("rk,rkj->rj", normal_px, J[edges_a])
-    jb = np.einsum("rk,rkj->rj", normal_px, J[edges_b])
+    ja = np.einsum("rk,rkj->rj", rows.normal_px, J[rows.a])
+    jb = np.einsum("rk,rkj->rj", rows.normal_px, J[rows.b])
     return res, -(ca[:, None] * ja + 0.5 * jb)
 
 
-def camera_rows(edges: EdgeMeasurements, corners: CornerMeasurements, ci: int):
-    """(rows, used corners, local a, local b) of camera ci's edge rows."""
+def camera_edges(
+    edges: EdgeMeasurements, corners: CornerMeasurements, ci: int
+) -> tuple[np.ndarray, LocalEdges]:
+    """(indices of camera ci's rows in `edges`, those rows with their own corners)."""
     rows = np.flatnonzero(edges.cam == ci)
     used, local = np.unique(np.r_[edges.corner_a[rows], edges.corner_b[rows]], return_inverse=True)
-    return rows, used, local[: len(rows)], local[len(rows) :]
+    return rows, LocalEdges(
+        points_m=np.ascontiguousarray(corners.point_m[used], dtype=float),
+        uv_px=np.asarray(corners.uv_px[used], dtype=float),
+        a=local[: len(rows)],
+        b=local[len(rows) :],
+        kind=edges.kind[rows],
+        normal_px=edges.normal_px[rows],
+        scale=edges.scale[rows],
+    )
 
 
 def group_leverages(
@@ -208,13 +230,10 @@ def group_leverages(
         return h
     n = np.bincount(edges.group).astype(float)
     for ci, T in poses.items():
-        rows, used, la, lb = camera_rows(edges, corners, ci)
+        rows, local = camera_edges(edges, corners, ci)
         if len(rows) < 7:
             continue
-        _, J = edge_rows(
-            T, intrinsics[ci].K, corners.point_m[used], corners.uv_px[used], la, lb,
-            edges.kind[rows], edges.normal_px[rows],
-        )  # fmt: skip
+        _, J = edge_rows(T, intrinsics[ci].K, local)
         g, inv = np.unique(edges.group[rows], return_inverse=True)
         Jg = np.zeros((len(g), 6))
         np.add.at(Jg, inv, J)
@@ -232,34 +251,42 @@ def group_leverages(
 
 
 def make_edge_factor(
-    pose_key: int,
     K: np.ndarray,
-    points_m: np.ndarray,
-    uv_px: np.ndarray,
-    edges_a: np.ndarray,
-    edges_b: np.ndarray,
-    kind: np.ndarray,
-    normal_px: np.ndarray,
+    rows: LocalEdges,
     sigma: np.ndarray,
-    robust_k: np.ndarray,
+    robust_k: np.ndarray | float,
+    pose_key: int,
+    target_key: int | None = None,
     loss: str = "cauchy",
 ) -> gtsam.CustomFactor:
-    """One factor for the edge rows of one camera (static object: points_m are constants),
-    robust per row (Cauchy or Huber, threshold robust_k in whitened units)."""
+    """One factor for edge rows, robust per row (Cauchy or Huber, threshold robust_k in whitened
+    units). Static object: keys [pose_key = world_from_cam], points in the world. Moving target
+    or static tag: keys [target_key = target_from_world, pose_key], points in the target frame;
+    the camera in it is C = target_from_world * world_from_cam, and with right perturbations
+    d/d(world_from_cam) = d/dC, d/d(target_from_world) = d/dC Ad(world_from_cam^-1)."""
     inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
     robustify = cauchy_sqrt if loss == "cauchy" else huber_sqrt
-    points_m = np.ascontiguousarray(points_m, dtype=float)
-    uv_px = np.asarray(uv_px, dtype=float)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        T = values.atPose3(pose_key).matrix()
-        res, J = edge_rows(T, K, points_m, uv_px, edges_a, edges_b, kind, normal_px, H is not None)
+        world_from_cam = values.atPose3(pose_key)
+        C = (
+            world_from_cam
+            if target_key is None
+            else values.atPose3(target_key).compose(world_from_cam)
+        )
+        res, J = edge_rows(C.matrix(), K, rows, H is not None)
         robust, d = robustify(res * inv_sigma, robust_k)
         if H is not None:
-            H[0] = J * (inv_sigma * d)[:, None]
+            Jw = J * (inv_sigma * d)[:, None]
+            if target_key is None:
+                H[0] = Jw
+            else:
+                H[0] = Jw @ world_from_cam.inverse().AdjointMap()
+                H[1] = Jw
         return robust
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(kind)), [pose_key], error)
+    keys = [pose_key] if target_key is None else [target_key, pose_key]
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), keys, error)
 
 
 @dataclass
@@ -331,28 +358,6 @@ def temporal_edge_correlation(
     )
 
 
-@dataclass
-class ViewEdges:
-    """The edge rows of one view of a moving target (points in the target frame)."""
-
-    points_m: np.ndarray  # (C, 3) the view's kept corners, target frame
-    uv_px: np.ndarray  # (C, 2) measured
-    a: np.ndarray  # (R,) into points_m / uv_px
-    b: np.ndarray
-    kind: np.ndarray
-    normal_px: np.ndarray  # (R, 2)
-    scale: np.ndarray  # (R,)
-
-    def __len__(self) -> int:
-        return int(self.kind.shape[0])
-
-    def unit_residuals(self, target_from_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
-        """(R,) residuals in units of their scale at a pose."""
-        res, _ = edge_rows(target_from_cam, K, self.points_m, self.uv_px, self.a, self.b,
-                           self.kind, self.normal_px, want_jacobian=False)  # fmt: skip
-        return res / self.scale
-
-
 def view_edges(
     ids: np.ndarray,
     corners_px: np.ndarray,
@@ -361,7 +366,7 @@ def view_edges(
     target_from_cam: np.ndarray,
     K: np.ndarray,
     length_exponent: float = 0.5,
-) -> ViewEdges:
+) -> LocalEdges:
     """Edge rows of one view: every kept tag's edges, normals from the pose's projection."""
     cam_from_target = np.linalg.inv(target_from_cam)
     rows: dict[str, list] = {n: [] for n in ("a", "b", "edge", "kind", "normal", "length")}
@@ -380,7 +385,7 @@ def view_edges(
         pred = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         tag_rows(at, pred, rows)
     length = np.asarray(rows["length"], float)
-    return ViewEdges(
+    return LocalEdges(
         points_m=np.asarray(pts, float).reshape(-1, 3),
         uv_px=np.asarray(uv, float).reshape(-1, 2),
         a=np.asarray(rows["a"], int),
@@ -389,33 +394,3 @@ def view_edges(
         normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
         scale=(np.maximum(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent,
     )
-
-
-def make_moving_edge_factor(
-    target_key: int,
-    pose_key: int,
-    K: np.ndarray,
-    view: ViewEdges,
-    sigma: np.ndarray,
-    huber_k: float,
-) -> gtsam.CustomFactor:
-    """The edge rows of one view of a moving target, Huber-robust per row: the camera in the
-    target frame is C = target_from_world * world_from_cam; with right perturbations
-    d/d(world_from_cam) = d/dC and d/d(target_from_world) = d/dC Ad(world_from_cam^-1)."""
-    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        target_from_world = values.atPose3(target_key)
-        world_from_cam = values.atPose3(pose_key)
-        C = target_from_world.compose(world_from_cam).matrix()
-        res, J = edge_rows(C, K, view.points_m, view.uv_px, view.a, view.b, view.kind,
-                           view.normal_px, H is not None)  # fmt: skip
-        robust, d = huber_sqrt(res * inv_sigma, huber_k)
-        if H is not None:
-            Jw = J * (inv_sigma * d)[:, None]
-            H[0] = Jw @ world_from_cam.inverse().AdjointMap()
-            H[1] = Jw
-        return robust
-
-    noise = gtsam.noiseModel.Unit.Create(len(view))
-    return gtsam.CustomFactor(noise, [target_key, pose_key], error)

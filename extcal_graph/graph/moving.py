@@ -30,8 +30,8 @@ from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthV
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
-    ViewEdges,
-    make_moving_edge_factor,
+    LocalEdges,
+    make_edge_factor,
     view_edges,
 )
 from extcal_graph.graph.factors import (
@@ -470,19 +470,13 @@ def calibrate_moving(
         )
         unit_e = kind_e = None
         if edge_sigma is not None:
-            ve = [(_view_edges(v, cams, world_from_cam, target_from_world, corners_by_id, cfg), v)
-                  for v in views]  # fmt: skip
-            unit_e = np.concatenate(
-                [np.zeros(0)]
-                + [
-                    e.unit_residuals(
-                        target_from_world[v.set_index] @ world_from_cam[v.cam],
-                        cams[v.cam].intrinsics.K,
-                    )
-                    for e, v in ve
-                ]
-            )
-            kind_e = np.concatenate([np.zeros(0, int)] + [e.kind for e, _ in ve])
+            ve = [
+                _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
+                            cfg.edge_length_exponent)
+                for v in views
+            ]  # fmt: skip
+            unit_e = np.concatenate([np.zeros(0)] + [e.unit_residuals(T, K) for e, T, K in ve])
+            kind_e = np.concatenate([np.zeros(0, int)] + [e.kind for e, _, _ in ve])
         n_obs = (r.size if unit_e is None else len(unit_e)) + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         # the degrees of freedom shared out over the levels (corners only: n - p)
@@ -652,13 +646,11 @@ def _build(
         if v.set_index not in target_from_world:
             continue
         if edge_sigma is not None:
-            K = cams[v.cam].intrinsics.K
-            T = target_from_world[v.set_index] @ world_from_cam[v.cam]
-            e = view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K,
-                           edge_length_exponent)  # fmt: skip
+            e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
+                                  edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale
-                graph.add(make_moving_edge_factor(O(v.set_index), X(v.cam), K, e, sig, huber_k))
+                graph.add(make_edge_factor(K, e, sig, huber_k, X(v.cam), O(v.set_index), "huber"))
             continue
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
@@ -706,7 +698,7 @@ def _build(
     return graph, values
 
 
-def _edge_level(e: ViewEdges, edge_sigma: dict[int, float]) -> np.ndarray:
+def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
     """(R,) the level of each row's kind (END: offset and angle variances added)."""
     end = float(np.hypot(edge_sigma[OFFSET], edge_sigma[ANGLE]))
     return np.where(
@@ -714,10 +706,15 @@ def _edge_level(e: ViewEdges, edge_sigma: dict[int, float]) -> np.ndarray:
     )
 
 
-def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, cfg) -> ViewEdges:
+def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, length_exponent):
+    """(the view's edge rows, its target_from_cam, K) at the current poses."""
     T = target_from_world[v.set_index] @ world_from_cam[v.cam]
-    return view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T,
-                      cams[v.cam].intrinsics.K, cfg.edge_length_exponent)  # fmt: skip
+    K = cams[v.cam].intrinsics.K
+    return (
+        view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent),
+        T,
+        K,
+    )
 
 
 def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
@@ -934,7 +931,7 @@ def _add_static_tags(
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
                            edge_length_exponent)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
-            graph.add(make_moving_edge_factor(W(tid), X(ci), K, e, sig, huber_k))
+            graph.add(make_edge_factor(K, e, sig, huber_k, X(ci), W(tid), "huber"))
         return
     pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
     for tid in tag_from_world:
