@@ -36,6 +36,16 @@ class CameraYamlEntry:
     tag_topic: str | None = None
 
 
+def load_yaml(path: Path) -> object:
+    """The parsed YAML file; an unreadable file or bad syntax is an InputError naming it."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise InputError(path, f"cannot read the file ({exc.strerror})", "check the path") from exc
+    except yaml.YAMLError as exc:
+        raise InputError(path, f"not valid YAML ({exc})", "fix the YAML syntax") from exc
+
+
 def _numbers(path: Path, cam: str, key: str, value: object, sizes: tuple[int, ...]) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
@@ -116,12 +126,7 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
 def read_cameras_yaml_entries(path: str | Path) -> dict[str, CameraYamlEntry]:
     """All cameras of a kalibr / TagSLAM cameras.yaml, in file order."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InputError(path, f"cannot read the file ({exc.strerror})", "check the path") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(path, f"not valid YAML ({exc})", "fix the YAML syntax") from exc
+    data = load_yaml(path)
     if not isinstance(data, Mapping) or not data:
         raise InputError(
             path,

@@ -13,16 +13,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from extcal_graph.errors import InputError
-from extcal_graph.geometry import invert_pose, make_pose, rodrigues, rotation_angle_deg
+from extcal_graph.geometry import invert_pose, make_pose, pose_error, rodrigues, transform_points
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.sources.detections import (
     APRILTAG_TO_OPENCV_CORNERS,
     decompressed_path,
     open_bag_reader,
 )
+from extcal_graph.sources.kalibr_yaml import load_yaml
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 STATIC_TOLERANCE_M = 1e-6  # a "static" transform may not move more than this between messages
@@ -39,15 +39,6 @@ def tagslam_tag_corners_m(size_m: float) -> np.ndarray:
     """Corners (4, 3) of a tag in its own frame in our order TL, TR, BR, BL (OpenCV's labels),
     i.e. the detector-order corners permuted by APRILTAG_TO_OPENCV_CORNERS."""
     return apriltag_object_corners_m(size_m)[list(APRILTAG_TO_OPENCV_CORNERS)]
-
-
-def _load_yaml(path: Path) -> object:
-    try:
-        return yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InputError(path, f"cannot read the file ({exc.strerror})", "check the path") from exc
-    except yaml.YAMLError as exc:
-        raise InputError(path, f"not valid YAML ({exc})", "fix the YAML syntax") from exc
 
 
 def _vec3(path: Path, where: str, d: object) -> np.ndarray:
@@ -81,7 +72,7 @@ def read_tagslam_body(path: str | Path, body: str = "wand") -> MarkerMap:
     the tag's `size` or the body's `default_tag_size`.
     """
     path = Path(path)
-    data = _load_yaml(path)
+    data = load_yaml(path)
     bodies = data.get("bodies") if isinstance(data, Mapping) else None
     if not isinstance(bodies, list):
         raise InputError(path, "no `bodies:` list", "give a TagSLAM tagslam.yaml")
@@ -109,8 +100,7 @@ def read_tagslam_body(path: str | Path, body: str = "wand") -> MarkerMap:
             warnings.append(f"tag {tag_id} of body '{body}' has no pose and is left out")
             continue
         body_from_tag = _pose(path, f"{where}.pose", tag["pose"])
-        corners_tag = tagslam_tag_corners_m(float(size))
-        corners_body = corners_tag @ body_from_tag[:3, :3].T + body_from_tag[:3, 3]
+        corners_body = transform_points(body_from_tag, tagslam_tag_corners_m(float(size)))
         faces.append(
             MarkerFace(name=f"tag{tag_id}", ids=np.array([tag_id]), corners_m=corners_body[None])
         )
@@ -141,7 +131,7 @@ def read_tagslam_camera_poses(path: str | Path) -> dict[str, CameraPosePrior]:
     """camera_poses.yaml: per camera `pose` (position, rotation angle-axis) and optional `R`
     (36 numbers row-major, the upper-triangular sqrt information)."""
     path = Path(path)
-    data = _load_yaml(path)
+    data = load_yaml(path)
     if not isinstance(data, Mapping) or not data:
         raise InputError(path, "expected one top-level key per camera", "give camera_poses.yaml")
     out = {}
@@ -309,8 +299,6 @@ def relative_pose_differences(
     ref0 = invert_pose(world_from_cam_ref[anchor])
     out = {}
     for name in sorted(set(world_from_cam_est) & set(world_from_cam_ref)):
-        a = est0 @ world_from_cam_est[name]
-        b = ref0 @ world_from_cam_ref[name]
-        dt_mm = float(np.linalg.norm(a[:3, 3] - b[:3, 3]) * 1000.0)
-        out[name] = (dt_mm, rotation_angle_deg(a[:3, :3].T @ b[:3, :3]))
+        rot_deg, dt_m = pose_error(est0 @ world_from_cam_est[name], ref0 @ world_from_cam_ref[name])
+        out[name] = (dt_m * 1000.0, rot_deg)
     return out
