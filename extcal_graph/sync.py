@@ -210,10 +210,13 @@ def _assign(t: np.ndarray, slots: np.ndarray, tol: int) -> np.ndarray:
 
 
 def stream_timestamps(stream: CameraStream) -> np.ndarray:
-    """A stream's frame timestamps, cheaply when it offers timestamps_ns() (no decoding)."""
-    fn = getattr(stream, "timestamps_ns", None)
-    if callable(fn):
-        return np.asarray(fn(), dtype=np.int64)
+    """A stream's frame timestamps, cheaply when it offers timestamps_ns: a method (svo2, ROS 2
+    bag, ZED SDK) or an array read with the recording (folder); otherwise by reading frames."""
+    stamps = getattr(stream, "timestamps_ns", None)
+    if callable(stamps):
+        stamps = stamps()
+    if stamps is not None:
+        return np.asarray(stamps, dtype=np.int64)
     return np.array([f.timestamp_ns for f in stream.frames()], dtype=np.int64)
 
 
