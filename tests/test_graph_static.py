@@ -242,7 +242,7 @@ def test_tag_pose_refinement_absorbs_a_hand_built_box():
 
 
 def test_moving_depth_factor_jacobians_match_numerical():
-    from extcal_graph.graph.factors import make_moving_depth_factor
+    from extcal_graph.graph.factors import make_depth_factor
 
     rng = np.random.default_rng(1)
     n = rng.normal(size=(6, 3))
@@ -251,7 +251,7 @@ def test_moving_depth_factor_jacobians_match_numerical():
     samples = DepthPlaneSamples.from_arrays(
         rays, np.arange(6), n, rng.normal(0, 0.5, 6), np.full(6, 2.0)
     )
-    f = make_moving_depth_factor(1, 2, 3, samples, np.full(6, 0.01), np.full(6, 1e9))
+    f = make_depth_factor(2, 3, samples, np.full(6, 0.01), np.full(6, 1e9), target_key=1)
     v = gtsam.Values()
     v.insert(1, gtsam.Pose3(gtsam.Rot3.RzRyRx(0.1, 0.2, -0.3), gtsam.Point3(0.2, 0.1, -0.4)))
     v.insert(2, gtsam.Pose3(gtsam.Rot3.RzRyRx(-0.2, 0.1, 0.05), gtsam.Point3(1.0, -2.0, 0.5)))

@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 
 from extcal_graph.geometry import pixels_and_pose_jacobians
-from extcal_graph.graph.factors import huber_sqrt
+from extcal_graph.graph.factors import huber_sqrt, object_from_cam, pose_keys
 from extcal_graph.graph.measurements import CornerMeasurements, _group_ids
 
 EDGE_REFERENCE_PX = 100.0
@@ -261,31 +261,21 @@ def make_edge_factor(
 ) -> gtsam.CustomFactor:
     """One factor for edge rows, robust per row (Cauchy or Huber, threshold robust_k in whitened
     units). Static object: keys [pose_key = world_from_cam], points in the world. Moving target
-    or static tag: keys [target_key = target_from_world, pose_key], points in the target frame;
-    the camera in it is C = target_from_world * world_from_cam, and with right perturbations
-    d/d(world_from_cam) = d/dC, d/d(target_from_world) = d/dC Ad(world_from_cam^-1)."""
+    or static tag: keys [target_key = target_from_world, pose_key], points in the target frame
+    (`factors.object_from_cam`)."""
     inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
     robustify = cauchy_sqrt if loss == "cauchy" else huber_sqrt
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        world_from_cam = values.atPose3(pose_key)
-        C = (
-            world_from_cam
-            if target_key is None
-            else values.atPose3(target_key).compose(world_from_cam)
-        )
+        C, chain = object_from_cam(values, pose_key, target_key)
         res, J = edge_rows(C.matrix(), K, rows, H is not None)
         robust, d = robustify(res * inv_sigma, robust_k)
         if H is not None:
-            Jw = J * (inv_sigma * d)[:, None]
-            if target_key is None:
-                H[0] = Jw
-            else:
-                H[0] = Jw @ world_from_cam.inverse().AdjointMap()
-                H[1] = Jw
+            for i, Hk in enumerate(chain(J * (inv_sigma * d)[:, None])):
+                H[i] = Hk
         return robust
 
-    keys = [pose_key] if target_key is None else [target_key, pose_key]
+    keys = pose_keys(pose_key, target_key)
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), keys, error)
 
 

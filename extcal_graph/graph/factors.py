@@ -105,59 +105,51 @@ def _robust_whitened(
     return robust, (d * inv_sigma)[:, None]
 
 
+def object_from_cam(
+    values: gtsam.Values, pose_key: int, target_key: int | None = None
+) -> tuple[gtsam.Pose3, Callable[[np.ndarray], list[np.ndarray]]]:
+    """The camera pose in the frame the factor's points live in, and the map from a Jacobian
+    wrt that pose to the Jacobians wrt the factor's pose keys (`pose_keys` order).
+
+    Static object: world_from_cam itself. Moving target (or a static tag): C =
+    target_from_world * world_from_cam; with right perturbations d/d(world_from_cam) = d/dC
+    and d/d(target_from_world) = d/dC Ad(world_from_cam^-1)."""
+    world_from_cam = values.atPose3(pose_key)
+    if target_key is None:
+        return world_from_cam, lambda J: [J]
+    C = values.atPose3(target_key).compose(world_from_cam)
+    return C, lambda J: [J @ world_from_cam.inverse().AdjointMap(), J]
+
+
+def pose_keys(pose_key: int, target_key: int | None = None) -> list[int]:
+    """The keys of a factor on a camera pose, with the target's pose first when there is one."""
+    return [pose_key] if target_key is None else [target_key, pose_key]
+
+
 def make_depth_factor(
     pose_key: int,
     scale_key: int,
     samples: DepthPlaneSamples,
     sigma_m: np.ndarray,
     huber_k: np.ndarray,
+    target_key: int | None = None,
 ) -> gtsam.CustomFactor:
-    """One factor for many depth samples of one camera, Huber-robust per sample."""
+    """Many depth samples of one camera (or, with target_key, of one view of a moving target:
+    planes in the target frame), Huber-robust per sample. Keys: pose_keys(...) + [scale_key]."""
     inv_sigma = 1.0 / np.asarray(sigma_m, dtype=float)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        pose = values.atPose3(pose_key)
-        scale = values.atDouble(scale_key)
-        res, Hp, Hs = depth_plane_residuals(pose, scale, samples, H is not None)
+        C, chain = object_from_cam(values, pose_key, target_key)
+        res, Hc, Hs = depth_plane_residuals(C, values.atDouble(scale_key), samples, H is not None)
         robust, w = _robust_whitened(res, inv_sigma, huber_k)
         if H is not None:
-            H[0] = Hp * w
-            H[1] = Hs * w
+            for i, Hk in enumerate(chain(Hc * w)):
+                H[i] = Hk
+            H[-1] = Hs * w
         return robust
 
     n = len(samples.depth_m)
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), [pose_key, scale_key], error)
-
-
-def make_moving_depth_factor(
-    target_key: int,
-    pose_key: int,
-    scale_key: int,
-    samples: DepthPlaneSamples,
-    sigma_m: np.ndarray,
-    huber_k: np.ndarray,
-) -> gtsam.CustomFactor:
-    """Depth samples of one view of a moving target: planes in the target frame, the camera in
-    the target frame C = target_from_world * world_from_cam. With right perturbations,
-    d/d(world_from_cam) = d/dC and d/d(target_from_world) = d/dC * Ad(world_from_cam^-1)."""
-    inv_sigma = 1.0 / np.asarray(sigma_m, dtype=float)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        target_from_world = values.atPose3(target_key)
-        world_from_cam = values.atPose3(pose_key)
-        scale = values.atDouble(scale_key)
-        C = target_from_world.compose(world_from_cam)
-        res, Hc, Hs = depth_plane_residuals(C, scale, samples, H is not None)
-        robust, w = _robust_whitened(res, inv_sigma, huber_k)
-        if H is not None:
-            Hc = Hc * w
-            H[0] = Hc @ world_from_cam.inverse().AdjointMap()
-            H[1] = Hc
-            H[2] = Hs * w
-        return robust
-
-    n = len(samples.depth_m)
-    keys = [target_key, pose_key, scale_key]
+    keys = pose_keys(pose_key, target_key) + [scale_key]
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(n), keys, error)
 
 

@@ -37,7 +37,7 @@ from extcal_graph.graph.edges import (
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
-    make_moving_depth_factor,
+    make_depth_factor,
     projection_noise,
 )
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
@@ -1005,8 +1005,8 @@ def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, c
         samples, _ = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
         graph.add(
-            make_moving_depth_factor(
-                O(v.set_index), X(v.cam), S(v.cam), samples, sig, np.full(len(sig), cfg.huber_k)
+            make_depth_factor(
+                X(v.cam), S(v.cam), samples, sig, np.full(len(sig), cfg.huber_k), O(v.set_index)
             )
         )
         used = True
