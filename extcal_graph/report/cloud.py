@@ -19,17 +19,18 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from extcal_graph.geometry import pinhole_pixels
 from extcal_graph.graph.calibrate import CameraResult
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.open3d_loader import open3d
+from extcal_graph.report.json_out import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +118,14 @@ def object_extent(marker_map: MarkerMap) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0), pts.max(axis=0)
 
 
+def box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned box [lo, hi]; corner i takes hi on axis a when bit
+    (2 - a) of i is set, so corners whose indices differ in one bit share an edge."""
+    return np.array(
+        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+    )
+
+
 def _dot3(points: np.ndarray, v: np.ndarray) -> np.ndarray:
     # (N, 3) @ (3,) spelled out: BLAS is slow for tall, 3-wide products on some machines
     return points[:, 0] * v[0] + points[:, 1] * v[1] + points[:, 2] * v[2]
@@ -162,19 +171,14 @@ def _object_pixels(
     whole image when the object is not entirely in front of the camera."""
     h, w = obs.verify_depth_m.shape
     lo, hi = object_extent(marker_map)
-    lo, hi = lo - grow_m, hi + grow_m
-    box = np.array(
-        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    )
+    box = box_corners(lo - grow_m, hi + grow_m)
     R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
     pc = (box - t) @ R
     out = np.zeros((h, w), bool)
     if np.any(pc[:, 2] <= 1e-3):
         out[:] = True
         return out
-    k = obs.intrinsics
-    u = pc[:, 0] / pc[:, 2] * k.fx + k.cx
-    v = pc[:, 1] / pc[:, 2] * k.fy + k.cy
+    u, v = pinhole_pixels(obs.intrinsics.K, pc).T
     c0, c1 = int(np.clip(np.floor(u.min()), 0, w)), int(np.clip(np.ceil(u.max()) + 1, 0, w))
     r0, r1 = int(np.clip(np.floor(v.min()), 0, h)), int(np.clip(np.ceil(v.max()) + 1, 0, h))
     out[r0:r1, c0:c1] = True
@@ -208,10 +212,7 @@ def on_faces(
     out = np.full(len(points_world), -1)
     if not len(faces) or not len(points_world):
         return out
-    lo, hi = extent
-    box = np.array(
-        [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    )
+    box = box_corners(*extent)
     best_dist = np.full(len(points_world), np.inf)
     for fi, f in enumerate(faces):
         if f.normal @ camera_centre_world + f.offset_m <= 0:
@@ -348,6 +349,7 @@ def fused_cloud(
     colours: dict[str, list[float]] = {}
     skipped = {}
     out_pts, out_rgb = [], []
+    grow = cfg.reference_tolerance_m + cfg.edge_margin_m  # as far out as cloud_consistency looks
     for ci, obs in enumerate(observations):
         res = by_name.get(obs.name)
         if res is None or res.world_from_cam is None:
@@ -358,7 +360,6 @@ def fused_cloud(
             continue
         T, scale = res.world_from_cam, res.depth_scale
         # every pixel around the object (the consistency), every pixel_stride-th elsewhere
-        grow = cfg.reference_tolerance_m + cfg.edge_margin_m
         if marker_map is not None:
             roi = _object_pixels(obs, T, marker_map, grow)
             points[obs.name] = _back_project(obs, T, scale, cfg, roi)
@@ -398,22 +399,14 @@ def write_ply_atomic(pcd, path: str | Path) -> Path:  # noqa: ANN001 - o3d.geome
     """Binary PLY (float32 xyz, uchar rgb) through Open3D: temp file in the same folder, rename."""
     o3d = open3d()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     t = o3d.t.geometry.PointCloud()
     t.point.positions = o3d.core.Tensor(np.asarray(pcd.points, dtype=np.float32))
     if pcd.has_colors():
         rgb = np.clip(np.rint(np.asarray(pcd.colors) * 255.0), 0, 255).astype(np.uint8)
         t.point.colors = o3d.core.Tensor(rgb)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".ply", dir=path.parent)
-    os.close(fd)
-    try:
-        if not o3d.t.io.write_point_cloud(tmp, t, write_ascii=False, compressed=False):
+    with atomic_path(path, suffix=".ply", mode=0o644) as tmp:  # Open3D picks the format by suffix
+        if not o3d.t.io.write_point_cloud(str(tmp), t, write_ascii=False, compressed=False):
             raise OSError(f"Open3D could not write {tmp}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

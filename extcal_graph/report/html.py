@@ -14,9 +14,7 @@ import dataclasses
 import html
 import json
 import logging
-import os
 import re
-import tempfile
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -28,6 +26,7 @@ from extcal_graph.ground import up_vector
 from extcal_graph.markers import MarkerMap
 from extcal_graph.report import plots
 from extcal_graph.report.cloud import marker_map_in_world
+from extcal_graph.report.json_out import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -110,16 +109,8 @@ def _within(value: Any, limit: float, kind: str) -> bool | None:
 
 
 def _atomic_write_bytes(data: bytes, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a report is meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, mode=0o644) as tmp:  # a report is meant to be shared
+        tmp.write_bytes(data)
 
 
 def _slug(name: str) -> str:
@@ -359,7 +350,7 @@ def _gate_table(cams: Mapping[str, dict], gates: Mapping[str, float]) -> str:
     rows = []
     for label, field, scale, fmt, key, kind in GATE_ROWS:
         limit = gates[key]
-        shown = _fmt(limit, scale, fmt if fmt != "d" else "d")
+        shown = _fmt(limit, scale, fmt)
         cells = []
         for n in names:
             ok = _within(field_value(cams[n], field), limit, kind)

@@ -20,11 +20,11 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from extcal_graph.camera import PinholeIntrinsics
-from extcal_graph.geometry import invert_pose, pinhole_pixels
+from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
-from extcal_graph.report.cloud import camera_colour, face_planes, object_extent
+from extcal_graph.report.cloud import box_corners, camera_colour, face_planes, object_extent
 from extcal_graph.undistort import distort_pixels
 
 DPI = 100
@@ -92,9 +92,9 @@ def camera_residuals(
 
 
 def project(K: np.ndarray, cam_from_world: np.ndarray, points_world: np.ndarray) -> np.ndarray:
-    pc = points_world @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    """`project_points` without warnings for points in the camera plane (they come out inf)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        return pinhole_pixels(K, pc)
+        return project_points(K, cam_from_world, points_world)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -171,10 +171,7 @@ def rig_png(
     centres = np.array([c.world_from_cam[:3, 3] for c in cameras]).reshape(-1, 3)
     pts = [centres, np.zeros((1, 3))]
     if marker_map is not None:
-        lo, hi = object_extent(marker_map)
-        box = np.array(
-            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-        )
+        box = box_corners(*object_extent(marker_map))
         pts.append(box)
     pts = d(np.vstack(pts))
     span = max(float(np.max(pts.max(axis=0) - pts.min(axis=0))), 0.5)
@@ -321,6 +318,7 @@ def overlay_png(
     def to_img(p: np.ndarray) -> np.ndarray:  # full-image pixel -> drawn pixel (centres at ints)
         return (np.asarray(p) - off + 0.5) * s - 0.5
 
+    cam_from_world = None if world_from_cam is None else invert_pose(world_from_cam)
     pairs = []
     if frame is not None:
         for i, tid in enumerate(np.asarray(frame.ids, dtype=int)):
@@ -330,8 +328,7 @@ def overlay_png(
                 cv2.polylines(img, [q], True, (255, 0, 255), 1, cv2.LINE_AA, shift=4)
                 continue
             uv = np.full((4, 2), np.nan)  # no pose, or no fixed object: nothing to project
-            if corners_by_id is not None and world_from_cam is not None:
-                cam_from_world = invert_pose(world_from_cam)
+            if corners_by_id is not None and cam_from_world is not None:
                 uv = to_raw(project(obs.intrinsics.K, cam_from_world, corners_by_id[int(tid)]))
             pairs.append((int(tid), det, uv))
     res = np.concatenate([d - uv for _, d, uv in pairs]) if pairs else np.zeros((0, 2))
@@ -448,10 +445,7 @@ def depth_residual_map(
         z = np.where(obs.verify_confidence[::step, ::step] <= confidence_threshold, z, np.nan)
     rx, ry = (cols - k.cx) / k.fx, (rows - k.cy) / k.fy  # camera ray (rx, ry, 1): s is Z
     R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
-    lo, hi = object_extent(marker_map)
-    corners = np.array(
-        [[x, y, zz] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for zz in (lo[2], hi[2])]
-    )
+    corners = box_corners(*object_extent(marker_map))
     dot = lambda v: v[0] * rx + v[1] * ry + v[2]  # noqa: E731 - (R^T v) . ray, per pixel
     z_pred = np.full(z.shape, np.inf)
     for f in face_planes(marker_map):
