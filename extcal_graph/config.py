@@ -39,6 +39,10 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
     depth = _section(cfg, "depth")
     noise = _section(cfg, "noise")
     use_depth = bool(depth.get("use", True))
+    depth_sigma_k_per_m = float(depth.get("sigma_k_per_m", 0.001))
+    depth_confidence_scale = float(depth.get("confidence_scale", 25.0))
+    depth_scale_sigma = float(depth.get("scale_sigma", 0.01))
+    world = _section(cfg, "world")
     collect = _section(cfg, "collect")
     best_k = collect.pop("best_k", None)
     g = _section(cfg, "ground")
@@ -47,24 +51,24 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
         GroundConfig,
         {
             **g,
-            "up": str(_section(cfg, "world").get("up", "+Y")),
+            "up": str(world.get("up", "+Y")),
             "floor": _build(FloorConfig, floor, "ground.floor"),
         },
         "ground",
     )
     target = _section(cfg, "target")
-    world = _section(cfg, "world")
+    solver = _build(SolverConfig, _section(cfg, "solver"), "solver")
     moving = _build(
         MovingConfig,
         {
             **{k: v for k, v in target.items() if k != "moving"},
             "reference_camera": world.get("reference_camera"),
             "reference_frame": world.get("reference_frame"),
-            "solver": _build(SolverConfig, _section(cfg, "solver"), "solver"),
+            "solver": solver,
             "use_depth": use_depth,
-            "depth_sigma_k_per_m": float(depth.get("sigma_k_per_m", 0.001)),
-            "depth_confidence_scale": float(depth.get("confidence_scale", 25.0)),
-            "depth_scale_sigma": float(depth.get("scale_sigma", 0.01)),
+            "depth_sigma_k_per_m": depth_sigma_k_per_m,
+            "depth_confidence_scale": depth_confidence_scale,
+            "depth_scale_sigma": depth_scale_sigma,
         },
         "target",
     )
@@ -81,8 +85,8 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
                 NoiseConfig,
                 {
                     **noise,
-                    "depth_sigma_k_per_m": depth.get("sigma_k_per_m", 0.001),
-                    "depth_confidence_scale": depth.get("confidence_scale", 25.0),
+                    "depth_sigma_k_per_m": depth_sigma_k_per_m,
+                    "depth_confidence_scale": depth_confidence_scale,
                 },
                 "noise",
             ),
@@ -92,11 +96,11 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
                     **_section(cfg, "graph"),
                     "use_depth": use_depth,
                     "estimate_depth_scale": bool(depth.get("estimate_scale", True)),
-                    "depth_scale_sigma": float(depth.get("scale_sigma", 0.01)),
+                    "depth_scale_sigma": depth_scale_sigma,
                 },
                 "graph",
             ),
-            solver=_build(SolverConfig, _section(cfg, "solver"), "solver"),
+            solver=solver,
             depth_sampling=DepthSamplingConfig(
                 grid_n=int(depth.get("grid_n", 8)),
                 confidence_threshold=float(depth.get("confidence_threshold", 50.0)),
