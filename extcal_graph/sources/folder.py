@@ -14,7 +14,6 @@ import logging
 import math
 import os
 import shutil
-import tempfile
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -26,6 +25,7 @@ import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError
+from extcal_graph.markers import _atomic_output
 from extcal_graph.sources.base import CameraStream, Frame
 
 logger = logging.getLogger(__name__)
@@ -582,25 +582,13 @@ def _read_png(path: Path, kind: str) -> np.ndarray:
 
 
 def _atomic_write_bytes(path: Path, data: bytes | memoryview) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with _atomic_output(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, np.ascontiguousarray(arr), allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with _atomic_output(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, np.ascontiguousarray(arr), allow_pickle=False)
 
 
 def _list_names(folder: Path) -> set[str]:
@@ -749,31 +737,24 @@ class FolderCameraStream:
         p = self._position(position)
         index = int(self.indices[p])
         intr = self.intrinsics
-        path = self.image_path(index)
+        depth_m = confidence = None
+        path = self.image_path(index)  # the file being checked, named by a failed check
         try:
             image = check_image(_read_png(path, "image"), intr, self._file_warn(path))
-        except _Invalid as e:
-            raise InputError(path, e.problem, e.fix) from None
-        depth_m = None
-        if self._has_depth[p]:
-            path = self.depth_path(index)
-            assert path is not None
-            try:
+            if self._has_depth[p]:
+                path = self.depth_path(index)
+                assert path is not None
                 if self.depth_format == "png":
                     depth_m = depth_png_to_m(_read_png(path, "depth"), intr)
                 else:
                     depth_m = check_depth_m(_load_npy(path, "depth"), intr, self._file_warn(path))
-            except _Invalid as e:
-                raise InputError(path, e.problem, e.fix) from None
-        confidence = None
-        if self._has_confidence[p]:
-            path = self.confidence_path(index)
-            try:
+            if self._has_confidence[p]:
+                path = self.confidence_path(index)
                 confidence = check_confidence(
                     _load_npy(path, "confidence"), intr, depth_m, self._file_warn(path)
                 )
-            except _Invalid as e:
-                raise InputError(path, e.problem, e.fix) from None
+        except _Invalid as e:
+            raise InputError(path, e.problem, e.fix) from None
         return Frame(
             index=index,
             timestamp_ns=int(self.timestamps_ns[p]),

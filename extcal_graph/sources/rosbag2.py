@@ -72,16 +72,19 @@ def _raw_stamp_ns(raw: bytes | memoryview) -> int | None:
     return sec * 1_000_000_000 + nsec
 
 
+def _message_stamp_ns(reader: AnyReader, conn, raw: bytes | memoryview) -> int:
+    """Header stamp of a message: from its CDR bytes, else by deserializing it."""
+    stamp = _raw_stamp_ns(raw)
+    return stamp if stamp is not None else _stamp_ns(reader.deserialize(raw, conn.msgtype))
+
+
 def camera_info_topic(image_topic: str) -> str:
     """image_transport's getCameraInfoTopic: the image topic's sibling named camera_info."""
-    base = (
-        image_topic[: -len("/compressed")] if image_topic.endswith("/compressed") else image_topic
-    )
-    return base.rsplit("/", 1)[0] + "/camera_info"
+    return image_topic.removesuffix("/compressed").rsplit("/", 1)[0] + "/camera_info"
 
 
 def _split_prefix(topic: str) -> tuple[str, str] | None:
-    base = topic[: -len("/compressed")] if topic.endswith("/compressed") else topic
+    base = topic.removesuffix("/compressed")
     for suffix in IMAGE_SUFFIXES:
         if base.endswith("/" + suffix) or base == suffix:
             return base[: len(base) - len(suffix)], suffix
@@ -265,12 +268,10 @@ class RosbagCameraStream:
         reader = _open_reader(self.path)
         try:
             conns = [c for c in reader.connections if c.topic == self.topics.image]
-            out = []
-            for conn, _t, raw in reader.messages(connections=conns):
-                ts = _raw_stamp_ns(raw)
-                out.append(
-                    ts if ts is not None else _stamp_ns(reader.deserialize(raw, conn.msgtype))
-                )
+            out = [
+                _message_stamp_ns(reader, c, raw)
+                for c, _t, raw in reader.messages(connections=conns)
+            ]
             return np.asarray(out, dtype=np.int64)
         finally:
             reader.close()
@@ -293,9 +294,7 @@ class RosbagCameraStream:
             newest: dict[str, int] = {k: -1 for k in side}
             position = -1
             for conn, _lt, raw in reader.messages(connections=conns):
-                stamp = _raw_stamp_ns(raw)
-                if stamp is None:
-                    stamp = _stamp_ns(reader.deserialize(raw, conn.msgtype))
+                stamp = _message_stamp_ns(reader, conn, raw)
                 if conn.topic == t.image:
                     position += 1
                     if last is not None and position > last:
