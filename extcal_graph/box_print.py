@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import PathPatch, Rectangle
 from matplotlib.path import Path as MplPath
 
+from extcal_graph.detect import cells_across, dictionary_names
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.markers import (
     BOX_FACE_FRAMES,
@@ -43,11 +44,10 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     """The OpenCV predefined dictionary called `name` (e.g. DICT_APRILTAG_36h11)."""
     value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
     if not isinstance(value, int):
-        known = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
         raise ConfigError(
             None,
             f"unknown tag dictionary '{name}'",
-            f"use one of OpenCV's predefined dictionaries: {', '.join(known)}",
+            f"use one of OpenCV's predefined dictionaries: {', '.join(dictionary_names())}",
         )
     return cv2.aruco.getPredefinedDictionary(value)
 
@@ -240,7 +240,7 @@ def make_box_files(
     check_box_arguments(box_size_mm, tag_size_mm, dictionary_name, ids)
     marker_map = box_marker_map(box_size_mm / 1000.0, tag_size_mm / 1000.0, ids)
     marker_map.dictionary = dictionary_name
-    cell_mm = tag_size_mm / (aruco_dictionary(dictionary_name).markerSize + 2)
+    cell_mm = tag_size_mm / cells_across(dictionary_name)
     if (box_size_mm - tag_size_mm) / 2.0 < cell_mm:
         logger.warning(
             "the white margin around each tag (%.1f mm) is narrower than one tag cell (%.1f mm): "

@@ -28,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from extcal_graph.errors import InputError
+from extcal_graph.geometry import transform_points
 
 logger = logging.getLogger(__name__)
 
@@ -119,7 +120,7 @@ class CharucoSpec:
     def points_m(self) -> np.ndarray:
         """(K, 3) chessboard corners in the map's (object) frame."""
         T = np.asarray(self.object_from_board, dtype=float).reshape(4, 4)
-        return self.board_points_m() @ T[:3, :3].T + T[:3, 3]
+        return transform_points(T, self.board_points_m())
 
     def to_json(self) -> dict:
         return {
@@ -261,7 +262,8 @@ def load_marker_map(path: str | Path) -> MarkerMap:
     table = _read_parquet(path)
     faces, has_face_metadata, warnings = _faces_from_table(table, path)
     warnings += _check_geometry(faces, path, has_face_metadata)
-    charuco = _charuco_from_metadata(table.schema.metadata, path)
+    info = _format_info(table.schema.metadata)
+    charuco = _charuco_from_info(info, path)
     _check_charuco(charuco, faces, path)
     for w in warnings:
         logger.warning("%s: %s", path, w)
@@ -270,7 +272,7 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         has_face_metadata=has_face_metadata,
         source=path,
         warnings=warnings,
-        dictionary=_dictionary_from_metadata(table.schema.metadata),
+        dictionary=str(info["dictionary"]) if info.get("dictionary") else None,
         charuco=charuco,
     )
 
@@ -485,12 +487,13 @@ def _type_error(path: Path, column: str, t: pa.DataType, expected: str, fix: str
     )
 
 
-def _dictionary_from_metadata(metadata: dict[bytes, bytes] | None) -> str | None:
+def _format_info(metadata: dict[bytes, bytes] | None) -> dict:
+    """Our entry of the parquet metadata ({} when it is absent or unreadable)."""
     try:
         info = json.loads((metadata or {})[FORMAT_METADATA_KEY])
-        return str(info["dictionary"]) if info.get("dictionary") else None
-    except (KeyError, ValueError, TypeError, AttributeError):
-        return None
+    except (KeyError, ValueError, TypeError):
+        return {}
+    return info if isinstance(info, dict) else {}
 
 
 CHARUCO_FIX = (
@@ -501,13 +504,9 @@ CHARUCO_FIX = (
 )
 
 
-def _charuco_from_metadata(metadata: dict[bytes, bytes] | None, path: Path) -> list[CharucoSpec]:
-    """The ChArUco boards recorded in the metadata ([] when there are none)."""
-    try:
-        info = json.loads((metadata or {})[FORMAT_METADATA_KEY])
-    except (KeyError, ValueError, TypeError):
-        return []
-    boards = info.get("charuco_boards") if isinstance(info, dict) else None
+def _charuco_from_info(info: dict, path: Path) -> list[CharucoSpec]:
+    """The ChArUco boards recorded in the metadata entry `info` ([] when there are none)."""
+    boards = info.get("charuco_boards")
     if boards is None:
         return []
     if not isinstance(boards, list):
@@ -569,8 +568,7 @@ def _check_charuco(boards: list[CharucoSpec], faces: list[_Face], path: Path | N
                 f"of the board {'are' if len(missing) > 1 else 'is'} not on that face",
                 CHARUCO_FIX,
             )
-        obj = np.asarray(board.getObjPoints(), dtype=float).reshape(-1, 4, 3)
-        obj = obj @ T[:3, :3].T + T[:3, 3]
+        obj = transform_points(T, np.asarray(board.getObjPoints()).reshape(-1, 4, 3))
         dev = [
             (float(np.abs(face_corners[i] - o).max()), i)
             for i, o in zip(b.marker_ids, obj, strict=True)

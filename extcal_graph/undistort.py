@@ -6,6 +6,8 @@ distortion (OpenCV plumb_bob [k1 k2 p1 p2 k3]); pixel centres stay at integer co
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -21,15 +23,7 @@ MAX_ROUND_TRIP_PX = 0.01
 
 def ideal_pinhole(intrinsics: PinholeIntrinsics) -> PinholeIntrinsics:
     """The same camera without distortion: the model undistorted corners live in."""
-    return PinholeIntrinsics(
-        width=intrinsics.width,
-        height=intrinsics.height,
-        fx=intrinsics.fx,
-        fy=intrinsics.fy,
-        cx=intrinsics.cx,
-        cy=intrinsics.cy,
-        distortion=np.zeros(5),
-    )
+    return dataclasses.replace(intrinsics, distortion=np.zeros(5))
 
 
 def undistort_corners_px(corners_px: np.ndarray, intrinsics: PinholeIntrinsics) -> np.ndarray:
