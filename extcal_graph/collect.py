@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth, valid_depth_mask
-from extcal_graph.detect import DetectConfig, TagTracker, detect_charuco_corners
+from extcal_graph.detect import DetectConfig, TagTracker, detect_charuco_corners, to_grey
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sources.base import CameraStream
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
@@ -84,20 +84,21 @@ def collect_camera(
             progress(1)
         if k % cfg.frame_stride:
             continue
-        det = tracker.detect(frame.image)
+        grey = to_grey(frame.image)  # once for the tags and the chessboard corners
+        det = tracker.detect(grey)
         corners = det.corners_px
         if distorted and len(det.ids):
             corners = undistort_corners_px(corners, intr)
-        chess = detect_charuco_corners(frame.image, charuco, det)
+        chess = detect_charuco_corners(grey, charuco, det)
         if distorted and len(chess):
-            chess.corners_px = undistort_corners_px(chess.corners_px[:, None, :], intr)[:, 0, :]
+            chess.corners_px = undistort_corners_px(chess.corners_px, intr)
         depth = DepthSamples.empty()
         if cfg.use_depth and frame.depth_m is not None and len(det.ids):
             depth = sample_tag_depth(
                 det.ids, det.corners_px, frame.depth_m, frame.confidence, depth_cfg
             )
             if distorted and len(depth):
-                depth.uv_px = undistort_corners_px(depth.uv_px[:, None, :], intr)[:, 0, :]
+                depth.uv_px = undistort_corners_px(depth.uv_px, intr)
         blur = (
             float(np.nanmedian(det.edge_sigma_px))
             if len(det.ids) and np.isfinite(det.edge_sigma_px).any()
