@@ -13,6 +13,7 @@ BL as OpenCV's ArUco detector reports them.
 from __future__ import annotations
 
 import functools
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -305,21 +306,22 @@ def _rois_around(
         if x1 - x0 >= 8 and y1 - y0 >= 8:
             boxes.append([x0, y0, x1, y1])
             pols.append({bool(inv)} & set(allowed) or set(allowed))
-    merged = True
-    while merged and len(boxes) > 1:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, b = boxes[i], boxes[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
-                    pols[i] |= pols[j]
-                    del boxes[j], pols[j]
-                    merged = True
-                    break
-            if merged:
-                break
+    while (pair := _first_overlap(boxes)) is not None:
+        i, j = pair
+        a, b = boxes[i], boxes[j]
+        boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+        pols[i] |= pols[j]
+        del boxes[j], pols[j]
     return [((b[0], b[1], b[2], b[3]), tuple(sorted(p))) for b, p in zip(boxes, pols, strict=True)]
+
+
+def _first_overlap(boxes: list[list[int]]) -> tuple[int, int] | None:
+    """The first pair (i < j) of (x0, y0, x1, y1) boxes with exclusive ends that share a pixel."""
+    for i, j in itertools.combinations(range(len(boxes)), 2):
+        a, b = boxes[i], boxes[j]
+        if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+            return i, j
+    return None
 
 
 def detect_tags(
@@ -424,10 +426,6 @@ class TagTracker:
         self.intrinsics = intrinsics
         self.full_every = max(1, int(full_every))
         self._previous: TagDetections | None = None
-        self._since_full = 0
-
-    def reset(self) -> None:
-        self._previous = None
         self._since_full = 0
 
     def detect(self, image: np.ndarray) -> TagDetections:
