@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.camera import zed2i_1080p
-from extcal_graph.markers import box_marker_map
+from extcal_graph.markers import box_marker_map, tag_viewing_cos
 from extcal_graph.sim import SimConfig, default_rig, make_scene, render_view, simulate_session
 from extcal_graph.sim.edgefit import rendered_corner_offsets
 from extcal_graph.sim.render import _dictionary_id
@@ -47,6 +47,9 @@ def measure(seeds: list[int], n_frames: int, n_cameras: int, config: SimConfig) 
     """Per method: errors (K, 2) of every matched corner of every frame, and per-corner tracks."""
     out = {m: {"err": [], "inc": [], "tracks": {}, "missed": 0, "expected": 0} for m in METHODS}
     marker_map = box_marker_map()
+    corners_m = marker_map.corners_by_id()
+    dictionary = session_dictionary(marker_map, config)
+    detectors = {mname: detector(dictionary, mval) for mname, mval in METHODS.items()}
     for seed in seeds:
         rig = default_rig(marker_map, n_cameras=n_cameras, seed=seed)
         cfg = replace(config, seed=seed, n_frames=n_frames, with_depth=False)
@@ -56,13 +59,10 @@ def measure(seeds: list[int], n_frames: int, n_cameras: int, config: SimConfig) 
             eye = session.truth.world_from_cam[stream.name][:3, 3]
             incidence = {}
             for marker_id in truth:
-                face = marker_map.face_of_id(marker_id)
-                to_cam = eye - face.centre_m
-                cos = float(np.dot(face.normal, to_cam) / np.linalg.norm(to_cam))
+                cos = tag_viewing_cos(corners_m[marker_id], eye)
                 incidence[marker_id] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
             for frame in stream.frames():
-                for mname, mval in METHODS.items():
-                    det = detector(session_dictionary(marker_map, cfg), mval)
+                for mname, det in detectors.items():
                     corners, ids, _ = det.detectMarkers(frame.image)
                     found = {}
                     if ids is not None:

@@ -28,7 +28,7 @@ from extcal_graph.detect import (
     detect_tags,
     refine_corners_edges,
 )
-from extcal_graph.markers import box_marker_map
+from extcal_graph.markers import box_marker_map, tag_viewing_cos
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
 
 METHODS = ("none", "subpix", "contour", "apriltag", "edges")
@@ -66,21 +66,18 @@ def simulate_views(
 ) -> list[View]:
     mm = box_marker_map()
     views = []
+    corners_m = mm.corners_by_id()
     for seed in seeds:
         rig = default_rig(mm, cameras, seed, intrinsics=zed2i_1080p().scaled(scale))
         kw = {} if supersample is None else {"supersample": supersample}
         sim_cfg = SimConfig(n_frames=frames, seed=seed, with_depth=False, **kw)
         session = simulate_session(mm, rig, sim_cfg)
-        corners_m = mm.corners_by_id()
         for st in session.streams:
             images = [f.image for f in st.frames()]
             eye = session.truth.world_from_cam[st.name][:3, 3]
             angles = {}
             for i in session.truth.corners_px[st.name]:
-                c = corners_m[i]
-                normal = -np.cross(c[1] - c[0], c[3] - c[0])  # outward (markers.MarkerFace)
-                ray = eye - c.mean(axis=0)
-                cos = normal @ ray / (np.linalg.norm(normal) * np.linalg.norm(ray))
+                cos = tag_viewing_cos(corners_m[i], eye)
                 angles[i] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
             truth = session.truth.corners_px[st.name]
             views.append(View(seed, st.name, images, truth, angles))

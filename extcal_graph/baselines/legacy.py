@@ -95,33 +95,35 @@ def _map_detections(f: FrameObservation, corners_by_id: dict[int, np.ndarray]) -
     return [i for i, t in enumerate(f.ids) if int(t) in corners_by_id]
 
 
-def _pnp(
-    f: FrameObservation, corners_by_id: dict[int, np.ndarray], K: np.ndarray
-) -> tuple[np.ndarray | None, int]:
-    """cam_from_world by cv2.solvePnP (ITERATIVE) on every map-tag corner of the frame."""
-    det = _map_detections(f, corners_by_id)
-    if not det:
-        return None, 0
-    obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in det]).reshape(-1, 1, 3)
-    img = np.concatenate([f.corners_px[i] for i in det]).reshape(-1, 1, 2)
-    try:
-        ok, rvec, tvec = cv2.solvePnP(obj.astype(np.float64), img.astype(np.float64), K, None)
-    except cv2.error:
-        return None, len(obj)
-    if not ok:
-        return None, len(obj)
-    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-        return None, len(obj)
-    # no cheirality or reprojection check: the seed took whatever solvePnP returned
-    return make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)), len(obj)
-
-
-def _reprojection_rmse(
-    f: FrameObservation, corners_by_id: dict[int, np.ndarray], K: np.ndarray, cfw: np.ndarray
-) -> float:
-    det = _map_detections(f, corners_by_id)
+def _correspondences(
+    f: FrameObservation, corners_by_id: dict[int, np.ndarray], det: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) map corners and (N, 2) their pixels, of the frame's detections `det`."""
     obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in det])
     img = np.concatenate([f.corners_px[i] for i in det])
+    return obj, img
+
+
+def _pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
+    """cam_from_world by cv2.solvePnP (ITERATIVE) on 3D-2D corner pairs."""
+    try:
+        ok, rvec, tvec = cv2.solvePnP(
+            obj.reshape(-1, 1, 3).astype(np.float64),
+            img.reshape(-1, 1, 2).astype(np.float64),
+            K,
+            None,
+        )
+    except cv2.error:
+        return None
+    if not ok:
+        return None
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return None
+    # no cheirality or reprojection check: the seed took whatever solvePnP returned
+    return make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
+
+
+def _reprojection_rmse(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfw: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((project_points(K, cfw, obj) - img) ** 2, axis=1))))
 
 
@@ -142,14 +144,17 @@ def select_frame(
     best: tuple[float, int, np.ndarray, int] | None = None
     for pos in order:
         f = cam.frames[pos]
-        if not _map_detections(f, cbi):
+        det = _map_detections(f, cbi)
+        if not det:
             continue
-        cfw, n = _pnp(f, cbi, K)
+        obj, img = _correspondences(f, cbi, det)
+        n = len(obj)
+        cfw = _pnp(obj, img, K)
         if cfw is None:
             continue
         if how == "latest":
             return pos, cfw, n
-        rmse = _reprojection_rmse(f, cbi, K, cfw)
+        rmse = _reprojection_rmse(obj, img, K, cfw)
         score = frame_quality(n, f.blur_px, f.valid_depth_ratio) / (1.0 + rmse / 0.5)
         if best is None or score > best[0]:
             best = (score, pos, cfw, n)

@@ -21,7 +21,7 @@ import numpy as np
 
 from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.markers import MarkerMap
-from extcal_graph.observations import CameraObservations
+from extcal_graph.observations import CameraObservations, FrameObservation
 
 
 @dataclass
@@ -39,18 +39,21 @@ class MultiviewResult:
         return {n: world_from_cam0 @ invert_pose(T) for n, T in self.cam_from_cam0.items()}
 
 
+def _unique_corners(frame: FrameObservation, tag_id: int) -> np.ndarray | None:
+    """(4, 2) corners of the frame's detection of `tag_id`; None unless detected exactly once
+    (a duplicated id cannot be assigned: not observed)."""
+    hit = np.flatnonzero(frame.ids == tag_id)
+    return frame.corners_px[hit[0]] if len(hit) == 1 else None
+
+
 def _views_per_tag(observations, cbi, ids, n_frames):
     """One 4-point view per (frame, tag) that some camera detected (once)."""
     obj, img, mask = [], [[] for _ in observations], []
     for f in range(n_frames):
         for t in ids:
-            seen, pts = [], []
-            for cam in observations:
-                fr = cam.frames[f]
-                hit = np.flatnonzero(fr.ids == t)
-                ok = len(hit) == 1  # a duplicated id cannot be assigned: not observed
-                seen.append(ok)
-                pts.append(fr.corners_px[hit[0]] if ok else np.zeros((4, 2)))
+            found = [_unique_corners(cam.frames[f], t) for cam in observations]
+            seen = [c is not None for c in found]
+            pts = [np.zeros((4, 2)) if c is None else c for c in found]
             if any(seen):
                 obj.append(cbi[t].astype(np.float32))
                 mask.append(seen)
@@ -67,12 +70,11 @@ def _views_whole_map(observations, cbi, ids, n_frames):
     for f in range(n_frames):
         seen = []
         for ci, cam in enumerate(observations):
-            fr = cam.frames[f]
             pts = -np.ones((len(pattern), 2), np.float32)
             for j, t in enumerate(ids):
-                hit = np.flatnonzero(fr.ids == t)
-                if len(hit) == 1:
-                    pts[4 * j : 4 * j + 4] = fr.corners_px[hit[0]]
+                c = _unique_corners(cam.frames[f], t)
+                if c is not None:
+                    pts[4 * j : 4 * j + 4] = c
             img[ci].append(pts)
             seen.append(int((pts[:, 0] >= 0).sum()) >= 4)
         obj.append(pattern)

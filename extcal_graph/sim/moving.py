@@ -229,7 +229,7 @@ def _view(
     K = cam.intrinsics.K
     cam_from_world = invert_pose(cam.world_from_cam)
     eye = cam.world_from_cam[:3, 3]
-    keep_ids, keep_c = [], []
+    keep_ids, keep_c, keep_world = [], [], []
     for tid, c in zip(ids_all, pts_world, strict=True):
         v = eye - c.mean(axis=0)
         if n_world @ v < min_cos * np.linalg.norm(v):
@@ -242,6 +242,7 @@ def _view(
             continue
         keep_ids.append(int(tid))
         keep_c.append(uv + rng.normal(0, sigma, uv.shape))
+        keep_world.append(c)
     ids = np.array(keep_ids, dtype=int)
     corners = np.stack(keep_c) if keep_c else np.zeros((0, 4, 2))
     ts = cam.time_offset_ns + k * period
@@ -250,15 +251,13 @@ def _view(
         g = np.linspace(0.15, 0.85, 6)
         unit = np.array([(a, b) for b in g for a in g])
         Kinv = np.linalg.inv(K)
+        n_c = cam_from_world[:3, :3] @ n_world
         tl, ul, zl, dl = [], [], [], []
-        by_id = {int(t): c for t, c in zip(ids_all, pts_world, strict=True)}
-        for j, tid in enumerate(keep_ids):
-            c = by_id[tid]
+        for j, (tid, c) in enumerate(zip(keep_ids, keep_world, strict=True)):
             pts = c[0] + unit[:, :1] * (c[1] - c[0]) + unit[:, 1:] * (c[3] - c[0])
             pc = transform_points(cam_from_world, pts)
             uv = np.rint(pinhole_pixels(K, pc))
             rays = np.column_stack([uv, np.ones(len(uv))]) @ Kinv.T
-            n_c = cam_from_world[:3, :3] @ n_world
             p0 = transform_points(cam_from_world, c[:1])[0]
             z = (n_c @ p0) / (rays @ n_c)
             tl.append(np.full(len(z), tid))

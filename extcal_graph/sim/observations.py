@@ -93,9 +93,10 @@ def simulate_observations(
         vis = visible_tags(marker_map, T, intr, noise.min_facing_cos)
         true_uv = {t: project_points(K, cfw, cbi[t]) for t in vis}
         bias = {t: corner_errors(rng, true_uv[t], noise.corner_systematic_px, noise) for t in vis}
-        # depth pixels (fixed over frames) and their true Z
-        d_tag, d_uv, d_z = [], [], []
-        for t in vis:
+        # depth pixels (fixed over frames), their true Z and the detection (position in vis)
+        # they lie on
+        d_tag, d_uv, d_z, d_det = [], [], [], []
+        for j, t in enumerate(vis):
             c = cbi[t]
             pts = c[0] + unit[:, :1] * (c[1] - c[0]) + unit[:, 1:] * (c[3] - c[0])
             uv = np.rint(project_points(K, cfw, pts))
@@ -105,9 +106,11 @@ def simulate_observations(
             d_tag.append(np.full(len(uv), t))
             d_uv.append(uv)
             d_z.append(z)
+            d_det.append(np.full(len(uv), j))
         d_tag = np.concatenate(d_tag) if vis else np.zeros(0, int)
         d_uv = np.concatenate(d_uv) if vis else np.zeros((0, 2))
         d_z = np.concatenate(d_z) if vis else np.zeros(0)
+        det_index = np.concatenate(d_det) if vis else np.zeros(0, int)
         sig = noise.depth_k_per_m * d_z**2
         static = rng.normal(0, 1, len(d_z)) * sig * np.sqrt(noise.depth_static_fraction)
         frames = []
@@ -127,15 +130,12 @@ def simulate_observations(
             )
             temporal = rng.normal(0, 1, len(d_z)) * sig * np.sqrt(1 - noise.depth_static_fraction)
             z = cam.depth_scale * d_z + static + temporal
-            det_index = np.searchsorted(ids, d_tag) if vis else np.zeros(0, int)
-            order = np.argsort(ids)
-            det_index = order[np.searchsorted(ids[order], d_tag)] if vis else det_index
             depth = DepthSamples(
                 d_tag.copy(),
                 d_uv.copy(),
                 z,
                 np.full(len(z), noise.confidence, np.float32),
-                det_index,
+                det_index.copy(),
             )
             ts = cam.time_offset_ns + k * cam.frame_period_ns
             frames.append(FrameObservation(k, ts, ids, corners, depth))

@@ -255,7 +255,8 @@ def build_scene(
 # ----------------------------------------------------------------------------- ray casting
 
 
-def _floor_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def floor_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit in-plane axes (e1, e2) of the plane with unit normal n; e1 x e2 = n."""
     a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = _unit(a - np.dot(a, n) * n)
     return e1, np.cross(n, e1)
@@ -290,12 +291,11 @@ def _newton_undistort(xd, yd, x, y, dist: np.ndarray, steps: int = 3):
         fx = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
         fy = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
         jxx = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-        jxy = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-        jyx = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+        jxy = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y  # the Jacobian is symmetric
         jyy = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-        det = jxx * jyy - jxy * jyx
+        det = jxx * jyy - jxy * jxy
         x = x - (jyy * fx - jxy * fy) / det
-        y = y - (jxx * fy - jyx * fx) / det
+        y = y - (jxx * fy - jxy * fx) / det
     return x, y
 
 
@@ -341,7 +341,7 @@ class _Caster:
         nf = scene.floor_normal_world
         self.floor_n = _f(R @ nf)
         self.floor_d = float(scene.floor_offset_m - np.dot(nf, C))
-        e1, e2 = _floor_basis(nf)
+        e1, e2 = floor_basis(nf)
         o = scene.floor_offset_m * nf  # the floor's origin: foot of the world origin
         self.floor_e1, self.floor_e2 = _f(R @ e1), _f(R @ e2)
         self.floor_c1, self.floor_c2 = float(np.dot(C - o, e1)), float(np.dot(C - o, e2))

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
-from extcal_graph.geometry import look_at, make_pose, rodrigues
+from extcal_graph.geometry import invert_pose, look_at, make_pose, rodrigues
 from extcal_graph.markers import MarkerMap
 
 
@@ -39,9 +39,7 @@ class SimCamera:
 
     @property
     def cam_from_world(self) -> np.ndarray:
-        R = self.world_from_cam[:3, :3]
-        t = self.world_from_cam[:3, 3]
-        return make_pose(R.T, -R.T @ t)
+        return invert_pose(self.world_from_cam)
 
     @property
     def centre_world(self) -> np.ndarray:
@@ -70,14 +68,23 @@ class RigSpec:
         raise KeyError(name)
 
 
+def _all_corners_m(marker_map: MarkerMap) -> np.ndarray:
+    """(4 N, 3) every tag corner of the map, face by face."""
+    return np.concatenate([f.corners_m.reshape(-1, 3) for f in marker_map.faces])
+
+
+def object_centre(marker_map: MarkerMap) -> np.ndarray:
+    """Centre of the axis-aligned bounding box of the map's tag corners (object frame)."""
+    pts = _all_corners_m(marker_map)
+    return 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+
+
 def floor_offset_for(marker_map: MarkerMap, floor_normal_world=(0.0, 0.0, 1.0)) -> float:
     """Offset of the floor plane touching the map's lowest corner (the object stands on it)."""
     n = np.asarray(floor_normal_world, dtype=float)
     n = n / np.linalg.norm(n)
-    pts = np.concatenate([f.corners_m.reshape(-1, 3) for f in marker_map.faces])
-    lowest = float(np.min(pts @ n))
     # A box map's tags sit on its faces, so the lowest corner lies on the bottom face plane.
-    return lowest
+    return float(np.min(_all_corners_m(marker_map) @ n))
 
 
 def upright_look_at(eye_world: np.ndarray, target_world: np.ndarray, up_world) -> np.ndarray:
@@ -143,8 +150,7 @@ def default_rig(
     intr = intrinsics if intrinsics is not None else zed2i_1080p()
     floor_n = np.array([0.0, 0.0, 1.0])
     floor_off = floor_offset_for(marker_map, floor_n)
-    all_pts = np.concatenate([f.corners_m.reshape(-1, 3) for f in marker_map.faces])
-    centre = 0.5 * (all_pts.min(axis=0) + all_pts.max(axis=0))
+    centre = object_centre(marker_map)
 
     start = rng.uniform(0.0, 360.0)
     cameras = []

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.geometry import make_pose, transform_points
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.sim.render import (
     Distractor,
@@ -24,9 +25,10 @@ from extcal_graph.sim.render import (
     Scene,
     build_scene,
     cast_pixels,
+    floor_basis,
     render_view,
 )
-from extcal_graph.sim.rig import RigSpec, SimCamera
+from extcal_graph.sim.rig import RigSpec, SimCamera, object_centre
 from extcal_graph.sources.base import Frame, InMemoryStream
 
 # SeedSequence "purposes", so each random stream is independent of the others.
@@ -308,9 +310,8 @@ class _DepthModel:
     z_scaled: np.ndarray  # float32: depth_scale * true Z (no noise), 0 where no surface
     sigma_temporal: np.ndarray  # float32
     conf_static: np.ndarray  # float32: good-pixel confidence, static outliers' own value
-    surface: np.ndarray  # bool: a surface within range (candidates for noise/outliers/holes)
-    surface_idx: np.ndarray  # flat indices of `surface`
-    invalid_value: np.ndarray  # float32: NaN / +inf / -inf where depth is never valid
+    surface_idx: np.ndarray  # flat indices of pixels with a surface within range (candidates
+    # for noise, outliers and holes)
 
 
 def _discontinuity(z: np.ndarray, jump_rel: float) -> np.ndarray:
@@ -390,9 +391,7 @@ def _depth_model(
         z_scaled=zs,
         sigma_temporal=sigma_t.astype(np.float32),
         conf_static=conf.astype(np.float32),
-        surface=surface,
         surface_idx=surface_idx,
-        invalid_value=invalid,
     )
 
 
@@ -477,7 +476,7 @@ class SimStream:
 def _project(cam: SimCamera, pts_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(pixels (N, 2) by cv2.projectPoints, camera-frame points (N, 3))."""
     cw = cam.cam_from_world
-    pts_cam = pts_world @ cw[:3, :3].T + cw[:3, 3]
+    pts_cam = transform_points(cw, pts_world)
     rvec, _ = cv2.Rodrigues(cw[:3, :3])
     uv, _ = cv2.projectPoints(
         np.asarray(pts_world, dtype=np.float64).reshape(-1, 1, 3),
@@ -523,11 +522,13 @@ def _truth(
     for k, p in enumerate(scene.panels):
         for t in p.tags:
             panel_of_tag[(p.group, t.marker_id)] = k + 1
+    corners_by_id = marker_map.corners_by_id()
+    dpanels = [k + 1 for k, p in enumerate(scene.panels) if p.group == "distractor"]
     corners: dict[str, dict[int, np.ndarray]] = {}
     dcorners: dict[str, list[tuple[int, np.ndarray]]] = {}
     for cam in rig.cameras:
         corners[cam.name] = {}
-        for marker_id, c in marker_map.corners_by_id().items():
+        for marker_id, c in corners_by_id.items():
             label = panel_of_tag.get(("object", marker_id))
             if label is None:
                 continue
@@ -535,7 +536,6 @@ def _truth(
             if uv is not None:
                 corners[cam.name][marker_id] = uv
         dcorners[cam.name] = []
-        dpanels = [k + 1 for k, p in enumerate(scene.panels) if p.group == "distractor"]
         for d, label in zip(config.distractors, dpanels, strict=True):
             uv = _visible_corners(scene, cam, d.corners_world(), label)
             if uv is not None:
@@ -563,9 +563,12 @@ def _truth(
 
 def session_dictionary(marker_map: MarkerMap, config: SimConfig) -> str:
     """The tag dictionary a session is printed with."""
-    if config.dictionary:
-        return config.dictionary
-    return getattr(marker_map, "dictionary", None) or "DICT_APRILTAG_36h11"
+    return _printed_dictionary(marker_map, config.dictionary)
+
+
+def _printed_dictionary(marker_map: MarkerMap, dictionary: str | None) -> str:
+    """`dictionary` if given, else the map's recorded one, else DICT_APRILTAG_36h11."""
+    return dictionary or marker_map.dictionary or "DICT_APRILTAG_36h11"
 
 
 def make_scene(marker_map: MarkerMap, rig: RigSpec, config: SimConfig) -> Scene:
@@ -671,18 +674,14 @@ def spare_print_distractor(
     turned (by seed). Candidate spots lie on rings `distances_m` from the object's centre (clear
     of a box's footprint), every 15 deg; the spot most cameras see whole wins.
     """
-    dictionary = dictionary or getattr(marker_map, "dictionary", None) or "DICT_APRILTAG_36h11"
+    dictionary = _printed_dictionary(marker_map, dictionary)
     if marker_id is None:
         top = marker_map.face_named("top")
         marker_id = int(top.ids[0]) if top is not None else int(marker_map.ids[0])
     size = marker_map.tag_size_m(marker_id)
     n = np.asarray(rig.floor_normal_world, dtype=float)
-    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = a - np.dot(a, n) * n
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    pts = np.concatenate([f.corners_m.reshape(-1, 3) for f in marker_map.faces])
-    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    e1, e2 = floor_basis(n)
+    centre = object_centre(marker_map)
     foot = centre - (np.dot(centre, n) - rig.floor_offset_m) * n
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xD157]))
     yaw = rng.uniform(0.0, 2.0 * np.pi)
@@ -692,10 +691,7 @@ def spare_print_distractor(
     for dist in distances_m:
         for az in np.radians(np.arange(0.0, 360.0, 15.0)):
             pos = foot + dist * (np.cos(az) * e1 + np.sin(az) * e2) + paper_thickness_m * n
-            T = np.eye(4)
-            T[:3, :3] = R
-            T[:3, 3] = pos
-            cand = Distractor(int(marker_id), T, size)
+            cand = Distractor(int(marker_id), make_pose(R, pos), size)
             scene = build_scene(
                 marker_map, n, rig.floor_offset_m, distractors=[cand], dictionary=dictionary
             )

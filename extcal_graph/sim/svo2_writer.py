@@ -80,15 +80,10 @@ def write_svo2(
                     ctx.framerate = Fraction(fps, 1)
                     ctx.gop_size = gop
                     ctx.max_b_frames = 0
-                    if enc_name == "libx264":
-                        ctx.options = {"crf": str(crf), "preset": "veryfast", "tune": "zerolatency"}
-                    else:
-                        ctx.options = {
-                            "crf": str(crf),
-                            "preset": "veryfast",
-                            "tune": "zerolatency",
-                            "x265-params": "log-level=error",
-                        }
+                    options = {"crf": str(crf), "preset": "veryfast", "tune": "zerolatency"}
+                    if enc_name == "libx265":
+                        options["x265-params"] = "log-level=error"
+                    ctx.options = options
                     header = _svo_header(serial, wid, h, fps, sdk_version)
                     w.add_message(header_ch, int(ts), header, int(ts))
                 sbs = np.ascontiguousarray(np.concatenate([left, right], axis=1))
