@@ -21,13 +21,13 @@ from matplotlib.figure import Figure
 from matplotlib.patches import PathPatch, Rectangle
 from matplotlib.path import Path as MplPath
 
+from extcal_graph.atomic import atomic_path
 from extcal_graph.detect import cells_across, dictionary_names
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.markers import (
     BOX_FACE_FRAMES,
     DEFAULT_BOX_IDS,
     MarkerMap,
-    _atomic_output,
     box_marker_map,
     marker_map_summary,
     save_marker_map,
@@ -220,7 +220,7 @@ def write_box_pdf(
     """One true-scale page per tagged face, written atomically."""
     ids = dict(DEFAULT_BOX_IDS if ids is None else ids)
     path = Path(path)
-    with _atomic_output(path) as tmp:
+    with atomic_path(path) as tmp:
         metadata = {"Title": f"{box_size_mm:g} mm tag box faces", "Creator": "extcal-graph"}
         with PdfPages(tmp, metadata=metadata) as pdf:
             for face, marker_id in ids.items():

@@ -14,12 +14,8 @@ accepted encodings and every validation rule.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
-import os
-import uuid
-from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -27,6 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from extcal_graph.atomic import atomic_path
 from extcal_graph.errors import InputError
 from extcal_graph.geometry import transform_points
 
@@ -322,7 +319,7 @@ def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
     if marker_map.charuco:
         info["charuco_boards"] = [b.to_json() for b in marker_map.charuco]
     table = pa.table(columns, metadata={FORMAT_METADATA_KEY: json.dumps(info).encode()})
-    with _atomic_output(path) as tmp:
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp)
 
 
@@ -365,19 +362,6 @@ def marker_map_summary(marker_map: MarkerMap) -> str:
         f"tag side {side_text}, extent {extent[0]:.3f} x {extent[1]:.3f} x {extent[2]:.3f} m; "
         f"faces: {face_text}; ground alignment {ground}"
     )
-
-
-@contextlib.contextmanager
-def _atomic_output(path: Path) -> Iterator[Path]:
-    """Yield a temp path beside `path`; on success it replaces `path` in one step."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # Not mkstemp: that creates the file 0600; the writer creates it with the usual umask.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 # --- reading ---------------------------------------------------------------------------------

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from extcal_graph.atomic import atomic_path, write_text_atomic
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.detect import (
     DetectConfig,
@@ -201,16 +200,8 @@ def speed(views: list[View], repeats: int) -> str:
 
 
 def _save_figure(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".png", mode=0o644) as tmp:
         fig.savefig(tmp, dpi=110)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def figures(stats: dict[str, MethodStats], views: list[View], out_dir: Path) -> list[Path]:
@@ -361,12 +352,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             for m, s in stats.items()
         }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=args.json.parent, suffix=".json")
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, args.json)
+        write_text_atomic(args.json, json.dumps(data), mode=0o644)
     return 0
 
 

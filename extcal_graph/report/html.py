@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from extcal_graph.atomic import atomic_path
 from extcal_graph.ground import up_vector
 from extcal_graph.markers import MarkerMap
 from extcal_graph.report import plots
 from extcal_graph.report.cloud import marker_map_in_world
-from extcal_graph.report.json_out import atomic_path
 
 log = logging.getLogger(__name__)
 

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from extcal_graph import __version__
+from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 
@@ -96,28 +93,6 @@ def result_json(
     if extra:
         doc.update(extra)
     return doc
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path, suffix: str = ".tmp", mode: int | None = None) -> Iterator[Path]:
-    """A temporary file beside `path` for the block to write: it replaces `path` when the block
-    ends normally and is removed otherwise (an interrupt included), so `path` is never left
-    half-written. mode: its permissions (default: 0666 less the umask, as open() would give)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        if mode is None:
-            umask = os.umask(0)
-            os.umask(umask)
-            mode = 0o666 & ~umask
-        os.chmod(tmp, mode)  # mkstemp creates 0600; an output is an ordinary file
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_json_atomic(doc: dict, path: str | Path) -> Path:

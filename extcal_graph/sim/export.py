@@ -3,27 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
+from extcal_graph.atomic import write_text_atomic
 from extcal_graph.markers import save_marker_map
 from extcal_graph.sim.session import SimSession
 
 TRUTH_FILE = "truth.json"
 MARKER_MAP_FILE = "marker_map.parquet"
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_sim_session(
@@ -52,5 +39,5 @@ def write_sim_session(
         "with_depth": session.config.with_depth,
         "color": session.config.color,
     }
-    _atomic_write_text(out / TRUTH_FILE, json.dumps(truth, indent=1) + "\n")
+    write_text_atomic(out / TRUTH_FILE, json.dumps(truth, indent=1) + "\n", mode=0o644)
     return out

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from fractions import Fraction
 from pathlib import Path
@@ -21,6 +19,7 @@ import cv2
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from extcal_graph.atomic import atomic_path, write_text_atomic
 from extcal_graph.sources.svo2 import (
     FOOTER_TOPIC,
     HEADER_TOPIC,
@@ -55,54 +54,47 @@ def write_svo2(
     """
     path = Path(path)
     enc_name = _ENCODERS[codec.lower()]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as fh:
-            w = Writer(fh, compression=CompressionType.NONE)
-            w.start(profile="", library="extcal-graph svo2_writer")
-            header_ch = w.register_channel(HEADER_TOPIC, "json", 0)
-            video_ch = w.register_channel(video_topic(serial), "", 0)
-            footer_ch = w.register_channel(FOOTER_TOPIC, "json", 0)
-            ctx = None
-            stamps: list[int] = []
-            last_key = 0
-            queue: list[int] = []  # timestamps of frames sent to the encoder, not yet out
-            for ts, left, right in frames:
-                if left.shape != right.shape or left.ndim != 3:
-                    raise ValueError("left and right must be equal-size BGR images")
-                h, wid = left.shape[:2]
-                if ctx is None:
-                    ctx = av.CodecContext.create(enc_name, "w")
-                    ctx.width, ctx.height = 2 * wid, h
-                    ctx.pix_fmt = "yuv420p"
-                    ctx.time_base = Fraction(1, fps)
-                    ctx.framerate = Fraction(fps, 1)
-                    ctx.gop_size = gop
-                    ctx.max_b_frames = 0
-                    options = {"crf": str(crf), "preset": "veryfast", "tune": "zerolatency"}
-                    if enc_name == "libx265":
-                        options["x265-params"] = "log-level=error"
-                    ctx.options = options
-                    header = _svo_header(serial, wid, h, fps, sdk_version)
-                    w.add_message(header_ch, int(ts), header, int(ts))
-                sbs = np.ascontiguousarray(np.concatenate([left, right], axis=1))
-                vf = av.VideoFrame.from_ndarray(sbs, format="bgr24")
-                vf.pts = len(stamps) + len(queue)
-                queue.append(int(ts))
-                for pkt in ctx.encode(vf):
-                    last_key = _write_packet(w, video_ch, pkt, queue, stamps, last_key, wid, h)
-            if ctx is not None:
-                for pkt in ctx.encode(None):
-                    last_key = _write_packet(w, video_ch, pkt, queue, stamps, last_key, wid, h)
-            footer = json.dumps({video_topic(serial): stamps}).encode()
-            end = stamps[-1] if stamps else 0
-            w.add_message(footer_ch, end, footer, end)
-            w.finish()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.NONE)
+        w.start(profile="", library="extcal-graph svo2_writer")
+        header_ch = w.register_channel(HEADER_TOPIC, "json", 0)
+        video_ch = w.register_channel(video_topic(serial), "", 0)
+        footer_ch = w.register_channel(FOOTER_TOPIC, "json", 0)
+        ctx = None
+        stamps: list[int] = []
+        last_key = 0
+        queue: list[int] = []  # timestamps of frames sent to the encoder, not yet out
+        for ts, left, right in frames:
+            if left.shape != right.shape or left.ndim != 3:
+                raise ValueError("left and right must be equal-size BGR images")
+            h, wid = left.shape[:2]
+            if ctx is None:
+                ctx = av.CodecContext.create(enc_name, "w")
+                ctx.width, ctx.height = 2 * wid, h
+                ctx.pix_fmt = "yuv420p"
+                ctx.time_base = Fraction(1, fps)
+                ctx.framerate = Fraction(fps, 1)
+                ctx.gop_size = gop
+                ctx.max_b_frames = 0
+                options = {"crf": str(crf), "preset": "veryfast", "tune": "zerolatency"}
+                if enc_name == "libx265":
+                    options["x265-params"] = "log-level=error"
+                ctx.options = options
+                header = _svo_header(serial, wid, h, fps, sdk_version)
+                w.add_message(header_ch, int(ts), header, int(ts))
+            sbs = np.ascontiguousarray(np.concatenate([left, right], axis=1))
+            vf = av.VideoFrame.from_ndarray(sbs, format="bgr24")
+            vf.pts = len(stamps) + len(queue)
+            queue.append(int(ts))
+            for pkt in ctx.encode(vf):
+                last_key = _write_packet(w, video_ch, pkt, queue, stamps, last_key, wid, h)
+        if ctx is not None:
+            for pkt in ctx.encode(None):
+                last_key = _write_packet(w, video_ch, pkt, queue, stamps, last_key, wid, h)
+        footer = json.dumps({video_topic(serial): stamps}).encode()
+        end = stamps[-1] if stamps else 0
+        w.add_message(footer_ch, end, footer, end)
+        w.finish()
     return path
 
 
@@ -203,11 +195,7 @@ def write_zed_conf(path: str | Path, calib: StereoCalib) -> Path:
         "Sensor_ID=0",
         "",
     ]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write("\n".join(lines))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, "\n".join(lines))
 
 
 def unrectify_pair(

@@ -27,6 +27,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError, NoDataError
 from extcal_graph.observations import CameraObservations, FrameObservation
@@ -480,15 +481,8 @@ def write_detections_parquet(path: str | Path, cameras: list[CameraDetections]) 
     table = pa.table(
         [cam_col, frame_col, ts_col, id_col, corner_col], schema=PARQUET_SCHEMA
     ).replace_schema_metadata({PARQUET_META_KEY: json.dumps(meta).encode()})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".part") as tmp:
         pq.write_table(table, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 

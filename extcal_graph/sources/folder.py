@@ -23,9 +23,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError
-from extcal_graph.markers import _atomic_output
 from extcal_graph.sources.base import CameraStream, Frame
 
 logger = logging.getLogger(__name__)
@@ -582,12 +582,12 @@ def _read_png(path: Path, kind: str) -> np.ndarray:
 
 
 def _atomic_write_bytes(path: Path, data: bytes | memoryview) -> None:
-    with _atomic_output(path) as tmp:
+    with atomic_path(path) as tmp:
         tmp.write_bytes(data)
 
 
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
-    with _atomic_output(path) as tmp, open(tmp, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         np.save(f, np.ascontiguousarray(arr), allow_pickle=False)
 
 

@@ -22,7 +22,6 @@ import platform  # noqa: E402
 import re  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
-import tempfile  # noqa: E402
 from collections import defaultdict  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -55,12 +54,9 @@ CHI2_6 = {"mean": 6.0, "median": 5.348, "p95": 12.592, "p997": 20.062}
 
 
 def _atomic_write(path: Path, data: bytes | str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data.encode() if isinstance(data, str) else data)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    from extcal_graph.atomic import write_bytes_atomic
+
+    write_bytes_atomic(path, data.encode() if isinstance(data, str) else data, mode=0o644)
 
 
 def _f(x, nd: int = 3) -> str:

@@ -46,12 +46,9 @@ def _rss_mb() -> float:
 
 
 def _atomic_json(path: Path, doc: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(doc, f, indent=1)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
+    from extcal_graph.atomic import write_text_atomic
+
+    write_text_atomic(path, json.dumps(doc, indent=1), mode=0o644)
 
 
 def one_graph(cameras: int, frames: int, repeats: int, seed: int) -> dict:
