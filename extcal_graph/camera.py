@@ -54,6 +54,20 @@ class PinholeIntrinsics:
             "distortion": [float(v) for v in np.asarray(self.distortion)],
         }
 
+    @staticmethod
+    def from_json(d: dict) -> PinholeIntrinsics:
+        """The inverse of to_json (distortion optional: none). Raises KeyError, TypeError or
+        ValueError on a malformed dict; callers that read a file turn them into InputError."""
+        return PinholeIntrinsics(
+            width=int(d["width"]),
+            height=int(d["height"]),
+            fx=float(d["fx"]),
+            fy=float(d["fy"]),
+            cx=float(d["cx"]),
+            cy=float(d["cy"]),
+            distortion=np.asarray(d.get("distortion", [0.0] * 5), dtype=float).reshape(5),
+        )
+
 
 def zed2i_1080p() -> PinholeIntrinsics:
     """Typical rectified left-camera intrinsics of a ZED 2i at 1920x1080 (HD1080)."""

@@ -184,21 +184,9 @@ class SimTruth:
     @staticmethod
     def from_json(data: dict) -> SimTruth:
         cams = data["cameras"]
-
-        def intr(j: dict) -> PinholeIntrinsics:
-            return PinholeIntrinsics(
-                width=int(j["width"]),
-                height=int(j["height"]),
-                fx=float(j["fx"]),
-                fy=float(j["fy"]),
-                cx=float(j["cx"]),
-                cy=float(j["cy"]),
-                distortion=np.asarray(j["distortion"], dtype=float),
-            )
-
         return SimTruth(
             world_from_cam={n: np.asarray(c["world_from_cam"]) for n, c in cams.items()},
-            intrinsics={n: intr(c["intrinsics"]) for n, c in cams.items()},
+            intrinsics={n: PinholeIntrinsics.from_json(c["intrinsics"]) for n, c in cams.items()},
             serial={n: c["serial"] for n, c in cams.items()},
             depth_scale={n: float(c["depth_scale"]) for n, c in cams.items()},
             time_offset_ns={n: int(c["time_offset_ns"]) for n, c in cams.items()},

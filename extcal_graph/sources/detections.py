@@ -488,15 +488,7 @@ def write_detections_parquet(path: str | Path, cameras: list[CameraDetections]) 
 
 def _intrinsics_from_json(path: Path, name: str, d: Mapping) -> PinholeIntrinsics:
     try:
-        return PinholeIntrinsics(
-            width=int(d["width"]),
-            height=int(d["height"]),
-            fx=float(d["fx"]),
-            fy=float(d["fy"]),
-            cx=float(d["cx"]),
-            cy=float(d["cy"]),
-            distortion=np.asarray(d.get("distortion", [0.0] * 5), dtype=float).reshape(5),
-        )
+        return PinholeIntrinsics.from_json(d)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(
             path,
