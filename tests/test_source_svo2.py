@@ -329,6 +329,21 @@ def _only_svo(tmp_path):
     return d
 
 
+def test_a_non_numeric_optional_conf_value_is_an_input_error(tmp_path):
+    """TY (optional in the factory layout) written with a decimal comma: the file, the key and
+    the fix, not a ValueError traceback."""
+    text = "\n".join(
+        [
+            "[LEFT_CAM_HD]", "fx=700", "fy=700", "cx=640", "cy=360", "",
+            "[RIGHT_CAM_HD]", "fx=700", "fy=700", "cx=640", "cy=360", "",
+            "[STEREO]", "Baseline=119.9", "TY=0,12", "",
+        ]
+    )  # fmt: skip
+    (tmp_path / "SN7.conf").write_text(text)
+    with pytest.raises(InputError, match=r"SN7.conf.*TY = '0,12' is not a number"):
+        read_zed_conf(tmp_path / "SN7.conf", 1280, 720)
+
+
 def test_missing_conf_is_named(tmp_path, recorded):
     folder, rig = recorded[:2]
     cam = rig.cameras[0]

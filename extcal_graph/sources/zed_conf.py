@@ -154,10 +154,11 @@ def _num(section: configparser.SectionProxy, key: str, path: Path) -> float:
         ) from None
 
 
-def _opt(section: configparser.SectionProxy | None, key: str, default: float) -> float:
+def _opt(section: configparser.SectionProxy | None, key: str, default: float, path: Path) -> float:
+    """An optional number: default when absent, else read (and checked) like _num."""
     if section is None or section.get(key) is None:
         return default
-    return float(section.get(key).strip())
+    return _num(section, key, path)
 
 
 def _resolution_for(
@@ -199,7 +200,7 @@ def _eye(sections: dict, side: str, res: str, path: Path) -> CameraCalib:
         raise InputError(path, f"no [{side}_CAM_{res}] section", "use an unmodified factory file")
     fx, fy, cx, cy = (_num(sec, k, path) for k in ("fx", "fy", "cx", "cy"))
     if sec.get("k1") is not None:
-        dist = [_opt(sec, k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")]
+        dist = [_opt(sec, k, 0.0, path) for k in ("k1", "k2", "p1", "p2", "k3")]
     else:
         disto = sections.get(f"{side}_DISTO")
         if disto is None:
@@ -213,7 +214,7 @@ def _eye(sections: dict, side: str, res: str, path: Path) -> CameraCalib:
             )
         else:
             keys = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-            dist = [_opt(disto, k, 0.0) for k in keys]
+            dist = [_opt(disto, k, 0.0, path) for k in keys]
             if not any(dist[5:]):
                 dist = dist[:5]
     return CameraCalib(fx=fx, fy=fy, cx=cx, cy=cy, distortion=np.asarray(dist, dtype=float))
@@ -249,9 +250,9 @@ def read_zed_conf(
         left, right = left.scaled(factor), right.scaled(factor)
     st = sections["STEREO"]
     baseline_mm = _num(st, "Baseline", path)
-    ty_mm = _opt(st, f"TY_{res}", _opt(st, "TY", 0.0))
-    tz_mm = _opt(st, f"TZ_{res}", _opt(st, "TZ", 0.0))
-    rvec = np.array([_opt(st, f"{k}_{res}", 0.0) for k in ("RX", "CV", "RZ")])
+    ty_mm = _opt(st, f"TY_{res}", _opt(st, "TY", 0.0, path), path)
+    tz_mm = _opt(st, f"TZ_{res}", _opt(st, "TZ", 0.0, path), path)
+    rvec = np.array([_opt(st, f"{k}_{res}", 0.0, path) for k in ("RX", "CV", "RZ")])
     R, _ = cv2.Rodrigues(rvec)
     t_m = np.array([-baseline_mm, ty_mm, tz_mm]) * MM_TO_M
     if not 0.01 < abs(baseline_mm) * MM_TO_M < 1.0:
