@@ -191,20 +191,26 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     return int(ExitCode.OK if run_result.all_passed else ExitCode.GATE_FAILED)
 
 
+def run_guarded(cfg: DictConfig) -> int:
+    """run() as a command runs it: SIGTERM ends the run like Ctrl-C; a user mistake or an
+    interrupt becomes a message (what finished, for an interrupt) and its exit code."""
+    stages = StageLog()
+    try:
+        with signals_as_interrupt():
+            return run(cfg, stages)
+    except InputError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        return int(exc.exit_code)
+    except KeyboardInterrupt as exc:
+        print(stages.interrupted_message(exc), file=sys.stderr)
+        return int(ExitCode.INTERRUPTED)
+
+
 @hydra.main(version_base="1.3", config_path=_conf_dir(), config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
     if cfg.get("debug"):
         logging.getLogger("extcal_graph").setLevel(logging.DEBUG)
-    stages = StageLog()
-    try:
-        with signals_as_interrupt():  # SIGTERM ends the run like Ctrl-C
-            code = run(cfg, stages)
-    except InputError as exc:
-        print(f"error: {exc.message}", file=sys.stderr)
-        code = int(exc.exit_code)
-    except KeyboardInterrupt as exc:
-        print(stages.interrupted_message(exc), file=sys.stderr)
-        code = int(ExitCode.INTERRUPTED)
+    code = run_guarded(cfg)
     if code and not HydraConfig.get().mode.name == "MULTIRUN":
         sys.exit(code)
 

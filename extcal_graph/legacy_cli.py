@@ -12,8 +12,6 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-from extcal_graph.errors import ExitCode, InputError
-
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -105,19 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     print("equivalent: extcal-graph " + " ".join(overrides), file=sys.stderr)
-    from extcal_graph.cli import _conf_dir, run
+    from extcal_graph.cli import _conf_dir, run_guarded
 
-    try:
-        with initialize_config_dir(config_dir=_conf_dir(), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=overrides)
-        code = run(cfg)
-    except InputError as exc:
-        print(f"error: {exc.message}", file=sys.stderr)
-        code = int(exc.exit_code)
-    except KeyboardInterrupt:
-        print("interrupted: no output was written", file=sys.stderr)
-        code = int(ExitCode.INTERRUPTED)
-    return code
+    with initialize_config_dir(config_dir=_conf_dir(), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+    return run_guarded(cfg)
 
 
 if __name__ == "__main__":

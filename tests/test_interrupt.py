@@ -181,3 +181,37 @@ def test_the_command_stops_cleanly_mid_run(long_session, tmp_path, signum):
         for p in written
         if p.name.startswith(".") or p.suffix in (".tmp", ".json", ".ply", ".html")
     ]
+
+
+def test_the_legacy_command_stops_cleanly_on_sigterm(long_session, tmp_path):
+    """calibrate-extrinsics shares the command's guarded run: SIGTERM like Ctrl-C, what it
+    finished, exit 130, no output."""
+    out = tmp_path / "extrinsics.json"
+    cmd = [sys.executable, "-m", "extcal_graph.legacy_cli", "--source", "folder",
+           "--svo", str(long_session), "--markers", str(tmp_path / "box.parquet"),
+           "--output", str(out)]  # fmt: skip
+    from extcal_graph.markers import save_marker_map
+
+    save_marker_map(box_marker_map(), tmp_path / "box.parquet")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, text=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)  # fmt: skip
+    watchdog = threading.Timer(240, proc.kill)
+    watchdog.start()
+    lines = []
+    try:
+        for line in proc.stderr:  # the legacy command logs to stderr
+            lines.append(line)
+            if "cam0: 3 frames read" in line:
+                proc.send_signal(signal.SIGTERM)
+                break
+        _, err = proc.communicate(timeout=120)
+    finally:
+        watchdog.cancel()
+        if proc.poll() is None:
+            proc.kill()
+    err = "".join(lines) + err
+    assert proc.returncode == ExitCode.INTERRUPTED, err[-3000:]
+    assert "interrupted by SIGTERM" in err and "Traceback" not in err
+    assert "finished: marker map loaded; recording opened" in err
+    assert not out.exists()
