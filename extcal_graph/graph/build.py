@@ -16,7 +16,7 @@ import gtsam_unstable
 import numpy as np
 
 from extcal_graph.errors import ConfigError
-from extcal_graph.geometry import pinhole_pixels
+from extcal_graph.geometry import pinhole_pixels, transform_points
 from extcal_graph.graph.edges import EdgeMeasurements, camera_edges, make_edge_factor
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
@@ -84,17 +84,12 @@ def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
     ]
     for tid in np.unique(corners.tag_id[in_graph]):
         tid = int(tid)
-        centre = corners.point_m[corners.tag_id == tid].mean(axis=0)
-        pts = {
-            int(c): p
-            for c, p in zip(
-                corners.corner[corners.tag_id == tid],
-                corners.point_m[corners.tag_id == tid],
-                strict=True,
-            )
-        }
+        sel = corners.tag_id == tid
+        pts = dict(zip(corners.corner[sel].tolist(), corners.point_m[sel], strict=True))
         if len(pts) == 4:
             centre = np.mean([pts[c] for c in range(4)], axis=0)
+        else:
+            centre = corners.point_m[sel].mean(axis=0)
         world_from_tag = gtsam.Pose3(gtsam.Rot3(), gtsam.Point3(*centre))
         ad = world_from_tag.AdjointMap()
         cov = ad @ np.diag(sig**2) @ ad.T
@@ -114,8 +109,7 @@ def refined_corner_points(problem: GraphProblem, values: gtsam.Values) -> np.nda
     for tid, key in problem.tag_key_of.items():
         sel = problem.corners.tag_id == tid
         world_from_tag = values.atPose3(key).inverse().matrix()
-        local = pts[sel] - problem.tag_centre_m[tid]
-        pts[sel] = local @ world_from_tag[:3, :3].T + world_from_tag[:3, 3]
+        pts[sel] = transform_points(world_from_tag, pts[sel] - problem.tag_centre_m[tid])
     return pts
 
 

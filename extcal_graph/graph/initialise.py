@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.geometry import invert_pose, make_pose, project_points
+from extcal_graph.geometry import invert_pose, make_pose, pinhole_pixels, transform_points
 from extcal_graph.markers import tag_viewing_cos
 from extcal_graph.observations import CameraObservations
 
@@ -38,22 +38,26 @@ class CameraInit:
     corner_keep: list[np.ndarray] = field(default_factory=list)
     n_tags_rejected: int = 0
     n_corners_rejected: int = 0
-    reference_frame: int = -1
-    pnp_rmse_px: float = float("nan")
 
     @property
     def ok(self) -> bool:
         return self.world_from_cam is not None
 
 
+def _about_centroid(obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 1, 3) points relative to their centroid, for OpenCV, and local_from_world (the shift):
+    a pose solved for them times local_from_world is the pose for the original points."""
+    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
+    centre = obj.mean(axis=0)
+    return np.ascontiguousarray(obj - centre).reshape(-1, 1, 3), make_pose(np.eye(3), -centre)
+
+
 def _solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
     """cam_from_world by SQPnP + LM refinement over all given correspondences; None when the
     points cannot determine a pose."""
-    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
     # relative to their centroid: OpenCV 5.1's SQPnP misses the pose of one tag on an
     # axis-aligned plane off the origin (~0.6 % of single box tags, tests/test_properties.py)
-    centre = obj.mean(axis=0)
-    obj = np.ascontiguousarray(obj - centre).reshape(-1, 1, 3)
+    obj, local_from_world = _about_centroid(obj)
     img = np.ascontiguousarray(img, dtype=np.float64).reshape(-1, 1, 2)
     try:
         ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
@@ -63,7 +67,7 @@ def _solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | 
     except cv2.error:  # degenerate input (e.g. 2 distinct points repeated): SQPnP asserts
         return None
     R, _ = cv2.Rodrigues(rvec)
-    return make_pose(R, tvec.reshape(3)) @ make_pose(np.eye(3), -centre)
+    return make_pose(R, tvec.reshape(3)) @ local_from_world
 
 
 def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) -> list[np.ndarray]:
@@ -71,10 +75,10 @@ def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) ->
     # OpenCV 5.1's IPPE returns wrong poses (errors of ~100 px) for points on an axis-aligned
     # plane off the origin, e.g. the box's top tag (z = 0.3, normal +z): solve with the corners
     # relative to the tag centre, then move the poses back (tests/test_properties.py).
-    centre = np.asarray(obj4, dtype=np.float64).reshape(-1, 3).mean(axis=0)
+    obj, local_from_world = _about_centroid(obj4)
     try:
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            np.ascontiguousarray(np.asarray(obj4, dtype=np.float64) - centre).reshape(-1, 1, 3),
+            obj,
             np.ascontiguousarray(img4, dtype=np.float64).reshape(-1, 1, 2),
             K,
             None,
@@ -82,7 +86,6 @@ def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) ->
         )
     except cv2.error:
         return []
-    local_from_world = make_pose(np.eye(3), -centre)
     poses = [make_pose(cv2.Rodrigues(r)[0], t.reshape(3)) @ local_from_world
              for r, t in zip(rvecs, tvecs, strict=True)]  # fmt: skip
     poses = [p for p in poses if np.all(np.isfinite(p))]
@@ -96,12 +99,11 @@ def _tag_errors(
     cam_from_world: np.ndarray, K: np.ndarray, obj: np.ndarray, img: np.ndarray
 ) -> np.ndarray:
     """(M, 4) corner reprojection errors in px; inf for corners behind the camera."""
-    pts = obj.reshape(-1, 3)
-    z = (pts @ cam_from_world[:3, :3].T + cam_from_world[:3, 3])[:, 2]
+    pc = transform_points(cam_from_world, obj.reshape(-1, 3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        uv = project_points(K, cam_from_world, pts)
+        uv = pinhole_pixels(K, pc)
     err = np.linalg.norm(uv - img.reshape(-1, 2), axis=1)
-    err[~(z > 1e-6)] = np.inf
+    err[~(pc[:, 2] > 1e-6)] = np.inf
     err[~np.isfinite(err)] = np.inf
     return err.reshape(-1, 4)
 
@@ -220,7 +222,6 @@ def initialise_camera(
     min_cos = np.cos(np.radians(cfg.max_view_angle_deg))
     track_ok &= np.array([tag_viewing_cos(o, eye) >= min_cos for o in obj])
     n_tag_rej = n_corner_rej = 0
-    sq = []
     for tr, ok in zip(tracks, track_ok, strict=True):
         for fi, i in tr.members:
             f = cam.frames[fi]
@@ -238,7 +239,6 @@ def initialise_camera(
             out.tag_inliers[fi][i] = True
             out.corner_keep[fi][i] = keep
             n_corner_rej += int((~keep).sum())
-            sq.append(e[keep] ** 2)
     n_tag_rej += sum(int((~k).sum()) for k in known)
 
     # final refinement on every kept corner of every frame
@@ -256,9 +256,6 @@ def initialise_camera(
     out.world_from_cam = invert_pose(cam_from_world)
     out.n_tags_rejected = n_tag_rej
     out.n_corners_rejected = n_corner_rej
-    out.reference_frame = -1
-    allsq = np.concatenate(sq) if sq else np.zeros(0)
-    out.pnp_rmse_px = float(np.sqrt(allsq.mean())) if allsq.size else float("nan")
     if n_kept < cfg.min_corners:
         out.reason = f"only {n_kept} corners agree with the marker map (need {cfg.min_corners})"
     return out

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from extcal_graph.graph.build import X
+from extcal_graph.graph.build import S, X
 
 
 @dataclass
@@ -79,8 +79,7 @@ def camera_marginals(
 
 
 def _without_camera(graph: gtsam.NonlinearFactorGraph, ci: int) -> gtsam.NonlinearFactorGraph:
-    key = X(ci)
-    scale_key = gtsam.symbol_shorthand.S(ci)
+    key, scale_key = X(ci), S(ci)
     out = gtsam.NonlinearFactorGraph()
     for i in range(graph.size()):
         f = graph.at(i)

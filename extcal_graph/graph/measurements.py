@@ -156,7 +156,7 @@ def collect_corners(
                     corner_l.append(int(c))
                     uv_l.append(f.corners_px[i, c])
                     pt_l.append(corners_by_id[tid][c])
-                    sc_l.append(a if refined is None or refined[c] else a * unrefined_scale)
+                    sc_l.append(a * unrefined_scale if unrefined else a)
     k = len(cam_l)
     cam_a = np.asarray(cam_l, int)
     tag_a = np.asarray(tag_l, int)
