@@ -136,45 +136,55 @@ def calibrate_with_ground(
             hint,
         )
     if cfg.moving_target:
-        floor = plan_moving_ground(observations, marker_map, cfg.ground, cfg.moving)
-        result, moving = calibrate_moving(
-            observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
+        result, world, more = _calibrate_moving_target(observations, marker_map, cfg)
+    else:
+        plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
+        result = calibrate_observations(
+            observations,
+            marker_map,
+            cfg.calibration,
+            [*extra_factors, *plan.extra_factors],
+            inits=plan.inits,
         )
-        result, world, ground = finish_moving_ground(result, floor)
-        gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-        more = {"moving_target": moving.to_json()}
-        if cfg.ground.auto_align:
-            more["ground"] = ground
-        if world is not None:
-            return result, gates, world, more
-        if cfg.moving.reference_frame is None:
-            world = {
-                "frame": "reference_camera",
-                "reference_camera": moving.reference_camera,
-                "description": f"the camera frame of {moving.reference_camera} (x right, y down, "
-                "z forward); covariances are relative to it",
-            }
-        else:
-            world = {
-                "frame": "target",
-                "reference_camera": moving.reference_camera,
-                "reference_frame": int(cfg.moving.reference_frame),
-                "description": f"the target's frame (the marker map's) at frame "
-                f"{cfg.moving.reference_frame} of {moving.reference_camera}; covariances are "
-                "relative to it",
-            }
-        return result, gates, world, more
-    plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
-    result = calibrate_observations(
-        observations,
-        marker_map,
-        cfg.calibration,
-        [*extra_factors, *plan.extra_factors],
-        inits=plan.inits,
-    )
-    result, world, ground = finish_ground(result, plan)
+        result, world, ground = finish_ground(result, plan)
+        more = {"ground": ground}
     gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-    return result, gates, world, {"ground": ground}
+    return result, gates, world, more
+
+
+def _calibrate_moving_target(
+    observations: list[CameraObservations], marker_map: MarkerMap, cfg: PipelineConfig
+) -> tuple[CalibrationResult, dict, dict]:
+    """(result, JSON world block, extra JSON blocks) of the moving-target graph with its floor
+    plan; without a ground alignment the world is the reference camera or the target at
+    moving.reference_frame."""
+    floor = plan_moving_ground(observations, marker_map, cfg.ground, cfg.moving)
+    result, moving = calibrate_moving(
+        observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
+    )
+    result, world, ground = finish_moving_ground(result, floor)
+    more = {"moving_target": moving.to_json()}
+    if cfg.ground.auto_align:
+        more["ground"] = ground
+    if world is not None:
+        return result, world, more
+    if cfg.moving.reference_frame is None:
+        world = {
+            "frame": "reference_camera",
+            "reference_camera": moving.reference_camera,
+            "description": f"the camera frame of {moving.reference_camera} (x right, y down, "
+            "z forward); covariances are relative to it",
+        }
+    else:
+        world = {
+            "frame": "target",
+            "reference_camera": moving.reference_camera,
+            "reference_frame": int(cfg.moving.reference_frame),
+            "description": f"the target's frame (the marker map's) at frame "
+            f"{cfg.moving.reference_frame} of {moving.reference_camera}; covariances are "
+            "relative to it",
+        }
+    return result, world, more
 
 
 def calibrate(
