@@ -26,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # scipy's L-BFGS-B is 10x sl
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import copy  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -258,7 +259,7 @@ def run_seed(cfg: DictConfig) -> dict:
     timings["graph"] = time.perf_counter() - t0
     rows += graph_rows
     no_depth = PipelineConfig(
-        calibration=dataclasses_replace(pcfg.calibration, graph=GraphConfig(use_depth=False))
+        calibration=dataclasses.replace(pcfg.calibration, graph=GraphConfig(use_depth=False))
     )
     rows += _graph_rows(obs, mm, truth, no_depth, seed, "graph_no_depth")[0]
 
@@ -352,12 +353,6 @@ def run_seed(cfg: DictConfig) -> dict:
 def _savez(path: str, arrays: dict) -> None:
     with open(path, "wb") as fh:
         np.savez(fh, **arrays)
-
-
-def dataclasses_replace(obj, **changes):
-    import dataclasses
-
-    return dataclasses.replace(obj, **changes)
 
 
 def _jsonable(v):
