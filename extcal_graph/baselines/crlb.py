@@ -239,7 +239,7 @@ def edge_rows_information(design: CameraDesign, model: MeasurementModel) -> np.n
     edge with both corners in the design an offset and an angle row, with one an END row
     (variance of the offset + that of the angle); rows independent, each weighted by its
     group information / scale^2, scale = (L / 100 px)^-exponent with L the true edge length."""
-    from extcal_graph.graph.edges import EDGE_REFERENCE_PX
+    from extcal_graph.graph.edges import edge_scale, tag_edges
 
     F = np.zeros((6, 6))
     if design.tag_ids is None or not len(design.corner_counts):
@@ -248,20 +248,19 @@ def edge_rows_information(design: CameraDesign, model: MeasurementModel) -> np.n
     i_off, i_ang = model.edge_offset_information, model.edge_angle_information
     for tid, q in zip(design.tag_ids, design.tag_corners_m, strict=True):
         J = corner_jacobians(design.world_from_cam, design.K, q)  # (4, 2, 6)
-        uv = project_points(design.K, invert_pose(design.world_from_cam), q)
-        for a, b in ((0, 1), (1, 2), (2, 3), (3, 0)):
-            t = uv[b] - uv[a]
-            length = float(np.linalg.norm(t))
-            n = np.array([-t[1], t[0]]) / length
-            s2 = ((max(length, 1.0) / EDGE_REFERENCE_PX) ** -model.edge_length_exponent) ** 2
-            ja, jb = n @ J[a], n @ J[b]
+        normals, lengths = tag_edges(
+            project_points(design.K, invert_pose(design.world_from_cam), q)
+        )
+        s2 = edge_scale(lengths, model.edge_length_exponent) ** 2
+        for e, (a, b) in enumerate(((0, 1), (1, 2), (2, 3), (3, 0))):
+            ja, jb = normals[e] @ J[a], normals[e] @ J[b]
             has_a, has_b = (int(tid), a) in present, (int(tid), b) in present
             if has_a and has_b:
                 for row, info in ((0.5 * (ja + jb), i_off), (0.5 * (jb - ja), i_ang)):
-                    F += np.outer(row, row) * info / s2
+                    F += np.outer(row, row) * info / s2[e]
             elif has_a or has_b:
                 row = ja if has_a else jb
-                F += np.outer(row, row) / ((1.0 / i_off + 1.0 / i_ang) * s2)
+                F += np.outer(row, row) / ((1.0 / i_off + 1.0 / i_ang) * s2[e])
     return F
 
 
@@ -435,18 +434,17 @@ def edge_error_stats(
     = n . (e_a + e_b) / 2, angle = n . (e_b - e_a) / 2, n the true edge normal), in units of the
     row scale (L / 100 px)^-length_exponent, grouped by (tag, edge, kind 0 offset / 1 angle);
     edges with a corner beyond gate_px of the truth are left out."""
-    from extcal_graph.graph.edges import EDGE_REFERENCE_PX
+    from extcal_graph.graph.edges import edge_scale, tag_edges
 
     keys, vals = [], []
     for tid, err, tp in _detection_errors(cam, world_from_cam, marker_map):
         ok = np.linalg.norm(err, axis=1) < gate_px
+        normals, lengths = tag_edges(tp)
+        scales = edge_scale(lengths, length_exponent)
         for e, (a, b) in enumerate(((0, 1), (1, 2), (2, 3), (3, 0))):
             if not (ok[a] and ok[b]):
                 continue
-            t = tp[b] - tp[a]
-            length = float(np.linalg.norm(t))
-            n = np.array([-t[1], t[0]]) / length
-            scale = (max(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent
+            n, scale = normals[e], scales[e]
             pa, pb = n @ err[a], n @ err[b]
             keys += [(tid, e, 0), (tid, e, 1)]
             vals += [[0.5 * (pa + pb) / scale], [0.5 * (pb - pa) / scale]]

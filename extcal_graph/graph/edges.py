@@ -72,14 +72,26 @@ def _coefficient_a(kind: np.ndarray) -> np.ndarray:
     return np.where(kind == ANGLE, -0.5, 0.5)
 
 
+def tag_edges(uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((4, 2) unit image normals, (4,) lengths in px) of a tag's edges, edge e running from
+    corner e to corner e + 1 (TL TR BR BL): n = [-t_y, t_x] / |t|, the convention of every row."""
+    t = np.roll(np.asarray(uv_px, dtype=float), -1, axis=0) - uv_px
+    length = np.hypot(t[:, 0], t[:, 1])
+    return np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length
+
+
+def edge_scale(length_px: np.ndarray | float, exponent: float = 0.5) -> np.ndarray:
+    """The known error scale of an edge row: (L / EDGE_REFERENCE_PX)^-exponent, L >= 1 px."""
+    return (np.maximum(length_px, 1.0) / EDGE_REFERENCE_PX) ** -exponent
+
+
 def tag_rows(at: dict[int, int], predicted_uv_px: np.ndarray, rows: dict[str, list]) -> None:
     """Append one tag's line-parameter rows to `rows` (lists "a", "b", "edge", "kind",
     "normal", "length"). at: corner index 0..3 -> the measurement's row of that corner (only the
     corners measured); predicted_uv_px: the tag's 4 corners projected (normals, lengths)."""
+    normals, lengths = tag_edges(predicted_uv_px)
     for ei, (ca, cb) in enumerate(_EDGE_CORNERS):
-        t = predicted_uv_px[cb] - predicted_uv_px[ca]
-        length = float(np.linalg.norm(t))
-        normal = np.array([-t[1], t[0]]) / max(length, 1e-9)
+        normal, length = normals[ei], float(lengths[ei])
         if ca in at and cb in at:
             pairs = [(at[ca], at[cb], OFFSET), (at[ca], at[cb], ANGLE)]
         elif ca in at or cb in at:
@@ -142,7 +154,7 @@ def collect_edges(
         corner_b=b,
         normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
         length_px=length,
-        scale=(np.maximum(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent,
+        scale=edge_scale(length, length_exponent),
         group=(_group_ids(cam, tag, edge, kind, corners.corner[a]) if len(a) else np.zeros(0, int)),
         sigma=np.ones(len(a)),
         covered=covered,
@@ -382,5 +394,5 @@ def view_edges(
         b=np.asarray(rows["b"], int),
         kind=np.asarray(rows["kind"], int),
         normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
-        scale=(np.maximum(length, 1.0) / EDGE_REFERENCE_PX) ** -length_exponent,
+        scale=edge_scale(length, length_exponent),
     )

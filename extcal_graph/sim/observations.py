@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.geometry import invert_pose, project_points
+from extcal_graph.graph.edges import edge_scale, tag_edges
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
@@ -58,10 +59,8 @@ def corner_errors(
     satisfy n_e . err_a = o_e - d_e and n_e . err_b = o_e + d_e."""
     if noise.corner_error_model == "corners":
         return rng.normal(0, sigma_px, (4, 2))
-    t = np.roll(uv_px, -1, axis=0) - uv_px  # edge e runs from corner e to corner e + 1
-    length = np.maximum(np.linalg.norm(t, axis=1), 1.0)
-    n = np.column_stack([-t[:, 1], t[:, 0]]) / length[:, None]
-    s = sigma_px * (length / 100.0) ** -0.5
+    n, length = tag_edges(uv_px)  # edge e runs from corner e to corner e + 1
+    s = sigma_px * edge_scale(length)
     o = rng.normal(0, 1, 4) * s / 2
     d = rng.normal(0, 1, 4) * s * np.sqrt(3) / 2
     out = np.empty((4, 2))
