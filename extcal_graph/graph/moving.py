@@ -24,8 +24,8 @@ import gtsam_unstable
 import numpy as np
 
 from extcal_graph.errors import ConfigError
-from extcal_graph.geometry import invert_pose, make_pose, pinhole_pixels
-from extcal_graph.graph.build import pose3
+from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
+from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
     ANGLE,
@@ -37,6 +37,7 @@ from extcal_graph.graph.edges import (
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
+    depth_plane_residuals,
     make_depth_factor,
     projection_noise,
 )
@@ -56,6 +57,7 @@ W = gtsam.symbol_shorthand.W  # tag_from_world of a static tag (not on the targe
 P = gtsam.symbol_shorthand.P  # a static tag's corner in its own frame
 S = gtsam.symbol_shorthand.S  # depth scale of camera i
 Q = gtsam.symbol_shorthand.Q  # a ChArUco chessboard corner of the target (its map point id)
+_POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
 @dataclass(frozen=True)
@@ -481,18 +483,14 @@ def calibrate_moving(
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
-        sigma = max(float(np.sqrt(np.sum(r**2) / (r.size * dof))), cfg.corner_sigma_floor_px)
+        sigma = _level(r, dof, cfg.corner_sigma_floor_px)
         if unit_e is not None:
             for kind in (OFFSET, ANGLE):
                 u = unit_e[kind_e == kind]
                 if len(u):
-                    edge_sigma[kind] = max(
-                        float(np.sqrt(np.sum(u**2) / (len(u) * dof))), cfg.corner_sigma_floor_px
-                    )
+                    edge_sigma[kind] = _level(u, dof, cfg.corner_sigma_floor_px)
         if rc.size:
-            chess_sigma = max(
-                float(np.sqrt(np.sum(rc**2) / (rc.size * dof))), cfg.corner_sigma_floor_px
-            )
+            chess_sigma = _level(rc, dof, cfg.corner_sigma_floor_px)
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()
@@ -509,18 +507,8 @@ def calibrate_moving(
     for ci, cam in enumerate(cams):
         vs = [v for v in views if v.cam == ci]
         T = world_from_cam.get(ci)
-        r = (
-            np.concatenate(
-                [
-                    _view_residuals(
-                        v, cam.intrinsics.K, world_from_cam, target_from_world, corners_by_id
-                    )
-                    for v in vs
-                ]
-            )
-            if vs and T is not None
-            else np.zeros((0, 2))
-        )
+        # the final pass's residuals, at the final poses
+        r = np.concatenate([res[id(v)] for v in vs]) if vs and T is not None else np.zeros((0, 2))
         tags = {int(i) for v in vs for i in v.ids}
         distinct = {
             (int(i), c)
@@ -636,11 +624,7 @@ def _build(
     for k, T in target_from_world.items():
         values.insert(O(k), pose3(T))
     point_key: dict[tuple[int, int], int] = {}
-    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
-    cal = {
-        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
-        for ci, c in enumerate(cams)
-    }
+    cal = _calibrations(cams)
     noise = projection_noise(sigma, huber_k)
     for v in views:
         if v.set_index not in target_from_world:
@@ -657,21 +641,13 @@ def _build(
                 key = (int(tid), int(c))
                 if key not in point_key:
                     point_key[key] = L(len(point_key))
-                    p = gtsam.Point3(*corners_by_id[int(tid)][c])
-                    values.insert(point_key[key], p)
-                    graph.add(gtsam.PriorFactorPoint3(point_key[key], p, pnoise))
+                    _add_fixed_point(graph, values, point_key[key], corners_by_id[int(tid)][c])
                 graph.add(
-                    gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                        np.asarray(v.corners_px[i, c], dtype=float),
-                        noise,
-                        O(v.set_index),
-                        X(v.cam),
-                        point_key[key],
+                    _target_projection(
+                        v.corners_px[i, c], noise, O(v.set_index), X(v.cam), point_key[key],
                         cal[v.cam],
-                        False,
-                        False,
                     )
-                )
+                )  # fmt: skip
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
     chess_noise = projection_noise(chess_sigma, huber_k) if chess_sigma else None
     for v in views:
@@ -680,22 +656,39 @@ def _build(
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = Q(int(pid))
             if not values.exists(key):
-                p = gtsam.Point3(*chess_by_id[int(pid)])
-                values.insert(key, p)
-                graph.add(gtsam.PriorFactorPoint3(key, p, pnoise))
+                _add_fixed_point(graph, values, key, chess_by_id[int(pid)])
             graph.add(
-                gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(uv, dtype=float),
-                    chess_noise,
-                    O(v.set_index),
-                    X(v.cam),
-                    key,
-                    cal[v.cam],
-                    False,
-                    False,
-                )
+                _target_projection(uv, chess_noise, O(v.set_index), X(v.cam), key, cal[v.cam])
             )
     return graph, values
+
+
+def _calibrations(cams: list[CameraObservations]) -> dict[int, gtsam.Cal3_S2]:
+    return {
+        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
+        for ci, c in enumerate(cams)
+    }
+
+
+def _add_fixed_point(graph, values, key: int, point_m: np.ndarray) -> None:
+    """A known point of the target (or of a static tag) as a variable held by a tight prior."""
+    p = gtsam.Point3(*point_m)
+    values.insert(key, p)
+    graph.add(gtsam.PriorFactorPoint3(key, p, _POINT_NOISE))
+
+
+def _target_projection(uv_px, noise, object_key: int, pose_key: int, point_key: int, cal):
+    """Reprojection of a point of a moving object: the camera in the object's frame is
+    object_from_world * world_from_cam; cheirality does not throw (see make_projection_factor)."""
+    return gtsam_unstable.ProjectionFactorPPPCal3_S2(
+        np.asarray(uv_px, dtype=float), noise, object_key, pose_key, point_key, cal, False, False
+    )
+
+
+def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
+    """A pixel sigma level re-estimated from residuals: RMS over `dof` (the share of the
+    degrees of freedom per observation), never below floor_px."""
+    return max(float(np.sqrt(np.sum(residuals**2) / (residuals.size * dof))), floor_px)
 
 
 def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
@@ -733,9 +726,7 @@ def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
     obj = np.stack([chess_by_id[int(i)] for i in pids])
 
     def errors(target_from_cam):
-        cam_from_target = invert_pose(target_from_cam)
-        uv = pinhole_pixels(K, obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3])
-        return np.linalg.norm(px - uv, axis=1)
+        return np.linalg.norm(px - project_points(K, invert_pose(target_from_cam), obj), axis=1)
 
     ok = errors(T) < cfg.view_inlier_px
     if ok.any():
@@ -763,20 +754,17 @@ def _chess_residuals(v: View, K, world_from_cam, target_from_world, chess_by_id)
         return np.zeros((0, 2))
     cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
     obj = np.stack([chess_by_id[int(i)] for i in v.chess_ids])
-    uv = pinhole_pixels(K, obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3])
-    return v.chess_px - uv
+    return v.chess_px - project_points(K, cam_from_target, obj)
 
 
 def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id) -> np.ndarray:
     if v.set_index not in target_from_world or v.cam not in world_from_cam:
         return np.zeros((0, 2))
     cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
-    out = []
-    for i, tid in enumerate(v.ids):
-        obj = corners_by_id[int(tid)][v.corner_keep[i]]
-        pc = obj @ cam_from_target[:3, :3].T + cam_from_target[:3, 3]
-        uv = pinhole_pixels(K, pc)
-        out.append(v.corners_px[i][v.corner_keep[i]] - uv)
+    out = [
+        v.corners_px[i][keep] - project_points(K, cam_from_target, corners_by_id[int(tid)][keep])
+        for i, (tid, keep) in enumerate(zip(v.ids, v.corner_keep, strict=True))
+    ]
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
@@ -840,8 +828,7 @@ def _relocate_weak_cameras(statics, cams, world_from_cam, support, ref, local, m
             uv = np.median(
                 np.stack([o.corners_px for o in statics if o.cam == ci and o.tag_id == tid]), axis=0
             )
-            world_from_tag = invert_pose(tags[tid])
-            obj.append(local @ world_from_tag[:3, :3].T + world_from_tag[:3, 3])
+            obj.append(transform_points(invert_pose(tags[tid]), local))
             img.append(uv)
         if len(obj) < 2:
             continue
@@ -933,31 +920,14 @@ def _add_static_tags(
             sig = _edge_level(e, edge_sigma) * e.scale
             graph.add(make_edge_factor(K, e, sig, huber_k, X(ci), W(tid), "huber"))
         return
-    pnoise = gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)
     for tid in tag_from_world:
         for c in range(4):
-            key = P(tid * 4 + c)
-            values.insert(key, gtsam.Point3(*local[c]))
-            graph.add(gtsam.PriorFactorPoint3(key, gtsam.Point3(*local[c]), pnoise))
-    cal = {
-        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
-        for ci, c in enumerate(cams)
-    }
+            _add_fixed_point(graph, values, P(tid * 4 + c), local[c])
+    cal = _calibrations(cams)
     noise = projection_noise(sigma, huber_k)
     for (ci, tid), uv in _static_medians(statics).items():
         for c in range(4):
-            graph.add(
-                gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(uv[c], dtype=float),
-                    noise,
-                    W(tid),
-                    X(ci),
-                    P(tid * 4 + c),
-                    cal[ci],
-                    False,
-                    False,
-                )
-            )
+            graph.add(_target_projection(uv[c], noise, W(tid), X(ci), P(tid * 4 + c), cal[ci]))
 
 
 def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
@@ -970,17 +940,15 @@ def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
 
 def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) -> np.ndarray:
     cam_from_tag = invert_pose(world_from_cam) @ invert_pose(tag_from_world[o.tag_id])
-    pc = local @ cam_from_tag[:3, :3].T + cam_from_tag[:3, 3]
-    uv = pinhole_pixels(K, pc)
-    return o.corners_px - uv
+    return o.corners_px - project_points(K, cam_from_tag, local)
 
 
-def _view_depth_samples(v: View, K: np.ndarray, planes) -> tuple[DepthPlaneSamples, np.ndarray]:
+def _view_depth_samples(v: View, K: np.ndarray, planes) -> DepthPlaneSamples:
     d = v.depth
     rays = np.column_stack([d.uv_px, np.ones(len(d))]) @ np.linalg.inv(K).T
     normals = np.stack([planes[int(t)][0] for t in d.tag_ids])
     offsets = np.array([planes[int(t)][1] for t in d.tag_ids])
-    return DepthPlaneSamples.from_arrays(rays, d.tag_ids, normals, offsets, d.depth_m), d.depth_m
+    return DepthPlaneSamples.from_arrays(rays, d.tag_ids, normals, offsets, d.depth_m)
 
 
 def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
@@ -1002,7 +970,7 @@ def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, c
                     S(v.cam), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, cfg.depth_scale_sigma)
                 )
             )
-        samples, _ = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
+        samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
         graph.add(
             make_depth_factor(
@@ -1015,13 +983,11 @@ def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, c
 
 def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
     """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
-    from extcal_graph.graph.factors import depth_plane_residuals
-
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
         if v.depth is None or not len(v.depth) or not values.exists(O(v.set_index)):
             continue
-        samples, _ = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
+        samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         C = values.atPose3(O(v.set_index)).compose(values.atPose3(X(v.cam)))
         res, _, _ = depth_plane_residuals(C, values.atDouble(S(v.cam)), samples, False)
         per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
