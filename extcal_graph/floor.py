@@ -122,7 +122,7 @@ def object_pixel_mask(
     Empty when part of the box is behind the camera (the 3D exclusion in fit_floor still works).
     """
     mask = np.zeros((intrinsics.height, intrinsics.width), dtype=bool)
-    lo, hi = _object_box(marker_map, margin_m)
+    lo, hi = object_box(marker_map, margin_m)
     box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                     for z in (lo[2], hi[2])])  # fmt: skip
     pc = transform_points(invert_pose(world_from_cam), box)
@@ -136,7 +136,9 @@ def object_pixel_mask(
     return m8.astype(bool)
 
 
-def _object_box(marker_map: MarkerMap, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+def object_box(marker_map: MarkerMap, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the axis-aligned box (map frame) of all the map's tag corners, grown by
+    margin_m: the object that the floor fits exclude."""
     pts = np.concatenate([f.corners_m.reshape(-1, 3) for f in marker_map.faces])
     return pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
 
@@ -147,8 +149,10 @@ def floor_points(
     intrinsics: PinholeIntrinsics,
     cfg: FloorConfig,
     exclude_mask: np.ndarray | None = None,
+    exclude_box_cam: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(points_cam (N, 3), rays (N, 3)) of the valid, confident, not excluded pixels (strided)."""
+    """(points_cam (N, 3), rays (N, 3)) of the valid, confident, not excluded pixels (strided);
+    exclude_box_cam as in fit_floor_or_reason."""
     s = max(int(cfg.pixel_stride), 1)
     z = np.asarray(depth_m, dtype=np.float64)[::s, ::s]
     ok = np.isfinite(z) & (z >= cfg.min_range_m) & (z <= cfg.max_range_m)
@@ -161,7 +165,13 @@ def floor_points(
     v = v * s
     K = intrinsics
     rays = np.column_stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones(len(u))])
-    return rays * z[ok][:, None], rays
+    pts = rays * z[ok][:, None]
+    if exclude_box_cam is not None and len(pts):
+        box_from_cam, lo, hi = exclude_box_cam
+        pb = transform_points(box_from_cam, pts)
+        outside = ~np.all((pb >= lo) & (pb <= hi), axis=1)
+        pts, rays = pts[outside], rays[outside]
+    return pts, rays
 
 
 def fit_floor(
@@ -199,12 +209,17 @@ def fit_floor_or_reason(
     cfg = cfg if cfg is not None else FloorConfig()
     if depth_m is None:
         return "no depth map"
-    pts, rays = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask)
-    if exclude_box_cam is not None and len(pts):
-        box_from_cam, lo, hi = exclude_box_cam
-        pb = transform_points(box_from_cam, pts)
-        inside = np.all((pb >= lo) & (pb <= hi), axis=1)
-        pts, rays = pts[~inside], rays[~inside]
+    pts, rays = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask, exclude_box_cam)
+    return _fit_floor_points(pts, rays, expected_plane_cam, cfg)
+
+
+def _fit_floor_points(
+    pts: np.ndarray,
+    rays: np.ndarray,
+    expected_plane_cam: tuple[np.ndarray, float] | None,
+    cfg: FloorConfig,
+) -> FloorFit | str:
+    """fit_floor_or_reason on the candidate points (and their rays) of floor_points."""
     if expected_plane_cam is not None and len(pts):
         n0, h0 = expected_plane_cam
         near = np.abs(pts @ n0 + h0) <= cfg.expected_band_m
@@ -360,11 +375,12 @@ def find_floor_candidate(
     cfg = cfg if cfg is not None else FloorConfig()
     if depth_m is None:
         return "no depth map"
-    pts, _ = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask)
-    if exclude_box_cam is not None and len(pts):
-        box_from_cam, lo, hi = exclude_box_cam
-        pb = transform_points(box_from_cam, pts)
-        pts = pts[~np.all((pb >= lo) & (pb <= hi), axis=1)]
+    pts, _ = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask, exclude_box_cam)
+    return _floor_candidate(pts, cfg)
+
+
+def _floor_candidate(pts: np.ndarray, cfg: FloorConfig) -> tuple[np.ndarray, float] | str:
+    """find_floor_candidate on the candidate points of floor_points."""
     if len(pts) < max(cfg.min_inliers, 3):
         return f"only {len(pts)} valid depth points (need {cfg.min_inliers})"
     o3d = open3d()
@@ -430,13 +446,15 @@ def fit_floor_without_prior(
     exclude_box_cam: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> FloorFit | str:
     """find_floor_candidate, then the full fit (band, RANSAC, weighted refinement, covariance,
-    checks) of fit_floor_or_reason around that candidate."""
-    cand = find_floor_candidate(depth_m, confidence, intrinsics, cfg, exclude_mask,
-                                exclude_box_cam)  # fmt: skip
+    checks) of fit_floor_or_reason around that candidate, on the same candidate points."""
+    cfg = cfg if cfg is not None else FloorConfig()
+    if depth_m is None:
+        return "no depth map"
+    pts, rays = floor_points(depth_m, confidence, intrinsics, cfg, exclude_mask, exclude_box_cam)
+    cand = _floor_candidate(pts, cfg)
     if isinstance(cand, str):
         return cand
-    return fit_floor_or_reason(depth_m, confidence, intrinsics, cand, exclude_mask, cfg,
-                               exclude_box_cam)  # fmt: skip
+    return _fit_floor_points(pts, rays, cand, cfg)
 
 
 def record_floor_result(

@@ -22,6 +22,7 @@ from extcal_graph.floor import (
     FloorFit,
     expected_floor_cam,
     fit_floor_or_reason,
+    object_box,
     object_pixel_mask,
     record_floor_result,
 )
@@ -194,19 +195,11 @@ def aligned_world_from_map(marker_map: MarkerMap, face: GroundFace, up: str) -> 
     plane height = 0, `up` pointing into the object, yaw by YAW_RULE. `marker_map` is unused
     beyond the face record (kept for a future per-map yaw rule)."""
     del marker_map
-    axis, sign = parse_up(up)
-    u_w = np.zeros(3)
-    u_w[axis] = sign
-    a_w = np.zeros(3)
-    a_w[1 if axis == 0 else 0] = 1.0
     u_m = -np.asarray(face.normal_out_map, dtype=float)
     ref = np.array([1.0, 0.0, 0.0])
     if abs(ref @ u_m) > np.cos(np.radians(45.0)):
         ref = np.array([0.0, 1.0, 0.0])
-    h_m = ref - (ref @ u_m) * u_m
-    h_m /= np.linalg.norm(h_m)
-    R = np.column_stack([a_w, u_w, np.cross(a_w, u_w)]) @ np.vstack([h_m, u_m, np.cross(h_m, u_m)])
-    return make_pose(R, -R @ np.asarray(face.centre_map, dtype=float))
+    return _ground_from_frame(up, u_m, ref, np.asarray(face.centre_map, dtype=float))
 
 
 def floor_world_from_frame(
@@ -221,22 +214,27 @@ def floor_world_from_frame(
     some frame (normal pointing up): origin = `origin` projected on the floor, height 0 on the
     floor, `up` along the normal, world +X (+Y when up is +-X) = `heading` projected on the
     floor (`fallback_heading` instead when heading is within 45 deg of vertical)."""
-    axis, sign = parse_up(up)
-    u_w = np.zeros(3)
-    u_w[axis] = sign
-    a_w = np.zeros(3)
-    a_w[1 if axis == 0 else 0] = 1.0
     n = np.asarray(normal, dtype=float)
     n = n / np.linalg.norm(n)
     ref = np.asarray(heading, dtype=float)
     steep = abs(ref @ n) > np.cos(np.radians(45.0)) * np.linalg.norm(ref)
     if steep and fallback_heading is not None:
         ref = np.asarray(fallback_heading, dtype=float)
-    h = ref - (ref @ n) * n
+    o = np.asarray(origin, dtype=float)
+    return _ground_from_frame(up, n, ref, o - (n @ o + float(offset_m)) * n)
+
+
+def _ground_from_frame(up: str, n: np.ndarray, heading: np.ndarray, foot: np.ndarray) -> np.ndarray:
+    """ground_from_frame: the frame's unit floor normal n onto `up`, `heading` projected on the
+    floor onto world +X (+Y when up is +-X), the frame's point `foot` (on the floor) to the
+    origin."""
+    axis, _ = parse_up(up)
+    a_w = np.zeros(3)
+    a_w[1 if axis == 0 else 0] = 1.0
+    u_w = up_vector(up)
+    h = heading - (heading @ n) * n
     h /= np.linalg.norm(h)
     R = np.column_stack([a_w, u_w, np.cross(a_w, u_w)]) @ np.vstack([h, n, np.cross(h, n)])
-    o = np.asarray(origin, dtype=float)
-    foot = o - (n @ o + float(offset_m)) * n
     return make_pose(R, -R @ foot)
 
 
@@ -325,8 +323,7 @@ def plan_ground(
         return plan
     floor = face.floor
     fcfg = cfg.floor
-    lo = np.min([f.corners_m.reshape(-1, 3).min(axis=0) for f in marker_map.faces], axis=0)
-    hi = np.max([f.corners_m.reshape(-1, 3).max(axis=0) for f in marker_map.faces], axis=0)
+    box = object_box(marker_map, fcfg.object_margin_m)
     for ci, o in enumerate(observations):
         T = poses.get(ci)
         if T is None:
@@ -342,7 +339,7 @@ def plan_ground(
             expected_plane_cam=expected_floor_cam(T, floor.up, floor.offset_m),
             exclude_mask=object_pixel_mask(marker_map, T, o.intrinsics, fcfg.object_margin_m),
             cfg=fcfg,
-            exclude_box_cam=(T, lo - fcfg.object_margin_m, hi + fcfg.object_margin_m),
+            exclude_box_cam=(T, *box),
         )
         record_floor_result(o.name, ci, out, plan.floor_fits, plan.floor_skipped, log)
     plan.extra_factors = floor_factor_adders(plan.floor_fits, floor, fcfg.huber_k)

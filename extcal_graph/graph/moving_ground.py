@@ -24,11 +24,12 @@ import numpy as np
 from extcal_graph.floor import (
     FloorFit,
     fit_floor_without_prior,
+    object_box,
     object_pixel_mask,
     record_floor_result,
 )
 from extcal_graph.graph.calibrate import CalibrationResult
-from extcal_graph.graph.ground_factor import floor_noise
+from extcal_graph.graph.ground_factor import FloorPlane, floor_noise, floor_residual
 from extcal_graph.graph.moving import MovingConfig, S, X, _view_pose
 from extcal_graph.ground import (
     GroundConfig,
@@ -58,24 +59,17 @@ def floor_plane_residual(
     want_jacobians: bool = False,
 ) -> tuple[np.ndarray, list[np.ndarray] | None]:
     """Unwhitened residual (3,) and Jacobians wrt the pose (3x6), the scale (3x1), the plane
-    (3x3). Plane retract: n -> n + B v[:2] (B = n.basis()), d -> d + v[2]; pose as in
-    ground_factor.floor_residual."""
-    R = world_from_cam.rotation().matrix()
-    t = np.asarray(world_from_cam.translation(), dtype=float)
+    (3x3). Plane retract: n -> n + B v[:2] (B = n.basis()), d -> d + v[2]; residual and pose,
+    scale Jacobians: ground_factor.floor_residual of the floor {x : n . x = -d}."""
     n_w = np.asarray(plane.normal().point3(), dtype=float)
-    d = float(plane.distance())
-    n_c = R.T @ n_w
-    h = float(n_w @ t + d)
-    e1, e2 = fit.basis_cam
-    res = np.array([e1 @ n_c, e2 @ n_c, scale * h - fit.height_m])
+    floor = FloorPlane(up=n_w, offset_m=-float(plane.distance()))
+    res, H_pose, H_scale = floor_residual(world_from_cam, scale, fit, floor, want_jacobians)
     if not want_jacobians:
         return res, None
+    R = world_from_cam.rotation().matrix()
+    t = np.asarray(world_from_cam.translation(), dtype=float)
+    e1, e2 = fit.basis_cam
     B = np.asarray(plane.normal().basis(), dtype=float)  # (3, 2)
-    H_pose = np.zeros((3, 6))
-    H_pose[0, :3] = np.cross(e1, n_c)
-    H_pose[1, :3] = np.cross(e2, n_c)
-    H_pose[2, 3:] = scale * n_c
-    H_scale = np.array([[0.0], [0.0], [h]])
     H_plane = np.zeros((3, 3))
     H_plane[0, :2] = e1 @ R.T @ B
     H_plane[1, :2] = e2 @ R.T @ B
@@ -264,8 +258,7 @@ def plan_moving_ground(
         plan.enabled, plan.reason = False, "ground.floor_factor is false (target.moving needs it)"
         return plan
     corners_by_id = target.corners_by_id()
-    pts = np.concatenate([f.corners_m.reshape(-1, 3) for f in target.faces])
-    lo, hi = pts.min(axis=0) - fcfg.object_margin_m, pts.max(axis=0) + fcfg.object_margin_m
+    lo, hi = object_box(target, fcfg.object_margin_m)
     for ci, o in enumerate(observations):
         if o.verify_depth_m is None:
             plan.floor_skipped[ci] = "no depth map (or a distorted stream: rectified depth only)"
