@@ -136,19 +136,17 @@ def long_session(tmp_path_factory) -> Path:
     return root
 
 
-def _interrupt_cli(session: Path, tmp_path: Path, signum: int) -> tuple[int, str, list[str]]:
-    """Start the command, wait for it to log that cam0 was read, send `signum`."""
-    out = tmp_path / "out" / "result.json"
-    cmd = [sys.executable, "-m", "extcal_graph.cli", "source=folder", f"source.path={session}",
-           f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}"]  # fmt: skip
+def _signal_when(cmd: list[str], cwd: Path, signum: int, logs_to_stderr: bool = False):
+    """Start `cmd`, wait for it to log that cam0 was read, send `signum`; (exit code, stderr,
+    the log stream's lines)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, text=True, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(cmd, cwd=cwd, env=env, text=True, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE)  # fmt: skip
     watchdog = threading.Timer(240, proc.kill)
     watchdog.start()
     lines = []
     try:
-        for line in proc.stdout:
+        for line in proc.stderr if logs_to_stderr else proc.stdout:
             lines.append(line)
             if "cam0: 3 frames read" in line:
                 proc.send_signal(signum)
@@ -158,7 +156,17 @@ def _interrupt_cli(session: Path, tmp_path: Path, signum: int) -> tuple[int, str
         watchdog.cancel()
         if proc.poll() is None:
             proc.kill()
+    if logs_to_stderr:
+        return proc.returncode, "".join(lines) + err, lines
     return proc.returncode, err, [*lines, *rest_out.splitlines()]
+
+
+def _interrupt_cli(session: Path, tmp_path: Path, signum: int) -> tuple[int, str, list[str]]:
+    """Start the command, wait for it to log that cam0 was read, send `signum`."""
+    out = tmp_path / "out" / "result.json"
+    cmd = [sys.executable, "-m", "extcal_graph.cli", "source=folder", f"source.path={session}",
+           f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}"]  # fmt: skip
+    return _signal_when(cmd, tmp_path, signum)
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -193,25 +201,8 @@ def test_the_legacy_command_stops_cleanly_on_sigterm(long_session, tmp_path):
     from extcal_graph.markers import save_marker_map
 
     save_marker_map(box_marker_map(), tmp_path / "box.parquet")
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, text=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)  # fmt: skip
-    watchdog = threading.Timer(240, proc.kill)
-    watchdog.start()
-    lines = []
-    try:
-        for line in proc.stderr:  # the legacy command logs to stderr
-            lines.append(line)
-            if "cam0: 3 frames read" in line:
-                proc.send_signal(signal.SIGTERM)
-                break
-        _, err = proc.communicate(timeout=120)
-    finally:
-        watchdog.cancel()
-        if proc.poll() is None:
-            proc.kill()
-    err = "".join(lines) + err
-    assert proc.returncode == ExitCode.INTERRUPTED, err[-3000:]
+    code, err, _ = _signal_when(cmd, tmp_path, signal.SIGTERM, logs_to_stderr=True)
+    assert code == ExitCode.INTERRUPTED, err[-3000:]
     assert "interrupted by SIGTERM" in err and "Traceback" not in err
     assert "finished: marker map loaded; recording opened" in err
     assert not out.exists()
