@@ -5,6 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from public_fixtures import (
+    ZED2I_SDK_RECT_HD,
+    CameraInfoSpec,
+    WrapperFrame,
+    wrapper_bag,
+    zed2i_rectified_camera_info,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -167,3 +174,72 @@ def test_topic_discovery_follows_wrapper_defaults():
     assert found["/zed2/zed_node/"].image == "/zed2/zed_node/rgb/image_rect_color/compressed"
     assert found["/zed2/zed_node/"].camera_info == "/zed2/zed_node/rgb/camera_info"
     assert found["/zed2/zed_node/"].depth is None
+
+
+# --- Bags built the way zed-ros2-wrapper / ROS define them (tests/public_fixtures.py), not with
+# our writer: the reader cannot share a wrong assumption with the file's maker.
+
+
+def _wrapper_frames(n: int = 3, w: int = 1280, h: int = 720):
+    rng = np.random.default_rng(7)
+    t0 = 1_734_000_000_123_456_789
+    out = []
+    for k in range(n):
+        bgr = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        depth = rng.uniform(0.4, 9.0, (h, w)).astype(np.float32)
+        depth[:10] = np.nan  # no depth: the wrapper's mono16 writes 0 there
+        out.append(WrapperFrame(t0 + k * 33_366_700, bgr, depth))
+    return out
+
+
+def test_openni_mono16_depth_bag_with_raw_camera_info(tmp_path, caplog):
+    """depth.openni_depth_mode: MONO16 millimetres (the wrapper's encoding string 'mono16'), and a
+    camera_info as ROS defines it (K and the 8-term rational D of the raw ZED 2i, P rectified):
+    depth back within 0.5 mm, 0 -> NaN, intrinsics from P, not K (issue 16 item 1, issue 22
+    item 4)."""
+    frames = _wrapper_frames()
+    info = zed2i_rectified_camera_info()
+    assert abs(info.P[0, 0] - info.K[0, 0]) > 5 and np.any(info.D != 0)  # K != P, D != 0
+    bag = wrapper_bag(tmp_path / "openni", frames, info, openni_depth_mode=True)
+    with caplog.at_level("WARNING"):
+        (s,) = open_rosbag2(bag)
+    assert "nonzero D" in caplog.text
+    assert s.topics.depth == "/zed/zed_node/depth/depth_registered"
+    P = info.P
+    assert (s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx, s.intrinsics.cy) == (
+        P[0, 0],
+        P[1, 1],
+        P[0, 2],
+        P[1, 2],
+    )
+    # The SDK's own rectified camera for this ZED 2i (twetto/Rudolf-V): P is that camera.
+    fx_sdk, cx_sdk, cy_sdk = ZED2I_SDK_RECT_HD
+    assert abs(s.intrinsics.fx - fx_sdk) < 0.01 and abs(s.intrinsics.cx - cx_sdk) < 0.001
+    assert abs(s.intrinsics.cy - cy_sdk) < 0.001
+    got = list(s.frames())
+    assert [f.timestamp_ns for f in got] == [f.stamp_ns for f in frames]
+    for g, f in zip(got, frames, strict=True):
+        np.testing.assert_array_equal(g.image, f.bgr)
+        assert np.isnan(g.depth_m[:10]).all()
+        np.testing.assert_allclose(g.depth_m[10:], f.depth_m[10:], rtol=0, atol=0.0005 + 1e-6)
+
+
+def test_openni_depth_on_the_older_raw_registered_topic(tmp_path):
+    """Some wrapper releases publish the openni depth on depth/depth_raw_registered."""
+    frames = _wrapper_frames(1, 64, 48)
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    P = np.hstack([K, np.zeros((3, 1))])
+    info = CameraInfoSpec(64, 48, K, np.zeros(5), np.eye(3), P)
+    bag = wrapper_bag(
+        tmp_path / "old",
+        frames,
+        info,
+        depth_suffix="depth/depth_raw_registered",
+        image_suffix="left/image_rect_color",
+        info_suffix="left/camera_info",
+        openni_depth_mode=True,
+    )
+    (s,) = open_rosbag2(bag)
+    assert s.topics.depth == "/zed/zed_node/depth/depth_raw_registered"
+    (f,) = s.frames()
+    np.testing.assert_allclose(f.depth_m[10:], frames[0].depth_m[10:], atol=0.0005 + 1e-6)

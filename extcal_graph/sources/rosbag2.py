@@ -5,7 +5,9 @@ node's prefix /<camera_name>/<node_name>/ (launch defaults /zed/zed_node/):
 - rectified left image: `left/color/rect/image` or `rgb/color/rect/image` (wrapper >= 5.1; rgb is
   the one advertised by default), `left/image_rect_color` or `rgb/image_rect_color` (older), as
   sensor_msgs/Image or (image_transport) `<topic>/compressed` sensor_msgs/CompressedImage;
-- depth: `depth/depth_registered`, 32FC1 metres, or 16UC1 millimetres with openni_depth_mode;
+- depth: `depth/depth_registered`, 32FC1 metres; with `depth.openni_depth_mode` the wrapper
+  publishes `sensor_msgs::image_encodings::MONO16` ("mono16") millimetres (some releases on
+  `depth/depth_raw_registered`); "16UC1" millimetres is read too;
 - confidence: `confidence/confidence_map`, 32FC1 in the ZED convention (1..100, LOW = confident);
 - camera_info: image_transport's sibling `<image topic's parent>/camera_info`.
 A bag may hold several cameras (one prefix each); each becomes one CameraStream.
@@ -44,6 +46,7 @@ IMAGE_SUFFIXES = (
     "rgb_gray/image_rect_gray",
 )
 DEPTH_SUFFIX = "depth/depth_registered"
+DEPTH_SUFFIXES = (DEPTH_SUFFIX, "depth/depth_raw_registered")  # the second: openni mode, older
 CONFIDENCE_SUFFIX = "confidence/confidence_map"
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 _PENDING_MAX = 16  # images waiting for their depth/confidence: bounds memory on broken bags
@@ -106,14 +109,14 @@ def discover_cameras(topics: dict[str, str]) -> dict[str, ZedRosTopics]:
             found[prefix] = rank
     out = {}
     for prefix, (_r, _c, image) in sorted(found.items()):
-        depth = prefix + DEPTH_SUFFIX
+        depth = next((prefix + d for d in DEPTH_SUFFIXES if prefix + d in topics), None)
         conf = prefix + CONFIDENCE_SUFFIX
         info = camera_info_topic(image)
         if info not in topics and image + "/camera_info" in topics:
             info = image + "/camera_info"
         out[prefix] = ZedRosTopics(
             image=image,
-            depth=depth if depth in topics else None,
+            depth=depth,
             confidence=conf if conf in topics else None,
             camera_info=info if info in topics else None,
         )
@@ -388,7 +391,9 @@ def decode_image(msg, path: Path | None = None) -> np.ndarray:
 
 
 def decode_float_image(msg, kind: str, path: Path | None = None) -> np.ndarray:
-    """Depth (32FC1 metres or 16UC1 millimetres -> float32 metres) or 32FC1 confidence."""
+    """Depth (32FC1 metres, or 16UC1 / mono16 millimetres -> float32 metres) or 32FC1 confidence.
+
+    mono16 is what zed-ros2-wrapper publishes with depth.openni_depth_mode (REP 118: 0 = none)."""
     if hasattr(msg, "format"):
         raise InputError(
             path,
@@ -398,7 +403,7 @@ def decode_float_image(msg, kind: str, path: Path | None = None) -> np.ndarray:
     enc = str(msg.encoding).upper()
     if enc == "32FC1":
         return _array(msg, np.float32, 1)[:, :, 0].astype(np.float32)
-    if enc == "16UC1" and kind == "depth":
+    if enc in ("16UC1", "MONO16") and kind == "depth":
         mm = _array(msg, np.uint16, 1)[:, :, 0]
         out = mm.astype(np.float32) * np.float32(MM_TO_M)
         out[mm == 0] = np.nan
@@ -406,5 +411,5 @@ def decode_float_image(msg, kind: str, path: Path | None = None) -> np.ndarray:
     raise InputError(
         path,
         f"{kind} encoding {msg.encoding!r} is not supported",
-        "depth must be 32FC1 (metres) or 16UC1 (millimetres); confidence 32FC1",
+        "depth must be 32FC1 (metres) or 16UC1 / mono16 (millimetres); confidence 32FC1",
     )

@@ -1,0 +1,321 @@
+"""Fixtures built the way public sources describe the files, NOT with extcal_graph's own writers.
+
+Every builder here cites where its layout comes from; none imports extcal_graph.sim.*, so a wrong
+assumption shared by our writer and our reader cannot hide behind a round trip.
+
+- ROS bags: rosbags' own typestores (Stores.ROS2_HUMBLE, Stores.ROS1_NOETIC message
+  definitions) and writers; topic names, encodings and stamps as stereolabs/zed-ros2-wrapper
+  publishes them (zed_camera_component_video_depth.cpp: `depth/depth_registered`, 32FC1 metres,
+  or with `depth.openni_depth_mode` `sensor_msgs::image_encodings::MONO16` from
+  `depth.convertTo(depth_mm, CV_16UC1, 1000.0)`; colour `bgra8`) and as the ROS 1 zed-ros-wrapper
+  did (`<prefix>left/image_rect_color`, `left/camera_info`).
+- camera_info: sensor_msgs/CameraInfo as ROS defines it (K, D of the raw camera; R, P of the
+  rectified one; ROS 1 field names K/D/R/P, ROS 2 k/d/r/p).
+- Factory calibration: the real ZED 2i file of S/N 36835247 (HD sections, [LEFT_DISTO] 8-term
+  rational model) and the SDK's rectified camera for it, as quoted in twetto/Rudolf-V
+  crates/rudolf-v-python/tests/test_dense.py; the real ZED X file S/N 41705768 quoted in
+  norlab-ulaval/fomo-sdk fomo_sdk/data/calib_to_ijrr/zedx_SN41705768.conf.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+# --- Real factory files (numbers are facts; layout as in the quoted files) -----------------
+
+# twetto/Rudolf-V crates/rudolf-v-python/tests/test_dense.py: "The factory file of the lab Orin's
+# ZED 2i (S/N 36835247), HD only, and the SDK's rectified camera for it."
+ZED2I_SERIAL = "36835247"
+ZED2I_CONF = """[LEFT_CAM_HD]
+fx=958.245
+fy=958.715
+cx=651.625
+cy=353.5555
+k1=-0.0720847
+k2=-0.00535637
+p1=0.00042353
+p2=2.62033e-05
+k3=-0.0735599
+
+[RIGHT_CAM_HD]
+fx=956.08
+fy=956.605
+cx=653.05
+cy=359.875
+k1=-0.0701151
+k2=-0.0175723
+p1=0.000313971
+p2=4.32652e-05
+k3=-0.0535535
+
+[LEFT_DISTO]
+k1=-4.26217
+k2=46.5049
+k3=-23.2569
+k4=-4.16774
+k5=46.0752
+k6=-19.7633
+p1=0.00042056
+p2=9.13147e-06
+
+[RIGHT_DISTO]
+k1=-5.1226
+k2=47.702
+k3=-22.8344
+k4=-5.03039
+k5=47.2158
+k6=-19.2661
+p1=0.00032012
+p2=2.33182e-05
+
+[STEREO]
+Baseline=120.042
+TY=-0.252054
+TZ=0.432304
+CV_HD=0.00391325
+RX_HD=0.00305798
+RZ_HD=0.00347634
+"""
+# The SDK's rectified left camera at HD720 (fx = fy, cx, cy) and baseline (m), same source.
+ZED2I_SDK_RECT_HD = (951.3826904296875, 658.940185546875, 356.7108459472656)
+ZED2I_SDK_BASELINE_M = 0.120043054
+# OpenCV order (k1 k2 p1 p2 k3 k4 k5 k6) of the file's [LEFT_DISTO]: the SDK's own Kalibr export
+# of this camera, quoted in the same test, lists exactly these as `rational_polynomial`.
+ZED2I_LEFT_RATIONAL = (
+    -4.26217,
+    46.5049,
+    0.00042056,
+    9.13147e-06,
+    -23.2569,
+    -4.16774,
+    46.0752,
+    -19.7633,
+)
+ZED2I_LEFT_K_HD = ((958.245, 0.0, 651.625), (0.0, 958.715, 353.5555), (0.0, 0.0, 1.0))
+
+# norlab-ulaval/fomo-sdk fomo_sdk/data/calib_to_ijrr/zedx_SN41705768.conf (ZED X, HD1200 only,
+# per-resolution 5-term model, no [LEFT_DISTO]).
+ZEDX_SERIAL = "41705768"
+ZEDX_CONF = """[LEFT_CAM_FHD1200]
+fx=734.789
+fy=734.854
+cx=930.358
+cy=606.359
+k1=-0.0107462
+k2=-0.0354004
+p1=-0.00023542
+p2=0.000173096
+k3=0.00980669
+
+[RIGHT_CAM_FHD1200]
+fx=736.993
+fy=736.788
+cx=966.632
+cy=586.738
+k1=-0.0137929
+k2=-0.0310381
+p1=-0.000356811
+p2=-0.00015091
+k3=0.00815849
+
+[STEREO]
+Baseline=119.702
+TY=-0.191556
+TZ=0.0527709
+CV_FHD1200=0.00850346
+RX_FHD1200=0.00270998
+RZ_FHD1200=0.00116536
+"""
+
+
+def save_calib_zed_4k(left_k: np.ndarray, right_k: np.ndarray, d_left: Sequence[float],
+                      d_right: Sequence[float], t_mm: Sequence[float],
+                      rvec: Sequence[float]) -> str:  # fmt: skip
+    """The text Stereolabs' `StereoCalib::saveCalibZED(serial, is_4k=true)` writes (stereolabs/
+    zedx-one-capture stereo_calibration/main.cpp): `key = value` with spaces, lowercase
+    `[LEFT_CAM_4k]`, `[LEFT_CAM_QHDPLUS]` (3200x1800, a centred crop of 4K), `[LEFT_CAM_FHD]` (4K
+    halved), `[LEFT_CAM_FHD1200]` (a centred crop), one 8-term `[LEFT_DISTO]` (printDisto,
+    RadTan branch: k1 k2 p1 p2 k3 k4 k5 k6 = D[0..7]), `Baseline = -T[0]`, `TY`, `TZ`, and
+    `CV/RX/RZ_<res>` = Rodrigues(R) (with the writer's stray blank line before RZ_QHDPLUS)."""
+
+    def eye(name: str, k: np.ndarray, scale: float, dx: float, dy: float) -> list[str]:
+        return [
+            f"[{name}]",
+            f"fx = {k[0][0] * scale:g}",
+            f"fy = {k[1][1] * scale:g}",
+            f"cx = {k[0][2] * scale - dx:g}",
+            f"cy = {k[1][2] * scale - dy:g}",
+            "",
+        ]
+
+    def disto(d: Sequence[float]) -> list[str]:
+        keys = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+        return [f"{k} = {v:g}" for k, v in zip(keys, d, strict=True)] + [""]
+
+    lines: list[str] = []
+    for res, scale, dx, dy in (
+        ("4k", 1.0, 0, 0),
+        ("QHDPLUS", 1.0, (3840 - 3200) // 2, (2160 - 1800) // 2),
+        ("FHD", 0.5, 0, 0),
+        ("FHD1200", 1.0, (3840 - 1920) // 2, (2160 - 1200) // 2),
+    ):
+        lines += eye(f"LEFT_CAM_{res}", left_k, scale, dx, dy)
+        lines += eye(f"RIGHT_CAM_{res}", right_k, scale, dx, dy)
+    lines += ["[LEFT_DISTO]", *disto(d_left), "[RIGHT_DISTO]", *disto(d_right)]
+    rx, cv, rz = rvec
+    lines += ["[STEREO]", f"Baseline = {-t_mm[0]:g}", f"TY = {t_mm[1]:g}", f"TZ = {t_mm[2]:g}"]
+    for key, v in (("CV", cv), ("RX", rx)):
+        lines += [f"{key}_{r} = {v:g}" for r in ("FHD", "FHD1200", "4k", "QHDPLUS")]
+    lines += [f"RZ_{r} = {rz:g}" for r in ("FHD", "FHD1200", "4k")]
+    lines += ["", f"RZ_QHDPLUS = {rz:g}", ""]
+    return "\n".join(lines)
+
+
+# --- ROS bags through rosbags' own typestores ---------------------------------------------------
+
+
+@dataclass
+class WrapperFrame:
+    """One grab: stamp, BGR left image, depth in metres (NaN = none)."""
+
+    stamp_ns: int
+    bgr: np.ndarray
+    depth_m: np.ndarray | None
+
+
+@dataclass
+class CameraInfoSpec:
+    """What the camera_info message says: K, D of the raw camera, R and P of the rectified one."""
+
+    width: int
+    height: int
+    K: np.ndarray
+    D: np.ndarray
+    R: np.ndarray
+    P: np.ndarray
+    distortion_model: str = "plumb_bob"
+
+
+def _stamp(T, ns: int):
+    return T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(T, ns: int, frame_id: str, ros1: bool):
+    if ros1:
+        return T["std_msgs/msg/Header"](seq=0, stamp=_stamp(T, ns), frame_id=frame_id)
+    return T["std_msgs/msg/Header"](stamp=_stamp(T, ns), frame_id=frame_id)
+
+
+def _image(T, header, arr: np.ndarray, encoding: str):
+    arr = np.ascontiguousarray(arr)
+    return T["sensor_msgs/msg/Image"](
+        header=header,
+        height=arr.shape[0],
+        width=arr.shape[1],
+        encoding=encoding,
+        is_bigendian=0,
+        step=arr.strides[0],
+        data=arr.view(np.uint8).reshape(-1),
+    )
+
+
+def _camera_info(T, header, info: CameraInfoSpec, ros1: bool):
+    names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
+    mats = (info.D, info.K, info.R, info.P)
+    fields = {
+        n: np.asarray(m, dtype=np.float64).reshape(-1) for n, m in zip(names, mats, strict=True)
+    }
+    roi = T["sensor_msgs/msg/RegionOfInterest"](
+        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+    )
+    return T["sensor_msgs/msg/CameraInfo"](
+        header=header,
+        height=info.height,
+        width=info.width,
+        distortion_model=info.distortion_model,
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+        **fields,
+    )
+
+
+def wrapper_bag(
+    path: Path,
+    frames: Sequence[WrapperFrame],
+    info: CameraInfoSpec,
+    *,
+    prefix: str = "/zed/zed_node/",
+    image_suffix: str = "rgb/color/rect/image",
+    info_suffix: str = "rgb/color/rect/camera_info",
+    depth_suffix: str = "depth/depth_registered",
+    openni_depth_mode: bool = False,
+    ros1: bool = False,
+) -> Path:
+    """A bag as zed-ros2-wrapper (ros1=False: rosbag2 MCAP) or zed-ros-wrapper (ros1=True: a ROS 1
+    .bag) records it. Depth: 32FC1 metres, or with openni_depth_mode MONO16 millimetres converted
+    like the wrapper's `depth.convertTo(CV_16UC1, 1000.0)` (rounded, saturated; NaN -> 0)."""
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    T = ts.types
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    with writer as w:
+        c_img = w.add_connection(prefix + image_suffix, "sensor_msgs/msg/Image", typestore=ts)
+        c_info = w.add_connection(prefix + info_suffix, "sensor_msgs/msg/CameraInfo", typestore=ts)
+        c_depth = w.add_connection(prefix + depth_suffix, "sensor_msgs/msg/Image", typestore=ts)
+        for f in frames:
+            h = _header(T, f.stamp_ns, "zed_left_camera_optical_frame", ros1)
+            bgra = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2BGRA)
+            log_ns = f.stamp_ns + 3_000_000  # recorded a little after the grab
+            for conn, msg in (
+                (c_img, _image(T, h, bgra, "bgra8")),
+                (c_info, _camera_info(T, h, info, ros1)),
+            ):
+                w.write(conn, log_ns, serialize(msg, msg.__msgtype__))
+            if f.depth_m is not None:
+                if openni_depth_mode:
+                    z = np.nan_to_num(f.depth_m.astype(np.float64) * 1000.0, nan=0.0)
+                    mm = np.clip(np.rint(z), 0, 65535).astype(np.uint16)
+                    d = _image(T, h, mm, "mono16")
+                else:
+                    d = _image(T, h, f.depth_m.astype(np.float32), "32FC1")
+                w.write(c_depth, log_ns + 1_000_000, serialize(d, d.__msgtype__))
+    return path
+
+
+def zed2i_rectified_camera_info(width: int = 1280, height: int = 720) -> CameraInfoSpec:
+    """camera_info of the real ZED 2i's left eye as ROS defines it: K and the 8-term rational D of
+    the raw camera, R and P from OpenCV's stereoRectify (CALIB_ZERO_DISPARITY, alpha 0) of the
+    factory file's HD sections; P reproduces the SDK's rectified camera to < 0.01 px."""
+    kl = np.array(ZED2I_LEFT_K_HD)
+    kr = np.array([[956.08, 0, 653.05], [0, 956.605, 359.875], [0, 0, 1.0]])
+    dr = np.array([-5.1226, 47.702, 0.00032012, 2.33182e-05, -22.8344, -5.03039, 47.2158, -19.2661])
+    R, _ = cv2.Rodrigues(np.array([0.00305798, 0.00391325, 0.00347634]))
+    t = np.array([-120.042, -0.252054, 0.432304]) * 1e-3
+    R1, _R2, P1, _P2, *_ = cv2.stereoRectify(
+        kl, np.array(ZED2I_LEFT_RATIONAL), kr, dr, (width, height), R, t.reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
+    )  # fmt: skip
+    return CameraInfoSpec(
+        width=width,
+        height=height,
+        K=kl,
+        D=np.array(ZED2I_LEFT_RATIONAL),
+        R=R1,
+        P=P1,
+        distortion_model="rational_polynomial",
+    )
