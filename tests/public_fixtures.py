@@ -19,6 +19,9 @@ assumption shared by our writer and our reader cannot hide behind a round trip.
 
 from __future__ import annotations
 
+import base64
+import json
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -319,3 +322,112 @@ def zed2i_rectified_camera_info(width: int = 1280, height: int = 720) -> CameraI
         P=P1,
         distortion_model="rational_polynomial",
     )
+
+
+# --- .svo2 laid out by RadarML/open-svo2's tables (docs/format.md, commit ac98ffa) --------------
+
+
+def svo2_header_struct(width: int, height: int, serial: int, fps: int) -> bytes:
+    """The 128-byte `header` of svo_header, field by field from open-svo2's "Header Format" table
+    (its sample values: 0, 8, 0, 1000, 2001 after fps; identity transform; 1.0 f32 at 0x60; 5 at
+    0x64; 1 at 0x78)."""
+    head = struct.pack("<9I", width, height, serial, fps, 0, 8, 0, 1000, 2001)
+    transform = struct.pack("<12f", 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0)
+    tail = struct.pack("<3If7I", 0, 0, 0, 1.0, 5, 0, 0, 0, 0, 1, 0)
+    raw = head + transform + tail
+    assert len(raw) == 128
+    return raw
+
+
+def svo2_frame_message(
+    payload: bytes, timestamp: int, width: int, height: int, frame_idx: int, keyframe: bool
+) -> bytes:
+    """One `side_by_side` message per open-svo2's "Frame Footer Format" table: u32 total_size
+    (excluding itself), u32 payload_size, the Annex-B access unit, a 56-byte footer: width,
+    height, 0x5c002c00, 1, 2, -1, u64 timestamp, frame_size, frame_type (3 key, 0 other),
+    last_keyframe_index, frame_idx, keyframe id."""
+    footer = struct.pack(
+        "<IIIiiiQIiiIi4x",
+        width,
+        height,
+        0x5C002C00,
+        1,
+        2,
+        -1,
+        timestamp,
+        len(payload),
+        3 if keyframe else 0,
+        0,
+        frame_idx,
+        0x2A,
+    )
+    assert len(footer) == 56
+    return struct.pack("<II", 4 + len(payload) + len(footer), len(payload)) + payload + footer
+
+
+def write_open_svo2_layout(
+    path: Path,
+    serial: int,
+    packets: Sequence[bytes],
+    stamps_ns: Sequence[int],
+    image_size: tuple[int, int],  # written as open-svo2's sample: the side-by-side size
+    fps: int = 30,
+    footer_stamp_unit: str = "ns",
+) -> Path:
+    """An MCAP file with the topics open-svo2 lists: svo_header (JSON with the base64 struct,
+    Calib_acc / Calib_gyro 72 bytes, IMU_frequency, ZED_SDK_version), Camera_SN<sn>/side_by_side
+    (one access unit per message; MCAP log_time = the frame's ns time), svo_footer (JSON: per
+    stream the base64 u64 array of timestamps in milliseconds). footer_stamp_unit: the unit of
+    the per-frame footer's timestamp ("ns" as documented; "ms" as its sample value reads)."""
+    from mcap.writer import CompressionType, Writer
+
+    w_img, h_img = image_size
+    topic = f"Camera_SN{serial}/side_by_side"
+    zeros = base64.b64encode(bytes(72)).decode()
+    header = {
+        "Calib_acc": zeros,
+        "Calib_gyro": zeros,
+        "IMU_frequency": 200.0,
+        "ZED_SDK_version": "5.0.0",
+        "header": base64.b64encode(svo2_header_struct(w_img, h_img, serial, fps)).decode(),
+        "version": "2.0.3",
+    }
+    ms = np.asarray([s // 1_000_000 for s in stamps_ns], dtype="<u8")
+    footer = {topic: base64.b64encode(ms.tobytes()).decode()}
+    with open(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.NONE)
+        w.start(profile="", library="public_fixtures (open-svo2 layout)")
+        ch_h = w.register_channel("svo_header", "json", 0)
+        ch_v = w.register_channel(topic, "", 0)
+        ch_f = w.register_channel("svo_footer", "json", 0)
+        w.add_message(ch_h, stamps_ns[0], json.dumps(header).encode(), stamps_ns[0])
+        for k, (pkt, ns) in enumerate(zip(packets, stamps_ns, strict=True)):
+            stamp = ns if footer_stamp_unit == "ns" else ns // 1_000_000
+            key = b"\x00\x00\x00\x01\x65" in pkt or b"\x00\x00\x01\x65" in pkt
+            msg = svo2_frame_message(pkt, stamp, w_img, h_img, k, key)
+            w.add_message(ch_v, ns, msg, ns, sequence=k)
+        w.add_message(ch_f, stamps_ns[-1], json.dumps(footer).encode(), stamps_ns[-1])
+        w.finish()
+    return path
+
+
+def encode_h264(images: Sequence[np.ndarray], x264_params: str = "", gop: int = 15) -> list[bytes]:
+    """Annex-B H.264 access units, one per image, from libx264 through PyAV (not our writer)."""
+    from fractions import Fraction
+
+    import av
+
+    h, w = images[0].shape[:2]
+    ctx = av.CodecContext.create("libx264", "w")
+    ctx.width, ctx.height, ctx.pix_fmt = w, h, "yuv420p"
+    ctx.time_base, ctx.framerate = Fraction(1, 30), Fraction(30, 1)
+    ctx.gop_size, ctx.max_b_frames = gop, 0
+    params = "log-level=error" + (":" + x264_params if x264_params else "")
+    ctx.options = {"crf": "10", "preset": "veryfast", "tune": "zerolatency", "x264-params": params}
+    out: list[bytes] = []
+    for i, img in enumerate(images):
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="bgr24")
+        vf.pts = i
+        out += [bytes(p) for p in ctx.encode(vf)]
+    out += [bytes(p) for p in ctx.encode(None)]
+    return out

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from public_fixtures import encode_h264, write_open_svo2_layout
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect import detect_tags
@@ -38,8 +39,10 @@ from extcal_graph.sources.svo2 import (
     FRAME_FOOTER,
     SVO_HEADER,
     Svo2Stream,
+    decode_side_by_side,
     detect_codec,
     pack_frame_message,
+    probe_svo2,
     unpack_frame_message,
 )
 from extcal_graph.sources.zed_conf import (
@@ -405,3 +408,35 @@ def test_sync_reads_svo2_streams_by_index(recorded):
         n_sets += 1
     assert n_sets == len(result)
     assert sum(r.matched for r in result.reports.values()) == int(np.sum(result.matches >= 0))
+
+
+# --- .svo2 files laid out by open-svo2's tables (tests/public_fixtures.py), not by our writer.
+
+
+def _moving_sbs(n: int, w: int = 320, h: int = 96) -> list[np.ndarray]:
+    rng = np.random.default_rng(11)
+    base = cv2.GaussianBlur(rng.uniform(0, 255, (h, 3 * w)).astype(np.float32), (0, 0), 2.0)
+    return [
+        np.repeat(base[:, 4 * k : 4 * k + w, None], 3, axis=2).astype(np.uint8) for k in range(n)
+    ]
+
+
+def test_intra_refresh_h264_without_idr_decodes_every_frame(tmp_path, caplog):
+    """An intra-refresh H.264 stream that starts without an IDR frame (x264 intra-refresh, the
+    leading IDR period cut away; SPS/PPS + recovery-point SEI every 8 frames): FFmpeg's default
+    decoder withholds the frames before the first recovery point; +output_corrupt gives them all
+    (issue 16 item 2)."""
+    images = _moving_sbs(24)
+    packets = encode_h264(images, "intra-refresh=1:keyint=8:repeat-headers=1")[8:]
+    assert not any(b"\x00\x00\x01\x65" in p for p in packets)  # no IDR slice (NAL type 5)
+    t0 = 1_734_000_000_000_000_000
+    stamps = [t0 + k * 33_366_700 for k in range(len(packets))]
+    path = write_open_svo2_layout(tmp_path / "ir.svo2", 31, packets, stamps, (320, 96))
+    with caplog.at_level("WARNING"):
+        got = list(decode_side_by_side(probe_svo2(path)))
+    assert [i for i, _t, _img in got] == list(range(16))
+    assert [t for _i, t, _img in got] == stamps
+    assert "intra refresh" in caplog.text
+    # From the recovery point on, the pictures are the encoder's input (crf 10).
+    for i, _t, img in got[8:]:
+        assert np.mean(np.abs(img.astype(float) - images[8 + i])) < 3.0

@@ -248,14 +248,23 @@ def iter_frame_records(info: Svo2Info) -> Iterator[FrameRecord]:
             yield unpack_frame_message(msg.data, msg.log_time, info.path)
 
 
+# Intra-refresh H.264 (no IDR frame; a recovery-point SEI instead) is decoded by FFmpeg only with
+# this flag: by default it withholds every picture before the first recovery point (0 or a few
+# frames of a short recording come out). Pictures it marks corrupt (decoded before the first full
+# refresh) are yielded and counted in a warning.
+DECODER_OPTIONS = {"flags": "+output_corrupt"}
+
+
 def decode_side_by_side(info: Svo2Info) -> Iterator[tuple[int, int, np.ndarray]]:
     """(index, timestamp_ns, side-by-side BGR image) for every frame, decoded with PyAV."""
     ctx = None
     pending: dict[int, int] = {}  # pts -> timestamp, bounded by the decoder's reorder depth
+    corrupt = [0]  # frames FFmpeg marks as decoded before the first full refresh
     index = 0
     for rec in iter_frame_records(info):
         if ctx is None:
             ctx = av.CodecContext.create(detect_codec(rec.payload), "r")
+            ctx.options = dict(DECODER_OPTIONS)
         packet = av.Packet(rec.payload)
         packet.pts = index
         pending[index] = rec.timestamp_ns
@@ -267,16 +276,24 @@ def decode_side_by_side(info: Svo2Info) -> Iterator[tuple[int, int, np.ndarray]]
                 info.path, f"frame {index - 1} does not decode ({exc})", SDK_FIX
             ) from None
         for fr in decoded:
-            yield from _emit(fr, pending, info)
+            yield from _emit(fr, pending, info, corrupt)
     if ctx is not None:
         for fr in ctx.decode(None):
-            yield from _emit(fr, pending, info)
+            yield from _emit(fr, pending, info, corrupt)
     for pts in sorted(pending):
         log.warning("%s: frame %d was never decoded (dropped)", info.path, pts)
+    if corrupt[0]:
+        log.warning(
+            "%s: %d frame(s) decoded before the stream's first full intra refresh (it has no "
+            "IDR frame) are incomplete pictures; tags in their unrefreshed parts are missed",
+            info.path,
+            corrupt[0],
+        )
 
 
-def _emit(fr: av.VideoFrame, pending: dict[int, int], info: Svo2Info):
+def _emit(fr: av.VideoFrame, pending: dict[int, int], info: Svo2Info, corrupt: list[int]):
     pts = fr.pts if fr.pts is not None else min(pending)
+    corrupt[0] += bool(fr.is_corrupt)
     ts = pending.pop(pts, None)
     if ts is None:
         log.warning("%s: decoder returned an unknown frame (pts %s)", info.path, fr.pts)
