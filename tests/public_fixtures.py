@@ -431,3 +431,36 @@ def encode_h264(images: Sequence[np.ndarray], x264_params: str = "", gop: int = 
         out += [bytes(p) for p in ctx.encode(vf)]
     out += [bytes(p) for p in ctx.encode(None)]
     return out
+
+
+# A ZED's real [LEFT_CAM_2K] / [RIGHT_CAM_2K] (`head -22 SN*.conf` of a ZED quoted in a public
+# repository's notes; the same search finds airo-mono's ZED 2i with fx 1067.91 at 2K). Its
+# [STEREO] section was not quoted: ZED2I_CONF's is used with it (a fixture for the frame layout,
+# not one camera's calibration).
+ZED_2K_EYES = """[LEFT_CAM_2K]
+fx=1064.82
+fy=1065.07
+cx=1099.05
+cy=628.813
+k1=-0.0634518
+k2=0.0401532
+p1=-0.000375119
+p2=0.00074809
+k3=-0.0161231
+
+[RIGHT_CAM_2K]
+fx=1065.27
+fy=1065.34
+cx=1133.31
+cy=654.957
+k1=-0.0587747
+k2=0.0322036
+p1=5.85653e-05
+p2=-0.000297978
+k3=-0.0123602
+"""
+ZED_2K_CONF = (
+    ZED_2K_EYES
+    + "\n[STEREO]\nBaseline=120.042\nTY=-0.252054\nTZ=0.432304\n"
+    + "CV_2K=0.00391325\nRX_2K=0.00305798\nRZ_2K=0.00347634\n"
+)

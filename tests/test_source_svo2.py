@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from public_fixtures import encode_h264, write_open_svo2_layout
+from public_fixtures import ZED_2K_CONF, encode_h264, write_open_svo2_layout
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect import detect_tags
@@ -440,3 +440,44 @@ def test_intra_refresh_h264_without_idr_decodes_every_frame(tmp_path, caplog):
     # From the recovery point on, the pictures are the encoder's input (crf 10).
     for i, _t, img in got[8:]:
         assert np.mean(np.abs(img.astype(float) - images[8 + i])) < 3.0
+
+
+def test_hd2k_stacked_top_bottom_is_split_by_the_conf(tmp_path):
+    """HD2K stored left over right (2208x2484, as one SDK-free tool reports: 2 x 2208 is wider than
+    H.264's 4096): the layout follows from the frame size and the conf's [LEFT_CAM_2K] (issue 16
+    item 3). The rectified left image is the top half, rectified with the file's 2K numbers."""
+    rng = np.random.default_rng(5)
+    top, bottom = (
+        cv2.GaussianBlur(rng.uniform(0, 255, (1242, 2208)).astype(np.float32), (0, 0), 3.0)
+        for _ in range(2)
+    )
+    stacked = np.repeat(np.vstack([top, bottom])[:, :, None], 3, axis=2).astype(np.uint8)
+    assert stacked.shape[:2] == (2484, 2208)
+    packets = encode_h264([stacked, stacked])
+    t0 = 1_734_000_000_000_000_000
+    path = write_open_svo2_layout(tmp_path / "hd2k.svo2", 77, packets, [t0, t0 + 66_733_400],
+                                  (2208, 2484))  # fmt: skip
+    (tmp_path / "SN77.conf").write_text(ZED_2K_CONF)
+    s = Svo2Stream(path, depth=False)
+    assert s.layout == "top_bottom"
+    assert (s.calib.resolution, s.calib.width, s.calib.height) == ("2K", 2208, 1242)
+    assert s.calib.left.fx == 1064.82
+    (f, _) = s.frames()
+    assert f.image.shape[:2] == (1242, 2208)
+    # Reference: OpenCV on the file's own numbers (stereoRectify, CALIB_ZERO_DISPARITY, alpha 0).
+    kl = np.array([[1064.82, 0, 1099.05], [0, 1065.07, 628.813], [0, 0, 1]])
+    kr = np.array([[1065.27, 0, 1133.31], [0, 1065.34, 654.957], [0, 0, 1]])
+    dl = np.array([-0.0634518, 0.0401532, -0.000375119, 0.00074809, -0.0161231])
+    dr = np.array([-0.0587747, 0.0322036, 5.85653e-05, -0.000297978, -0.0123602])
+    R, _ = cv2.Rodrigues(np.array([0.00305798, 0.00391325, 0.00347634]))
+    t = np.array([[-120.042], [-0.252054], [0.432304]]) * 1e-3
+    R1, _R2, P1, *_ = cv2.stereoRectify(
+        kl, dl, kr, dr, (2208, 1242), R, t, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+    )
+    maps = cv2.initUndistortRectifyMap(kl, dl, R1, P1, (2208, 1242), cv2.CV_32FC1)
+    want = cv2.remap(top, *maps, cv2.INTER_LINEAR)
+    got = f.image[:, :, 0].astype(np.float32)
+    inner = (slice(100, -100), slice(100, -100))
+    assert np.corrcoef(got[inner].ravel(), want[inner].ravel())[0, 1] > 0.98
+    other = cv2.remap(bottom, *maps, cv2.INTER_LINEAR)
+    assert abs(np.corrcoef(got[inner].ravel(), other[inner].ravel())[0, 1]) < 0.1

@@ -34,6 +34,7 @@ from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig
 from extcal_graph.sources.zed_conf import (
     Rectification,
     StereoCalib,
+    calibrated_sizes,
     read_zed_conf,
     stereo_rectification,
 )
@@ -324,11 +325,13 @@ class Svo2Stream:
         frames.close()
         if first is None:
             raise InputError(self.path, "the recording holds no video frame", "record again")
-        h, w2 = first[2].shape[:2]
-        if w2 % 2:
-            raise InputError(self.path, f"side-by-side width {w2} is odd", SDK_FIX)
+        h2, w2 = first[2].shape[:2]
         conf_path = Path(conf) if conf is not None else _default_conf(self.path, self.serial)
-        self.calib: StereoCalib = read_zed_conf(conf_path, w2 // 2, h, self.serial, resolution)
+        self.layout = stereo_layout(w2, h2, calibrated_sizes(conf_path, self.serial), resolution)
+        if self.layout == "side_by_side" and w2 % 2:
+            raise InputError(self.path, f"side-by-side width {w2} is odd", SDK_FIX)
+        w, h = (w2 // 2, h2) if self.layout == "side_by_side" else (w2, h2 // 2)
+        self.calib: StereoCalib = read_zed_conf(conf_path, w, h, self.serial, resolution)
         self.rectification: Rectification = stereo_rectification(self.calib)
         self.intrinsics: PinholeIntrinsics = self.rectification.intrinsics
         self.compute_depth = depth
@@ -361,8 +364,12 @@ class Svo2Stream:
             decoded.close()
 
     def _frame(self, index: int, ts: int, sbs: np.ndarray) -> Frame:
-        w = sbs.shape[1] // 2
-        left, right = self.rectification.rectify(sbs[:, :w], sbs[:, w:])
+        if self.layout == "top_bottom":
+            h = sbs.shape[0] // 2
+            left, right = self.rectification.rectify(sbs[:h], sbs[h:])
+        else:
+            w = sbs.shape[1] // 2
+            left, right = self.rectification.rectify(sbs[:, :w], sbs[:, w:])
         depth_m = conf = None
         if self.compute_depth:
             if self._matcher is None:
@@ -373,6 +380,21 @@ class Svo2Stream:
             if log.isEnabledFor(logging.DEBUG):
                 log_depth_sanity(log, self.name, index, depth_m)
         return Frame(index=index, timestamp_ns=ts, image=left, depth_m=depth_m, confidence=conf)
+
+
+def stereo_layout(
+    width: int, height: int, calibrated: set[tuple[int, int]], resolution: str | None = None
+) -> str:
+    """'side_by_side' (left | right) or 'top_bottom' (left over right) for a decoded frame size.
+
+    Side by side unless only the stacked reading gives a ZED mode the conf file calibrates (one
+    SDK-free tool reports HD2K stored as 2208x2484: 2 x 2208 exceeds H.264's 4096-pixel width).
+    """
+    if resolution is None and (width // 2, height) not in calibrated:
+        if height % 2 == 0 and (width, height // 2) in calibrated:
+            log.info("%dx%d frames: left eye over right eye (top/bottom)", width, height)
+            return "top_bottom"
+    return "side_by_side"
 
 
 def _default_conf(recording: Path, serial: str) -> Path:

@@ -136,8 +136,22 @@ def find_conf_file(conf: str | Path, serial: str | None) -> Path:
     )
 
 
-def _sections_ci(cp: configparser.ConfigParser) -> dict[str, configparser.SectionProxy]:
+def _read_sections(path: Path) -> dict[str, configparser.SectionProxy]:
+    """The file's sections by upper-case name (Stereolabs' writer spells `[LEFT_CAM_4k]`)."""
+    cp = configparser.ConfigParser(strict=False, interpolation=None)
+    try:
+        cp.read_string(path.read_text(encoding="utf-8", errors="replace"), source=str(path))
+    except configparser.Error as exc:
+        raise InputError(
+            path, f"not an INI-style ZED calibration file ({exc})", "use the factory file"
+        ) from None
     return {name.upper(): cp[name] for name in cp.sections()}
+
+
+def calibrated_sizes(conf: str | Path, serial: str | None = None) -> set[tuple[int, int]]:
+    """Single-eye image sizes of the ZED modes the file has a [LEFT_CAM_<mode>] section for."""
+    sections = _read_sections(find_conf_file(conf, serial))
+    return {size for size, res in ZED_MODES.items() if f"LEFT_CAM_{res}" in sections}
 
 
 def _num(section: configparser.SectionProxy, key: str, path: Path) -> float:
@@ -233,14 +247,7 @@ def read_zed_conf(
     of the file is served by scaling a section of the same aspect ratio (logged as a warning).
     """
     path = find_conf_file(conf, serial)
-    cp = configparser.ConfigParser(strict=False, interpolation=None)
-    try:
-        cp.read_string(path.read_text(encoding="utf-8", errors="replace"), source=str(path))
-    except configparser.Error as exc:
-        raise InputError(
-            path, f"not an INI-style ZED calibration file ({exc})", "use the factory file"
-        ) from None
-    sections = _sections_ci(cp)
+    sections = _read_sections(path)
     if "STEREO" not in sections:
         raise InputError(path, "no [STEREO] section", "use an unmodified factory SN<serial>.conf")
     res, factor = _resolution_for(width, height, sections, path, resolution)
