@@ -209,9 +209,9 @@ def _stamp(T, ns: int):
     return T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _header(T, ns: int, frame_id: str, ros1: bool):
-    if ros1:
-        return T["std_msgs/msg/Header"](seq=0, stamp=_stamp(T, ns), frame_id=frame_id)
+def _header(T, ns: int, frame_id: str, ros1: bool, seq: int = 0):
+    if ros1:  # ROS 1 std_msgs/Header: uint32 seq, time stamp, string frame_id
+        return T["std_msgs/msg/Header"](seq=seq, stamp=_stamp(T, ns), frame_id=frame_id)
     return T["std_msgs/msg/Header"](stamp=_stamp(T, ns), frame_id=frame_id)
 
 
@@ -280,8 +280,8 @@ def wrapper_bag(
         c_img = w.add_connection(prefix + image_suffix, "sensor_msgs/msg/Image", typestore=ts)
         c_info = w.add_connection(prefix + info_suffix, "sensor_msgs/msg/CameraInfo", typestore=ts)
         c_depth = w.add_connection(prefix + depth_suffix, "sensor_msgs/msg/Image", typestore=ts)
-        for f in frames:
-            h = _header(T, f.stamp_ns, "zed_left_camera_optical_frame", ros1)
+        for seq, f in enumerate(frames):
+            h = _header(T, f.stamp_ns, "zed_left_camera_optical_frame", ros1, seq)
             bgra = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2BGRA)
             log_ns = f.stamp_ns + 3_000_000  # recorded a little after the grab
             for conn, msg in (

@@ -149,7 +149,7 @@ def test_explicit_topics_and_clear_errors(tmp_path):
         w.write(conn, 1, ts.serialize_cdr(msg, msg.__msgtype__))
     with pytest.raises(InputError, match="no rectified left image.*/camera/image_raw"):
         open_rosbag2(other)
-    with pytest.raises(InputError, match="not a readable ROS 2 bag"):
+    with pytest.raises(InputError, match="not a readable ROS bag"):
         bad = tmp_path / "x.mcap"
         bad.write_bytes(b"not a bag")
         open_rosbag2(bad)
@@ -243,3 +243,35 @@ def test_openni_depth_on_the_older_raw_registered_topic(tmp_path):
     assert s.topics.depth == "/zed/zed_node/depth/depth_raw_registered"
     (f,) = s.frames()
     np.testing.assert_allclose(f.depth_m[10:], frames[0].depth_m[10:], atol=0.0005 + 1e-6)
+
+
+def test_ros1_zed_wrapper_bag(tmp_path):
+    """A ROS 1 .bag as zed-ros-wrapper records it (rosbags' ROS1_NOETIC typestore: CameraInfo
+    K/D/R/P,
+    Header with seq, ROS 1 serialization): stamps exact (not read as CDR), intrinsics from P
+    (issue 16 item 4)."""
+    frames = _wrapper_frames(3, 320, 180)
+    info = zed2i_rectified_camera_info(320, 180)
+    bag = wrapper_bag(
+        tmp_path / "zed.bag",
+        frames,
+        info,
+        image_suffix="left/image_rect_color",
+        info_suffix="left/camera_info",
+        ros1=True,
+    )
+    (s,) = open_source("rosbag2", bag)
+    assert s.name == "zed"
+    assert s.topics.image == "/zed/zed_node/left/image_rect_color"
+    assert s.topics.camera_info == "/zed/zed_node/left/camera_info"
+    assert s.intrinsics.fx == info.P[0, 0] and s.intrinsics.cx == info.P[0, 2]
+    np.testing.assert_array_equal(s.timestamps_ns(), [f.stamp_ns for f in frames])
+    got = list(s.frames())
+    assert [g.timestamp_ns for g in got] == [f.stamp_ns for f in frames]
+    for g, f in zip(got, frames, strict=True):
+        np.testing.assert_array_equal(g.image, f.bgr)
+        np.testing.assert_array_equal(g.depth_m, f.depth_m)
+    bad = tmp_path / "broken.bag"
+    bad.write_bytes(b"#ROSBAG V2.0\n" + bytes(64))
+    with pytest.raises(InputError, match="not a readable ROS bag"):
+        open_rosbag2(bad)

@@ -1,4 +1,6 @@
-"""ROS 2 bags (.mcap or .db3, read with rosbags: no ROS install) recorded from zed-ros2-wrapper.
+"""ROS bags (read with rosbags: no ROS install): ROS 2 bags (.mcap / .db3) recorded from
+zed-ros2-wrapper, and ROS 1 .bag files from zed-ros-wrapper (CameraInfo fields K/D/P, ROS 1
+serialization; same topic names as the wrapper's pre-5.1 ones below).
 
 Default topics (stereolabs/zed-ros2-wrapper, zed_camera_component_video_depth.cpp), under the
 node's prefix /<camera_name>/<node_name>/ (launch defaults /zed/zed_node/):
@@ -25,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import ReaderError
 from rosbags.typesys import Stores, get_typestore
 
@@ -66,8 +69,15 @@ def _stamp_ns(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
-def _raw_stamp_ns(raw: bytes | memoryview) -> int | None:
-    """Header stamp straight from CDR bytes (every message here starts with a std_msgs/Header)."""
+def _raw_stamp_ns(raw: bytes | memoryview, ros1: bool = False) -> int | None:
+    """Header stamp straight from the bytes (every message here starts with a std_msgs/Header):
+    ROS 2 CDR (4-byte encapsulation, then int32 sec, uint32 nanosec) or ROS 1 (little-endian
+    uint32 seq, uint32 sec, uint32 nsec)."""
+    if ros1:
+        if len(raw) < 12:
+            return None
+        sec, nsec = struct.unpack_from("<II", raw, 4)
+        return sec * 1_000_000_000 + nsec
     if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
         return None
     fmt = "<iI" if raw[1] == 1 else ">iI"  # CDR_LE / CDR_BE encapsulation
@@ -76,9 +86,14 @@ def _raw_stamp_ns(raw: bytes | memoryview) -> int | None:
 
 
 def _message_stamp_ns(reader: AnyReader, conn, raw: bytes | memoryview) -> int:
-    """Header stamp of a message: from its CDR bytes, else by deserializing it."""
-    stamp = _raw_stamp_ns(raw)
+    """Header stamp of a message: from its raw bytes, else by deserializing it."""
+    stamp = _raw_stamp_ns(raw, ros1=not reader.is2)
     return stamp if stamp is not None else _stamp_ns(reader.deserialize(raw, conn.msgtype))
+
+
+def _field(msg, name: str):
+    """A message field by its ROS 2 name, or its ROS 1 spelling (CameraInfo's K, D, R, P)."""
+    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
 
 
 def camera_info_topic(image_topic: str) -> str:
@@ -125,7 +140,7 @@ def discover_cameras(topics: dict[str, str]) -> dict[str, ZedRosTopics]:
 
 def _camera_name(prefix: str, bag: Path, n_cameras: int) -> str:
     if n_cameras == 1:
-        return bag.stem if bag.suffix in (".mcap", ".db3") else bag.name
+        return bag.stem if bag.suffix in (".mcap", ".db3", ".bag") else bag.name
     parts = [p for p in prefix.strip("/").split("/") if p]
     return parts[0] if parts else bag.name
 
@@ -134,11 +149,11 @@ def _open_reader(path: Path) -> AnyReader:
     try:
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
-    except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
+    except (AnyReaderError, ReaderError, Ros1ReaderError, OSError, ValueError, KeyError) as exc:
         raise InputError(
             path,
-            f"not a readable ROS 2 bag ({exc})",
-            "give the bag folder (with metadata.yaml) or its .mcap / .db3 file",
+            f"not a readable ROS bag ({exc})",
+            "give a ROS 2 bag folder (with metadata.yaml), its .mcap / .db3 file, or a ROS 1 .bag",
         ) from None
     return reader
 
@@ -241,12 +256,12 @@ class RosbagCameraStream:
             )
         for conn, _t, raw in reader.messages(connections=[conns[topic]]):
             msg = reader.deserialize(raw, conn.msgtype)
-            P = np.asarray(msg.p, dtype=float).reshape(3, 4)
-            K = np.asarray(msg.k, dtype=float).reshape(3, 3)
+            P = np.asarray(_field(msg, "p"), dtype=float).reshape(3, 4)
+            K = np.asarray(_field(msg, "k"), dtype=float).reshape(3, 3)
             use_p = P[0, 0] > 0 and P[1, 1] > 0
             fx, fy = (P[0, 0], P[1, 1]) if use_p else (K[0, 0], K[1, 1])
             cx, cy = (P[0, 2], P[1, 2]) if use_p else (K[0, 2], K[1, 2])
-            d = np.asarray(msg.d, dtype=float)
+            d = np.asarray(_field(msg, "d"), dtype=float)
             if d.size and np.any(d != 0):
                 log.warning(
                     "%s: %s has nonzero D for a rectified image; using P and no distortion",
