@@ -15,7 +15,19 @@ import cv2
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from public_fixtures import ZED_2K_CONF, encode_h264, write_open_svo2_layout
+from public_fixtures import (
+    ZED2I_CONF,
+    ZED2I_LEFT_K_HD,
+    ZED2I_LEFT_RATIONAL,
+    ZED2I_SDK_BASELINE_M,
+    ZED2I_SDK_RECT_HD,
+    ZED2I_SERIAL,
+    ZED_2K_CONF,
+    ZEDX_CONF,
+    ZEDX_SERIAL,
+    encode_h264,
+    write_open_svo2_layout,
+)
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect import detect_tags
@@ -49,6 +61,7 @@ from extcal_graph.sources.zed_conf import (
     CameraCalib,
     StereoCalib,
     read_zed_conf,
+    rectify_transforms,
     stereo_rectification,
 )
 from extcal_graph.sync import iter_synced_frames, sync_camera_streams
@@ -481,3 +494,54 @@ def test_hd2k_stacked_top_bottom_is_split_by_the_conf(tmp_path):
     assert np.corrcoef(got[inner].ravel(), want[inner].ravel())[0, 1] > 0.98
     other = cv2.remap(bottom, *maps, cv2.INTER_LINEAR)
     assert abs(np.corrcoef(got[inner].ravel(), other[inner].ravel())[0, 1]) < 0.1
+
+
+def test_real_zed2i_conf_uses_the_sdks_8_term_lens_model(tmp_path):
+    """The real ZED 2i factory file (S/N 36835247, quoted with the SDK's rectified camera in
+    twetto/Rudolf-V) has both the per-resolution 5-term k's and [LEFT_DISTO]'s 8-term rational
+    model. The reader uses the 8 terms, as the SDK does: OpenCV's stereoRectify on them gives the
+    SDK's rectified fx/cx/cy (< 0.01 px) and baseline; the rectification maps match OpenCV's
+    rational model with the file's 8 terms to < 0.01 px (issue 16 item 5)."""
+    (tmp_path / f"SN{ZED2I_SERIAL}.conf").write_text(ZED2I_CONF)
+    c = read_zed_conf(tmp_path, 1280, 720, serial=ZED2I_SERIAL)
+    np.testing.assert_array_equal(c.left.distortion, ZED2I_LEFT_RATIONAL)
+    assert c.right.distortion.size == 8 and c.right.distortion[0] == -5.1226
+    rect = stereo_rectification(c)
+    fx_sdk, cx_sdk, cy_sdk = ZED2I_SDK_RECT_HD
+    assert abs(rect.intrinsics.fx - fx_sdk) < 0.01 and abs(rect.intrinsics.fy - fx_sdk) < 0.01
+    assert abs(rect.intrinsics.cx - cx_sdk) < 0.01 and abs(rect.intrinsics.cy - cy_sdk) < 0.01
+    assert abs(rect.baseline_m - ZED2I_SDK_BASELINE_M) < 1e-6
+    # Where each rectified pixel samples the raw image: OpenCV's rational model on the file's
+    # numbers (the ray P1^-1 [u v 1] rotated back by R1, projected with K and the 8 terms).
+    K = np.array(ZED2I_LEFT_K_HD)
+    R1, _R2, P1, _P2 = rectify_transforms(c)
+    u, v = np.meshgrid(np.r_[0:1280:32, 1279], np.r_[0:720:24, 719])  # whole pixels, corners
+    uv1 = np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    rays = (R1.T @ np.linalg.inv(P1[:, :3]) @ uv1).T
+    raw, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, np.array(ZED2I_LEFT_RATIONAL))
+    raw = raw.reshape(-1, 2)
+    ui, vi = u.ravel(), v.ravel()
+    mapped = np.stack([rect.map_left[0][vi, ui], rect.map_left[1][vi, ui]], axis=1)
+    err = np.linalg.norm(mapped - raw, axis=1)
+    print(f"rectification map vs OpenCV rational model: max {err.max():.5f} px")
+    assert err.max() < 0.01, err.max()
+    # The 5-term per-resolution model (what the reader used before) is far off at the corners.
+    k5 = np.array([-0.0720847, -0.00535637, 0.00042353, 2.62033e-05, -0.0735599])
+    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2).astype(np.float64)
+    a = cv2.undistortPoints(pts, K, k5, P=K).reshape(-1, 2)
+    b = cv2.undistortPoints(pts, K, np.array(ZED2I_LEFT_RATIONAL), P=K).reshape(-1, 2)
+    gap = np.linalg.norm(a - b, axis=1)
+    print(f"5-term vs 8-term undistortion: median {np.median(gap):.2f} px, max {gap.max():.2f} px")
+    assert gap.max() > 1.0
+
+
+def test_real_zedx_conf_without_disto_uses_its_5_terms(tmp_path):
+    """The real ZED X file (S/N 41705768, norlab-ulaval/fomo-sdk) has only [LEFT_CAM_FHD1200] with
+    5 k's and no [LEFT_DISTO]: those are read, for the HD1200 size."""
+    (tmp_path / f"SN{ZEDX_SERIAL}.conf").write_text(ZEDX_CONF)
+    c = read_zed_conf(tmp_path, 1920, 1200, serial=ZEDX_SERIAL)
+    assert c.resolution == "FHD1200" and (c.left.fx, c.left.cy) == (734.789, 606.359)
+    np.testing.assert_array_equal(
+        c.left.distortion, [-0.0107462, -0.0354004, -0.00023542, 0.000173096, 0.00980669]
+    )
+    np.testing.assert_allclose(c.right_from_left_t_m, [-0.119702, -0.000191556, 0.0000527709])
