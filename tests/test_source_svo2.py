@@ -26,6 +26,7 @@ from public_fixtures import (
     ZEDX_CONF,
     ZEDX_SERIAL,
     encode_h264,
+    save_calib_zed_4k,
     write_open_svo2_layout,
 )
 
@@ -545,3 +546,37 @@ def test_real_zedx_conf_without_disto_uses_its_5_terms(tmp_path):
         c.left.distortion, [-0.0107462, -0.0354004, -0.00023542, 0.000173096, 0.00980669]
     )
     np.testing.assert_allclose(c.right_from_left_t_m, [-0.119702, -0.000191556, 0.0000527709])
+
+
+def test_every_resolution_stereolabs_writes_is_read_from_its_own_section(tmp_path, caplog):
+    """A 4K ZED X One pair's SN.conf as Stereolabs' saveCalibZED writes it (tests/public_fixtures:
+    `key = value`, lowercase [LEFT_CAM_4k], [LEFT_CAM_QHDPLUS] a centred crop, [LEFT_CAM_FHD] = 4K
+    halved, [LEFT_CAM_FHD1200] a crop): fx, cx, cy come from each mode's own section; a size the
+    file has no section for is scaled, with a warning (issue 16 item 6). K: fx 2600.5 at 4K (the
+    issue's figure), cx, cy invented."""
+    kl = np.array([[2600.5, 0, 1921.3], [0, 2600.7, 1079.6], [0, 0, 1]])
+    kr = np.array([[2598.1, 0, 1915.2], [0, 2598.4, 1083.9], [0, 0, 1]])
+    d8 = [-0.05, 0.021, 0.0002, -0.0001, 0.003, 0.41, 0.02, 0.006]
+    text = save_calib_zed_4k(kl, kr, d8, d8, [-120.1, 0.2, -0.3], [0.001, 0.002, -0.0005])
+    assert "[LEFT_CAM_4k]" in text and "fx = 2600.5" in text
+    (tmp_path / "SN4000.conf").write_text(text)
+    want = {  # mode: (width, height, fx, cx, cy) as saveCalibZED derives them from K
+        "4K": (3840, 2160, 2600.5, 1921.3, 1079.6),
+        "QHDPLUS": (3200, 1800, 2600.5, 1921.3 - 320, 1079.6 - 180),
+        "FHD": (1920, 1080, 1300.25, 1921.3 / 2, 1079.6 / 2),
+        "FHD1200": (1920, 1200, 2600.5, 1921.3 - 960, 1079.6 - 480),
+    }
+    R, _ = cv2.Rodrigues(np.array([0.001, 0.002, -0.0005]))
+    with caplog.at_level("WARNING"):
+        for res, (w, h, fx, cx, cy) in want.items():
+            c = read_zed_conf(tmp_path, w, h, serial="4000")
+            assert c.resolution == res
+            assert c.left.fx == pytest.approx(fx, abs=1e-9), res
+            assert (c.left.cx, c.left.cy) == (pytest.approx(cx), pytest.approx(cy)), res
+            np.testing.assert_allclose(c.left.distortion, d8)
+            np.testing.assert_allclose(c.right_from_left_t_m, [-0.1201, 0.0002, -0.0003])
+            np.testing.assert_allclose(c.right_from_left_R, R, atol=1e-12)
+    assert "SCALING" not in caplog.text
+    with caplog.at_level("WARNING"):
+        c = read_zed_conf(tmp_path, 2560, 1440, serial="4000")  # no such section: scaled
+    assert "SCALING" in caplog.text and c.left.fx == pytest.approx(1300.25 * 2560 / 1920)

@@ -38,10 +38,11 @@ ZED_MODES: dict[tuple[int, int], str] = {
     (672, 376): "VGA",
     (1920, 1200): "FHD1200",
     (960, 600): "SVGA",
-    (3840, 2160): "4K",
+    (3840, 2160): "4K",  # Stereolabs' writer spells the section [LEFT_CAM_4k]
+    (3200, 1800): "QHDPLUS",  # a centred crop of 4K (saveCalibZED)
 }
 # Modes a non-native size may be scaled from (same aspect ratio), preferred first.
-_SCALE_FROM = ["HD", "FHD", "2K", "VGA", "FHD1200", "SVGA", "4K"]
+_SCALE_FROM = ["HD", "FHD", "2K", "VGA", "FHD1200", "SVGA", "4K", "QHDPLUS"]
 _MODE_SIZE = {v: k for k, v in ZED_MODES.items()}
 
 
@@ -193,7 +194,9 @@ def _resolution_for(
         w0, h0 = _MODE_SIZE[cand]
         if f"LEFT_CAM_{cand}" in sections and abs(w0 * height - h0 * width) <= max(w0, h0) // 100:
             log.warning(
-                "%s: %dx%d is not a ZED mode of this file; scaling [LEFT_CAM_%s] (%dx%d) by %.4f",
+                "%s: the file has no section for %dx%d images; SCALING [LEFT_CAM_%s] (%dx%d) by "
+                "%.4f. This is right only for a resized image, not for a cropped sensor mode: "
+                "check source.resolution, or use the camera's own SN<serial>.conf",
                 path,
                 width,
                 height,
