@@ -54,6 +54,7 @@ from extcal_graph.sources.svo2 import (
     Svo2Stream,
     decode_side_by_side,
     detect_codec,
+    iter_frame_records,
     pack_frame_message,
     probe_svo2,
     unpack_frame_message,
@@ -580,3 +581,20 @@ def test_every_resolution_stereolabs_writes_is_read_from_its_own_section(tmp_pat
     with caplog.at_level("WARNING"):
         c = read_zed_conf(tmp_path, 2560, 1440, serial="4000")  # no such section: scaled
     assert "SCALING" in caplog.text and c.left.fx == pytest.approx(1300.25 * 2560 / 1920)
+
+
+def test_footer_stamps_in_ms_give_the_exact_ns_log_time(tmp_path):
+    """Footers holding the frame time in ms (open-svo2's sample value 1738434526000 reads like ms):
+    the frame time is the MCAP log_time in ns, not ms x 1e6 (issue 16 item 8)."""
+    images = _moving_sbs(3)
+    packets = encode_h264(images)
+    t0 = 1_738_434_526_000_123_457  # sub-ms part: lost if the ms footer were scaled
+    stamps = [t0 + k * 33_366_689 for k in range(3)]
+    path = write_open_svo2_layout(
+        tmp_path / "ms.svo2", 12, packets, stamps, (320, 96), footer_stamp_unit="ms"
+    )
+    info = probe_svo2(path)
+    assert info.fps == 30.0 and info.serial == "12"
+    msgs = [r.timestamp_ns for r in iter_frame_records(info)]
+    assert msgs == stamps
+    assert [t for _i, t, _img in decode_side_by_side(info)] == stamps

@@ -125,12 +125,21 @@ def unpack_frame_message(data: bytes, log_time_ns: int, path: Path | None = None
 
 
 def _timestamp_ns(footer_ts: int, log_time_ns: int) -> int:
-    # The footer is documented as ns; one public sample value reads like ms. Accept both.
-    if log_time_ns > 0 and abs(footer_ts - log_time_ns) > 1_000_000_000:
-        if abs(footer_ts * 1_000_000 - log_time_ns) < 1_000_000_000:
-            return footer_ts * 1_000_000
-        if footer_ts == 0:
+    """The frame time in ns since the Unix epoch.
+
+    The footer's u64 is documented as ns (open-svo2's table), but its own sample value
+    (1738434526000) and some files hold milliseconds; the MCAP log_time is the frame time in ns
+    (open-svo2: identical to the sensor stamps; Woz4tetra/auto-battlebot's SDK-free reader uses it
+    as the frame time). A footer in ms (or 0) therefore gives the exact log_time, not ms * 1e6.
+    """
+    if log_time_ns > 0:
+        if abs(footer_ts - log_time_ns) <= 1_000_000_000:
+            return int(footer_ts)
+        if footer_ts == 0 or abs(footer_ts * 1_000_000 - log_time_ns) < 1_000_000_000:
             return int(log_time_ns)
+        return int(footer_ts)
+    if 10**11 < footer_ts < 10**14:  # no log_time: a plausible epoch in ms
+        return int(footer_ts) * 1_000_000
     return int(footer_ts)
 
 
