@@ -262,6 +262,7 @@ def test_ros1_zed_wrapper_bag(tmp_path):
     )
     (s,) = open_source("rosbag2", bag)
     assert s.name == "zed"
+    assert [t.name for t in open_source("rosbag2", tmp_path)] == ["zed"]  # a folder of .bag
     assert s.topics.image == "/zed/zed_node/left/image_rect_color"
     assert s.topics.camera_info == "/zed/zed_node/left/camera_info"
     assert s.intrinsics.fx == info.P[0, 0] and s.intrinsics.cx == info.P[0, 2]

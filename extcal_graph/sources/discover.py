@@ -40,7 +40,7 @@ def resolve_recordings(kind: str, path: str | Path | Sequence[str | Path]) -> li
                 e
                 for e in p.iterdir()
                 if not e.name.startswith(".")
-                and (_is_bag_dir(e) or (e.is_file() and e.suffix in (".mcap", ".db3")))
+                and (_is_bag_dir(e) or (e.is_file() and e.suffix in (".mcap", ".db3", ".bag")))
             )
         else:
             if p.is_file():
@@ -56,7 +56,7 @@ def resolve_recordings(kind: str, path: str | Path | Sequence[str | Path]) -> li
                 )
         if not found:
             what = {
-                "rosbag2": "ROS 2 bag (a folder with metadata.yaml, or .mcap / .db3)",
+                "rosbag2": "ROS bag (ROS 2 folder with metadata.yaml, .mcap / .db3; ROS 1 .bag)",
                 "svo2": ".svo2 recording",
                 "zed_sdk": ".svo / .svo2 recording",
             }[kind]
