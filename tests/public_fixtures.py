@@ -373,12 +373,14 @@ def write_open_svo2_layout(
     image_size: tuple[int, int],  # written as open-svo2's sample: the side-by-side size
     fps: int = 30,
     footer_stamp_unit: str = "ns",
+    header_struct: bytes | None = None,
 ) -> Path:
     """An MCAP file with the topics open-svo2 lists: svo_header (JSON with the base64 struct,
     Calib_acc / Calib_gyro 72 bytes, IMU_frequency, ZED_SDK_version), Camera_SN<sn>/side_by_side
     (one access unit per message; MCAP log_time = the frame's ns time), svo_footer (JSON: per
     stream the base64 u64 array of timestamps in milliseconds). footer_stamp_unit: the unit of
-    the per-frame footer's timestamp ("ns" as documented; "ms" as its sample value reads)."""
+    the per-frame footer's timestamp ("ns" as documented; "ms" as its sample value reads).
+    header_struct: other bytes for the base64 `header` (e.g. an older file's longer struct)."""
     from mcap.writer import CompressionType, Writer
 
     w_img, h_img = image_size
@@ -389,7 +391,9 @@ def write_open_svo2_layout(
         "Calib_gyro": zeros,
         "IMU_frequency": 200.0,
         "ZED_SDK_version": "5.0.0",
-        "header": base64.b64encode(svo2_header_struct(w_img, h_img, serial, fps)).decode(),
+        "header": base64.b64encode(
+            header_struct or svo2_header_struct(w_img, h_img, serial, fps)
+        ).decode(),
         "version": "2.0.3",
     }
     ms = np.asarray([s // 1_000_000 for s in stamps_ns], dtype="<u8")

@@ -27,6 +27,7 @@ from public_fixtures import (
     ZEDX_SERIAL,
     encode_h264,
     save_calib_zed_4k,
+    svo2_header_struct,
     write_open_svo2_layout,
 )
 
@@ -598,3 +599,23 @@ def test_footer_stamps_in_ms_give_the_exact_ns_log_time(tmp_path):
     msgs = [r.timestamp_ns for r in iter_frame_records(info)]
     assert msgs == stamps
     assert [t for _i, t, _img in decode_side_by_side(info)] == stamps
+
+
+def test_longer_svo_header_struct_gives_fps_when_its_serial_matches(tmp_path, caplog):
+    """Older files carry a 392-byte `header` struct (issue 16 item 8). No public layout of it was
+    found: the fixture assumes the first words keep open-svo2's order (width, height, serial, fps)
+    and the reader trusts them only when the serial word is the stream's own."""
+    packets = encode_h264(_moving_sbs(1))
+    t0 = 1_734_000_000_000_000_000
+    long_struct = svo2_header_struct(320, 96, 55, 15) + bytes(392 - 128)
+    path = write_open_svo2_layout(
+        tmp_path / "old.svo2", 55, packets, [t0], (320, 96), header_struct=long_struct
+    )
+    assert probe_svo2(path).fps == 15.0
+    wrong = svo2_header_struct(320, 96, 56, 15) + bytes(392 - 128)
+    path = write_open_svo2_layout(
+        tmp_path / "odd.svo2", 55, packets, [t0], (320, 96), header_struct=wrong
+    )
+    with caplog.at_level("WARNING"):
+        assert probe_svo2(path).fps is None
+    assert "392-byte struct" in caplog.text

@@ -238,16 +238,39 @@ def probe_svo2(path: str | Path, serial: str | None = None) -> Svo2Info:
                 break
             raw = header.get("header")
             if isinstance(raw, str):
-                try:
-                    fields = SVO_HEADER.unpack(base64.b64decode(raw))
-                    fps = float(fields[3]) or None
-                    if str(fields[2]) != str(serial):
-                        log.warning("%s: header serial %s != stream SN%s", p, fields[2], serial)
-                except (ValueError, struct.error):
-                    log.warning("%s: svo_header 'header' is not the 128-byte struct", p)
+                fps = _header_fps(raw, str(serial), p)
     return Svo2Info(
         path=p, serial=str(serial), topic=topic, n_frames=int(n), fps=fps, header=header
     )
+
+
+def _header_fps(raw_b64: str, serial: str, path: Path) -> float | None:
+    """fps from svo_header's base64 struct: the documented 128 bytes (open-svo2), or another
+    length (older files carry 392 bytes) whose words 0-3 still read width, height, the stream's
+    own serial and a plausible fps (the serial check is what makes that reading trustworthy)."""
+    try:
+        data = base64.b64decode(raw_b64, validate=True)
+    except ValueError:
+        log.warning("%s: svo_header 'header' is not base64; fps unknown", path)
+        return None
+    if len(data) < 16:
+        log.warning("%s: svo_header 'header' is %d bytes; fps unknown", path, len(data))
+        return None
+    width, height, hdr_serial, fps = struct.unpack_from("<4I", data)
+    if len(data) == SVO_HEADER.size:
+        if str(hdr_serial) != serial:
+            log.warning("%s: header serial %s != stream SN%s", path, hdr_serial, serial)
+        return float(fps) or None
+    if str(hdr_serial) == serial and 0 < fps <= 120 and 0 < width <= 8192 and 0 < height <= 8192:
+        log.info("%s: %d-byte svo_header struct (not 128); read its first words", path, len(data))
+        return float(fps)
+    log.warning(
+        "%s: svo_header 'header' is a %d-byte struct whose first words are not width, height, "
+        "serial, fps; fps unknown",
+        path,
+        len(data),
+    )
+    return None
 
 
 def iter_frame_records(info: Svo2Info) -> Iterator[FrameRecord]:
