@@ -2,7 +2,7 @@
 """Does a detector's corner noise have the edge-line structure the graph models (docs/method.md,
 "Corners as edge lines")? Frame-to-frame scatter of static tags, along each edge's normal.
 
-    uv run python scripts/measure_corner_structure.py --tagslam ../shared/data/tagslam_test4
+    uv run python scripts/measure_corner_structure.py --tagslam tests/data/tagslam_test4
     uv run python scripts/measure_corner_structure.py --sim-seeds 0 1 2
 
 --tagslam: the real TagSLAM data set (AprilTag 3 detections from its bag; the wand's tags are

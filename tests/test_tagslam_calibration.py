@@ -9,10 +9,9 @@ docs/detections-input.md); we assert 20 mm / 0.3 deg, i.e. that level, not a bet
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from real_data import TAGSLAM_TEST4
 
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.sources.detections import detections_to_observations, read_apriltag_bag
@@ -22,8 +21,7 @@ from extcal_graph.sources.tagslam import (
     relative_pose_differences,
 )
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "tagslam_test4"
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
+DATA = TAGSLAM_TEST4  # in the repository: these tests never skip
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The real 8-camera TagSLAM aviary data set (../shared/data/tagslam_test4), read from its bags.
+"""The real 8-camera TagSLAM aviary data set (tests/data/tagslam_test4), read from its bags.
 
 Checks the readers and conventions end to end against TagSLAM's own result (reference.bag):
 reprojection of the wand with the reference poses, an OpenCV PnP-chain baseline and a small
@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from real_data import TAGSLAM_TEST4
 
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.markers import MarkerMap
@@ -36,7 +37,7 @@ from extcal_graph.sources.tagslam import (
     tagslam_tag_corners_m,
 )
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tagslam_test4"
+DATA = TAGSLAM_TEST4  # in the repository: these tests never skip
 CAMERAS = [f"cam{i}" for i in range(8)]
 WAND_TAG_SIZE_M = 0.11986
 # Per-camera median reprojection error of TagSLAM's reference, as measured here (README: 0.34-0.93).
@@ -44,10 +45,6 @@ REFERENCE_MEDIANS_PX = {
     "cam0": 0.897, "cam1": 0.350, "cam2": 0.928, "cam3": 0.600,
     "cam4": 0.344, "cam5": 0.380, "cam6": 0.442, "cam7": 0.430,
 }  # fmt: skip
-
-pytestmark = pytest.mark.skipif(
-    not DATA.is_dir(), reason=f"TagSLAM data set not found at {DATA} (shared/ beside the repo)"
-)
 
 
 @dataclass
