@@ -13,7 +13,7 @@ from pathlib import Path
 from extcal_graph.errors import ConfigError, InputError
 from extcal_graph.sources.base import CameraStream
 
-KINDS = ("svo2", "zed_sdk", "rosbag2", "folder")
+KINDS = ("svo2", "zed_sdk", "rosbag2", "folder", "video")
 
 
 def _paths(path: str | Path | Sequence[str | Path]) -> list[Path]:
@@ -83,7 +83,7 @@ def _unique(streams: list[CameraStream]) -> list[CameraStream]:
 def open_source(
     kind: str, path: str | Path | Sequence[str | Path], **options
 ) -> list[CameraStream]:
-    """CameraStreams for source.kind in svo2 / zed_sdk / rosbag2 / folder.
+    """CameraStreams for source.kind in svo2 / zed_sdk / rosbag2 / folder / video.
 
     options (by kind):
       svo2: conf (SN<serial>.conf or a folder of them; default: beside each recording), depth,
@@ -92,6 +92,7 @@ def open_source(
         texture_confidence_threshold.
       rosbag2: topics (ZedRosTopics or a dict of image/depth/confidence/camera_info), depth.
       folder: passed to extcal_graph.sources.folder.open_session.
+      video: intrinsics, timestamps (extcal_graph.sources.video.open_videos).
     Options set to None count as not given.
     """
     if kind not in KINDS:
@@ -104,6 +105,11 @@ def open_source(
         if len(paths) != 1:
             raise ConfigError(None, "source.kind=folder takes one session folder", "fix path")
         return list(open_session(paths[0], **options))
+    if kind == "video":
+        from extcal_graph.sources.video import open_videos
+
+        _check_options(kind, options, {"intrinsics", "timestamps"})
+        return _unique(list(open_videos(path, **options)))
     recordings = resolve_recordings(kind, path)
     streams: list[CameraStream] = []
     if kind == "svo2":
