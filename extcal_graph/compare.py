@@ -1,0 +1,231 @@
+"""Cross-validation of calibration results: are two results' camera poses the same within their
+reported covariances? (docs/compare.md; the command: extcal_graph/compare_cli.py)
+
+Poses are compared relative to a reference camera that both results determine, so the world
+frame's own choice (marker map, reference camera, ground) drops out. Per camera k, with the
+result JSON's `world_from_cam` T_k and its marginal covariance S_k (GTSAM Pose3 tangent,
+[rx ry rz tx ty tz], body frame):
+
+    T_rk = T_r^-1 T_k,   S_rk = Ad(T_kr) S_r Ad(T_kr)^T + S_k      (T_kr = T_rk^-1)
+    delta = Log(T_rk^A^-1 T_rk^B),   S_delta = S_rk^A + S_rk^B
+    d^2 = delta^T S_delta^-1 delta   ~ chi-square(6) if both covariances are honest
+
+The JSON holds per-camera marginals only, so the cross-covariance of the reference and camera k
+inside one result is taken as zero (exact when the reference camera is that result's world:
+`world.frame` = reference_camera); the two results are independent recordings (or disjoint parts
+of one), so A and B add. S_delta is first order in delta (terms of relative size |delta|: 0.02
+for a 1 deg difference are neglected).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from extcal_graph.errors import ConfigError, InputError
+from extcal_graph.geometry import invert_pose, rotation_angle_deg
+
+DOF = 6
+CONFIDENCE = 0.99
+CHI2_THRESHOLD = float(chi2.ppf(CONFIDENCE, DOF))  # 16.81
+FIX_RESULT = "give result JSON files written by extcal-graph (docs/output-json.md)"
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """One camera of a result: world_from_cam and its 6x6 marginal (None: not determined)."""
+
+    world_from_cam: np.ndarray
+    covariance: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class CalibrationPoses:
+    """The cameras of one result JSON and the camera its world is (if it is one)."""
+
+    path: Path
+    cameras: dict[str, CameraPose]
+    world_camera: str | None
+
+
+@dataclass(frozen=True)
+class CameraDifference:
+    """Camera `name` relative to `reference`: B minus A."""
+
+    name: str
+    reference: str
+    trans_diff_mm: float  # |t_rk^B - t_rk^A|, in the reference camera's frame
+    rot_diff_deg: float  # angle of R_rk^A^T R_rk^B
+    delta: np.ndarray  # Log(T_rk^A^-1 T_rk^B), [rad x3, m x3]
+    cov_a: np.ndarray  # S_rk^A (6x6)
+    cov_b: np.ndarray  # S_rk^B (6x6)
+    mahalanobis: float  # sqrt(d^2) under cov_a + cov_b
+    mahalanobis_a: float  # under cov_a alone ("has the rig moved since A?", B taken as exact)
+    mahalanobis_b: float  # under cov_b alone
+    sigma_trans_mm: float  # predicted sigma of the translation difference: sqrt(tr S_tt)
+    sigma_rot_deg: float  # predicted sigma of the rotation difference: sqrt(tr S_rr)
+
+    @property
+    def consistent(self) -> bool:
+        """Inside chi-square(6)'s 99 % quantile."""
+        return self.mahalanobis**2 <= CHI2_THRESHOLD
+
+    @property
+    def trans_ratio(self) -> float:
+        """|translation difference| / its predicted sigma (about 1 if the sigmas are honest)."""
+        return self.trans_diff_mm / self.sigma_trans_mm
+
+    @property
+    def rot_ratio(self) -> float:
+        return self.rot_diff_deg / self.sigma_rot_deg
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Result B against result A, every camera both determine besides the reference."""
+
+    a: Path
+    b: Path
+    reference: str
+    cameras: list[CameraDifference]
+    only_in_one: list[str]  # cameras not determined by both results
+
+    @property
+    def share_consistent(self) -> float:
+        return float(np.mean([c.consistent for c in self.cameras])) if self.cameras else math.nan
+
+    @property
+    def median_trans_ratio(self) -> float:
+        return float(np.median([c.trans_ratio for c in self.cameras])) if self.cameras else math.nan
+
+    @property
+    def median_rot_ratio(self) -> float:
+        return float(np.median([c.rot_ratio for c in self.cameras])) if self.cameras else math.nan
+
+
+def _matrix(path: Path, name: str, key: str, value: object, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(shape)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or not np.all(np.isfinite(arr)):
+        raise InputError(
+            path,
+            f"camera {name!r}: `{key}` is not a {shape[0]}x{shape[1]} matrix of numbers",
+            FIX_RESULT,
+        )
+    return arr
+
+
+def load_result(path: str | Path) -> CalibrationPoses:
+    """The camera poses and covariances of a result JSON; InputError naming the file."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "does not exist", "check the path") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot be read ({exc})", FIX_RESULT) from None
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not valid JSON ({exc})", FIX_RESULT) from None
+    if not isinstance(doc, dict) or doc.get("schema") != "extcal-graph/result":
+        raise InputError(path, "is not an extcal-graph result (no schema extcal-graph/result)",
+                         FIX_RESULT)  # fmt: skip
+    cams = doc.get("cameras")
+    if not isinstance(cams, dict) or not cams:
+        raise InputError(path, "holds no cameras", FIX_RESULT)
+    out = {}
+    for name, c in cams.items():
+        if not isinstance(c, dict) or c.get("world_from_cam") is None:
+            continue  # a camera the run could not place
+        T = _matrix(path, name, "world_from_cam", c["world_from_cam"], (4, 4))  # noqa: N806
+        cov = c.get("covariance")
+        cov = None if cov is None else _matrix(path, name, "covariance", cov, (6, 6))
+        out[str(name)] = CameraPose(T, cov)
+    world = doc.get("world") or {}
+    ref = world.get("reference_camera") if world.get("frame") == "reference_camera" else None
+    return CalibrationPoses(path, out, ref if ref in out else None)
+
+
+def relative_pose(
+    world_from_ref: np.ndarray, cov_ref: np.ndarray, world_from_cam: np.ndarray, cov_cam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ref_from_cam, its 6x6 covariance in cam's body frame); the two inputs uncorrelated."""
+    ref_from_cam = invert_pose(world_from_ref) @ world_from_cam
+    ad = gtsam.Pose3(invert_pose(ref_from_cam)).AdjointMap()  # Ad(cam_from_ref)
+    return ref_from_cam, ad @ cov_ref @ ad.T + cov_cam
+
+
+def _mahalanobis(delta: np.ndarray, cov: np.ndarray) -> float:
+    try:
+        return float(math.sqrt(max(0.0, float(delta @ np.linalg.solve(cov, delta)))))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+def compare_cameras(
+    a: CalibrationPoses, b: CalibrationPoses, reference: str | None = None
+) -> Comparison:
+    """Every camera both results determine (pose and covariance), relative to `reference`
+    (default: the camera A's world is, if B determines it too; else the first shared camera)."""
+    determined = [set(n for n, c in r.cameras.items() if c.covariance is not None) for r in (a, b)]
+    shared = [n for n in a.cameras if n in determined[0] & determined[1]]
+    if reference is None:
+        for cand in (a.world_camera, b.world_camera, *shared):
+            if cand in shared:
+                reference = cand
+                break
+    if reference is None:
+        raise InputError(
+            b.path,
+            f"shares no camera with a pose and covariance with {a.path}",
+            "compare results of the same rig (camera names must match)",
+        )
+    if reference not in shared:
+        raise ConfigError(
+            None,
+            f"reference camera {reference!r} is not determined by both results",
+            f"choose one of {', '.join(shared)}",
+        )
+    ra, rb = a.cameras[reference], b.cameras[reference]
+    diffs = []
+    for name in shared:
+        if name == reference:
+            continue
+        ca, cb = a.cameras[name], b.cameras[name]
+        Ta, Sa = relative_pose(ra.world_from_cam, ra.covariance, ca.world_from_cam, ca.covariance)  # noqa: N806
+        Tb, Sb = relative_pose(rb.world_from_cam, rb.covariance, cb.world_from_cam, cb.covariance)  # noqa: N806
+        delta = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(Ta) @ Tb)), dtype=float)
+        S = Sa + Sb  # noqa: N806
+        diffs.append(
+            CameraDifference(
+                name=name,
+                reference=reference,
+                trans_diff_mm=1e3 * float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3])),
+                rot_diff_deg=rotation_angle_deg(Ta[:3, :3].T @ Tb[:3, :3]),
+                delta=delta,
+                cov_a=Sa,
+                cov_b=Sb,
+                mahalanobis=_mahalanobis(delta, S),
+                mahalanobis_a=_mahalanobis(delta, Sa),
+                mahalanobis_b=_mahalanobis(delta, Sb),
+                sigma_trans_mm=1e3 * math.sqrt(float(np.trace(S[3:, 3:]))),
+                sigma_rot_deg=math.degrees(math.sqrt(float(np.trace(S[:3, :3])))),
+            )
+        )
+    names = set(a.cameras) | set(b.cameras)
+    return Comparison(a.path, b.path, reference, diffs, sorted(names - set(shared)))
+
+
+def compare_files(paths: list[str | Path], reference: str | None = None) -> list[Comparison]:
+    """Every later file against the first (A = paths[0]); at least two paths."""
+    if len(paths) < 2:
+        raise ConfigError(None, "needs at least two result files", "give A.json B.json [...]")
+    results = [load_result(p) for p in paths]
+    return [compare_cameras(results[0], r, reference) for r in results[1:]]
