@@ -8,17 +8,19 @@ one representative frame (the one with the most tags) for checks and reports.
 from __future__ import annotations
 
 import heapq
+import inspect
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth, valid_depth_mask
 from extcal_graph.detect import DetectConfig, TagTracker, detect_charuco_corners, to_grey
+from extcal_graph.errors import ConfigError
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
-from extcal_graph.sources.base import CameraStream
+from extcal_graph.sources.base import CameraStream, Frame
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
 
 log = logging.getLogger(__name__)
@@ -34,6 +36,15 @@ class CollectConfig:
     track: bool = True  # static scene: search only near the previous frame's tags
     full_search_every: int = 30
     use_depth: bool = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.frame_stride, bool) or not isinstance(self.frame_stride, int):
+            raise ConfigError(None, f"collect.frame_stride={self.frame_stride!r}", _STRIDE_FIX)
+        if self.frame_stride < 1:
+            raise ConfigError(None, f"collect.frame_stride={self.frame_stride} is < 1", _STRIDE_FIX)
+
+
+_STRIDE_FIX = "set collect.frame_stride to an integer >= 1 (1 uses every frame)"
 
 
 def frame_quality(n_corners: int, blur_px: float, valid_depth_ratio: float) -> float:
@@ -52,6 +63,43 @@ def _valid_ratio(corners_px: np.ndarray, depth_m: np.ndarray | None, cfg) -> flo
     ok = (c[:, 0] >= 2) & (c[:, 0] < w - 2) & (c[:, 1] >= 2) & (c[:, 1] < h - 2)
     vals = [valid_depth_mask(depth_m[v - 2 : v + 3, u - 2 : u + 3], cfg).mean() for u, v in c[ok]]
     return float(np.mean(vals)) if vals else 0.0
+
+
+def _length(stream: CameraStream, max_frames: int | None) -> int | None:
+    """Frames the stream holds (capped by max_frames), None when it cannot tell."""
+    try:
+        n = int(len(stream))
+    except (TypeError, NotImplementedError, OSError):
+        return None
+    return n if max_frames is None else min(n, int(max_frames))
+
+
+def selected_frames(
+    stream: CameraStream, max_frames: int | None, frame_stride: int
+) -> Iterator[tuple[int, Frame]]:
+    """(position, Frame) of every `frame_stride`-th of the first `max_frames` frames.
+
+    Streams whose frames() takes the positions to read (`indices`: svo2, ROS 2 bag, ZED SDK;
+    `positions`: folder) skip the other frames before rectifying, stereo matching or reading
+    depth; other streams (in memory, simulator) are iterated and thinned here.
+    """
+    params = inspect.signature(stream.frames).parameters
+    n = _length(stream, max_frames)
+    if frame_stride > 1 and n is not None and ("indices" in params or "positions" in params):
+        wanted = list(range(0, n, frame_stride))
+        if "indices" in params:
+            # These streams number frames by position (Frame.index) and may drop a frame
+            # that does not decode: the index, not the order, says which position it is.
+            for frame in stream.frames(indices=wanted):
+                yield frame.index, frame
+        else:
+            yield from zip(wanted, stream.frames(positions=wanted), strict=False)
+        return
+    for k, frame in enumerate(stream.frames()):
+        if max_frames is not None and k >= max_frames:
+            return
+        if k % frame_stride == 0:
+            yield k, frame
 
 
 def collect_camera(
@@ -76,14 +124,11 @@ def collect_camera(
     n_read = n_with_tags = 0
     best_n = -1
     verify: dict = {"index": -1, "image": None, "depth": None, "conf": None}
-    for k, frame in enumerate(stream.frames()):
-        if cfg.max_frames is not None and n_read >= cfg.max_frames:
-            break
-        n_read += 1
+    for k, frame in selected_frames(stream, cfg.max_frames, cfg.frame_stride):
+        step = max(k + 1 - n_read, 1)  # frames passed over by the stride count as read
+        n_read += step
         if progress is not None:
-            progress(1)
-        if k % cfg.frame_stride:
-            continue
+            progress(step)
         grey = to_grey(frame.image)  # once for the tags and the chessboard corners
         det = tracker.detect(grey)
         corners = det.corners_px
@@ -138,6 +183,12 @@ def collect_camera(
                 verify["conf"] = None if frame.confidence is None else np.array(frame.confidence)
         if cfg.max_samples is not None and n_with_tags >= cfg.max_samples:
             break
+    else:
+        n_total = _length(stream, cfg.max_frames) if cfg.frame_stride > 1 else None
+        if n_total is not None and n_read < n_total:  # the stride's tail, passed over
+            if progress is not None:
+                progress(n_total - n_read)
+            n_read = n_total
     frames = [obs for _, _, obs in sorted(kept, key=lambda t: t[1])]  # back in time order
     if n_read > len(frames):
         log.debug("%s: kept %d of %d frames", stream.name, len(frames), n_read)
