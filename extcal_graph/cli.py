@@ -70,9 +70,9 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
         from extcal_graph.sim.session import SimConfig, simulate_session
 
         rig = default_rig(marker_map, n_cameras=int(cfg.source.cameras), seed=int(cfg.source.seed))
-        session = simulate_session(
-            marker_map, rig, SimConfig(n_frames=int(cfg.source.frames), seed=int(cfg.source.seed))
-        )
+        # Lazy: frames are drawn as they are read (the same frames, by seed), never all held.
+        sim_cfg = SimConfig(n_frames=int(cfg.source.frames), seed=int(cfg.source.seed), lazy=True)
+        session = simulate_session(marker_map, rig, sim_cfg)
         inputs = {"source": "sim", "seed": int(cfg.source.seed), "cameras": int(cfg.source.cameras)}
         return session.streams, inputs
     from extcal_graph.sources.discover import open_source
@@ -148,6 +148,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
         totals = stream_totals(streams, pcfg.collect.max_frames)
         with Progress("reading + detecting", totals) as progress:
             run_result = calibrate(streams, marker_map, pcfg, progress=progress)
+        del streams  # readers (a simulator's per-camera models) are not needed past here
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     out = cfg.output.get("json")

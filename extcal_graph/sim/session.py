@@ -454,6 +454,10 @@ class SimStream:
     def __len__(self) -> int:
         return len(self._sim.frame_numbers)
 
+    def timestamps_ns(self) -> np.ndarray:
+        """Every frame's timestamp without drawing any frame (sync reads these)."""
+        return np.asarray(self._sim.stamps_ns, dtype=np.int64)
+
     def to_in_memory(self) -> InMemoryStream:
         return InMemoryStream(self.name, self.intrinsics, list(self.frames()), self.serial)
 
