@@ -65,6 +65,17 @@ def _valid_ratio(corners_px: np.ndarray, depth_m: np.ndarray | None, cfg) -> flo
     return float(np.mean(vals)) if vals else 0.0
 
 
+def _frame_depth(frame: Frame, corners_px: np.ndarray) -> tuple:
+    """(depth_m, confidence) where the tags are: a stereo frame (StereoFrame) matches only
+    around them (no tags: no matching); other frames carry their whole depth map."""
+    near = getattr(frame, "depth_near", None)
+    if near is None:
+        return frame.depth_m, frame.confidence
+    if not len(corners_px):
+        return None, None
+    return near(corners_px)
+
+
 def _length(stream: CameraStream, max_frames: int | None) -> int | None:
     """Frames the stream holds (capped by max_frames), None when it cannot tell."""
     try:
@@ -137,11 +148,13 @@ def collect_camera(
         chess = detect_charuco_corners(grey, charuco, det)
         if distorted and len(chess):
             chess.corners_px = undistort_corners_px(chess.corners_px, intr)
+        new_best = len(det.ids) > best_n  # the verify frame: its whole depth map is kept
+        if new_best and not distorted and hasattr(frame, "depth_near"):
+            _ = frame.depth_m  # matched whole once; depth_near then reuses it
+        depth_m, conf = _frame_depth(frame, det.corners_px) if cfg.use_depth else (None, None)
         depth = DepthSamples.empty()
-        if cfg.use_depth and frame.depth_m is not None and len(det.ids):
-            depth = sample_tag_depth(
-                det.ids, det.corners_px, frame.depth_m, frame.confidence, depth_cfg
-            )
+        if depth_m is not None and len(det.ids):
+            depth = sample_tag_depth(det.ids, det.corners_px, depth_m, conf, depth_cfg)
             if distorted and len(depth):
                 depth.uv_px = undistort_corners_px(depth.uv_px, intr)
         blur = (
@@ -149,7 +162,7 @@ def collect_camera(
             if len(det.ids) and np.isfinite(det.edge_sigma_px).any()
             else float("nan")
         )
-        ratio = _valid_ratio(det.corners_px, frame.depth_m, depth_cfg) if cfg.use_depth else 0.0
+        ratio = _valid_ratio(det.corners_px, depth_m, depth_cfg) if cfg.use_depth else 0.0
         obs = FrameObservation(
             frame.index,
             frame.timestamp_ns,
@@ -170,7 +183,7 @@ def collect_camera(
             heapq.heappush(kept, item)
         elif q > kept[0][0]:
             heapq.heapreplace(kept, item)
-        if len(det.ids) > best_n:
+        if new_best:
             best_n = len(det.ids)
             verify = {
                 "index": frame.index,

@@ -5,6 +5,9 @@ Z = fx * B / d (metres, along the optical axis). The confidence follows the ZED 
 1 + 99 * min(1, |d_left(x) - d_right(x - d_left)| / lr_max_px), the left-right consistency error
 of the two SGBM passes; pixels without a valid disparity get 100. As with the SDK's
 confidence_threshold, depth is removed (NaN) wherever confidence > confidence_threshold.
+
+StereoFrame matches on demand: the whole pair when `depth_m` is read, or only a region around
+given image points (`depth_near`: the tags), which is what collect samples on most frames.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from extcal_graph.sources.base import Frame
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +41,8 @@ class StereoDepthConfig:
     lr_max_px: float = 2.0
     texture_ref_grey: float = 4.0
     confidence_threshold: float = 95.0
+    region_margin_px: int = 48  # depth_near: matched this far around the points (SGBM context)
+    scale: float = 1.0  # match at this fraction of the resolution (0.5: half), depth at full size
 
 
 _MODES = {
@@ -57,9 +64,12 @@ class StereoDepth:
         self.config = cfg = config if config is not None else StereoDepthConfig()
         if cfg.mode not in _MODES:
             raise ValueError(f"unknown SGBM mode {cfg.mode!r}; choose from {sorted(_MODES)}")
+        if not 0.1 <= cfg.scale <= 1.0:
+            raise ValueError(f"stereo scale must be in [0.1, 1], got {cfg.scale}")
         ndisp = cfg.num_disparities
         if ndisp is None:
-            ndisp = int(math.ceil(self.fx * self.baseline_m / cfg.min_depth_m / 16.0)) * 16
+            fx_matched = self.fx * cfg.scale
+            ndisp = int(math.ceil(fx_matched * self.baseline_m / cfg.min_depth_m / 16.0)) * 16
         self.num_disparities = max(16, int(math.ceil(ndisp / 16.0)) * 16)
         bs = cfg.block_size
         self._left = cv2.StereoSGBM_create(
@@ -81,19 +91,36 @@ class StereoDepth:
         """depth_m (float32, NaN invalid) and confidence (float32, 1..100) of a rectified pair."""
         gl = _grey(left)
         gr = _grey(right)
-        disp_l = self._left.compute(gl, gr).astype(np.float32) / 16.0
-        valid = disp_l > 0.0
+        s = self.config.scale
+        if s != 1.0:
+            size = (max(1, round(gl.shape[1] * s)), max(1, round(gl.shape[0] * s)))
+            ml = cv2.resize(gl, size, interpolation=cv2.INTER_AREA)
+            mr = cv2.resize(gr, size, interpolation=cv2.INTER_AREA)
+        else:
+            ml, mr = gl, gr
+        disp_l = self._left.compute(ml, mr).astype(np.float32) / 16.0
         if self._right is not None:
             # The right matcher reports negated disparities of the right view.
-            disp_r = -self._right.compute(gr, gl).astype(np.float32) / 16.0
+            disp_r = -self._right.compute(mr, ml).astype(np.float32) / 16.0
             h, w = disp_l.shape
             xs = np.arange(w, dtype=np.float32)[None, :] - disp_l
             xr = np.clip(np.rint(xs), 0, w - 1).astype(np.int64)
             rows = np.arange(h)[:, None]
             err = np.abs(disp_l - disp_r[rows, xr])
-            valid &= (xs >= 0) & (disp_r[rows, xr] > 0)
-            conf = 1.0 + 99.0 * np.clip(err / self.config.lr_max_px, 0.0, 1.0)
+            lr_ok = (xs >= 0) & (disp_r[rows, xr] > 0)
+            conf = 1.0 + 99.0 * np.clip(err / (self.config.lr_max_px * s), 0.0, 1.0)
         else:
+            lr_ok, conf = None, None
+        if s != 1.0:  # back to full size; disparities in full-resolution pixels
+            full = (gl.shape[1], gl.shape[0])
+            disp_l = cv2.resize(disp_l, full, interpolation=cv2.INTER_NEAREST) / s
+            if conf is not None:
+                conf = cv2.resize(conf, full, interpolation=cv2.INTER_NEAREST)
+                lr_ok = cv2.resize(lr_ok.astype(np.uint8), full, interpolation=cv2.INTER_NEAREST)
+        valid = disp_l > 0.0
+        if lr_ok is not None:
+            valid &= lr_ok.astype(bool)
+        if conf is None:
             conf = np.ones_like(disp_l)
         if self.config.texture_ref_grey > 0:
             gx = cv2.Sobel(gl, cv2.CV_32F, 1, 0, ksize=3) * (1.0 / 8.0)
@@ -106,6 +133,74 @@ class StereoDepth:
             depth = np.where(valid, self.fx * self.baseline_m / disp_l, np.nan).astype(np.float32)
         depth[conf > self.config.confidence_threshold] = np.nan
         return depth, conf
+
+    def compute_near(
+        self, left: np.ndarray, right: np.ndarray, points_px: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """compute() restricted to the bounding box of points_px (any (..., 2) array of pixel
+        positions, e.g. tag corners) plus region_margin_px: full-size arrays, NaN depth and
+        confidence 100 outside the box. The right image is cut num_disparities wider on the
+        left, so every disparity of the box is searched as in the full pair."""
+        h, w = left.shape[:2]
+        pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if not len(pts):
+            return compute_blank(h, w)
+        m = int(self.config.region_margin_px)
+        x0 = max(0, int(np.floor(pts[:, 0].min())) - m)
+        x1 = min(w, int(np.ceil(pts[:, 0].max())) + m + 1)
+        y0 = max(0, int(np.floor(pts[:, 1].min())) - m)
+        y1 = min(h, int(np.ceil(pts[:, 1].max())) + m + 1)
+        if x1 <= x0 or y1 <= y0:
+            return compute_blank(h, w)
+        cx0 = max(0, x0 - int(math.ceil(self.num_disparities / self.config.scale)))
+        if (x1 - cx0) * (y1 - y0) * 2 > w * h:  # most of the image: match it whole
+            return self.compute(left, right)
+        d, c = self.compute(left[y0:y1, cx0:x1], right[y0:y1, cx0:x1])
+        depth, conf = compute_blank(h, w)
+        depth[y0:y1, x0:x1] = d[:, x0 - cx0 :]
+        conf[y0:y1, x0:x1] = c[:, x0 - cx0 :]
+        return depth, conf
+
+
+def compute_blank(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """No depth anywhere: NaN depth_m, confidence 100 (the ZED convention's 'not confident')."""
+    return np.full((h, w), np.nan, np.float32), np.full((h, w), 100.0, np.float32)
+
+
+class StereoFrame(Frame):
+    """A Frame of a rectified pair whose depth is matched when asked for: `depth_m` and
+    `confidence` match the whole pair (once, then kept); `depth_near(points_px)` matches only
+    around those points unless the whole pair is already matched."""
+
+    def __init__(
+        self, index: int, timestamp_ns: int, left: np.ndarray, right: np.ndarray, matcher
+    ) -> None:
+        self.index = index
+        self.timestamp_ns = timestamp_ns
+        self.image = left
+        self.right = right  # the rectified right image
+        self._matcher = matcher
+        self._full: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _whole(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._full is None:
+            self._full = self._matcher.compute(self.image, self.right)
+        return self._full
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        return self._whole()[0]
+
+    @property
+    def confidence(self) -> np.ndarray:
+        return self._whole()[1]
+
+    def depth_near(self, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(depth_m, confidence) valid around points_px (see StereoDepth.compute_near)."""
+        if self._full is not None:
+            return self._full
+        return self._matcher.compute_near(self.image, self.right, points_px)
 
 
 def _grey(img: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ from mcap.reader import make_reader
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import Frame
-from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig
+from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig, StereoFrame
 from extcal_graph.sources.zed_conf import (
     Rectification,
     StereoCalib,
@@ -285,7 +285,8 @@ def _emit(fr: av.VideoFrame, pending: dict[int, int], info: Svo2Info):
 
 
 class Svo2Stream:
-    """CameraStream over one camera of a .svo2 file: rectified left image + SGBM depth."""
+    """CameraStream over one camera of a .svo2 file: rectified left image + SGBM depth (matched
+    when a frame's depth is read: see StereoFrame)."""
 
     def __init__(
         self,
@@ -346,16 +347,16 @@ class Svo2Stream:
     def _frame(self, index: int, ts: int, sbs: np.ndarray) -> Frame:
         w = sbs.shape[1] // 2
         left, right = self.rectification.rectify(sbs[:, :w], sbs[:, w:])
-        depth_m = conf = None
-        if self.compute_depth:
-            if self._matcher is None:
-                self._matcher = StereoDepth(
-                    self.intrinsics.fx, self.rectification.baseline_m, self.stereo_config
-                )
-            depth_m, conf = self._matcher.compute(left, right)
-            if log.isEnabledFor(logging.DEBUG):
-                log_depth_sanity(log, self.name, index, depth_m)
-        return Frame(index=index, timestamp_ns=ts, image=left, depth_m=depth_m, confidence=conf)
+        if not self.compute_depth:
+            return Frame(index=index, timestamp_ns=ts, image=left)
+        if self._matcher is None:
+            self._matcher = StereoDepth(
+                self.intrinsics.fx, self.rectification.baseline_m, self.stereo_config
+            )
+        frame = StereoFrame(index, ts, left, right, self._matcher)  # matched when asked for
+        if log.isEnabledFor(logging.DEBUG):
+            log_depth_sanity(log, self.name, index, frame.depth_m)
+        return frame
 
 
 def _default_conf(recording: Path, serial: str) -> Path:
