@@ -82,3 +82,15 @@ def test_half_resolution_measures_the_plane(mode):
 def test_bad_scale_is_refused():
     with pytest.raises(ValueError, match="scale"):
         StereoDepth(INTR.fx, BASELINE_M, StereoDepthConfig(scale=2.0))
+
+
+def test_bands_match_the_one_call_result():
+    """Whole pairs matched in bands (bounded memory) give the one-call depth on a plane."""
+    left, right = _plane_pair(1.5, seed=4)
+    one = StereoDepth(INTR.fx, BASELINE_M, StereoDepthConfig(band_rows=0)).compute(left, right)
+    bands = StereoDepth(INTR.fx, BASELINE_M, StereoDepthConfig(band_rows=100)).compute(left, right)
+    ok = np.isfinite(one[0])
+    assert ok.mean() > 0.8
+    assert np.array_equal(np.isfinite(bands[0]), ok)
+    np.testing.assert_allclose(bands[0][ok], one[0][ok], rtol=2e-3)
+    assert np.mean(bands[0][ok] != one[0][ok]) < 0.01

@@ -42,6 +42,7 @@ class StereoDepthConfig:
     texture_ref_grey: float = 4.0
     confidence_threshold: float = 95.0
     region_margin_px: int = 48  # depth_near: matched this far around the points (SGBM context)
+    band_rows: int = 180  # whole pairs are matched in bands this tall (0: in one call)
     scale: float = 1.0  # match at this fraction of the resolution (0.5: half), depth at full size
 
 
@@ -88,7 +89,28 @@ class StereoDepth:
         self._right = cv2.ximgproc.createRightMatcher(self._left) if cfg.lr_check else None
 
     def compute(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """depth_m (float32, NaN invalid) and confidence (float32, 1..100) of a rectified pair."""
+        """depth_m (float32, NaN invalid) and confidence (float32, 1..100) of a rectified pair.
+
+        Taller pairs are matched in bands of band_rows rows, each with region_margin_px rows of
+        context above and below (SGBM's cost volume, ~0.7 kB per pixel at 192 disparities in
+        HH4, then stays bounded)."""
+        h = left.shape[0]
+        band, m = int(self.config.band_rows), int(self.config.region_margin_px)
+        if band <= 0 or h <= band + 2 * m:
+            return self._compute_whole(left, right)
+        depth = np.empty(left.shape[:2], np.float32)
+        conf = np.empty(left.shape[:2], np.float32)
+        n_bands = -(-h // band)
+        step = -(-h // n_bands)  # equal bands
+        for y in range(0, h, step):
+            y0, y1 = max(0, y - m), min(h, y + step + m)
+            d, c = self._compute_whole(left[y0:y1], right[y0:y1])
+            k = min(h, y + step) - y
+            depth[y : y + k] = d[y - y0 : y - y0 + k]
+            conf[y : y + k] = c[y - y0 : y - y0 + k]
+        return depth, conf
+
+    def _compute_whole(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         gl = _grey(left)
         gr = _grey(right)
         s = self.config.scale
