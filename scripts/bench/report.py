@@ -993,6 +993,117 @@ def robustness_section(docs, img_dir: Path) -> str:
     return "\n".join(out)
 
 
+def end_to_end_section(speed: dict) -> str:
+    """The CLI rows of speed.py (speed["end_to_end"]) against the goals of issue 18."""
+    rows = []
+    for r in speed.get("end_to_end", []):
+        st = dict(r.get("stages_s", {}))
+        rd = r.get("timings_s", {}).get("read_detect")
+        split = [f"read+detect {_f(rd)}"] if rd is not None else []
+        split += [f"{k} {_f(v)}" for k, v in st.items() if not k.startswith("reading")]
+        acc = r.get("accuracy") or {}
+        goals = ", ".join(
+            f"{k.replace('_', ' ')} {'<=' if not k.endswith('fps') else '>='} {_f(g)}: "
+            f"{'met' if r['goals_met'][k] else 'missed'}"
+            for k, g in r.get("goals", {}).items()
+        )
+        rows.append(
+            [
+                f"`{r['command']}`",
+                f"{r['cameras']} x {r['frames_per_camera']}",
+                _f(r["wall_s"]),
+                _f(r["cpu_s"]),
+                _f(r["peak_rss_mb"]),
+                "-" if r.get("read_detect_fps") is None else _f(r["read_detect_fps"]),
+                "; ".join(split),
+                "-"
+                if not acc
+                else f"{_f(acc['max_trans_err_mm'])} mm / {_f(acc['max_rot_err_deg'])} deg "
+                f"(sigma <= {_f(acc['max_sigma_trans_mm'])} mm)",
+                goals or "-",
+            ]
+        )
+    if not rows:
+        return ""
+    load = speed.get("loadavg_start")
+    return "\n".join(
+        [
+            "End to end through the CLI (`speed.py --e2e`; one `extcal-graph` subprocess per row, "
+            "inputs written untimed first; CPU = user + sys of that process, peak RSS from "
+            "wait4; the split from the log's stage lines, s). "
+            + (
+                f"Load average at the start: {', '.join(_f(v) for v in load)} on 2 cores: other "
+                "jobs shared the machine, so walls are upper bounds; compare the CPU column."
+                if load
+                else ""
+            ),
+            "",
+            _table(
+                [
+                    "run",
+                    "cameras x frames",
+                    "wall s",
+                    "CPU s",
+                    "peak RSS MB",
+                    "read+detect frames/s",
+                    "split s",
+                    "max error vs truth",
+                    "goal (issue 18)",
+                ],
+                rows,
+            ),  # fmt: skip
+            "",
+        ]
+    )
+
+
+def stereo_section(stereo: dict) -> str:
+    """scripts/bench/stereo_depth.py: depth accuracy and time by SGBM mode, resolution, region."""
+    out = []
+    for rig in stereo.get("rigs", []):
+        rows = [
+            [
+                v["variant"],
+                _f(v["cpu_s_per_pair"]),
+                _f(v["wall_s_per_pair"]),
+                f"{v['tag_samples_bias_mm']:+.2f}",
+                _f(v["tag_samples_mad_mm"]),
+                _f(v["tag_samples_abs_p90_mm"]),
+                f"{v['face_px_bias_mm']:+.2f}",
+                _f(v["face_px_mad_mm"]),
+                f"{_f(v['max_trans_err_mm'])} / {_f(v['max_rot_err_deg'])}",
+                _f(v["max_sigma_trans_mm"]),
+                "pass" if v["all_gates_passed"] else "FAIL",
+            ]
+            for v in rig["variants"]
+        ]
+        w, h = rig["image"]
+        out += [
+            f"Rig seed {rig['seed']} ({rig['cameras']} cameras x {rig['frames_per_camera']} "
+            f"frames, {w}x{h}, .svo2 round trip; load average at the start "
+            f"{', '.join(_f(x) for x in rig['loadavg_start'])}):",
+            "",
+            _table(
+                [
+                    "variant",
+                    "CPU s / pair",
+                    "wall s / pair",
+                    "tag samples bias mm",
+                    "tag samples MAD mm",
+                    "tag samples p90 abs mm",
+                    "face px bias mm",
+                    "face px MAD mm",
+                    "rig max error mm / deg",
+                    "max sigma_trans mm",
+                    "gates",
+                ],
+                rows,
+            ),  # fmt: skip
+            "",
+        ]
+    return "\n".join(out)
+
+
 def speed_section(speed: dict, img_dir: Path) -> tuple[str, dict]:
     rd = speed["read_detect"]
     s = [
@@ -1139,6 +1250,9 @@ def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
     rob_md = robustness_section(docs, img_dir)
     speed = json.loads((out / "speed.json").read_text()) if (out / "speed.json").exists() else None
     speed_md, slope = speed_section(speed, img_dir) if speed else ("(speed.json missing)", {})
+    e2e_md = end_to_end_section(speed) if speed else ""
+    stereo_path = out / "stereo_depth.json"
+    stereo_md = stereo_section(json.loads(stereo_path.read_text())) if stereo_path.exists() else ""
     seeds = sorted(d["seed"] for d in docs)
     frames = docs[0]["config"]["frames"]
     n_cams = len({r["camera"] for r in docs[0]["rows"]})
@@ -1354,9 +1468,22 @@ Duplicate ids are rendered: 1 = a spare print of the top tag on the floor
 that process), best of 3 (1 above 300 frames). The graph sizes use the fast simulator
 (`sim.observations`, no rendering: the graph stage alone), default rig and noise.
 
+{e2e_md}
 {speed_md}
 
 ![Time against frames and cameras](img/bench_scaling.png)
+
+### Stereo depth: SGBM mode, resolution, region
+
+`scripts/bench/stereo_depth.py`: a default rig rendered as stereo pairs, written as .svo2 +
+SN<serial>.conf, read back (decode, rectify); every variant matches the same pairs. "tag
+samples": the depth sampler's own samples on the true tag quads (what the graph uses), median
+(bias), 1.4826 MAD and 90th percentile of |error| against the renderer's Z; "face px": every
+box-face pixel with confidence <= 50; "tag region": only the tags' bounding box plus 48 px (and
+num_disparities to its left in the right image) is matched, as collect does; the rig is
+calibrated from each variant's depth (pipeline.calibrate).
+
+{stereo_md}
 
 ## Reproducing
 

@@ -5,7 +5,11 @@
    format and read back with sources.folder.open_session: frames/s for reading alone, for
    reading + detection + depth sampling (pipeline.observe), and for detection on frames
    already in memory.
-2. Graph: build, solve and marginals (graph.calibrate.calibrate_observations) against the
+2. End to end through the CLI (`extcal-graph`, one subprocess per row: wall, CPU = user + sys
+   of that process, peak RSS from wait4, the stages' split from the log's timestamps): the
+   default run (built-in rig), a .svo2 rig, a folder session and a ROS 2 bag (mcap), each from
+   the simulator (inputs written untimed first). Rows: --e2e default svo2:4x150 folder:4x150 ...
+3. Graph: build, solve and marginals (graph.calibrate.calibrate_observations) against the
    number of frames (4 cameras) and of cameras (100 frames), on the fast simulator
    (sim.observations: no rendering, the corner/depth error model only). Each configuration
    runs in its own process, one after the other (a plain loop, not a parallel Hydra multirun:
@@ -13,6 +17,7 @@
    mark); best of `--repeats` by total time, CPU time beside wall time.
 
     uv run python scripts/bench/speed.py --out outputs/bench
+    uv run python scripts/bench/speed.py --out outputs/bench --only-e2e --e2e default svo2:4x150
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import re  # noqa: E402
 import resource  # noqa: E402
 import shutil  # noqa: E402
 import subprocess  # noqa: E402
@@ -33,6 +39,14 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 FRAMES = [10, 30, 100, 300, 1000]
+E2E = ["default", "svo2:4x150", "folder:4x150", "folder:4x300", "rosbag2:4x300"]
+# The issue's goals (issue 18) for each end-to-end kind: wall s, peak RSS MB, frames/s.
+E2E_GOALS = {
+    "default": {"wall_s": 5.0, "peak_rss_mb": 700.0},
+    "svo2": {"wall_s": 30.0, "peak_rss_mb": 1000.0},
+    "folder": {"read_detect_fps": 60.0},
+    "rosbag2": {"read_detect_fps": 60.0},
+}
 CAMERAS = [2, 4, 8, 16]
 
 
@@ -144,6 +158,159 @@ def read_detect(out: Path, frames: int, seed: int) -> dict:
     }
 
 
+def _write_input(kind: str, cameras: int, frames: int, folder: Path, seed: int) -> Path:
+    """A simulated recording of `kind` (default rig, 1920x1080) under folder; its path."""
+    import cv2
+
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.sim import SimConfig, default_rig, simulate_session
+
+    mm = box_marker_map()
+    rig = default_rig(mm, cameras, seed)
+    config = SimConfig(n_frames=frames, seed=seed, lazy=True)
+    if kind == "svo2":
+        from extcal_graph.sim.session import render_stereo_frames
+        from extcal_graph.sim.svo2_writer import ideal_stereo_calib, write_svo2, write_zed_conf
+
+        out = folder / "svo2"
+        out.mkdir()
+        pairs = render_stereo_frames(mm, rig, config, baseline_m=0.12)
+        for cam in rig.cameras:  # the pairs come camera by camera
+
+            def bgr(cam=cam):
+                for _ in range(frames):
+                    p = next(pairs)
+                    assert p.camera_name == cam.name
+                    yield (p.timestamp_ns, cv2.cvtColor(p.left, cv2.COLOR_GRAY2BGR),
+                           cv2.cvtColor(p.right, cv2.COLOR_GRAY2BGR))  # fmt: skip
+
+            write_svo2(out / f"SN{cam.serial}.svo2", cam.serial, bgr())
+            i = cam.intrinsics
+            write_zed_conf(
+                out, ideal_stereo_calib(i.fx, i.fy, i.cx, i.cy, i.width, i.height, 0.12, cam.serial)
+            )
+        return out
+    sess = simulate_session(mm, rig, config)
+    if kind == "folder":
+        from extcal_graph.sim.export import write_sim_session
+
+        return write_sim_session(folder / "session", sess)
+    if kind == "rosbag2":
+        from extcal_graph.sim.rosbag2_writer import BagCamera, write_zed_bag
+
+        cams = [BagCamera(f"/{s.name}/zed_node/", s.intrinsics, s.frames()) for s in sess.streams]
+        return write_zed_bag(folder / "rig", cams, storage="mcap")
+    raise ValueError(f"unknown end-to-end kind {kind!r}")
+
+
+_LOG_LINE = re.compile(r"^\[[\d-]+ (\d+):(\d+):(\d+),(\d+)\]\[[^\]]+\]\[INFO\] - (.*)$")
+
+
+def _stage_split(log_text: str) -> dict[str, float]:
+    """Seconds between "<stage> ..." and "<stage>: done in ..." log lines, by stage."""
+    begun: dict[str, float] = {}
+    out: dict[str, float] = {}
+    for line in log_text.splitlines():
+        m = _LOG_LINE.match(line)
+        if not m:
+            continue
+        h, mi, sec, ms, msg = m.groups()
+        t = int(h) * 3600 + int(mi) * 60 + int(sec) + int(ms) / 1000.0
+        if msg.endswith(" ..."):
+            begun[msg[:-4]] = t
+        elif ": done in " in msg or " frames in " in msg:
+            name = msg.split(":")[0]
+            if name in begun:
+                out[name] = round(t - begun.pop(name), 3)
+    return out
+
+
+def _accuracy(result: dict, cameras: int, seed: int) -> dict:
+    """Largest translation / rotation error against the simulated rig, largest sigma_trans."""
+    import numpy as np
+
+    from extcal_graph.geometry import pose_error
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.sim import default_rig
+
+    rig = default_rig(box_marker_map(), cameras, seed)
+    by_key = {c.name: c for c in rig.cameras} | {str(c.serial): c for c in rig.cameras}
+    errs = []
+    for name, cam in result.get("cameras", {}).items():
+        truth = by_key.get(name) or by_key.get(str(cam.get("serial")))
+        if truth is None or cam.get("world_from_cam") is None:
+            continue
+        rot, trans = pose_error(np.asarray(cam["world_from_cam"]), truth.world_from_cam)
+        errs.append((trans * 1e3, rot, max(cam.get("sigma_trans_mm") or [float("nan")])))
+    if not errs:
+        return {}
+    return {
+        "cameras_solved": len(errs),
+        "max_trans_err_mm": max(e[0] for e in errs),
+        "max_rot_err_deg": max(e[1] for e in errs),
+        "max_sigma_trans_mm": max(e[2] for e in errs),
+    }
+
+
+def end_to_end(spec: str, out: Path, seed: int) -> dict:
+    """One CLI run: wall, CPU, peak RSS, the stages' split and the read + detect rate."""
+    kind, _, size = spec.partition(":")
+    cameras, frames = (int(v) for v in size.split("x")) if size else (4, 10)
+    tmp = Path(tempfile.mkdtemp(prefix=f"speed_{kind}_", dir=out))
+    try:
+        t0 = time.perf_counter()
+        args = []
+        if kind != "default":
+            path = _write_input(kind, cameras, frames, tmp, seed)
+            args = [f"source={kind}", f"source.path={path}"]
+        t_write = time.perf_counter() - t0
+        exe = Path(sys.executable).with_name("extcal-graph")
+        cmd = [str(exe), *args, f"hydra.run.dir={tmp / 'run'}"]
+        load = os.getloadavg()
+        t0 = time.perf_counter()
+        with open(tmp / "log.txt", "w") as fh:
+            proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=tmp)
+            _, status, ru = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        text = (tmp / "log.txt").read_text()
+        code = os.waitstatus_to_exitcode(status)
+        timings, accuracy = {}, {}
+        if (tmp / "run" / "result.json").exists():
+            result = json.loads((tmp / "run" / "result.json").read_text())
+            timings = result.get("timings_s", {})
+            accuracy = _accuracy(result, cameras, seed)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    n = cameras * frames
+    rd = timings.get("read_detect")
+    row = {
+        "row": spec,
+        "kind": kind,
+        "cameras": cameras,
+        "frames_per_camera": frames,
+        "command": " ".join(["extcal-graph", *args]),
+        "exit_code": code,
+        "input_write_s": t_write,
+        "wall_s": wall,
+        "cpu_s": ru.ru_utime + ru.ru_stime,
+        "peak_rss_mb": ru.ru_maxrss / 1024.0,
+        "stages_s": _stage_split(text),
+        "timings_s": timings,
+        "read_detect_fps": n / rd if rd else None,
+        "accuracy": accuracy,
+        "loadavg_start": load,
+    }
+    if code not in (0, 3):
+        row["log_tail"] = text[-2000:]
+    goals = E2E_GOALS.get(kind, {})
+    row["goals"] = goals
+    row["goals_met"] = {
+        k: (row[k] is not None and (row[k] >= g if k.endswith("fps") else row[k] <= g))
+        for k, g in goals.items()
+    }
+    return row
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("outputs/bench"))
@@ -155,6 +322,8 @@ def main() -> int:
     ap.add_argument(
         "--one-graph", nargs=2, type=int, metavar=("CAMERAS", "FRAMES"), help=argparse.SUPPRESS
     )
+    ap.add_argument("--e2e", nargs="*", default=E2E, help="end-to-end rows (kind:CAMxFRAMES)")
+    ap.add_argument("--only-e2e", action="store_true", help="just the end-to-end rows")
     args = ap.parse_args()
     if args.one_graph:
         c, f = args.one_graph
@@ -163,7 +332,23 @@ def main() -> int:
 
     t_start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
-    doc = {"read_detect": read_detect(args.out, args.detect_frames, args.seed), "graph": []}
+    doc: dict = {"loadavg_start": os.getloadavg(), "end_to_end": [], "graph": []}
+    for spec in args.e2e:
+        row = end_to_end(spec, args.out, args.seed)
+        doc["end_to_end"].append(row)
+        fps = row["read_detect_fps"]
+        print(
+            f"{spec}: exit {row['exit_code']}, wall {row['wall_s']:.1f} s, CPU "
+            f"{row['cpu_s']:.1f} s, peak {row['peak_rss_mb']:.0f} MB, read+detect "
+            f"{'-' if fps is None else f'{fps:.1f}'} frames/s, stages {row['stages_s']}, "
+            f"accuracy {row['accuracy']}",
+            flush=True,
+        )
+    if args.only_e2e:
+        doc["wall_s"] = time.perf_counter() - t_start
+        _atomic_json(args.out / "speed_e2e.json", doc)
+        return 0
+    doc["read_detect"] = read_detect(args.out, args.detect_frames, args.seed)
     print(f"read+detect: {doc['read_detect']['read_detect']['fps']:.1f} frames/s", flush=True)
     configs = [(4, f) for f in args.frames] + [(c, 100) for c in args.cameras if c != 4]
     for cams, frames in configs:
