@@ -235,15 +235,22 @@ def iter_synced_frames(
 ) -> Iterator[dict[str, Frame]]:
     """Yield {camera name: Frame} per synced set, reading every stream once, in lockstep.
 
-    Streams whose frames() accepts `indices` only process the frames that are used.
+    Streams whose frames() accepts `indices` (svo2, ROS 2 bag, ZED SDK) or `positions` (folder)
+    only read the frames that are used.
     """
     by_name = {s.name: s for s in streams}
     iters: dict[str, Iterator[tuple[int, Frame]]] = {}
     for n in result.camera_names:
         s = by_name[n]
-        if "indices" in inspect.signature(s.frames).parameters:
+        params = inspect.signature(s.frames).parameters
+        used = result.indices_of(n).tolist()
+        if "indices" in params:
             # Such streams number frames by their position: Frame.index is that position.
-            iters[n] = ((f.index, f) for f in s.frames(indices=result.indices_of(n).tolist()))
+            iters[n] = ((f.index, f) for f in s.frames(indices=used))
+        elif "positions" in params:
+            # Folder streams read exactly the rows asked for, in order (Frame.index is the
+            # recording's own frame number).
+            iters[n] = _numbered(used, s.frames(positions=used))
         else:
             iters[n] = enumerate(s.frames())
     current: dict[str, tuple[int, Frame] | None] = {n: None for n in result.camera_names}
@@ -277,3 +284,13 @@ def iter_synced_frames(
             close = getattr(it, "close", None)
             if close is not None:
                 close()
+
+
+def _numbered(positions: list[int], frames: Iterator[Frame]) -> Iterator[tuple[int, Frame]]:
+    """(position, frame) pairs; closing this closes `frames` (a folder reader's threads)."""
+    try:
+        yield from zip(positions, frames, strict=False)
+    finally:
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()

@@ -136,3 +136,28 @@ def test_iter_synced_frames_reads_streams_in_lockstep():
         for j, n in enumerate(res.camera_names):
             assert got[n].index == row[j]
             assert got[n].timestamp_ns == sim[n][0][row[j]]
+
+
+def test_iter_synced_frames_reads_only_the_used_folder_rows(tmp_path):
+    """A folder stream is asked only for the rows the synced sets use."""
+    from extcal_graph.sources.folder import FolderCameraStream, write_camera
+
+    intr = PinholeIntrinsics(width=4, height=3, fx=1.0, fy=1.0, cx=1.5, cy=1.0)
+    a = [Frame(k, T0 + k * PERIOD_NS, np.full((3, 4), k, np.uint8)) for k in range(8)]
+    b = [Frame(10 + k, T0 + (k + 5) * PERIOD_NS, np.full((3, 4), 50 + k, np.uint8))
+         for k in range(8)]  # fmt: skip
+    folder_a = write_camera(tmp_path / "a", InMemoryStream("a", intr, a))
+    asked: list[int] = []
+
+    class Reader(FolderCameraStream):
+        def read_frame(self, p):
+            asked.append(p)
+            return super().read_frame(p)
+
+    streams = [Reader(folder_a, prefetch=0), InMemoryStream("b", intr, b)]
+    res = sync_camera_streams(streams)
+    assert len(res) == 3  # a's rows 5..7 meet b's first three frames
+    sets = list(iter_synced_frames(streams, res))
+    assert asked == [5, 6, 7]
+    assert [int(s["a"].image[0, 0]) for s in sets] == [5, 6, 7]
+    assert [int(s["b"].image[0, 0]) for s in sets] == [50, 51, 52]
