@@ -158,7 +158,7 @@ def read_detect(out: Path, frames: int, seed: int) -> dict:
     }
 
 
-def _write_input(kind: str, cameras: int, frames: int, folder: Path, seed: int) -> Path:
+def write_input(kind: str, cameras: int, frames: int, folder: Path, seed: int) -> Path:
     """A simulated recording of `kind` (default rig, 1920x1080) under folder; its path."""
     import cv2
 
@@ -261,7 +261,7 @@ def end_to_end(spec: str, out: Path, seed: int) -> dict:
         t0 = time.perf_counter()
         args = []
         if kind != "default":
-            path = _write_input(kind, cameras, frames, tmp, seed)
+            path = write_input(kind, cameras, frames, tmp, seed)
             args = [f"source={kind}", f"source.path={path}"]
         t_write = time.perf_counter() - t0
         exe = Path(sys.executable).with_name("extcal-graph")
