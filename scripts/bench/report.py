@@ -1045,7 +1045,7 @@ def end_to_end_section(speed: dict) -> str:
                     "wall s",
                     "CPU s",
                     "peak RSS MB",
-                    "read+detect frames/s",
+                    "read+detect frames/s (wall)",
                     "split s",
                     "max error vs truth",
                     "goal (issue 18)",
@@ -1469,6 +1469,33 @@ that process), best of 3 (1 above 300 frames). The graph sizes use the fast simu
 (`sim.observations`, no rendering: the graph stage alone), default rig and noise.
 
 {e2e_md}
+Issue 18, measured on 2026-12-17 with other jobs loading the machine (load average 13-18 on 2
+cores; CPU seconds are the comparable figure):
+
+- .svo2, before / after on the same recording size (`speed.py --only-e2e --e2e svo2:2x10`, the
+  "before" run with `PYTHONPATH` set to an export of commit bcde675): CPU 70.9 / 33.6 s,
+  peak RSS 1850 / 739 MB, largest error against the rig's truth 0.0915 / 0.0915 mm (equal to
+  1e-6 mm).
+  What changed: each frame's depth is matched only in the tags' region (`StereoFrame.depth_near`;
+  the verify frame whole, in 180-row bands), and `collect.frame_stride` skips frames before they
+  are rectified or matched.
+- .svo2, where the time goes per frame (one camera, `uv run python scripts/bench/svo2_stages.py
+  --frames 10`, CPU ms): H.264 decode of the 3840x1080 side-by-side frame 91 (to grey 98),
+  rectify the BGR pair 56 (a grey pair 21), detect 42, stereo HH4 on the tag region 557 (at half
+  resolution 69), one whole pair in bands 4448. Decoding alone (91 ms x 600 frames = 55 CPU s)
+  exceeds the 30 s goal for 4 x 150 frames on one core.
+- Default run (`extcal-graph`, 4 x 10 frames of the built-in rig): peak RSS 1347 -> 637 MB with
+  the rig's frames drawn as they are read (`SimConfig(lazy=True)`) and its readers dropped
+  before the cloud, result.json identical (`/usr/bin/time -v extcal-graph`). CPU 11-14 s. One
+  cProfile run (`python -m cProfile -o def.prof $(which extcal-graph)`, 21.1 s) splits it:
+  importing open3d (it imports dash / plotly) 3.8 s, rendering the rig 4.0 s, the cloud 6.1 s,
+  the report 2.3 s; that run compiled every module (this machine sets
+  PYTHONDONTWRITEBYTECODE=1: 4.4 s of `compile`), the rows above cache bytecode
+  (PYTHONPYCACHEPREFIX).
+- Detection (in memory, 4 x 10 frames of 1920x1080, cProfile of `pipeline.observe`): 1.28 CPU s
+  for 40 frames (32 ms per frame, ~31 frames/s on one core); of the profiled time, the edge
+  refinement 65 % (`_edge_points` 38 %, 132 calls), `ArucoDetector.detectMarkers` 23 %.
+
 {speed_md}
 
 ![Time against frames and cameras](img/bench_scaling.png)

@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Regenerate every benchmark of docs/benchmarks.md from scratch, then the page itself.
 #
-#   scripts/bench/run_all.sh                 # 50 seeds, 2 workers: about 4-5 min on 2 cores
+#   scripts/bench/run_all.sh                 # 50 seeds, 2 workers: the seed matrix 4-5 min on 2
+#                                            # cores; the end-to-end rows add more (.svo2 4 x 30
+#                                            # frames alone: 112 CPU s, 2026-12-17)
 #   BENCH_SEEDS=8 scripts/bench/run_all.sh   # a quick look (the page then says 8 seeds)
 #
 # Stages: machine info; the seed matrix (Hydra multirun of scripts/bench/seed_job.py, joblib
-# launcher); speed and scaling (scripts/bench/speed.py, sequential); the report
+# launcher); speed and scaling (scripts/bench/speed.py, sequential: graph sizes and the
+# end-to-end CLI rows); stereo depth (scripts/bench/stereo_depth.py); the report
 # (scripts/bench/report.py -> docs/benchmarks.md, docs/img/bench_*.png). Outputs: $BENCH_OUT
 # (default outputs/bench), not committed.
 set -euo pipefail
@@ -26,6 +29,7 @@ $UV run python scripts/bench/seed_job.py -m "seed=range(0,$SEEDS)" hydra/launche
     "hydra.launcher.n_jobs=$JOBS" "out_dir=$OUT" 2>&1 | { grep -v '^\[' || true; } | tee "$OUT/seeds.log"
 t1=$(now)
 $UV run python scripts/bench/speed.py --out "$OUT" 2>&1 | tee "$OUT/speed.log"
+$UV run python scripts/bench/stereo_depth.py --out "$OUT" --seed 0 1 2 --frames 2 2>&1 | tee "$OUT/stereo_depth.log"
 t2=$(now)
 $UV run python - "$OUT" "$t0" "$t1" "$t2" "$SEEDS" "$JOBS" <<'EOF'
 import json, os, sys, tempfile

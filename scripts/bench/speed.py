@@ -41,11 +41,12 @@ from pathlib import Path  # noqa: E402
 FRAMES = [10, 30, 100, 300, 1000]
 E2E = ["default", "svo2:4x150", "folder:4x150", "folder:4x300", "rosbag2:4x300"]
 # The issue's goals (issue 18) for each end-to-end kind: wall s, peak RSS MB, frames/s.
+# Wall and RSS goals hold for the issue's size only (svo2: 4 x 150); frames/s at any size.
 E2E_GOALS = {
-    "default": {"wall_s": 5.0, "peak_rss_mb": 700.0},
-    "svo2": {"wall_s": 30.0, "peak_rss_mb": 1000.0},
-    "folder": {"read_detect_fps": 60.0},
-    "rosbag2": {"read_detect_fps": 60.0},
+    "default": ((4, 10), {"wall_s": 5.0, "peak_rss_mb": 700.0}),
+    "svo2": ((4, 150), {"wall_s": 30.0, "peak_rss_mb": 1000.0}),
+    "folder": (None, {"read_detect_fps": 60.0}),
+    "rosbag2": (None, {"read_detect_fps": 60.0}),
 }
 CAMERAS = [2, 4, 8, 16]
 
@@ -288,7 +289,7 @@ def end_to_end(spec: str, out: Path, seed: int) -> dict:
         "kind": kind,
         "cameras": cameras,
         "frames_per_camera": frames,
-        "command": " ".join(["extcal-graph", *args]),
+        "command": " ".join(["extcal-graph", *args]).replace(str(tmp), "<tmp>"),
         "exit_code": code,
         "input_write_s": t_write,
         "wall_s": wall,
@@ -302,7 +303,9 @@ def end_to_end(spec: str, out: Path, seed: int) -> dict:
     }
     if code not in (0, 3):
         row["log_tail"] = text[-2000:]
-    goals = E2E_GOALS.get(kind, {})
+    size_goal, goals = E2E_GOALS.get(kind, (None, {}))
+    if size_goal is not None and size_goal != (cameras, frames):
+        goals = {}  # measured at another size: no verdict
     row["goals"] = goals
     row["goals_met"] = {
         k: (row[k] is not None and (row[k] >= g if k.endswith("fps") else row[k] <= g))
