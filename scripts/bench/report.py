@@ -1480,10 +1480,11 @@ cores; CPU seconds are the comparable figure):
   the verify frame whole, in 180-row bands), and `collect.frame_stride` skips frames before they
   are rectified or matched.
 - .svo2, where the time goes per frame (one camera, `uv run python scripts/bench/svo2_stages.py
-  --frames 10`, CPU ms): H.264 decode of the 3840x1080 side-by-side frame 91 (to grey 98),
-  rectify the BGR pair 56 (a grey pair 21), detect 42, stereo HH4 on the tag region 557 (at half
-  resolution 69), one whole pair in bands 4448. Decoding alone (91 ms x 600 frames = 55 CPU s)
-  exceeds the 30 s goal for 4 x 150 frames on one core.
+  --frames 10`, CPU ms): H.264 decode of the 3840x1080 side-by-side frame 100 (to grey 94),
+  rectify the BGR pair 55 (a grey pair 25), detect 31, stereo HH4 on the tag region 521 (at half
+  resolution 64); one whole pair 4212 in bands (the process's peak memory +157 MB) against 2622
+  in one call (+1175 MB). Decoding alone (~100 ms x 600 frames = 60 CPU s) exceeds the 30 s
+  goal for 4 x 150 frames on one core.
 - Default run (`extcal-graph`, 4 x 10 frames of the built-in rig): peak RSS 1347 -> 637 MB with
   the rig's frames drawn as they are read (`SimConfig(lazy=True)`) and its readers dropped
   before the cloud, result.json identical (`/usr/bin/time -v extcal-graph`). CPU 11-14 s. One

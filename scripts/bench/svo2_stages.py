@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """CPU time per stage of the .svo2 path (docs/benchmarks.md, speed section): one simulated
 camera at 1920x1080 written as .svo2 (H.264, crf 12), then decode (PyAV), rectify (BGR and
-grey), detect (TagTracker) and stereo (tag region at full and half resolution, one whole pair
-in bands), each over the same frames. CPU seconds (process_time) are given because other jobs
-share the machine.
+grey), detect (TagTracker) and stereo (tag region at full and half resolution; one whole pair
+in bands and in one call, with the peak memory each adds), each over the same frames. CPU
+seconds (process_time) are given because other jobs share the machine.
 
     uv run python scripts/bench/svo2_stages.py --frames 10
 """
@@ -26,6 +26,14 @@ from speed import write_input  # noqa: E402
 from extcal_graph.detect import DetectConfig, TagTracker, to_grey  # noqa: E402
 from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig  # noqa: E402
 from extcal_graph.sources.svo2 import Svo2Stream, detect_codec, iter_frame_records  # noqa: E402
+
+
+def _peak_mb() -> float:
+    """This process's peak resident memory so far (VmHWM)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return float(line.split()[1]) / 1024.0
+    return float("nan")
 
 
 def _cpu_ms(fn, n: int) -> float:
@@ -83,8 +91,17 @@ def main() -> int:
             )
             print(f"stereo {name}: {ms:.1f} ms CPU/frame")
         m = StereoDepth(s.intrinsics.fx, s.rectification.baseline_m)
+        base = _peak_mb()
         ms = _cpu_ms(lambda: m.compute(*pairs[0]), 1)
-        print(f"stereo HH4 whole pair (bands): {ms:.0f} ms CPU")
+        banded = _peak_mb() - base
+        print(f"stereo HH4 whole pair (bands): {ms:.0f} ms CPU, peak +{banded:.0f} MB")
+        one = StereoDepth(
+            s.intrinsics.fx, s.rectification.baseline_m, StereoDepthConfig(band_rows=0)
+        )
+        ms = _cpu_ms(lambda: one.compute(*pairs[0]), 1)  # after the banded one: VmHWM only grows
+        print(
+            f"stereo HH4 whole pair (one call): {ms:.0f} ms CPU, peak +{_peak_mb() - base:.0f} MB"
+        )
         share = np.mean([len(d.ids) for d in dets])
         print(f"({n} frames, {share:.1f} tags per frame)")
     return 0
