@@ -1,0 +1,321 @@
+"""Tag detection: OpenCV's ArucoDetector (both polarities, ROI tracking) plus the edge refinement.
+
+Pixel convention: pixel centres at integer coordinates (OpenCV). Corner order per tag: TL, TR, BR,
+BL as OpenCV's ArUco detector reports them.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.detect.config import DetectConfig, cells_across
+from extcal_graph.detect.edges import gamma_lut, quad_area, refine_corners_edges
+
+_CV_REFINE = {
+    "edges": cv2.aruco.CORNER_REFINE_SUBPIX,  # the initial corners and the fallback
+    "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+    "none": cv2.aruco.CORNER_REFINE_NONE,
+    "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
+    "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
+}
+
+
+@dataclass
+class TagDetections:
+    """Tags found in one image (M tags).
+
+    ids: (M,) int. corners_px: (M, 4, 2) float64, TL, TR, BR, BL, pixel centres at integers.
+    refined: (M,) True where the edge refinement replaced all four corners (False: the OpenCV
+        corners are kept, for all or some corners: tiny tag, grazing view, tag at the image
+        border, failed fit, or another refinement method).
+    corner_refined: (M, 4) the same per corner (a corner needs both of its edges fitted).
+    edge_residual_px: (M, 4) RMS distance of the edge points from their fitted line, edge k from
+        corner k to k+1; NaN where the edge was not fitted.
+    edge_sigma_px: (M,) blur estimate: sigma of a Gaussian edge matching the steepest slope
+        (includes the pixel footprint, ~0.3 px for a perfectly sharp image); NaN if unknown.
+    contrast: (M,) |quiet zone - black border| grey levels; NaN if unknown.
+    inverted: (M,) True for a white-on-black tag (measured by the edge fit, or known from the
+        detection pass).
+    area_px: (M,) area of the corner quadrilateral in square pixels.
+    """
+
+    ids: np.ndarray
+    corners_px: np.ndarray
+    refined: np.ndarray
+    corner_refined: np.ndarray
+    edge_residual_px: np.ndarray
+    edge_sigma_px: np.ndarray
+    contrast: np.ndarray
+    inverted: np.ndarray
+    area_px: np.ndarray
+    image_shape: tuple[int, int] = field(default=(0, 0))
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    @classmethod
+    def empty(cls, image_shape: tuple[int, int] = (0, 0)) -> TagDetections:
+        return cls(
+            ids=np.zeros(0, dtype=np.int64),
+            corners_px=np.zeros((0, 4, 2)),
+            refined=np.zeros(0, dtype=bool),
+            corner_refined=np.zeros((0, 4), dtype=bool),
+            edge_residual_px=np.zeros((0, 4)),
+            edge_sigma_px=np.zeros(0),
+            contrast=np.zeros(0),
+            inverted=np.zeros(0, dtype=bool),
+            area_px=np.zeros(0),
+            image_shape=image_shape,
+        )
+
+    def select(self, index: np.ndarray) -> TagDetections:
+        """A subset by boolean mask or integer index array."""
+        return TagDetections(
+            ids=self.ids[index],
+            corners_px=self.corners_px[index],
+            refined=self.refined[index],
+            corner_refined=self.corner_refined[index],
+            edge_residual_px=self.edge_residual_px[index],
+            edge_sigma_px=self.edge_sigma_px[index],
+            contrast=self.contrast[index],
+            inverted=self.inverted[index],
+            area_px=self.area_px[index],
+            image_shape=self.image_shape,
+        )
+
+    def by_id(self) -> dict[int, np.ndarray]:
+        """id -> (4, 2) corners (the first detection if an id appears twice)."""
+        out: dict[int, np.ndarray] = {}
+        for i, c in zip(self.ids, self.corners_px, strict=True):
+            out.setdefault(int(i), c)
+        return out
+
+
+@functools.lru_cache(maxsize=16)
+def _aruco_detector(dictionary: str, cv_refine: int) -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv_refine
+    # OpenCV 5.1 with detectInvertedMarker also accepts the inner contour of a normal tag's
+    # border as an "inverted" tag (corners ~1 cell inside, unrefined): we run a separate pass on
+    # the inverted image instead.
+    params.detectInvertedMarker = False
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.ArucoDetector(d, params)
+
+
+def _polarities(config: DetectConfig) -> tuple[bool, ...]:
+    """Detection passes to run: False = black-on-white, True = white-on-black (inverted)."""
+    return {"false": (False,), "true": (True,), "auto": (False, True)}[config.inverted]
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 from grey, BGR or BGRA uint8."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"detect_tags needs a uint8 image, got {img.dtype}")
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+    raise ValueError(f"detect_tags needs an (H, W) or (H, W, 3|4) image, got shape {img.shape}")
+
+
+def _raw_detect(
+    grey: np.ndarray, config: DetectConfig, polarities: tuple[bool, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """OpenCV detection: ids (M,), corners (M, 4, 2) float64, inverted flags (M,)."""
+    detector = _aruco_detector(config.dictionary, int(_CV_REFINE[config.refinement]))
+    ids_l, corners_l, inv_l = [], [], []
+    for inverted in polarities:
+        src = cv2.bitwise_not(grey) if inverted else np.ascontiguousarray(grey)
+        corners, ids, _ = detector.detectMarkers(src)
+        if ids is None or len(ids) == 0:
+            continue
+        ids_l.append(np.asarray(ids, dtype=np.int64).reshape(-1))
+        corners_l.append(np.stack([np.asarray(k, dtype=np.float64).reshape(4, 2) for k in corners]))
+        inv_l.append(np.full(len(corners), inverted))
+    if not ids_l:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 4, 2)), np.zeros(0, dtype=bool)
+    ids, corners, inv = np.concatenate(ids_l), np.concatenate(corners_l), np.concatenate(inv_l)
+    if len(polarities) > 1 and len(ids) > 1:
+        keep = _dedupe(ids, corners)
+        ids, corners, inv = ids[keep], corners[keep], inv[keep]
+    return ids, corners, inv
+
+
+def _dedupe(ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Indices to keep: of two same-id detections at one place, the larger quadrilateral."""
+    centres = corners.mean(axis=1)
+    sizes = np.sqrt([quad_area(c) for c in corners])
+    keep = np.ones(len(ids), dtype=bool)
+    for i in range(len(ids)):
+        for j in range(i + 1, len(ids)):
+            if keep[i] and keep[j] and ids[i] == ids[j]:
+                if np.linalg.norm(centres[i] - centres[j]) < 0.3 * max(sizes[i], sizes[j]):
+                    keep[j if sizes[i] >= sizes[j] else i] = False
+    return np.nonzero(keep)[0]
+
+
+def _rois_around(
+    previous: TagDetections, shape: tuple[int, int], config: DetectConfig
+) -> list[tuple[tuple[int, int, int, int], tuple[bool, ...]]]:
+    """Merged, clipped (x0, y0, x1, y1) boxes (exclusive ends) around the previous tags, each
+    with the polarity passes it needs (the previous tags' polarities; both if `auto` and mixed)."""
+    h, w = shape
+    allowed = _polarities(config)
+    boxes: list[list[int]] = []
+    pols: list[set[bool]] = []
+    for c, inv in zip(previous.corners_px, previous.inverted, strict=True):
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        m = config.roi_margin_frac * float(np.max(hi - lo)) + config.roi_margin_px
+        x0, y0 = int(max(0, np.floor(lo[0] - m))), int(max(0, np.floor(lo[1] - m)))
+        x1, y1 = int(min(w, np.ceil(hi[0] + m) + 1)), int(min(h, np.ceil(hi[1] + m) + 1))
+        if x1 - x0 >= 8 and y1 - y0 >= 8:
+            boxes.append([x0, y0, x1, y1])
+            pols.append({bool(inv)} & set(allowed) or set(allowed))
+    while (pair := _first_overlap(boxes)) is not None:
+        i, j = pair
+        a, b = boxes[i], boxes[j]
+        boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])]
+        pols[i] |= pols[j]
+        del boxes[j], pols[j]
+    return [((b[0], b[1], b[2], b[3]), tuple(sorted(p))) for b, p in zip(boxes, pols, strict=True)]
+
+
+def _first_overlap(boxes: list[list[int]]) -> tuple[int, int] | None:
+    """The first pair (i < j) of (x0, y0, x1, y1) boxes with exclusive ends that share a pixel."""
+    for i, j in itertools.combinations(range(len(boxes)), 2):
+        a, b = boxes[i], boxes[j]
+        if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+            return i, j
+    return None
+
+
+def detect_tags(
+    image: np.ndarray,
+    config: DetectConfig | None = None,
+    previous: TagDetections | None = None,
+    intrinsics: PinholeIntrinsics | None = None,
+) -> TagDetections:
+    """Detect tags in one grey or BGR uint8 image; corners in that image's pixels.
+
+    previous: detections from an earlier frame of the same (nearly static) camera; when given and
+        non-empty, only regions around those tags are searched (much faster at 1080p; tags that
+        appear elsewhere are missed, see `TagTracker` for periodic full searches).
+    intrinsics: the camera, needed only for an image with lens distortion (the edge fit then
+        works in the undistorted image); None or rectified intrinsics: straight edges.
+    """
+    config = DetectConfig() if config is None else config
+    grey = to_grey(image)
+    shape = (int(grey.shape[0]), int(grey.shape[1]))
+    if previous is not None and len(previous) > 0:
+        parts = []
+        for (x0, y0, x1, y1), pols in _rois_around(previous, shape, config):
+            ids, corners, inv = _raw_detect(grey[y0:y1, x0:x1], config, pols)
+            if len(ids):
+                parts.append((ids, corners + np.array([x0, y0], dtype=np.float64), inv))
+        if not parts:
+            return TagDetections.empty(shape)
+        ids = np.concatenate([p[0] for p in parts])
+        corners = np.concatenate([p[1] for p in parts])
+        inv = np.concatenate([p[2] for p in parts])
+    else:
+        ids, corners, inv = _raw_detect(grey, config, _polarities(config))
+    m = len(ids)
+    if m == 0:
+        return TagDetections.empty(shape)
+    out = TagDetections(
+        ids=ids,
+        corners_px=corners,
+        refined=np.zeros(m, dtype=bool),
+        corner_refined=np.zeros((m, 4), dtype=bool),
+        edge_residual_px=np.full((m, 4), np.nan),
+        edge_sigma_px=np.full(m, np.nan),
+        contrast=np.full(m, np.nan),
+        inverted=inv,
+        area_px=np.array([quad_area(c) for c in corners]),
+        image_shape=shape,
+    )
+    if config.refinement == "edges":
+        lut = gamma_lut(config.edge_gamma)
+        n_cells = cells_across(config.dictionary)
+        starts = _starts_from_previous(previous, ids, corners, config)
+        for k in range(m):
+            try:
+                res = refine_corners_edges(
+                    grey, corners[k], n_cells, config, lut, starts[k], intrinsics
+                )
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError, cv2.error):
+                res = None
+            if res is None:
+                continue
+            out.corners_px[k] = res.corners_px
+            out.refined[k] = res.refined
+            out.corner_refined[k] = res.corner_refined
+            out.edge_residual_px[k] = res.edge_residual_px
+            out.edge_sigma_px[k] = res.edge_sigma_px
+            out.contrast[k] = res.contrast
+            if np.isfinite(res.polarity):
+                out.inverted[k] = res.polarity < 0
+            out.area_px[k] = quad_area(out.corners_px[k])
+    return out
+
+
+def _starts_from_previous(
+    previous: TagDetections | None, ids: np.ndarray, corners: np.ndarray, config: DetectConfig
+) -> list[np.ndarray | None]:
+    """Per detection: the previous frame's refined corners of the same tag if it has not moved
+    (a static camera then converges in one refinement round), else None."""
+    starts: list[np.ndarray | None] = [None] * len(ids)
+    if previous is None or len(previous) == 0:
+        return starts
+    for k, (i, c) in enumerate(zip(ids, corners, strict=True)):
+        for j in np.nonzero((previous.ids == i) & previous.refined)[0]:
+            p = previous.corners_px[j]
+            if float(np.max(np.linalg.norm(p - c, axis=1))) <= config.edge_max_shift_px:
+                starts[k] = p
+                break
+    return starts
+
+
+class TagTracker:
+    """Per-camera detection for (nearly) static scenes: a full-image search on the first frame,
+    every `full_every` frames and whenever a tracked tag is lost; ROI searches around the
+    previous tags otherwise."""
+
+    def __init__(
+        self,
+        config: DetectConfig | None = None,
+        full_every: int = 30,
+        intrinsics: PinholeIntrinsics | None = None,
+    ) -> None:
+        self.config = DetectConfig() if config is None else config
+        self.intrinsics = intrinsics
+        self.full_every = max(1, int(full_every))
+        self._previous: TagDetections | None = None
+        self._since_full = 0
+
+    def detect(self, image: np.ndarray) -> TagDetections:
+        prev = self._previous
+        if prev is None or len(prev) == 0 or self._since_full >= self.full_every:
+            det = detect_tags(image, self.config, intrinsics=self.intrinsics)
+            self._since_full = 1
+        else:
+            det = detect_tags(image, self.config, previous=prev, intrinsics=self.intrinsics)
+            if not set(int(i) for i in prev.ids) <= set(int(i) for i in det.ids):
+                det = detect_tags(image, self.config, intrinsics=self.intrinsics)
+                self._since_full = 1
+            else:
+                self._since_full += 1
+        self._previous = det
+        return det
