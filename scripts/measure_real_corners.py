@@ -3,11 +3,12 @@
 
 The saddle points between the black squares (cv2.cornerSubPix, through OpenCV's CharucoDetector)
 are an independent reference: per view they are undistorted, one homography board -> ideal image
-is fitted to them (views with a fit residual above --max-fit-px are skipped) and predicts every
-marker corner; each detector variant's marker corners (undistorted the same way) are compared
-with that prediction. The reference's own error at a marker corner (the saddles' fit noise carried
-through the homography) is estimated per corner and subtracted in quadrature from every RMS
-("RMS-ref"). Only markers found by every variant count, so the variants see the same corners.
+is fitted to them and predicts every marker corner (views whose saddles fit worse than
+--max-fit-px RMS per coordinate are skipped); each detector variant's marker corners
+(undistorted the same way) are compared with that prediction. The reference's own error at a
+marker corner (the saddles' fit noise carried through the homography) is estimated per corner
+and subtracted in quadrature from every RMS ("RMS-ref"). Only markers found by every variant
+count, so the variants see the same corners.
 
 Input: a caliscope session folder (cam_N.mp4, camera_array.toml with each camera's K and
 distortion, charuco.toml with the board), e.g. ../shared/data/caliscope_charuco_calibration.
@@ -64,8 +65,11 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
         v.name: v
         for v in (
             Variant("edges", base),
+            Variant("edges-dec2026", replace(base, edge_gamma=1.0, edge_fallback="subpix")),
             Variant("edges-g1", replace(base, edge_gamma=1.0)),
             Variant("edges-g2.2", replace(base, edge_gamma=2.2)),
+            Variant("edges-min3", replace(base, edge_min_cell_px=3.0)),
+            Variant("edges-min2.5", replace(base, edge_min_cell_px=2.5)),
             Variant("subpix", replace(base, refinement="subpix")),
             Variant("apriltag", replace(base, refinement="apriltag")),
             Variant("apriltag-0.5", replace(base, refinement="apriltag"), -0.5),
@@ -188,7 +192,7 @@ class Reference:
 
     h: np.ndarray
     cov: np.ndarray  # (8, 8) of the free entries
-    fit_rms_px: float  # RMS 2-D residual of the saddles
+    fit_rms_px: float  # RMS residual of the saddles per coordinate (x and y)
     n_saddles: int
     board_from_cam_normal: np.ndarray  # (3,) board normal in the camera frame
     board_points_cam: callable = field(repr=False, default=None)
@@ -232,7 +236,7 @@ def fit_reference(
     ref = Reference(
         h=h,
         cov=cov,
-        fit_rms_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+        fit_rms_px=float(np.sqrt(np.mean(r**2))),
         n_saddles=n,
         board_from_cam_normal=rot[:, 2],
     )

@@ -172,7 +172,11 @@ def test_rendered_chessboard_corners_against_the_exact_projection():
         f"{chess_err.mean(axis=0).round(3)}, max {np.abs(chess_err).max():.3f} px; tag corners "
         f"(edges): {len(tag_err)} RMS {rms_tag:.3f} px"
     )
-    assert rms_chess < 0.12 and np.abs(chess_err).max() < 0.4
+    # At 2.8 m (2.7 px cells) cornerSubPix's windows are a few pixels and a single saddle
+    # depends on the marker corners it is interpolated from: max 0.19 px from SUBPIX marker
+    # corners, 0.54 px from the corrected-APRILTAG fallback (whose tag corners are better:
+    # 0.23 vs 0.40 px RMS here).
+    assert rms_chess < 0.12 and np.abs(chess_err).max() < 0.6
     assert np.all(np.abs(chess_err.mean(axis=0)) < 0.03)  # no pixel-convention bias
 
 

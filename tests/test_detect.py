@@ -8,6 +8,8 @@ import pytest
 
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.detect import (
+    CORNER_APRILTAG,
+    CORNER_OPENCV,
     DetectConfig,
     TagDetections,
     TagTracker,
@@ -218,16 +220,24 @@ def test_tag_cut_by_or_touching_the_border(full_res_views):
     assert found >= 3
 
 
-def test_tiny_tags_fall_back_to_subpix(full_res_views):
-    image, _ = full_res_views[4]
-    small = cv2.resize(image, None, fx=0.12, fy=0.12, interpolation=cv2.INTER_AREA)
+def test_tiny_tags_fall_back_to_corrected_apriltag(full_res_views):
+    image, truth = full_res_views[4]
+    f = 0.12
+    small = cv2.resize(image, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+    truth_small = {i: (c + 0.5) * f - 0.5 for i, c in truth.items()}  # pixel centres at integers
     sub = detect_tags(small, DetectConfig(refinement="subpix"))
     det = detect_tags(small, DetectConfig(edge_min_cell_px=4.0))
+    old = detect_tags(small, DetectConfig(edge_min_cell_px=4.0, edge_fallback="subpix"))
     np.testing.assert_array_equal(sub.ids, det.ids)
     tiny = np.sqrt(det.area_px) / 8 < 4.0
     assert tiny.any()
     assert not det.refined[tiny].any() and np.isnan(det.edge_residual_px[tiny]).all()
-    np.testing.assert_array_equal(det.corners_px[tiny], sub.corners_px[tiny])
+    np.testing.assert_array_equal(old.corners_px[tiny], sub.corners_px[tiny])
+    assert (old.corner_method[tiny] == CORNER_OPENCV).all()
+    assert (det.corner_method[tiny] == CORNER_APRILTAG).all()
+    e_at = _errors(det.select(tiny), truth_small)
+    e_sub = _errors(sub.select(tiny), truth_small)
+    assert _rms(e_at) < 0.8 * _rms(e_sub), (_rms(e_at), _rms(e_sub))
 
 
 def test_previous_roi_search_and_tracker(full_res_views):
@@ -254,6 +264,8 @@ def test_config_validation():
         DetectConfig(dictionary="DICT_NOPE")
     with pytest.raises(ConfigError):
         DetectConfig(inverted="sometimes")
+    with pytest.raises(ConfigError):
+        DetectConfig(edge_fallback="magic")
     assert DetectConfig(inverted=False).inverted == "false"
     assert DetectConfig(refinement="SUBPIX").refinement == "subpix"
     assert "DICT_4X4_1000" in dictionary_names()

@@ -3,6 +3,7 @@
 
 from extcal_graph.detect.charuco import ChessboardCorners, detect_charuco_corners
 from extcal_graph.detect.config import (
+    EDGE_FALLBACKS,
     INVERTED_CHOICES,
     REFINEMENTS,
     DetectConfig,
@@ -10,9 +11,24 @@ from extcal_graph.detect.config import (
     dictionary_names,
 )
 from extcal_graph.detect.edges import EdgeRefinement, gamma_lut, quad_area, refine_corners_edges
-from extcal_graph.detect.tags import TagDetections, TagTracker, detect_tags, to_grey
+from extcal_graph.detect.tags import (
+    APRILTAG_OFFSET_PX,
+    CORNER_APRILTAG,
+    CORNER_EDGES,
+    CORNER_OPENCV,
+    TagDetections,
+    TagTracker,
+    apriltag_corners,
+    detect_tags,
+    to_grey,
+)
 
 __all__ = [
+    "APRILTAG_OFFSET_PX",
+    "CORNER_APRILTAG",
+    "CORNER_EDGES",
+    "CORNER_OPENCV",
+    "EDGE_FALLBACKS",
     "INVERTED_CHOICES",
     "REFINEMENTS",
     "ChessboardCorners",
@@ -20,6 +36,7 @@ __all__ = [
     "EdgeRefinement",
     "TagDetections",
     "TagTracker",
+    "apriltag_corners",
     "cells_across",
     "detect_charuco_corners",
     "detect_tags",

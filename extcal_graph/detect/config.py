@@ -10,6 +10,7 @@ import cv2
 from extcal_graph.errors import ConfigError
 
 REFINEMENTS = ("edges", "subpix", "none", "contour", "apriltag")
+EDGE_FALLBACKS = ("apriltag", "subpix")
 INVERTED_CHOICES = ("auto", "true", "false")
 
 
@@ -24,7 +25,7 @@ class DetectConfig:
     method and reused for every frame).
 
     dictionary: any OpenCV predefined dictionary name (see `dictionary_names()`).
-    refinement: "edges" (ours, initialised with and falling back to SUBPIX) or one of OpenCV's
+    refinement: "edges" (ours, initialised with SUBPIX, see `edge_fallback`) or one of OpenCV's
         methods "subpix", "none", "contour", "apriltag" (raw OpenCV output; note "apriltag"
         reports corners ~0.5 px off the OpenCV pixel-centre convention).
     inverted: "false" black-on-white tags only, "true" white-on-black only, "auto" both.
@@ -34,8 +35,12 @@ class DetectConfig:
     dictionary: str = "DICT_APRILTAG_36h11"
     refinement: str = "edges"
     inverted: str = "auto"
-    # Tags whose cells are smaller than this keep the SUBPIX corners (too few pixels per edge).
+    # Tags whose cells are smaller than this are not edge-fitted (too few pixels per edge).
     edge_min_cell_px: float = 4.0
+    # Corners the edge fit cannot refine: "apriltag" = OpenCV's APRILTAG refinement in a crop
+    # around the tag, corrected by its half-pixel offset (APRILTAG_OFFSET_PX), or the SUBPIX
+    # corner if that finds nothing; "subpix" = keep OpenCV's SUBPIX corner.
+    edge_fallback: str = "apriltag"
     # Level windows start this far from the edge (past most of the blurred transition) and end
     # this far before the end of the quiet zone and of the border (the next step).
     edge_blur_margin_px: float = 2.0
@@ -95,6 +100,12 @@ class DetectConfig:
                 None,
                 f"detect.dictionary={self.dictionary!r} is not an OpenCV dictionary",
                 f"use one of {', '.join(dictionary_names())}",
+            )
+        if self.edge_fallback not in EDGE_FALLBACKS:
+            raise ConfigError(
+                None,
+                f"detect.edge_fallback={self.edge_fallback!r} is unknown",
+                f"use one of {', '.join(EDGE_FALLBACKS)}",
             )
         if self.edge_interpolation not in ("cubic", "linear"):
             raise ConfigError(

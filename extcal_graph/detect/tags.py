@@ -17,6 +17,9 @@ from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig, cells_across
 from extcal_graph.detect.edges import gamma_lut, quad_area, refine_corners_edges
 
+# TagDetections.corner_method codes.
+CORNER_OPENCV, CORNER_EDGES, CORNER_APRILTAG = 0, 1, 2
+
 _CV_REFINE = {
     "edges": cv2.aruco.CORNER_REFINE_SUBPIX,  # the initial corners and the fallback
     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
@@ -43,6 +46,9 @@ class TagDetections:
     inverted: (M,) True for a white-on-black tag (measured by the edge fit, or known from the
         detection pass).
     area_px: (M,) area of the corner quadrilateral in square pixels.
+    corner_method: (M, 4) uint8 where each corner came from: CORNER_OPENCV (OpenCV's corner of
+        the configured method; SUBPIX under "edges"), CORNER_EDGES (the edge fit) or
+        CORNER_APRILTAG (the corrected APRILTAG fallback, `DetectConfig.edge_fallback`).
     """
 
     ids: np.ndarray
@@ -54,6 +60,7 @@ class TagDetections:
     contrast: np.ndarray
     inverted: np.ndarray
     area_px: np.ndarray
+    corner_method: np.ndarray
     image_shape: tuple[int, int] = field(default=(0, 0))
 
     def __len__(self) -> int:
@@ -71,6 +78,7 @@ class TagDetections:
             contrast=np.zeros(0),
             inverted=np.zeros(0, dtype=bool),
             area_px=np.zeros(0),
+            corner_method=np.zeros((0, 4), dtype=np.uint8),
             image_shape=image_shape,
         )
 
@@ -86,6 +94,7 @@ class TagDetections:
             contrast=self.contrast[index],
             inverted=self.inverted[index],
             area_px=self.area_px[index],
+            corner_method=self.corner_method[index],
             image_shape=self.image_shape,
         )
 
@@ -131,10 +140,15 @@ def to_grey(image: np.ndarray) -> np.ndarray:
 
 
 def _raw_detect(
-    grey: np.ndarray, config: DetectConfig, polarities: tuple[bool, ...]
+    grey: np.ndarray,
+    config: DetectConfig,
+    polarities: tuple[bool, ...],
+    refinement: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """OpenCV detection: ids (M,), corners (M, 4, 2) float64, inverted flags (M,)."""
-    detector = _aruco_detector(config.dictionary, int(_CV_REFINE[config.refinement]))
+    """OpenCV detection: ids (M,), corners (M, 4, 2) float64, inverted flags (M,).
+    refinement: OpenCV's method (default: the one `config.refinement` starts from)."""
+    method = config.refinement if refinement is None else refinement
+    detector = _aruco_detector(config.dictionary, int(_CV_REFINE[method]))
     ids_l, corners_l, inv_l = [], [], []
     for inverted in polarities:
         src = cv2.bitwise_not(grey) if inverted else np.ascontiguousarray(grey)
@@ -151,6 +165,35 @@ def _raw_detect(
         keep = _dedupe(ids, corners)
         ids, corners, inv = ids[keep], corners[keep], inv[keep]
     return ids, corners, inv
+
+
+# OpenCV's APRILTAG refinement reports corners this far off OpenCV's pixel-centre convention (the
+# AprilTag library puts pixel centres at +0.5): measured +0.48/+0.46 px on the simulator and
+# +0.43 px on real webcams (scripts/measure_real_corners.py); added to its corners.
+APRILTAG_OFFSET_PX = -0.5
+
+
+def apriltag_corners(
+    grey: np.ndarray, corners_px: np.ndarray, tag_id: int, inverted: bool, config: DetectConfig
+) -> np.ndarray | None:
+    """One tag's (4, 2) corners by OpenCV's APRILTAG refinement, searched in a crop around its
+    detected `corners_px` (the full-image APRILTAG pass is ~6x slower than SUBPIX), corrected
+    by APRILTAG_OFFSET_PX; None if the crop does not give that tag back."""
+    h, w = grey.shape
+    lo, hi = corners_px.min(axis=0), corners_px.max(axis=0)
+    m = config.roi_margin_frac * float(np.max(hi - lo)) + config.roi_margin_px
+    x0, y0 = int(max(0, np.floor(lo[0] - m))), int(max(0, np.floor(lo[1] - m)))
+    x1, y1 = int(min(w, np.ceil(hi[0] + m) + 1)), int(min(h, np.ceil(hi[1] + m) + 1))
+    ids, found, _ = _raw_detect(grey[y0:y1, x0:x1], config, (bool(inverted),), "apriltag")
+    best, best_d = None, np.inf
+    centre = corners_px.mean(axis=0) - [x0, y0]
+    for i, c in zip(ids, found, strict=True):
+        d = float(np.linalg.norm(c.mean(axis=0) - centre))
+        if int(i) == int(tag_id) and d < best_d:
+            best, best_d = c, d
+    if best is None or best_d > 0.25 * float(np.max(hi - lo)):
+        return None
+    return best + np.array([x0, y0], dtype=np.float64) + APRILTAG_OFFSET_PX
 
 
 def _dedupe(ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -244,6 +287,7 @@ def detect_tags(
         contrast=np.full(m, np.nan),
         inverted=inv,
         area_px=np.array([quad_area(c) for c in corners]),
+        corner_method=np.full((m, 4), CORNER_OPENCV, dtype=np.uint8),
         image_shape=shape,
     )
     if config.refinement == "edges":
@@ -257,16 +301,22 @@ def detect_tags(
                 )
             except (ValueError, np.linalg.LinAlgError, FloatingPointError, cv2.error):
                 res = None
-            if res is None:
-                continue
-            out.corners_px[k] = res.corners_px
-            out.refined[k] = res.refined
-            out.corner_refined[k] = res.corner_refined
-            out.edge_residual_px[k] = res.edge_residual_px
-            out.edge_sigma_px[k] = res.edge_sigma_px
-            out.contrast[k] = res.contrast
-            if np.isfinite(res.polarity):
-                out.inverted[k] = res.polarity < 0
+            if res is not None:
+                out.corners_px[k] = res.corners_px
+                out.refined[k] = res.refined
+                out.corner_refined[k] = res.corner_refined
+                out.corner_method[k][res.corner_refined] = CORNER_EDGES
+                out.edge_residual_px[k] = res.edge_residual_px
+                out.edge_sigma_px[k] = res.edge_sigma_px
+                out.contrast[k] = res.contrast
+                if np.isfinite(res.polarity):
+                    out.inverted[k] = res.polarity < 0
+            if config.edge_fallback == "apriltag" and not out.corner_refined[k].all():
+                c = apriltag_corners(grey, corners[k], int(ids[k]), bool(out.inverted[k]), config)
+                if c is not None:
+                    todo = ~out.corner_refined[k]
+                    out.corners_px[k][todo] = c[todo]
+                    out.corner_method[k][todo] = CORNER_APRILTAG
             out.area_px[k] = quad_area(out.corners_px[k])
     return out
 
