@@ -78,6 +78,20 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
     }
 
 
+def variant(name: str, dictionary: str) -> Variant | None:
+    """A named variant, or "edges-g<gamma>" (the default edge fit at a fixed edge_gamma)."""
+    known = variants_for(dictionary)
+    if name in known:
+        return known[name]
+    if name.startswith("edges-g"):
+        try:
+            g = float(name[len("edges-g") :])
+        except ValueError:
+            return None
+        return Variant(name, replace(known["edges"].config, edge_gamma=g))
+    return None
+
+
 DEFAULT_VARIANTS = ("edges", "edges-g2.2", "subpix", "apriltag", "apriltag-0.5", "none")
 
 
@@ -537,9 +551,11 @@ def main(argv: list[str] | None = None) -> int:
         board = load_board(a.session / "charuco.toml")
         cameras = load_cameras(a.session / "camera_array.toml")
         known = variants_for(board.spec.dictionary)
-        bad = [n for n in a.variants + a.detail if n not in known]
+        bad = [n for n in a.variants + a.detail if variant(n, board.spec.dictionary) is None]
         if bad:
-            raise InputProblem(f"unknown variant(s) {bad}: use {', '.join(known)}")
+            raise InputProblem(
+                f"unknown variant(s) {bad}: use {', '.join(known)} or edges-g<gamma>"
+            )
         detail = [n for n in a.detail if n in a.variants]
         cams = sorted(cameras) if a.cams is None else a.cams
         missing = [
@@ -550,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{a.session}: camera(s) {missing} have no cam_N.mp4 or no entry in "
                 "camera_array.toml"
             )
-        variants = [known[n] for n in a.variants]
+        variants = [variant(n, board.spec.dictionary) for n in a.variants]
         rec = measure_frames(
             session_frames(a.session, cams, a.every, a.max_frames),
             cameras,
