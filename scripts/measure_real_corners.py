@@ -40,6 +40,7 @@ from extcal_graph.boards import charuco_spec, opencv_board
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect import (
     DetectConfig,
+    TagTracker,
     cells_across,
     detect_charuco_corners,
     detect_tags,
@@ -68,8 +69,7 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
             Variant("edges-dec2026", replace(base, edge_gamma=1.0, edge_fallback="subpix")),
             Variant("edges-g1", replace(base, edge_gamma=1.0)),
             Variant("edges-g2.2", replace(base, edge_gamma=2.2)),
-            Variant("edges-min3", replace(base, edge_min_cell_px=3.0)),
-            Variant("edges-min2.5", replace(base, edge_min_cell_px=2.5)),
+            Variant("edges-auto", replace(base, edge_gamma="auto")),
             Variant("subpix", replace(base, refinement="subpix")),
             Variant("apriltag", replace(base, refinement="apriltag")),
             Variant("apriltag-0.5", replace(base, refinement="apriltag"), -0.5),
@@ -275,6 +275,7 @@ class Records:
     fit_rms: list = field(default_factory=list)
     views_used: int = 0
     views_skipped: int = 0
+    gamma_by_cam: dict = field(default_factory=dict)  # "auto" variants: the tracker's estimate
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -295,8 +296,11 @@ def measure_view(
     rec: Records,
     cam: int,
     view: int,
+    trackers: dict | None = None,
 ) -> bool:
-    """Add one frame's corners to `rec`; False if the view has no usable reference."""
+    """Add one frame's corners to `rec`; False if the view has no usable reference.
+    trackers: variant name -> TagTracker of this camera (variants with edge_gamma "auto": the
+    per-camera estimate, as the pipeline's collect stage runs it)."""
     dictionary = board.spec.dictionary
     ref_cfg = DetectConfig(dictionary=dictionary, refinement="subpix", inverted="auto")
     ref_tags = detect_tags(grey, ref_cfg)
@@ -311,7 +315,10 @@ def measure_view(
         return False
     found = []
     for v in variants:
-        det = detect_tags(grey, v.config, intrinsics=intr)
+        if trackers is not None and v.name in trackers:
+            det = trackers[v.name].detect(grey)
+        else:
+            det = detect_tags(grey, v.config, intrinsics=intr)
         found.append(
             {
                 int(i): (c + v.shift_px, cr, s)
@@ -369,8 +376,18 @@ def measure_frames(
 ) -> Records:
     """Measure every (cam, frame index, grey image)."""
     rec = Records()
+    trackers: dict[int, dict[str, TagTracker]] = {}
     for cam, idx, grey in frames:
-        measure_view(grey, cameras[cam], board, variants, max_fit_px, rec, cam, idx)
+        if cam not in trackers:
+            trackers[cam] = {
+                v.name: TagTracker(v.config, full_every=1, intrinsics=cameras[cam])
+                for v in variants
+                if v.config.edge_gamma == "auto"
+            }
+        measure_view(grey, cameras[cam], board, variants, max_fit_px, rec, cam, idx, trackers[cam])
+    rec.gamma_by_cam = {
+        int(c): {n: float(t.gamma) for n, t in tr.items()} for c, tr in trackers.items()
+    }
     return rec
 
 
@@ -418,6 +435,7 @@ def summarise(rec: Records, names: list[str]) -> dict:
         "reference_rms_px": float(np.sqrt(rv.mean())) if len(rv) else float("nan"),
         "saddle_fit_rms_px_median": float(np.median(a["fit_rms"])) if len(rv) else float("nan"),
         "refined_fraction": float(a["refined"].mean()) if len(rv) else float("nan"),
+        "gamma_by_cam": rec.gamma_by_cam,
         "variants": {},
     }
     if not len(rv):
@@ -482,6 +500,13 @@ def markdown(summary: dict, names: list[str], detail: list[str]) -> str:
             f"{_f(v['refined'].get('rms_minus_ref_px', np.nan))} | "
             f"{_f(v['fallback'].get('rms_minus_ref_px', np.nan))} |"
         )
+    gam = {c: g for c, d in summary.get("gamma_by_cam", {}).items() for g in d.values()}
+    if gam:
+        lines += [
+            "",
+            "edge_gamma estimated per camera (auto): "
+            + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
+        ]
     cams = sorted(summary["variants"][names[0]]["per_camera"])
     lines += [
         "",

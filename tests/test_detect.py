@@ -16,6 +16,7 @@ from extcal_graph.detect import (
     detect_tags,
     dictionary_names,
 )
+from extcal_graph.detect.tone import INK_TO_PAPER, gamma_from_levels
 from extcal_graph.errors import ConfigError
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
@@ -270,3 +271,39 @@ def test_config_validation():
     assert DetectConfig(refinement="SUBPIX").refinement == "subpix"
     assert "DICT_4X4_1000" in dictionary_names()
     assert hash(DetectConfig()) == hash(DetectConfig())
+
+
+def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
+    light = np.linspace(120.0, 230.0, 20)
+    for g in (1.0, 1.8, 2.6):
+        dark = light * INK_TO_PAPER ** (1.0 / g)
+        assert gamma_from_levels(dark, light) == pytest.approx(g, abs=1e-9)
+    assert np.isnan(gamma_from_levels(light[:3] * 0.3, light[:3]))  # too few edges
+    with pytest.raises(ConfigError):
+        DetectConfig(edge_gamma="sometimes")
+    assert DetectConfig(edge_gamma="AUTO").edge_gamma == "auto"
+
+
+def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
+    """The simulator renders linear light (ink 0.05, paper 0.85) on a pedestal of 12 grey
+    levels: without the pedestal auto finds ~1 and keeps the accuracy; gamma-encoded with 1/2.2
+    it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
+    auto = DetectConfig(edge_gamma="auto")
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
+    no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
+    encoded = []
+    for image, truth in full_res_views[:2]:
+        linear = no_pedestal[image].astype(np.uint8)
+        det = detect_tags(linear, auto)
+        assert abs(det.edge_gamma - 1.0) < 0.15, det.edge_gamma
+        assert _rms(_errors(det, truth)) <= GOAL_RMS_PX
+        enc = lut[linear].astype(np.uint8)
+        encoded.append(enc)
+        det = detect_tags(enc, auto)
+        assert abs(det.edge_gamma - 2.2) < 0.35, det.edge_gamma
+        lin = detect_tags(enc, DetectConfig(edge_gamma=1.0))
+        assert _rms(_errors(det, truth)) < 0.7 * _rms(_errors(lin, truth))
+    tracker = TagTracker(auto, full_every=1)
+    for enc in encoded:
+        tracker.detect(enc)
+    assert abs(tracker.gamma - 2.2) < 0.35

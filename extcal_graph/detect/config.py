@@ -69,8 +69,9 @@ class DetectConfig:
     edge_iterations: int = 3
     edge_converged_px: float = 0.25
     # Intensities are raised to this power before locating the mid level (linearises a
-    # gamma-encoded image; 1.0 = the image is linear in light).
-    edge_gamma: float = 1.0
+    # gamma-encoded image; 1.0 = the image is linear in light), or "auto": estimated per camera
+    # (TagTracker) or per image (detect_tags) from the tags' black and white levels (tone.py).
+    edge_gamma: float | str = 1.0
     # ROI search around `previous` detections: margin as a fraction of the tag size, plus pixels.
     roi_margin_frac: float = 0.35
     roi_margin_px: float = 16.0
@@ -101,6 +102,21 @@ class DetectConfig:
                 f"detect.dictionary={self.dictionary!r} is not an OpenCV dictionary",
                 f"use one of {', '.join(dictionary_names())}",
             )
+        g = self.edge_gamma
+        if isinstance(g, str) and g.strip().lower() == "auto":
+            object.__setattr__(self, "edge_gamma", "auto")
+        else:
+            try:
+                gf = float(g)
+            except (TypeError, ValueError):
+                gf = float("nan")
+            if not 0.2 <= gf <= 5.0:
+                raise ConfigError(
+                    None,
+                    f"detect.edge_gamma={g!r} is not a number in 0.2..5 or auto",
+                    "use auto (estimated per camera), 1.0 (linear images) or e.g. 2.2",
+                )
+            object.__setattr__(self, "edge_gamma", gf)
         if self.edge_fallback not in EDGE_FALLBACKS:
             raise ConfigError(
                 None,

@@ -16,6 +16,7 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig, cells_across
 from extcal_graph.detect.edges import gamma_lut, quad_area, refine_corners_edges
+from extcal_graph.detect.tone import gamma_from_levels, tag_levels
 
 # TagDetections.corner_method codes.
 CORNER_OPENCV, CORNER_EDGES, CORNER_APRILTAG = 0, 1, 2
@@ -49,6 +50,8 @@ class TagDetections:
     corner_method: (M, 4) uint8 where each corner came from: CORNER_OPENCV (OpenCV's corner of
         the configured method; SUBPIX under "edges"), CORNER_EDGES (the edge fit) or
         CORNER_APRILTAG (the corrected APRILTAG fallback, `DetectConfig.edge_fallback`).
+    edge_gamma: the exponent the edge fit raised grey levels to (`DetectConfig.edge_gamma`, or
+        the estimate when that is "auto"; 1.0 for OpenCV's methods).
     """
 
     ids: np.ndarray
@@ -62,6 +65,7 @@ class TagDetections:
     area_px: np.ndarray
     corner_method: np.ndarray
     image_shape: tuple[int, int] = field(default=(0, 0))
+    edge_gamma: float = 1.0
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -96,6 +100,7 @@ class TagDetections:
             area_px=self.area_px[index],
             corner_method=self.corner_method[index],
             image_shape=self.image_shape,
+            edge_gamma=self.edge_gamma,
         )
 
     def by_id(self) -> dict[int, np.ndarray]:
@@ -249,6 +254,7 @@ def detect_tags(
     config: DetectConfig | None = None,
     previous: TagDetections | None = None,
     intrinsics: PinholeIntrinsics | None = None,
+    edge_gamma: float | None = None,
 ) -> TagDetections:
     """Detect tags in one grey or BGR uint8 image; corners in that image's pixels.
 
@@ -257,6 +263,8 @@ def detect_tags(
         appear elsewhere are missed, see `TagTracker` for periodic full searches).
     intrinsics: the camera, needed only for an image with lens distortion (the edge fit then
         works in the undistorted image); None or rectified intrinsics: straight edges.
+    edge_gamma: overrides `config.edge_gamma` (TagTracker passes its per-camera estimate); with
+        "auto" (and no override) the gamma is estimated from this image's tags (`tone`).
     """
     config = DetectConfig() if config is None else config
     grey = to_grey(image)
@@ -291,34 +299,55 @@ def detect_tags(
         image_shape=shape,
     )
     if config.refinement == "edges":
-        lut = gamma_lut(config.edge_gamma)
         n_cells = cells_across(config.dictionary)
-        starts = _starts_from_previous(previous, ids, corners, config)
-        for k in range(m):
-            try:
-                res = refine_corners_edges(
-                    grey, corners[k], n_cells, config, lut, starts[k], intrinsics
-                )
-            except (ValueError, np.linalg.LinAlgError, FloatingPointError, cv2.error):
-                res = None
-            if res is not None:
-                out.corners_px[k] = res.corners_px
-                out.refined[k] = res.refined
-                out.corner_refined[k] = res.corner_refined
-                out.corner_method[k][res.corner_refined] = CORNER_EDGES
-                out.edge_residual_px[k] = res.edge_residual_px
-                out.edge_sigma_px[k] = res.edge_sigma_px
-                out.contrast[k] = res.contrast
-                if np.isfinite(res.polarity):
-                    out.inverted[k] = res.polarity < 0
-            if config.edge_fallback == "apriltag" and not out.corner_refined[k].all():
-                c = apriltag_corners(grey, corners[k], int(ids[k]), bool(out.inverted[k]), config)
-                if c is not None:
-                    todo = ~out.corner_refined[k]
-                    out.corners_px[k][todo] = c[todo]
-                    out.corner_method[k][todo] = CORNER_APRILTAG
-            out.area_px[k] = quad_area(out.corners_px[k])
+        gamma = config.edge_gamma if edge_gamma is None else edge_gamma
+        if gamma == "auto":
+            # OpenCV's corners are close enough to sample the border and quiet zone levels
+            g = gamma_from_levels(*tag_levels(grey, corners, np.ones(m, dtype=bool), n_cells))
+            gamma = g if np.isfinite(g) else 1.0
+        out.edge_gamma = float(gamma)
+        _refine_edges(grey, out, previous, config, intrinsics, float(gamma), n_cells)
     return out
+
+
+def _refine_edges(
+    grey: np.ndarray,
+    out: TagDetections,
+    previous: TagDetections | None,
+    config: DetectConfig,
+    intrinsics: PinholeIntrinsics | None,
+    gamma: float,
+    n_cells: int,
+) -> None:
+    """The edge fit on every tag of `out` (in place, from its OpenCV corners), then the
+    configured fallback for the corners it could not refine."""
+    lut = gamma_lut(gamma)
+    ids, corners = out.ids, out.corners_px
+    starts = _starts_from_previous(previous, ids, corners, config)
+    for k in range(len(ids)):
+        try:
+            res = refine_corners_edges(
+                grey, corners[k], n_cells, config, lut, starts[k], intrinsics
+            )
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError, cv2.error):
+            res = None
+        if res is not None:
+            out.corners_px[k] = res.corners_px
+            out.refined[k] = res.refined
+            out.corner_refined[k] = res.corner_refined
+            out.corner_method[k][res.corner_refined] = CORNER_EDGES
+            out.edge_residual_px[k] = res.edge_residual_px
+            out.edge_sigma_px[k] = res.edge_sigma_px
+            out.contrast[k] = res.contrast
+            if np.isfinite(res.polarity):
+                out.inverted[k] = res.polarity < 0
+        if config.edge_fallback == "apriltag" and not out.corner_refined[k].all():
+            c = apriltag_corners(grey, corners[k], int(ids[k]), bool(out.inverted[k]), config)
+            if c is not None:
+                todo = ~out.corner_refined[k]
+                out.corners_px[k][todo] = c[todo]
+                out.corner_method[k][todo] = CORNER_APRILTAG
+        out.area_px[k] = quad_area(out.corners_px[k])
 
 
 def _starts_from_previous(
@@ -341,7 +370,13 @@ def _starts_from_previous(
 class TagTracker:
     """Per-camera detection for (nearly) static scenes: a full-image search on the first frame,
     every `full_every` frames and whenever a tracked tag is lost; ROI searches around the
-    previous tags otherwise."""
+    previous tags otherwise.
+
+    With `edge_gamma="auto"` the tracker estimates the camera's gamma from the black and white
+    levels of every tag it has seen (`tone`), until GAMMA_SAMPLES edges, then keeps it fixed
+    (`gamma`; NaN before the first estimate, when each frame uses its own)."""
+
+    GAMMA_SAMPLES = 400
 
     def __init__(
         self,
@@ -354,18 +389,37 @@ class TagTracker:
         self.full_every = max(1, int(full_every))
         self._previous: TagDetections | None = None
         self._since_full = 0
+        self._levels: list[tuple[np.ndarray, np.ndarray]] = []
+        self.gamma = float("nan") if self.config.edge_gamma == "auto" else self.config.edge_gamma
 
     def detect(self, image: np.ndarray) -> TagDetections:
         prev = self._previous
+        g = None if not np.isfinite(self.gamma) else self.gamma
+        kw = {"intrinsics": self.intrinsics, "edge_gamma": g}
         if prev is None or len(prev) == 0 or self._since_full >= self.full_every:
-            det = detect_tags(image, self.config, intrinsics=self.intrinsics)
+            det = detect_tags(image, self.config, **kw)
             self._since_full = 1
         else:
-            det = detect_tags(image, self.config, previous=prev, intrinsics=self.intrinsics)
+            det = detect_tags(image, self.config, previous=prev, **kw)
             if not set(int(i) for i in prev.ids) <= set(int(i) for i in det.ids):
-                det = detect_tags(image, self.config, intrinsics=self.intrinsics)
+                det = detect_tags(image, self.config, **kw)
                 self._since_full = 1
             else:
                 self._since_full += 1
+        if self.config.edge_gamma == "auto" and self.config.refinement == "edges":
+            self._update_gamma(to_grey(image), det)
         self._previous = det
         return det
+
+    def _update_gamma(self, grey: np.ndarray, det: TagDetections) -> None:
+        n = sum(len(d) for d, _ in self._levels)
+        if n >= self.GAMMA_SAMPLES or not len(det):
+            return
+        n_cells = cells_across(self.config.dictionary)
+        every = np.ones(len(det), dtype=bool)  # tags of any method: corners within ~0.5 px
+        self._levels.append(tag_levels(grey, det.corners_px, every, n_cells))
+        dark = np.concatenate([d for d, _ in self._levels])
+        light = np.concatenate([w for _, w in self._levels])
+        g = gamma_from_levels(dark, light)
+        if np.isfinite(g):
+            self.gamma = g
