@@ -91,7 +91,7 @@ def encode_gamma(views: list[View], gamma: float) -> None:
 
 
 def measure(
-    views: list[View], methods: list[str], edge_gamma: float = 1.0
+    views: list[View], methods: list[str], edge_gamma: float | str = 1.0
 ) -> dict[str, MethodStats]:
     stats = {m: MethodStats() for m in methods}
     for v in views:
@@ -321,7 +321,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=1.0, help="resolution factor of the ZED 2i")
     ap.add_argument("--supersample", type=int, default=None, help="SimConfig.supersample")
     ap.add_argument("--encode-gamma", type=float, default=None, help="gamma-encode the images")
-    ap.add_argument("--edge-gamma", type=float, default=1.0, help="DetectConfig.edge_gamma")
+    ap.add_argument(
+        "--edge-gamma",
+        type=lambda v: v if v.strip().lower() == "auto" else float(v),
+        default=1.0,
+        help="DetectConfig.edge_gamma (a number or auto)",
+    )
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
     ap.add_argument("--speed", action="store_true", help="also time full vs ROI detection")

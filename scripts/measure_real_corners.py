@@ -464,6 +464,12 @@ def summarise(rec: Records, names: list[str]) -> dict:
                 for label, m in bins
                 if m.any()
             }
+            for part, pm in (("refined", ref_mask), ("fallback", ~ref_mask)):
+                v[f"{part}_by_{key}"] = {
+                    label: stats(e[m & pm], rv[m & pm], ow[m & pm])
+                    for label, m in bins
+                    if (m & pm).any()
+                }
         out["variants"][name] = v
     return out
 

@@ -9,6 +9,7 @@ import pytest
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.detect import (
     CORNER_APRILTAG,
+    CORNER_EDGES,
     CORNER_OPENCV,
     DetectConfig,
     TagDetections,
@@ -16,6 +17,7 @@ from extcal_graph.detect import (
     detect_tags,
     dictionary_names,
 )
+from extcal_graph.detect.noise import corner_sigma_px, detection_sigmas_px, view_cos_from_quad
 from extcal_graph.detect.tone import INK_TO_PAPER, gamma_from_levels
 from extcal_graph.errors import ConfigError
 from extcal_graph.markers import box_marker_map
@@ -307,3 +309,24 @@ def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
     for enc in encoded:
         tracker.detect(enc)
     assert abs(tracker.gamma - 2.2) < 0.35
+
+
+def test_corner_sigmas_follow_method_cell_angle_and_blur(full_res_views):
+    edges = corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.45)
+    assert 0.1 < edges < 0.2  # per axis, from ~0.2 px radial on real webcams
+    assert corner_sigma_px(CORNER_APRILTAG, 6.0, 1.0) > edges
+    assert corner_sigma_px(CORNER_OPENCV, 6.0, 1.0) > corner_sigma_px(CORNER_APRILTAG, 6.0, 1.0)
+    assert corner_sigma_px(CORNER_EDGES, 4.5, 1.0, 0.45) > edges  # small cells
+    assert corner_sigma_px(CORNER_EDGES, 6.0, np.cos(np.radians(70)), 0.45) > edges  # steep
+    assert corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.9) > edges  # blurred
+    s = corner_sigma_px(np.array([CORNER_EDGES, CORNER_APRILTAG]), np.array([6.0, 3.0]), 1.0)
+    assert s.shape == (2,) and s[1] > s[0]
+    with pytest.raises(ValueError):
+        corner_sigma_px(7, 6.0, 1.0)
+    image, _ = full_res_views[0]
+    det = detect_tags(image)
+    sig = detection_sigmas_px(det, 8)
+    assert sig.shape == (len(det), 4) and np.all(sig > 0)
+    np.testing.assert_allclose(
+        view_cos_from_quad(np.array([[0, 0], [4, 0], [4, 2], [0, 2.0]])), 0.5
+    )

@@ -32,10 +32,10 @@ def tag_levels(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Dark and light grey levels (K,) beside the edges of the tags selected by `refined`.
 
-    grey: (H, W) uint8; corners_px: (M, 4, 2) (within ~0.5 px is enough); refined: (M,) bool. Per edge, 3x3-pixel means at
-    half a cell inside (the middle of the one-cell border) and half a cell outside (the middle
-    of the one-cell quiet zone) of the edge's midpoint; whichever is darker is the dark level,
-    so both print polarities work. Tags with cells under 3 px are skipped."""
+    grey: (H, W) uint8; corners_px: (M, 4, 2) (within ~0.5 px is enough); refined: (M,) bool.
+    Per edge, 3x3-pixel means at half a cell inside (the middle of the one-cell border) and
+    half a cell outside (the middle of the one-cell quiet zone) of the edge's midpoint; the
+    darker is the dark level, so both print polarities work. Cells under 3 px are skipped."""
     dark, light = [], []
     h, w = grey.shape
     for c in np.asarray(corners_px)[np.asarray(refined, dtype=bool)]:
