@@ -19,20 +19,25 @@ CELL_BINS_PX = (0.0, 4.0, 5.0, 6.0, 8.0)
 VIEW_BINS_DEG = (0.0, 30.0, 45.0, 60.0)
 BLUR_BINS_PX = (0.0, 0.4, 0.5, 0.6)
 
-# radial RMS-ref px by cell bin, per method (CORNER_OPENCV: SUBPIX)
+# Radial RMS-ref (px) by cell bin, per method. Measured on the caliscope webcams, 117 views,
+# 4,104 corners (docs/detection.md): CORNER_EDGES with edge_gamma=auto on the corners it refines
+# (none has cells < 4 px: that bin repeats 4-5 px, widened); CORNER_APRILTAG the corrected
+# APRILTAG fallback (cells < 5 px: the fallback corners; larger: APRILTAG on the tags the edge
+# fit refines); CORNER_OPENCV = SUBPIX.
 _BY_CELL = {
-    CORNER_EDGES: (0.26, 0.26, 0.19, 0.18, 0.20),
-    CORNER_APRILTAG: (0.46, 0.40, 0.40, 0.40, 0.40),
-    CORNER_OPENCV: (0.70, 0.60, 0.55, 0.50, 0.50),
+    CORNER_EDGES: (0.25, 0.20, 0.18, 0.175, 0.26),
+    CORNER_APRILTAG: (0.276, 0.239, 0.28, 0.32, 0.41),
+    CORNER_OPENCV: (0.706, 0.60, 0.43, 0.52, 0.57),
 }
-# factor on the cell-size figure by viewing-angle bin, per method
+# Factor on the cell-size figure by viewing-angle bin (bin RMS / pooled RMS of that method).
+# The edge fit refines almost nothing beyond 60 deg: its last factor is an assumption (1.6).
 _VIEW_FACTOR = {
-    CORNER_EDGES: (1.0, 1.0, 1.3, 1.6),
-    CORNER_APRILTAG: (1.0, 1.0, 1.0, 1.1),
-    CORNER_OPENCV: (1.0, 1.0, 1.2, 1.5),
+    CORNER_EDGES: (1.25, 0.93, 1.02, 1.6),
+    CORNER_APRILTAG: (1.26, 0.99, 0.94, 1.13),
+    CORNER_OPENCV: (0.97, 0.86, 0.98, 1.27),
 }
-# factor by blur bin (the edge fit only; the others do not measure blur)
-_BLUR_FACTOR = (1.1, 1.0, 1.0, 1.5)
+# Factor by blur bin for the edge fit (the others do not measure blur); >= 0.6 px: 44 corners.
+_BLUR_FACTOR = (1.10, 0.875, 1.21, 2.0)
 
 
 def _bin(x: np.ndarray, edges: tuple[float, ...]) -> np.ndarray:
