@@ -8,12 +8,17 @@ import pytest
 
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.detect import (
+    CORNER_APRILTAG,
+    CORNER_EDGES,
+    CORNER_OPENCV,
     DetectConfig,
     TagDetections,
     TagTracker,
     detect_tags,
     dictionary_names,
 )
+from extcal_graph.detect.noise import corner_sigma_px, detection_sigmas_px, view_cos_from_quad
+from extcal_graph.detect.tone import INK_TO_PAPER, gamma_from_levels
 from extcal_graph.errors import ConfigError
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
@@ -218,16 +223,24 @@ def test_tag_cut_by_or_touching_the_border(full_res_views):
     assert found >= 3
 
 
-def test_tiny_tags_fall_back_to_subpix(full_res_views):
-    image, _ = full_res_views[4]
-    small = cv2.resize(image, None, fx=0.12, fy=0.12, interpolation=cv2.INTER_AREA)
+def test_tiny_tags_fall_back_to_corrected_apriltag(full_res_views):
+    image, truth = full_res_views[4]
+    f = 0.12
+    small = cv2.resize(image, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+    truth_small = {i: (c + 0.5) * f - 0.5 for i, c in truth.items()}  # pixel centres at integers
     sub = detect_tags(small, DetectConfig(refinement="subpix"))
     det = detect_tags(small, DetectConfig(edge_min_cell_px=4.0))
+    old = detect_tags(small, DetectConfig(edge_min_cell_px=4.0, edge_fallback="subpix"))
     np.testing.assert_array_equal(sub.ids, det.ids)
     tiny = np.sqrt(det.area_px) / 8 < 4.0
     assert tiny.any()
     assert not det.refined[tiny].any() and np.isnan(det.edge_residual_px[tiny]).all()
-    np.testing.assert_array_equal(det.corners_px[tiny], sub.corners_px[tiny])
+    np.testing.assert_array_equal(old.corners_px[tiny], sub.corners_px[tiny])
+    assert (old.corner_method[tiny] == CORNER_OPENCV).all()
+    assert (det.corner_method[tiny] == CORNER_APRILTAG).all()
+    e_at = _errors(det.select(tiny), truth_small)
+    e_sub = _errors(sub.select(tiny), truth_small)
+    assert _rms(e_at) < 0.8 * _rms(e_sub), (_rms(e_at), _rms(e_sub))
 
 
 def test_previous_roi_search_and_tracker(full_res_views):
@@ -254,7 +267,66 @@ def test_config_validation():
         DetectConfig(dictionary="DICT_NOPE")
     with pytest.raises(ConfigError):
         DetectConfig(inverted="sometimes")
+    with pytest.raises(ConfigError):
+        DetectConfig(edge_fallback="magic")
     assert DetectConfig(inverted=False).inverted == "false"
     assert DetectConfig(refinement="SUBPIX").refinement == "subpix"
     assert "DICT_4X4_1000" in dictionary_names()
     assert hash(DetectConfig()) == hash(DetectConfig())
+
+
+def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
+    light = np.linspace(120.0, 230.0, 20)
+    for g in (1.0, 1.8, 2.6):
+        dark = light * INK_TO_PAPER ** (1.0 / g)
+        assert gamma_from_levels(dark, light) == pytest.approx(g, abs=1e-9)
+    assert np.isnan(gamma_from_levels(light[:3] * 0.3, light[:3]))  # too few edges
+    with pytest.raises(ConfigError):
+        DetectConfig(edge_gamma="sometimes")
+    assert DetectConfig(edge_gamma="AUTO").edge_gamma == "auto"
+
+
+def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
+    """The simulator renders linear light (ink 0.05, paper 0.85) on a pedestal of 12 grey
+    levels: without the pedestal auto finds ~1 and keeps the accuracy; gamma-encoded with 1/2.2
+    it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
+    auto = DetectConfig(edge_gamma="auto")
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
+    no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
+    encoded = []
+    for image, truth in full_res_views[:2]:
+        linear = no_pedestal[image].astype(np.uint8)
+        det = detect_tags(linear, auto)
+        assert abs(det.edge_gamma - 1.0) < 0.15, det.edge_gamma
+        assert _rms(_errors(det, truth)) <= GOAL_RMS_PX
+        enc = lut[linear].astype(np.uint8)
+        encoded.append(enc)
+        det = detect_tags(enc, auto)
+        assert abs(det.edge_gamma - 2.2) < 0.35, det.edge_gamma
+        lin = detect_tags(enc, DetectConfig(edge_gamma=1.0))
+        assert _rms(_errors(det, truth)) < 0.7 * _rms(_errors(lin, truth))
+    tracker = TagTracker(auto, full_every=1)
+    for enc in encoded:
+        tracker.detect(enc)
+    assert abs(tracker.gamma - 2.2) < 0.35
+
+
+def test_corner_sigmas_follow_method_cell_angle_and_blur(full_res_views):
+    edges = corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.45)
+    assert 0.1 < edges < 0.2  # per axis, from ~0.2 px radial on real webcams
+    assert corner_sigma_px(CORNER_APRILTAG, 6.0, 1.0) > edges
+    assert corner_sigma_px(CORNER_OPENCV, 6.0, 1.0) > corner_sigma_px(CORNER_APRILTAG, 6.0, 1.0)
+    assert corner_sigma_px(CORNER_EDGES, 4.5, 1.0, 0.45) > edges  # small cells
+    assert corner_sigma_px(CORNER_EDGES, 6.0, np.cos(np.radians(70)), 0.45) > edges  # steep
+    assert corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.9) > edges  # blurred
+    s = corner_sigma_px(np.array([CORNER_EDGES, CORNER_APRILTAG]), np.array([6.0, 3.0]), 1.0)
+    assert s.shape == (2,) and s[1] > s[0]
+    with pytest.raises(ValueError):
+        corner_sigma_px(7, 6.0, 1.0)
+    image, _ = full_res_views[0]
+    det = detect_tags(image)
+    sig = detection_sigmas_px(det, 8)
+    assert sig.shape == (len(det), 4) and np.all(sig > 0)
+    np.testing.assert_allclose(
+        view_cos_from_quad(np.array([[0, 0], [4, 0], [4, 2], [0, 2.0]])), 0.5
+    )
