@@ -29,6 +29,11 @@ class GateResult:
         return asdict(self)
 
 
+def _over(value: float, limit: float) -> bool:
+    """A value fails its gate above the limit, and when it is not finite (NaN never passes)."""
+    return not np.isfinite(value) or value > limit
+
+
 def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
     """Every gate is checked (not just the first failure), so the user sees all reasons."""
     reasons: list[str] = []
@@ -48,22 +53,22 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
     if cam.marginal is not None:
         r = float(np.max(cam.marginal.sigma_rot_deg))
         t = float(np.max(cam.marginal.sigma_trans_mm))
-        if not np.isfinite(r) or r > cfg.max_sigma_rot_deg:
+        if _over(r, cfg.max_sigma_rot_deg):
             reasons.append(f"sigma_rot_deg {r:.4f} > max_sigma_rot_deg {cfg.max_sigma_rot_deg}")
-        if not np.isfinite(t) or t > cfg.max_sigma_trans_mm:
+        if _over(t, cfg.max_sigma_trans_mm):
             reasons.append(f"sigma_trans_mm {t:.2f} > max_sigma_trans_mm {cfg.max_sigma_trans_mm}")
-    if cam.reprojection_rmse_px is not None and (
-        cam.reprojection_rmse_px > cfg.max_reprojection_rmse_px
+    if cam.reprojection_rmse_px is not None and _over(
+        cam.reprojection_rmse_px, cfg.max_reprojection_rmse_px
     ):
         reasons.append(
             f"reprojection_rmse_px {cam.reprojection_rmse_px:.3f} > max_reprojection_rmse_px "
             f"{cfg.max_reprojection_rmse_px}"
         )
-    if cam.depth_rmse_m is not None and cam.depth_rmse_m > cfg.max_depth_rmse_m:
+    if cam.depth_rmse_m is not None and _over(cam.depth_rmse_m, cfg.max_depth_rmse_m):
         reasons.append(
             f"depth_rmse_m {cam.depth_rmse_m:.4f} > max_depth_rmse_m {cfg.max_depth_rmse_m}"
         )
-    if cam.depth_scale is not None and abs(cam.depth_scale - 1.0) > cfg.max_depth_scale_dev:
+    if cam.depth_scale is not None and _over(abs(cam.depth_scale - 1.0), cfg.max_depth_scale_dev):
         reasons.append(
             f"depth_scale {cam.depth_scale:.4f}: depth and image disagree on the distance by "
             f"{100 * abs(cam.depth_scale - 1.0):.1f} % (max_depth_scale_dev "
