@@ -72,27 +72,21 @@ def group_means(values: np.ndarray, group: np.ndarray) -> np.ndarray:
 
 def temporal_sigma(values: np.ndarray, group: np.ndarray, scale: np.ndarray | None = None) -> float:
     """Pooled within-group standard deviation (robust: 1.4826 MAD of the deviations from each
-    group's median, corrected for the n - 1 degrees of freedom of small groups), in units of
-    `scale` (per measurement) when given."""
+    group's mean, scaled by sqrt(n / (n - 1)) so that it is unbiased for every group size n), in
+    units of `scale` (per measurement) when given. (Deviations from the group median are not
+    Gaussian for n >= 3, the median member's is 0: that read 0.57 sigma at n = 3.)"""
     if len(group) == 0:
         return 0.0
     sizes = group_sizes(group)
     multi = sizes >= 2
     if not multi.any():
         return 0.0
-    order = np.argsort(group, kind="stable")
-    g_sorted = group[order]
-    v_sorted = values.reshape(len(group), -1)[order]
-    starts = np.flatnonzero(np.r_[True, np.diff(g_sorted) != 0])
-    med = np.empty((len(starts), v_sorted.shape[1]))
-    for j, (a, b) in enumerate(zip(starts, np.r_[starts[1:], len(g_sorted)], strict=True)):
-        med[j] = np.median(v_sorted[a:b], axis=0)
-    dev = v_sorted - med[np.searchsorted(starts, np.arange(len(g_sorted)), side="right") - 1]
+    flat = values.reshape(len(group), -1)
+    dev = flat - group_means(flat, group)[group]
     if scale is not None:
-        dev = dev / np.asarray(scale, dtype=float)[order].reshape(-1, 1)
-    n = sizes[order].astype(float)
-    keep = n >= 2
-    dev = dev[keep] * np.sqrt(n[keep] / (n[keep] - 1.0))[:, None]
+        dev = dev / np.asarray(scale, dtype=float).reshape(-1, 1)
+    n = sizes.astype(float)
+    dev = dev[multi] * np.sqrt(n[multi] / (n[multi] - 1.0))[:, None]
     return float(1.4826 * np.median(np.abs(dev)))
 
 
