@@ -74,7 +74,8 @@ def temporal_sigma(values: np.ndarray, group: np.ndarray, scale: np.ndarray | No
     """Pooled within-group standard deviation (robust: 1.4826 MAD of the deviations from each
     group's mean, scaled by sqrt(n / (n - 1)) so that it is unbiased for every group size n), in
     units of `scale` (per measurement) when given. (Deviations from the group median are not
-    Gaussian for n >= 3, the median member's is 0: that read 0.57 sigma at n = 3.)"""
+    Gaussian for n >= 3, the median member's is 0: that read 0.57 sigma at n = 3.) Gross
+    outliers are removed before (a corner > 1 px from its own median over frames)."""
     if len(group) == 0:
         return 0.0
     sizes = group_sizes(group)
