@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from honesty_bands import check_honest
 
 from extcal_graph.pipeline import PipelineConfig
-from extcal_graph.sim.evaluate import run_seed, summarise
+from extcal_graph.sim.evaluate import run_seed
 
-SEEDS = range(100, 108)
+SEEDS = range(100, 110)
 
 
 @pytest.fixture(scope="module")
@@ -31,12 +32,18 @@ def test_every_camera_within_2mm_and_0_05deg(clean_rows):
     assert all(r["passed"] for r in rows), [r["reasons"] for r in rows if not r["passed"]]
 
 
+@pytest.mark.slow
 def test_reported_sigma_is_honest(clean_rows):
-    s = summarise([r for rs in clean_rows.values() for r in rs])
-    assert s["coverage_3sigma_trans_axes"] >= 0.95
-    assert s["coverage_3sigma_rot_axes"] >= 0.95
-    assert max(s["sigma_over_rms_error_trans_axes"]) <= 3.0
-    assert max(s["sigma_over_rms_error_rot_axes"]) <= 3.0
+    """40 rendered cameras: per world axis RMS(error / sigma) inside the chi-square band of 40
+    cameras (0.65-1.38) and the 1-, 2-, 3-sigma coverage inside their binomial bands
+    (tests/honesty_bands.py); the old one-sided checks (coverage >= 95 %, sigma <= 3 x RMS)
+    let a doubled sigma pass."""
+    rows = [r for rs in clean_rows.values() for r in rs]
+    assert all("trans_err_axes_mm" in r for r in rows)
+    zt = np.array([np.divide(r["trans_err_axes_mm"], r["sigma_trans_mm"]) for r in rows])
+    zr = np.array([np.divide(r["rot_err_axes_deg"], r["sigma_rot_deg"]) for r in rows])
+    check_honest(zt, "rendered static box, translation")
+    check_honest(zr, "rendered static box, rotation")
 
 
 def test_outliers_and_duplicate_id_within_1_5x_clean(clean_rows, faulty_rows):

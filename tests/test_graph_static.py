@@ -8,6 +8,7 @@ import copy
 import gtsam
 import numpy as np
 import pytest
+from honesty_bands import check_honest, normalised_errors
 
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
@@ -67,23 +68,19 @@ def test_depth_factor_jacobian_matches_numerical():
 
 
 def test_accuracy_and_sigma_honesty_over_seeds():
-    """30 rigs: errors small, true error inside 3 sigma on >= 95 % of camera-axes, and the
-    reported sigma not more than 3x the actual RMS error."""
-    normalised, errs, sig = [], [], []
+    """30 rigs, 120 cameras: the reported sigma is neither too small nor too large. Per world
+    axis RMS(error / sigma) inside the chi-square band of 120 cameras (0.79-1.22) and the 1-,
+    2-, 3-sigma coverage inside their binomial bands (tests/honesty_bands.py has the
+    derivation); the old one-sided checks (coverage >= 95 %, sigma <= 3 x RMS) let a doubled
+    sigma pass."""
+    zt, zr = [], []
     for seed in range(30):
         rig, res = _run(seed)
-        for c in res.cameras:
-            d_mm = (c.world_from_cam[:3, 3] - rig.camera(c.name).world_from_cam[:3, 3]) * 1e3
-            normalised.append(d_mm / c.marginal.sigma_trans_mm)
-            errs.append(d_mm)
-            sig.append(c.marginal.sigma_trans_mm)
-    normalised, errs, sig = map(np.asarray, (normalised, errs, sig))
-    coverage = float(np.mean(np.abs(normalised) < 3.0))
-    assert coverage >= 0.95, coverage
-    rms_err = np.sqrt(np.mean(errs**2, axis=0))
-    mean_sigma = np.sqrt(np.mean(sig**2, axis=0))
-    assert np.all(mean_sigma <= 3.0 * rms_err), (mean_sigma, rms_err)
-    assert np.all(mean_sigma >= rms_err / 1.5), (mean_sigma, rms_err)
+        t, r = normalised_errors(res.cameras, lambda n, rig=rig: rig.camera(n).world_from_cam)
+        zt.append(t)
+        zr.append(r)
+    check_honest(np.concatenate(zt), "static fast sim, translation")
+    check_honest(np.concatenate(zr), "static fast sim, rotation")
 
 
 def test_independent_frames_would_shrink_sigma_dishonestly():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from honesty_bands import check_honest, normalised_errors
 
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
@@ -27,21 +28,22 @@ def test_board_rig_within_1mm_and_0_05deg(n_cameras, n_frames, seed):
         assert evaluate_gates(c, GateConfig()).passed
 
 
+@pytest.mark.slow
 def test_moving_sigma_honesty_over_seeds():
-    norm, errs, sig = [], [], []
+    """12 rigs, 48 non-reference cameras: per world axis RMS(error / sigma) inside the
+    chi-square band of 48 cameras (0.68-1.35) and the 1-, 2-, 3-sigma coverage inside their
+    binomial bands, translation and rotation (tests/honesty_bands.py has the derivation; the
+    old check, sigma / RMS error in 0.5-3, let a doubled sigma pass)."""
+    zt, zr = [], []
     for seed in range(12):
         rig = ring_rig(5, seed)
         obs, truth = simulate_moving_target(BOARD, rig, 60, seed, corner_sigma_px=0.15)
         res, _ = calibrate_moving(obs, BOARD, MovingConfig())
-        for c in res.cameras[1:]:
-            d = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
-            norm.append(d / c.marginal.sigma_trans_mm)
-            errs.append(d)
-            sig.append(c.marginal.sigma_trans_mm)
-    norm, errs, sig = map(np.asarray, (norm, errs, sig))
-    assert np.mean(np.abs(norm) < 3) >= 0.95
-    ratio = np.sqrt(np.mean(sig**2, 0)) / np.sqrt(np.mean(errs**2, 0))
-    assert np.all(ratio <= 3.0) and np.all(ratio >= 0.5), ratio
+        t, r = normalised_errors(res.cameras[1:], truth.world_from_cam.__getitem__)
+        zt.append(t)
+        zr.append(r)
+    check_honest(np.concatenate(zt), "moving target, translation")
+    check_honest(np.concatenate(zr), "moving target, rotation")
 
 
 def test_camera_sharing_no_frame_is_reported_not_solved():
