@@ -246,3 +246,29 @@ def test_graph_sigma_is_honest_for_the_group_mean_on_synthetic_groups():
         s, _ = per_measurement_sigma(np.ones(len(g)), g, sigma_b, sigma_e, True)
         z = group_means(x, g)[:, 0] / (s[np.searchsorted(g, np.arange(3000))] / np.sqrt(n))
         assert abs(np.sqrt(np.mean(z**2)) - 1.0) < 4 / np.sqrt(2 * 3000), n
+
+
+def test_a_noisier_camera_gets_its_own_larger_level_in_the_graph():
+    """The whole static calibration (fast simulator): one camera's corner errors 3x the
+    others'. With each camera's own level (shrunk towards the pool, docs/method.md) its sigma
+    grows most (measured, seed 0: x1.62 against x1.07-1.11 for the others); were its own level
+    ignored, every camera would take the same pooled level and grow alike."""
+    from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+    from extcal_graph.sim.rig import default_rig
+
+    box = box_marker_map()
+    worse = ObservationNoise(corner_systematic_px=0.36, corner_temporal_px=0.18)
+    for seed in (0, 1):
+        rig = default_rig(box, 4, seed)
+        clean = simulate_observations(box, rig, 10, ObservationNoise(), seed)
+        mixed = list(clean)
+        mixed[2] = simulate_observations(box, rig, 10, worse, seed)[2]
+        s0 = [c.marginal.sigma_trans_mm.max() for c in calibrate_observations(
+            clean, box, CalibrationConfig()).cameras]  # fmt: skip
+        s1 = [c.marginal.sigma_trans_mm.max() for c in calibrate_observations(
+            mixed, box, CalibrationConfig()).cameras]  # fmt: skip
+        ratio = np.array(s1) / np.array(s0)
+        others = np.delete(ratio, 2)
+        assert ratio[2] > 1.3 * others.max(), (seed, ratio)
