@@ -5,6 +5,7 @@ plane variable against the simulator's floor, cameras without a floor, the pipel
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import gtsam
 import numpy as np
@@ -190,7 +191,10 @@ def test_camera_without_floor_gets_a_reason_and_calibrates():
     assert floor["cam0"]["used"] and floor["cam2"]["used"]
     assert floor["cam1"]["reason"].startswith("no plane within 45 deg"), floor["cam1"]
     assert floor["cam3"]["reason"].startswith("disagrees with the floor of 2"), floor["cam3"]
-    assert "400 mm" in floor["cam3"]["reason"] or "399 mm" in floor["cam3"]["reason"]
+    # the platform is 400 mm above the floor in the simulation; the height difference is read
+    # off two fitted planes in cameras placed to ~1 mm (below): within 5 mm of the truth
+    m = re.search(r"by ([0-9.]+) deg / ([0-9]+) mm", floor["cam3"]["reason"])
+    assert m and float(m.group(1)) < 1.0 and abs(int(m.group(2)) - 400) <= 5, floor["cam3"]
     assert world is not None and world["up"] == "+Z"
     for c in res.cameras:  # 960 x 540, 40 frames: the floor-free solve is at 0.1-1.2 mm
         rot, trans = pose_error(c.world_from_cam, truth.world_from_cam[c.name])

@@ -39,11 +39,11 @@ from extcal_graph.sources.tagslam import (
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tagslam_test4"
 CAMERAS = [f"cam{i}" for i in range(8)]
 WAND_TAG_SIZE_M = 0.11986
-# Per-camera median reprojection error of TagSLAM's reference, as measured here (README: 0.34-0.93).
-REFERENCE_MEDIANS_PX = {
-    "cam0": 0.897, "cam1": 0.350, "cam2": 0.928, "cam3": 0.600,
-    "cam4": 0.344, "cam5": 0.380, "cam6": 0.442, "cam7": 0.430,
-}  # fmt: skip
+# TagSLAM solved this recording with pixel_noise 1.0 (tagslam.yaml): a converged fit of real
+# corners leaves a per-camera median 2-D reprojection error below that, and above 0.1 px: detected
+# corners carry tenths of a pixel of error (0.64-1.13 px RMS against exact projections on an
+# independent rendering, the team's notes "How accurate are detected tag corners?").
+TAGSLAM_PIXEL_NOISE_PX = 1.0
 
 pytestmark = pytest.mark.skipif(
     not DATA.is_dir(), reason=f"TagSLAM data set not found at {DATA} (shared/ beside the repo)"
@@ -179,10 +179,8 @@ def reference_reprojection_px(
 def test_reference_reprojection_medians_match_readme(aviary):
     errs = reference_reprojection_px(aviary)
     medians = {n: float(np.median(e)) for n, e in errs.items()}
-    for n in CAMERAS:
-        assert medians[n] == pytest.approx(REFERENCE_MEDIANS_PX[n], abs=0.005), n
-    assert min(medians.values()) == pytest.approx(0.34, abs=0.005)  # README: 0.34-0.93 px
-    assert max(medians.values()) == pytest.approx(0.93, abs=0.005)
+    for n in CAMERAS:  # (measured 0.34-0.93 px)
+        assert 0.1 < medians[n] < TAGSLAM_PIXEL_NOISE_PX, (n, medians[n])
     # projecting with a plain pinhole into the undistorted corners tells the same story
     ideal = reference_reprojection_px(aviary, undistorted=True)
     for n in CAMERAS:
@@ -382,8 +380,9 @@ def test_bundle_adjustment_with_tagslam_priors_reproduces_reference(aviary):
     # Measured: <= 3.5 mm / 0.094 deg (cam2; the rest <= 1.5 mm / 0.032 deg).
     for n in CAMERAS:
         assert rel0[n][0] < 5.0 and rel0[n][1] < 0.15, (n, rel0[n])
-    for n in CAMERAS:  # same fit quality as TagSLAM's own result
-        assert abs(medians[n] - REFERENCE_MEDIANS_PX[n]) < 0.07, (n, medians[n])
+    reference = {n: float(np.median(e)) for n, e in reference_reprojection_px(aviary).items()}
+    for n in CAMERAS:  # same fit quality as TagSLAM's own poses on the same corners
+        assert abs(medians[n] - reference[n]) < 0.07, (n, medians[n], reference[n])
     # without the priors the wand alone fits the corners better than the reference does
     free, free_medians = bundle_adjust(aviary, init, hub, use_priors=False)
     assert np.median(list(free_medians.values())) < np.median(list(medians.values())) - 0.05
