@@ -54,6 +54,7 @@ MOVING_FAST = ("tests/test_moving.py::test_board_rig_within_1mm_and_0_05deg",)
 PRIORS = "tests/test_priors.py"
 STATIC = ("tests/test_graph_static.py",)
 EDGES = ("tests/test_edges.py",)
+EDGE_GEOMETRY = ("tests/test_edge_geometry.py",)
 
 MUTATIONS = [
     # --- issue 22's table ---------------------------------------------------------------
@@ -62,7 +63,7 @@ MUTATIONS = [
         "extcal_graph/graph/noise.py",
         "    return scale * np.sqrt(n * sb2 + sigma_e**2), single",
         "    return 2.0 * scale * np.sqrt(n * sb2 + sigma_e**2), 2.0 * single",
-        NOISE + STATIC_HONEST,
+        STATIC_HONEST + NOISE,
         "every static graph sigma x2",
     ),
     Mutation(
@@ -80,7 +81,7 @@ MUTATIONS = [
         "                graph.add(make_edge_factor(K, e, sig, huber_k, X(v.cam), O(v.set_index)",
         "                sig = 1.5 * _edge_level(e, edge_sigma) * e.scale\n"
         "                graph.add(make_edge_factor(K, e, sig, huber_k, X(v.cam), O(v.set_index)",
-        ("tests/test_charuco.py",) + MOVING_HONEST,
+        MOVING_HONEST,
         "moving-target pixel sigma x1.5",
     ),
     Mutation(
@@ -185,7 +186,7 @@ MUTATIONS = [
         "extcal_graph/graph/edges.py",
         "    return np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length",  # noqa: E501
         "    return np.column_stack([t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length",  # noqa: E501
-        EDGES,
+        EDGE_GEOMETRY + EDGES,
         "edge normal convention broken (n = [t_y, t_x])",
     ),
     Mutation(
