@@ -392,7 +392,10 @@ MUTATIONS = [
         "extcal_graph/graph/calibrate.py",
         "    inl = np.abs(r - np.median(r)) <= n_sigma * max(sigma, 1e-12)",
         "    inl = np.abs(r) <= n_sigma * max(sigma, 1e-12)",
-        (f"{PRIORS}::test_reported_depth_rmse_recomputed_from_scratch",),
+        (
+            f"{PRIORS}::test_inlier_rmse_centres_its_window_on_the_median",
+            f"{PRIORS}::test_reported_depth_rmse_recomputed_from_scratch",
+        ),
         "inlier_rmse window not centred on the median",
     ),
     Mutation(

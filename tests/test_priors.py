@@ -150,3 +150,21 @@ def test_reported_depth_rmse_recomputed_from_scratch():
         assert c.depth_outlier_fraction == pytest.approx(outliers, abs=1e-9)
         assert 0.03 < outliers < 0.07, outliers
         assert c.depth_rmse_m < 0.02  # inliers: the simulated noise, 1 mm / m^2 x z^2
+
+
+def test_inlier_rmse_centres_its_window_on_the_median():
+    """A camera whose depth residuals sit 10 cm off zero (a depth offset the scale cannot take)
+    with 5 % outliers: the inlier window is centred on the median (docs/gates.md: outliers are
+    beyond 4 robust sigmas), so the RMSE keeps the offset and drops only the outliers; the same
+    figures as the independent implementation above."""
+    from extcal_graph.graph.calibrate import inlier_rmse
+
+    rng = np.random.default_rng(11)
+    r = 0.1 + rng.normal(0, 0.01, 4000)
+    r[:200] += rng.choice([-1, 1], 200) * rng.uniform(0.3, 1.0, 200)
+    rmse, share = inlier_rmse(r)
+    ref_rmse, ref_share = _independent_inlier_rmse(r)
+    assert rmse == pytest.approx(ref_rmse, rel=1e-9)
+    assert share == pytest.approx(ref_share, abs=1e-12)
+    assert share == pytest.approx(0.05, abs=0.002)
+    assert rmse == pytest.approx(np.hypot(0.1, 0.01), rel=0.02)
