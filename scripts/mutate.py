@@ -411,7 +411,9 @@ MUTATIONS = [
         "extcal_graph/graph/moving.py",
         "    return max(float(np.sqrt(np.sum(residuals**2) / (residuals.size * dof))), floor_px)",
         "    return max(float(np.sqrt(np.sum(residuals**2) / residuals.size)), floor_px)",
-        MOVING_FAST + MOVING_HONEST,
+        (f"{PRIORS}::test_moving_pixel_level_recovers_the_simulated_corner_noise",)
+        + MOVING_FAST
+        + MOVING_HONEST,
         "moving sigma level without its dof share",
     ),
     # --- more: readers -----------------------------------------------------------------------

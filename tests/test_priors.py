@@ -168,3 +168,21 @@ def test_inlier_rmse_centres_its_window_on_the_median():
     assert share == pytest.approx(ref_share, abs=1e-12)
     assert share == pytest.approx(0.05, abs=0.002)
     assert rmse == pytest.approx(np.hypot(0.1, 0.01), rel=0.02)
+
+
+def test_moving_pixel_level_recovers_the_simulated_corner_noise():
+    """Moving target with few observations per pose (3 cameras, a board of 2 tags: the poses
+    absorb a large share of the residuals' degrees of freedom): the re-estimated pixel level of
+    the per-corner model equals the simulated 0.2 px. Per-seed spread measured 0.006 px, so the
+    SE of the 6-seed mean is 0.0025 px and the bound is 4 SE = 0.01 px; the level without its
+    dof share reads 0.161 px."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map(1, 2, tag_size_m=0.15)
+    est = []
+    for seed in range(6):
+        obs, _ = simulate_moving_target(board, ring_rig(3, seed), 40, seed, corner_sigma_px=0.2)
+        _, rep = calibrate_moving(obs, board, MovingConfig(corner_model="corners"))
+        est.append(rep.corner_sigma_px)
+    assert abs(np.mean(est) - 0.2) < 0.01, est
