@@ -272,3 +272,24 @@ def test_a_noisier_camera_gets_its_own_larger_level_in_the_graph():
         ratio = np.array(s1) / np.array(s0)
         others = np.delete(ratio, 2)
         assert ratio[2] > 1.3 * others.max(), (seed, ratio)
+
+
+def test_core_only_mean_square_corrects_for_the_absorbed_parameters():
+    """The core (MAD) scale of residuals after a least-squares fit of p parameters reads the
+    residual scale, sqrt((n - p) / n) of the truth for n residuals; the estimate scales it back
+    by n / (n - p). Here n = 800 means, p = 200: without the correction it reads 25 % low.
+    SE of a MAD-based variance: 2 x 1.167 v / sqrt(n - p) per draw, 4 SE over 20 draws = 4.7 %."""
+    rng = np.random.default_rng(90)
+    sigma_b, sigma_e, n, G, p, R = 0.4, 0.5, 5, 400, 200, 20
+    v = sigma_b**2 + sigma_e**2 / n
+    est = []
+    for _ in range(R):
+        x, g = _groups(rng, [n] * G, sigma_b, sigma_e, 2)
+        m = group_means(x, g).reshape(-1)
+        X = rng.normal(size=(m.size, p))
+        fit = X @ np.linalg.lstsq(X, m, rcond=None)[0]
+        ms, dof = systematic_mean_square(x - fit.reshape(G, 2)[g], g, sigma_e, p, core_only=True)
+        assert dof == G * 2 - p
+        est.append(ms + sigma_e**2 / n)  # the variance of the means, before the subtraction
+    se = 2 * 1.167 * v / np.sqrt((G * 2 - p) * R)
+    assert abs(np.mean(est) - v) < 4 * se, (np.mean(est), v, se)
