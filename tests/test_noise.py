@@ -282,12 +282,12 @@ def test_core_only_mean_square_corrects_for_the_absorbed_parameters():
     rng = np.random.default_rng(90)
     sigma_b, sigma_e, n, G, p, R = 0.4, 0.5, 5, 400, 200, 20
     v = sigma_b**2 + sigma_e**2 / n
+    X = rng.normal(size=(G * 2, p))
+    hat = X @ np.linalg.pinv(X)  # the least-squares fit of the means, one design for all draws
     est = []
     for _ in range(R):
         x, g = _groups(rng, [n] * G, sigma_b, sigma_e, 2)
-        m = group_means(x, g).reshape(-1)
-        X = rng.normal(size=(m.size, p))
-        fit = X @ np.linalg.lstsq(X, m, rcond=None)[0]
+        fit = hat @ group_means(x, g).reshape(-1)
         ms, dof = systematic_mean_square(x - fit.reshape(G, 2)[g], g, sigma_e, p, core_only=True)
         assert dof == G * 2 - p
         est.append(ms + sigma_e**2 / n)  # the variance of the means, before the subtraction
