@@ -17,8 +17,8 @@ from pathlib import Path
 
 import cv2
 
-from extcal_graph.boards import board_image, board_marker_map, opencv_board
 from extcal_graph.markers import save_marker_map
+from extcal_graph.markers.boards import board_image, board_marker_map, opencv_board
 
 
 def main(argv: list[str] | None = None) -> int:

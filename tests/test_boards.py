@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from extcal_graph.boards import board_image, board_marker_map, opencv_board
 from extcal_graph.detect import DetectConfig, detect_tags
 from extcal_graph.markers import load_marker_map, save_marker_map
+from extcal_graph.markers.boards import board_image, board_marker_map, opencv_board
 
 
 @pytest.mark.parametrize(

@@ -10,7 +10,6 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from extcal_graph.boards import board_image, board_marker_map, opencv_board
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.detect import DetectConfig, detect_charuco_corners, detect_tags
 from extcal_graph.errors import InputError
@@ -23,6 +22,7 @@ from extcal_graph.markers import (
     load_marker_map,
     save_marker_map,
 )
+from extcal_graph.markers.boards import board_image, board_marker_map, opencv_board
 from extcal_graph.pipeline import PipelineConfig, observe
 from extcal_graph.sim.moving import ring_rig, simulate_moving_target
 from extcal_graph.sources.base import Frame, InMemoryStream

@@ -14,14 +14,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from extcal_graph.box_print import (
-    face_figure,
-    main,
-    make_box_files,
-    parse_face_ids,
-    tag_cells,
-    write_box_pdf,
-)
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.markers import (
     BOX_FACE_FRAMES,
@@ -35,6 +27,14 @@ from extcal_graph.markers import (
     save_marker_map,
     tag_corners_on_face,
     validate_marker_map,
+)
+from extcal_graph.markers.box_print import (
+    face_figure,
+    main,
+    make_box_files,
+    parse_face_ids,
+    tag_cells,
+    write_box_pdf,
 )
 
 CORNERS_T = pa.list_(pa.list_(pa.list_(pa.float64())))

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.detect.tags import TagDetections, to_grey
+from extcal_graph.markers.boards import charuco_board_from_spec
 
 
 @dataclass
@@ -30,8 +31,6 @@ class ChessboardCorners:
 
 @functools.lru_cache(maxsize=16)
 def _charuco_detector(spec) -> cv2.aruco.CharucoDetector:
-    from extcal_graph.boards import charuco_board_from_spec
-
     params = cv2.aruco.DetectorParameters()
     # The saddle points are refined by cv2.cornerSubPix inside detectBoard: iterate to 0.01 px
     # (OpenCV stops at 0.1 px by default).

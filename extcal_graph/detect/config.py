@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import cv2
 
 from extcal_graph.errors import ConfigError
+from extcal_graph.markers.dictionary import cells_across, dictionary_names
+
+__all__ = ["INVERTED_CHOICES", "REFINEMENTS", "DetectConfig", "cells_across", "dictionary_names"]
 
 REFINEMENTS = ("edges", "subpix", "none", "contour", "apriltag")
 INVERTED_CHOICES = ("auto", "true", "false")
-
-
-def dictionary_names() -> list[str]:
-    """All predefined OpenCV dictionary names, e.g. DICT_APRILTAG_36h11, DICT_4X4_1000."""
-    return sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
 
 
 @dataclass(frozen=True)
@@ -114,10 +111,3 @@ class DetectConfig:
                 "detect.edge_profile_step_px and detect.edge_blur_margin_px must be > 0",
                 "use the defaults 0.5 and 2.0",
             )
-
-
-@functools.lru_cache(maxsize=16)
-def cells_across(dictionary: str) -> int:
-    """Bit cells across the outer black square (data cells + the one-cell black border)."""
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    return int(d.markerSize) + 2

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from extcal_graph.markers import CharucoSpec, MarkerFace, MarkerMap
+from extcal_graph.markers.map import CharucoSpec, MarkerFace, MarkerMap
 
 
 def _dictionary(name: str):

@@ -22,34 +22,16 @@ from matplotlib.patches import PathPatch, Rectangle
 from matplotlib.path import Path as MplPath
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.detect import cells_across, dictionary_names
 from extcal_graph.errors import ConfigError, ExitCode, InputError
-from extcal_graph.markers import (
-    BOX_FACE_FRAMES,
-    DEFAULT_BOX_IDS,
-    MarkerMap,
-    box_marker_map,
-    marker_map_summary,
-    save_marker_map,
-)
+from extcal_graph.markers.dictionary import aruco_dictionary, cells_across
+from extcal_graph.markers.map import BOX_FACE_FRAMES, DEFAULT_BOX_IDS, MarkerMap, box_marker_map
+from extcal_graph.markers.parquet import marker_map_summary, save_marker_map
 
 logger = logging.getLogger(__name__)
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
 MM_PER_INCH = 25.4
 SCALE_BAR_MM = 100.0
-
-
-def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
-    """The OpenCV predefined dictionary called `name` (e.g. DICT_APRILTAG_36h11)."""
-    value = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
-    if not isinstance(value, int):
-        raise ConfigError(
-            None,
-            f"unknown tag dictionary '{name}'",
-            f"use one of OpenCV's predefined dictionaries: {', '.join(dictionary_names())}",
-        )
-    return cv2.aruco.getPredefinedDictionary(value)
 
 
 def parse_face_ids(text: str) -> dict[str, int]:
