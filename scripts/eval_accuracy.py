@@ -16,8 +16,8 @@ import argparse
 import json
 import time
 
+from extcal_graph.bench.accuracy import run_seed, summarise
 from extcal_graph.pipeline import PipelineConfig
-from extcal_graph.sim.evaluate import run_seed, summarise
 
 
 def main() -> None:

@@ -41,11 +41,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.gates import GateConfig
 from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map
 from extcal_graph.observations import CameraObservations
-from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
+from extcal_graph.pipeline import PipelineConfig
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations, visible_tags
 from extcal_graph.sim.rig import RigSpec, default_rig
 
@@ -127,24 +128,18 @@ def observations_fast(case: FaultCase, frames: int) -> list[CameraObservations]:
 
 
 def observations_rendered(case: FaultCase, frames: int, cfg: PipelineConfig):
-    from extcal_graph.sim import SimConfig, simulate_session
     from extcal_graph.sources.base import InMemoryStream
 
-    session = simulate_session(case.real_map, case.rig, SimConfig(n_frames=frames, seed=case.seed))
-    streams = [
-        InMemoryStream(s.name, scaled_focal(s.intrinsics, case.focal_factor[s.name]),
-                       s.frame_list, s.serial) if s.name in case.focal_factor else s
-        for s in session.streams
-    ]  # fmt: skip
-    return observe(streams, cfg)
+    def with_focal_fault(streams):
+        return [
+            InMemoryStream(s.name, scaled_focal(s.intrinsics, case.focal_factor[s.name]),
+                           s.frame_list, s.serial) if s.name in case.focal_factor else s
+            for s in streams
+        ]  # fmt: skip
 
-
-def world_axis_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(translation error mm, rotation error deg) per world axis, as the sigmas are given."""
-    d_mm = (est[:3, 3] - truth[:3, 3]) * 1e3
-    dR = est[:3, :3] @ truth[:3, :3].T  # world-frame rotation error
-    rv = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2.0
-    return d_mm, np.degrees(np.arcsin(np.clip(rv, -1.0, 1.0)))
+    _, obs = render_and_observe(case.real_map, case.rig, frames, case.seed, cfg,
+                                streams_of=with_focal_fault)  # fmt: skip
+    return obs
 
 
 def _per_camera(value: float | dict, name: str) -> float | None:
@@ -157,15 +152,17 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
              rendered: bool = False) -> list[dict]:  # fmt: skip
     """Calibrate one faulty rig with the nominal map: one row per camera."""
     obs = observations_rendered(case, frames, cfg) if rendered else observations_fast(case, frames)
-    result, gates = calibrate_from_observations(obs, nominal, cfg)
+    truth = {c.name: c.world_from_cam for c in case.rig.cameras}
+    result, _, cams = calibrate_and_compare(obs, nominal, truth, cfg)
     g = cfg.gates
     rows = []
-    for cam in result.cameras:
+    for cmp in cams:
+        cam, gate = cmp.camera, cmp.gate
         row = {"fault": case.fault, "seed": case.seed, "camera": cam.name, "detail": case.detail,
-               "faulty": cam.name in case.faulty, "passed": gates[cam.name].passed,
-               "reasons": gates[cam.name].failed, "solved": cam.marginal is not None}  # fmt: skip
-        if cam.marginal is not None:
-            et, er = world_axis_errors(cam.world_from_cam, case.rig.camera(cam.name).world_from_cam)
+               "faulty": cam.name in case.faulty, "passed": gate.passed,
+               "reasons": gate.failed, "solved": cam.marginal is not None}  # fmt: skip
+        if cmp.errors is not None:
+            et, er = cmp.errors.trans_err_axes_mm, cmp.errors.rot_err_axes_deg
             st, sr = cam.marginal.sigma_trans_mm, cam.marginal.sigma_rot_deg
             exceeds = bool(np.max(np.abs(et)) > 3 * g.max_sigma_trans_mm
                            or np.max(np.abs(er)) > 3 * g.max_sigma_rot_deg)  # fmt: skip

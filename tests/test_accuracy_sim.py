@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from extcal_graph.bench.accuracy import run_seed, summarise
 from extcal_graph.pipeline import PipelineConfig
-from extcal_graph.sim.evaluate import run_seed, summarise
 
 SEEDS = range(100, 108)
 

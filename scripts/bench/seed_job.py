@@ -46,19 +46,17 @@ def _atomic_write(path: Path, write) -> None:
 def _errors(est: np.ndarray | None, true: np.ndarray) -> dict:
     """Errors of world_from_cam against the truth: norms, world-axis vectors, GTSAM tangent."""
     from extcal_graph.baselines.crlb import tangent_error
-    from extcal_graph.geometry import pose_error
+    from extcal_graph.bench.harness import pose_errors
 
     if est is None:
         return {"solved": False}
-    rot_deg, trans_m = pose_error(est, true)
-    dR = true[:3, :3] @ est[:3, :3].T
-    rv = np.degrees(np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2)
+    e = pose_errors(est, true)
     return {
         "solved": True,
-        "rot_err_deg": rot_deg,
-        "trans_err_mm": trans_m * 1e3,
-        "trans_err_axes_mm": ((est[:3, 3] - true[:3, 3]) * 1e3).tolist(),
-        "rot_err_axes_deg": rv.tolist(),
+        "rot_err_deg": e.rot_err_deg,
+        "trans_err_mm": e.trans_err_mm,
+        "trans_err_axes_mm": e.trans_err_axes_mm.tolist(),
+        "rot_err_axes_deg": e.rot_err_axes_deg.tolist(),
         "tangent_err": tangent_error(est, true).tolist(),
     }
 
@@ -101,10 +99,10 @@ def _legacy_rows(obs, mm, truth, variants: dict, seed: int, label_suffix: str = 
 
 def _graph_rows(obs, mm, truth, pcfg, seed: int, name: str) -> tuple[list[dict], object]:
     from extcal_graph.baselines.crlb import nees
-    from extcal_graph.pipeline import calibrate_from_observations
+    from extcal_graph.bench.harness import calibrate_and_compare
 
     t0 = time.perf_counter()
-    res, gates = calibrate_from_observations(obs, mm, pcfg)
+    res, gates, _ = calibrate_and_compare(obs, mm, truth, pcfg)
     wall = time.perf_counter() - t0
     rows = []
     for c in res.cameras:
@@ -230,11 +228,12 @@ def run_seed(cfg: DictConfig) -> dict:
         edge_error_stats,
     )
     from extcal_graph.baselines.legacy import VARIANTS
+    from extcal_graph.bench.harness import render_session
     from extcal_graph.detect import DetectConfig
     from extcal_graph.graph.build import GraphConfig
     from extcal_graph.markers import box_marker_map
     from extcal_graph.pipeline import PipelineConfig, observe
-    from extcal_graph.sim import SimConfig, default_rig, simulate_session, spare_print_distractor
+    from extcal_graph.sim import default_rig, spare_print_distractor
     from extcal_graph.sim.faults import inject_outlier_corners
 
     seed = int(cfg.seed)
@@ -243,7 +242,7 @@ def run_seed(cfg: DictConfig) -> dict:
     mm = box_marker_map()
     rig = default_rig(mm, int(cfg.cameras), seed)
     t0 = time.perf_counter()
-    sess = simulate_session(mm, rig, SimConfig(n_frames=int(cfg.frames), seed=seed))
+    sess = render_session(mm, rig, int(cfg.frames), seed)
     timings["render"] = time.perf_counter() - t0
     truth = sess.truth.world_from_cam
     scale = sess.truth.depth_scale
@@ -320,11 +319,7 @@ def run_seed(cfg: DictConfig) -> dict:
             ),
         ]
         for n in cfg.robustness.distractors:
-            s2 = simulate_session(
-                mm,
-                rig,
-                SimConfig(n_frames=int(cfg.frames), seed=seed, distractors=tuple(prints[: int(n)])),
-            )
+            s2 = render_session(mm, rig, int(cfg.frames), seed, prints[: int(n)])
             o = observe(s2.streams, pcfg)
             faults += _fault_rows(o, mm, truth, pcfg, methods, seed, "duplicate_id_prints", int(n))
         timings["robustness"] = time.perf_counter() - t0

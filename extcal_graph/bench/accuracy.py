@@ -1,50 +1,45 @@
-"""Evaluate the whole pipeline against simulator truth: per-camera errors, normalised errors
-(error / reported sigma), coverage. Used by scripts/eval_accuracy.py and the accuracy tests."""
+"""Accuracy and sigma honesty of the whole pipeline against simulator truth: per-camera rows
+and their summary (docs/accuracy.md; scripts/eval_accuracy.py and tests/test_accuracy_sim.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from extcal_graph.geometry import pose_error
+from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
 from extcal_graph.markers import box_marker_map
-from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
-from extcal_graph.sim import SimConfig, default_rig, simulate_session, spare_print_distractor
+from extcal_graph.pipeline import PipelineConfig
+from extcal_graph.sim import default_rig, spare_print_distractor
 from extcal_graph.sim.faults import inject_outlier_corners
 
 
 def run_seed(
     seed: int, frames: int, faults: bool, cfg: PipelineConfig, n_cameras: int = 4
 ) -> list[dict]:
-    """Render the default rig for `seed`, calibrate, compare with the truth (one row per camera)."""
+    """Render the default rig for `seed`, calibrate, compare with the truth (one row per camera).
+
+    faults: a spare print of a tag on the floor (duplicate id) and 15 % outlier corners."""
     mm = box_marker_map()
     rig = default_rig(mm, n_cameras, seed)
     distractors = (spare_print_distractor(mm, rig, seed=seed),) if faults else ()
-    sess = simulate_session(mm, rig, SimConfig(n_frames=frames, seed=seed, distractors=distractors))
-    obs = observe(sess.streams, cfg)
+    sess, obs = render_and_observe(mm, rig, frames, seed, cfg, distractors)
     if faults:
         inject_outlier_corners(obs, 0.15, seed)
-    result, gates = calibrate_from_observations(obs, mm, cfg)
+    _, _, cams = calibrate_and_compare(obs, mm, sess.truth.world_from_cam, cfg)
     rows = []
-    for c in result.cameras:
-        T = sess.truth.world_from_cam[c.name]
+    for cmp in cams:
+        c, e = cmp.camera, cmp.errors
         row = {
             "seed": seed,
             "camera": c.name,
-            "passed": gates[c.name].passed,
-            "reasons": gates[c.name].failed,
+            "passed": cmp.gate.passed,
+            "reasons": cmp.gate.failed,
         }
-        if c.world_from_cam is not None and c.marginal is not None:
-            rot_deg, trans_m = pose_error(c.world_from_cam, T)
-            d_mm = (c.world_from_cam[:3, 3] - T[:3, 3]) * 1e3
-            dR = T[:3, :3] @ c.world_from_cam[:3, :3].T  # world-frame rotation error
-            rv = np.degrees(
-                np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / 2
-            )
+        if e is not None:
             row.update(
-                rot_err_deg=rot_deg,
-                trans_err_mm=trans_m * 1e3,
-                trans_err_axes_mm=d_mm.tolist(),
-                rot_err_axes_deg=rv.tolist(),
+                rot_err_deg=e.rot_err_deg,
+                trans_err_mm=e.trans_err_mm,
+                trans_err_axes_mm=e.trans_err_axes_mm.tolist(),
+                rot_err_axes_deg=e.rot_err_axes_deg.tolist(),
                 sigma_trans_mm=c.marginal.sigma_trans_mm.tolist(),
                 sigma_rot_deg=c.marginal.sigma_rot_deg.tolist(),
                 reprojection_rmse_px=c.reprojection_rmse_px,
@@ -56,6 +51,7 @@ def run_seed(
 
 
 def summarise(rows: list[dict]) -> dict:
+    """Error quantiles, 3-sigma coverage and normalised errors over the solved cameras."""
     ok = [r for r in rows if "trans_err_mm" in r]
     t = np.array([r["trans_err_mm"] for r in ok])
     rdeg = np.array([r["rot_err_deg"] for r in ok])
