@@ -16,7 +16,7 @@ from extcal_graph.config import pipeline_config
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
-from extcal_graph.pipeline import RunResult, calibrate, calibrate_with_ground
+from extcal_graph.pipeline import RunResult, calibrate_with_ground, observe
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
 from extcal_graph.report.json_out import result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
@@ -24,7 +24,8 @@ from extcal_graph.report.summary import summary_table
 log = logging.getLogger("extcal_graph")
 
 
-def _conf_dir() -> str:
+def conf_dir() -> str:
+    """The Hydra configuration folder (conf/ in a checkout, _conf in a wheel)."""
     here = Path(__file__).resolve().parent
     for cand in (here.parent / "conf", here / "_conf"):
         if (cand / "config.yaml").is_file():
@@ -37,7 +38,7 @@ def load_markers(cfg: DictConfig) -> MarkerMap:
     built-in box."""
     path = cfg.markers.get("path")
     if path and str(path).endswith((".yaml", ".yml")):
-        from extcal_graph.sources.tagslam import read_tagslam_body
+        from extcal_graph.observations.tagslam import read_tagslam_body
 
         return read_tagslam_body(Path(path), str(cfg.markers.get("body") or "wand"))
     if path:
@@ -48,18 +49,10 @@ def load_markers(cfg: DictConfig) -> MarkerMap:
 
 
 def load_detections(cfg: DictConfig) -> list:
-    """source=detections: observations straight from another tool's detections."""
-    from extcal_graph.sources.detections import (
-        detections_to_observations,
-        read_apriltag_bag,
-        read_detections_parquet,
-    )
+    """source=detections: the observations layer read from another tool's detections."""
+    from extcal_graph.observations.detections import read_detection_observations
 
-    path = _source_path(cfg)
-    intr = cfg.source.get("intrinsics")
-    intr = Path(intr) if intr else None
-    reader = read_detections_parquet if str(path).endswith(".parquet") else read_apriltag_bag
-    return detections_to_observations(reader(Path(path), intr))
+    return read_detection_observations(_source_path(cfg), cfg.source.get("intrinsics"))
 
 
 def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
@@ -132,22 +125,29 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
     pcfg = pipeline_config(cfg)
-    if cfg.source.kind == "detections":
+    if cfg.source.kind == "detections":  # the observations layer, read from a file
         stages.begin("reading the detections", "detections read")
         observations = load_detections(cfg)
         inputs = {"source": "detections", "path": str(cfg.source.path)}
+        timings: dict = {}
         stages.begin(f"solving ({len(observations)} cameras)",
                      f"{len(observations)} cameras solved")  # fmt: skip
-        result, gates, world, extra = calibrate_with_ground(observations, marker_map, pcfg)
-        run_result = RunResult(result, gates, observations, dict(result.timings_s), world, extra)
-    else:
+    else:  # image streams -> sync / detect / depth sampling -> the observations layer
         stages.begin("opening the recording", "recording opened")
         streams, inputs = open_streams(cfg, marker_map)
         stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
                      f"{len(streams)} cameras read, detected and solved")  # fmt: skip
         totals = stream_totals(streams, pcfg.collect.max_frames)
+        t_obs = time.perf_counter()
         with Progress("reading + detecting", totals) as progress:
-            run_result = calibrate(streams, marker_map, pcfg, progress=progress)
+            observations = observe(streams, pcfg, progress, marker_map)
+        timings = {"read_detect": time.perf_counter() - t_obs}
+    # one path from the observations on: graph -> ground -> gates
+    with stage("solving"):
+        result, gates, world, extra = calibrate_with_ground(observations, marker_map, pcfg)
+    run_result = RunResult(
+        result, gates, observations, {**timings, **result.timings_s}, world, extra
+    )
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     out = cfg.output.get("json")
@@ -206,7 +206,7 @@ def run_guarded(cfg: DictConfig) -> int:
         return int(ExitCode.INTERRUPTED)
 
 
-@hydra.main(version_base="1.3", config_path=_conf_dir(), config_name="config")
+@hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")
 def _hydra_main(cfg: DictConfig) -> None:
     if cfg.get("debug"):
         logging.getLogger("extcal_graph").setLevel(logging.DEBUG)

@@ -103,9 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     print("equivalent: extcal-graph " + " ".join(overrides), file=sys.stderr)
-    from extcal_graph.cli import _conf_dir, run_guarded
+    from extcal_graph.cli import conf_dir, run_guarded
 
-    with initialize_config_dir(config_dir=_conf_dir(), version_base="1.3"):
+    with initialize_config_dir(config_dir=conf_dir(), version_base="1.3"):
         cfg = compose(config_name="config", overrides=overrides)
     return run_guarded(cfg)
 

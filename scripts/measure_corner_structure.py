@@ -19,8 +19,8 @@ from extcal_graph.graph.edges import temporal_edge_correlation
 
 
 def _tagslam(path: Path):
-    from extcal_graph.sources.detections import detections_to_observations, read_apriltag_bag
-    from extcal_graph.sources.tagslam import read_tagslam_body
+    from extcal_graph.observations.detections import detections_to_observations, read_apriltag_bag
+    from extcal_graph.observations.tagslam import read_tagslam_body
 
     obs = detections_to_observations(
         read_apriltag_bag(path / "tag_detections.bag.bz2", path / "cameras.yaml")

@@ -19,7 +19,7 @@ import pytest
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError, NoDataError
 from extcal_graph.geometry import make_pose, project_points, rodrigues
-from extcal_graph.sources.detections import (
+from extcal_graph.observations.detections import (
     APRILTAG_MSG_DEFINITIONS,
     CameraDetections,
     DetectionRecord,
@@ -31,8 +31,8 @@ from extcal_graph.sources.detections import (
     read_detections_parquet,
     write_detections_parquet,
 )
-from extcal_graph.sources.kalibr_yaml import read_cameras_yaml, read_cameras_yaml_entries
-from extcal_graph.sources.tagslam import tagslam_tag_corners_m
+from extcal_graph.observations.kalibr_yaml import read_cameras_yaml, read_cameras_yaml_entries
+from extcal_graph.observations.tagslam import tagslam_tag_corners_m
 from extcal_graph.undistort import distort_pixels, ideal_pinhole, undistort_corners_px
 
 # cam0 of the TagSLAM aviary data set: strong barrel distortion (k1 = -0.2) at 1920x1200.
@@ -331,7 +331,7 @@ def _write_ros1_bag(path: Path, with_info: bool = True, topic_fmt: str = "/rig/{
 def _write_ros2_bag(path: Path) -> Path:
     from rosbags.rosbag2 import Writer
 
-    from extcal_graph.sources.detections import apriltag_typestore
+    from extcal_graph.observations.detections import apriltag_typestore
 
     store = apriltag_typestore()
     with Writer(path, version=8) as w:

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
-from extcal_graph.sources.detections import detections_to_observations, read_apriltag_bag
-from extcal_graph.sources.tagslam import (
+from extcal_graph.observations.detections import detections_to_observations, read_apriltag_bag
+from extcal_graph.observations.tagslam import (
     read_tagslam_body,
     read_tagslam_reference,
     relative_pose_differences,

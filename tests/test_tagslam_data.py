@@ -19,13 +19,13 @@ import pytest
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
-from extcal_graph.sources.detections import (
+from extcal_graph.observations.detections import (
     CameraDetections,
     detections_to_observations,
     read_apriltag_bag,
 )
-from extcal_graph.sources.kalibr_yaml import read_cameras_yaml
-from extcal_graph.sources.tagslam import (
+from extcal_graph.observations.kalibr_yaml import read_cameras_yaml
+from extcal_graph.observations.tagslam import (
     CameraPosePrior,
     TagSlamReference,
     apriltag_object_corners_m,

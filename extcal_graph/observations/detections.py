@@ -30,8 +30,8 @@ import pyarrow.parquet as pq
 from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError, NoDataError
-from extcal_graph.observations import CameraObservations, FrameObservation
-from extcal_graph.sources.kalibr_yaml import read_cameras_yaml_entries
+from extcal_graph.observations.data import CameraObservations, FrameObservation
+from extcal_graph.observations.kalibr_yaml import read_cameras_yaml_entries
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
 
 # AprilTag detectors (UMich apriltag 3; MIT/Kaess as in TagSLAM) report the corners
@@ -650,3 +650,14 @@ def detections_to_observations(cameras: list[CameraDetections]) -> list[CameraOb
             )
         )
     return out
+
+
+def read_detection_observations(
+    path: str | Path, intrinsics_path: str | Path | None = None
+) -> list[CameraObservations]:
+    """source=detections: the observations of a detections parquet (`.parquet`) or of a ROS 1/2
+    bag of AprilTag detections (anything else), intrinsics from the file or `intrinsics_path`."""
+    path = Path(path)
+    intr = Path(intrinsics_path) if intrinsics_path else None
+    reader = read_detections_parquet if str(path).endswith(".parquet") else read_apriltag_bag
+    return detections_to_observations(reader(path, intr))

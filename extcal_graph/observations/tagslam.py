@@ -17,12 +17,12 @@ import numpy as np
 from extcal_graph.errors import InputError
 from extcal_graph.geometry import invert_pose, make_pose, pose_error, rodrigues, transform_points
 from extcal_graph.markers import MarkerFace, MarkerMap
-from extcal_graph.sources.detections import (
+from extcal_graph.observations.detections import (
     APRILTAG_TO_OPENCV_CORNERS,
     decompressed_path,
     open_bag_reader,
 )
-from extcal_graph.sources.kalibr_yaml import load_yaml
+from extcal_graph.observations.kalibr_yaml import load_yaml
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 STATIC_TOLERANCE_M = 1e-6  # a "static" transform may not move more than this between messages
