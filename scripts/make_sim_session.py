@@ -1,77 +1,11 @@
-"""Simulate a rig looking at the tagged box and write it in the open folder format.
+"""Thin wrapper of the `extcal-graph-sim` console script (extcal_graph/tools/sim_cli.py):
 
-    uv run python scripts/make_sim_session.py OUT_DIR [--cameras 4 --frames 10 --seed 0]
-
-OUT_DIR gets one folder per camera (camera.json, frames.csv, image/, depth/, confidence/),
-truth.json (true poses, depth scales, clock offsets, true corner pixels) and marker_map.parquet.
-See docs/simulator.md for the model.
+    uv run extcal-graph-sim OUT_DIR [--cameras 4 --frames 10 --seed 0]
 """
 
-from __future__ import annotations
-
-import argparse
 import sys
-import time
-from pathlib import Path
 
-from extcal_graph.markers import box_marker_map, load_marker_map
-from extcal_graph.sim import SimConfig, default_rig, simulate_session, spare_print_distractor
-from extcal_graph.sim.export import write_sim_session
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Write a simulated session (open folder format).")
-    ap.add_argument("out_dir", type=Path)
-    ap.add_argument("--cameras", type=int, default=4)
-    ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--marker-map", type=Path, default=None, help="parquet (default: 600 mm box)")
-    ap.add_argument("--scale", type=float, default=1.0, help="resolution factor (0.5: 960x540)")
-    ap.add_argument("--blur", type=float, default=SimConfig.blur_sigma_px, help="sigma, px")
-    ap.add_argument("--noise", type=float, default=SimConfig.noise_grey, help="sigma, grey levels")
-    ap.add_argument("--no-depth", action="store_true")
-    ap.add_argument("--color", action="store_true", help="BGR images instead of grey")
-    ap.add_argument("--depth-scale-sigma", type=float, default=0.0, help="per-camera bias sigma")
-    ap.add_argument("--jitter-ms", type=float, default=SimConfig.timestamp_jitter_ns / 1e6)
-    ap.add_argument("--dropped", type=float, default=0.0, help="fraction of dropped frames")
-    ap.add_argument("--distractor", action="store_true", help="a spare print on the floor")
-    ap.add_argument("--depth-format", choices=["npy", "png"], default="npy")
-    ap.add_argument("--overwrite", action="store_true")
-    args = ap.parse_args(argv)
-
-    from extcal_graph.camera import zed2i_1080p
-
-    marker_map = load_marker_map(args.marker_map) if args.marker_map else box_marker_map()
-    intr = zed2i_1080p() if args.scale == 1.0 else zed2i_1080p().scaled(args.scale)
-    rig = default_rig(
-        marker_map,
-        n_cameras=args.cameras,
-        seed=args.seed,
-        intrinsics=intr,
-        depth_scale_sigma=args.depth_scale_sigma,
-    )
-    distractors = (
-        (spare_print_distractor(marker_map, rig, seed=args.seed),) if args.distractor else ()
-    )
-    config = SimConfig(
-        n_frames=args.frames,
-        seed=args.seed,
-        blur_sigma_px=args.blur,
-        noise_grey=args.noise,
-        with_depth=not args.no_depth,
-        color=args.color,
-        timestamp_jitter_ns=args.jitter_ms * 1e6,
-        dropped_frame_fraction=args.dropped,
-        distractors=distractors,
-        lazy=True,  # frames are drawn while they are written: bounded memory
-    )
-    t0 = time.perf_counter()
-    session = simulate_session(marker_map, rig, config)
-    write_sim_session(args.out_dir, session, args.depth_format, args.overwrite)
-    seen = {n: sorted(c) for n, c in session.truth.corners_px.items()}
-    print(f"wrote {args.out_dir} in {time.perf_counter() - t0:.1f} s; tags seen: {seen}")
-    return 0
-
+from extcal_graph.tools.sim_cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -30,12 +30,12 @@ from extcal_graph.markers import (
 )
 from extcal_graph.markers.box_print import (
     face_figure,
-    main,
     make_box_files,
     parse_face_ids,
     tag_cells,
     write_box_pdf,
 )
+from extcal_graph.tools.map_cli import main as map_main
 
 CORNERS_T = pa.list_(pa.list_(pa.list_(pa.float64())))
 PT_PER_MM = 72.0 / 25.4
@@ -88,7 +88,7 @@ def _assert_maps_equal(a: MarkerMap, b: MarkerMap) -> None:
 
 def test_missing_file_and_directory(tmp_path):
     err = _load_error(tmp_path / "nope.parquet")
-    assert "not found" in err.problem and "make_box_map.py" in err.fix
+    assert "not found" in err.problem and "extcal-graph-map box" in err.fix
     err = _load_error(tmp_path)
     assert "directory" in err.problem
 
@@ -656,8 +656,9 @@ def test_make_box_files_and_cli(tmp_path, capsys):
     assert loaded.dictionary == "DICT_4X4_50" and loaded.tag_size_m(1) == pytest.approx(0.4)
     assert len(_page_sizes_pt(tmp_path / "faces.pdf")) == 2
 
-    code = main(
+    code = map_main(
         [
+            "box",
             "--out",
             str(tmp_path / "cli" / "b.parquet"),
             "--box-size-mm",
@@ -672,7 +673,9 @@ def test_make_box_files_and_cli(tmp_path, capsys):
     sizes = _page_sizes_pt(tmp_path / "cli" / "b_faces.pdf")
     np.testing.assert_allclose(sizes, [(300 * PT_PER_MM,) * 2] * 6)
 
-    code = main(["--out", str(tmp_path / "x.parquet"), "--tag-size-mm", "650", "--no-pdf"])
+    code = map_main(
+        ["box", "--out", str(tmp_path / "x.parquet"), "--tag-size-mm", "650", "--no-pdf"]
+    )
     assert code == ExitCode.USAGE
     assert "does not fit on a 600 mm face" in capsys.readouterr().err
     assert not (tmp_path / "x.parquet").exists()

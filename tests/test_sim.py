@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
+from extcal_graph.camera import zed2i_1080p
 from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map, tag_corners_on_face
 from extcal_graph.sim import (
     RigSpec,
@@ -308,25 +308,3 @@ def test_truth_json_roundtrip(box):
         for i, c in truth.corners_px[name].items():
             np.testing.assert_allclose(back.corners_px[name][i], c)
     assert back.floor_offset_m == pytest.approx(-0.3)
-
-
-def test_make_sim_session_writes_open_format(tmp_path, box):
-    folder = pytest.importorskip("extcal_graph.sources.folder")
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "make_sim_session.py"
-    spec = importlib.util.spec_from_file_location("make_sim_session", script)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    out = tmp_path / "sess"
-    assert mod.main([str(out), "--cameras", "2", "--frames", "2", "--scale", "0.25"]) == 0
-    streams = folder.open_session(out)
-    truth = SimTruth.from_json(json.loads((out / "truth.json").read_text()))
-    assert sorted(s.name for s in streams) == sorted(truth.world_from_cam)
-    from extcal_graph.markers import load_marker_map
-
-    assert sorted(load_marker_map(out / "marker_map.parquet").ids) == sorted(box.ids)
-    frame = next(iter(streams[0].frames()))
-    assert frame.image.shape == (270, 480) and frame.depth_m.dtype == np.float32
-    assert isinstance(streams[0].intrinsics, PinholeIntrinsics)

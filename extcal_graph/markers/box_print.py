@@ -1,4 +1,4 @@
-"""Marker map and printable true-scale faces of a tagged box (logic of scripts/make_box_map.py).
+"""Marker map and printable true-scale faces of a tagged box (logic of `extcal-graph-map box`).
 
 Each PDF page is one face, page size = face size, so a page trimmed to its edge fits the face.
 The tag is drawn as exact vector squares (one filled path, no raster): its black square is exactly
@@ -8,9 +8,7 @@ corners TL, TR, BR, BL on paper are those of the marker map when glued upright.
 
 from __future__ import annotations
 
-import argparse
 import logging
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,10 +20,10 @@ from matplotlib.patches import PathPatch, Rectangle
 from matplotlib.path import Path as MplPath
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.errors import ConfigError, ExitCode, InputError
+from extcal_graph.errors import ConfigError
 from extcal_graph.markers.dictionary import aruco_dictionary, cells_across
 from extcal_graph.markers.map import BOX_FACE_FRAMES, DEFAULT_BOX_IDS, MarkerMap, box_marker_map
-from extcal_graph.markers.parquet import marker_map_summary, save_marker_map
+from extcal_graph.markers.parquet import save_marker_map
 
 logger = logging.getLogger(__name__)
 
@@ -235,53 +233,3 @@ def make_box_files(
     if pdf is not None:
         write_box_pdf(pdf, box_size_mm, tag_size_mm, dictionary_name, ids)
     return marker_map
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line of scripts/make_box_map.py; returns the process exit code."""
-    default_ids = ",".join(f"{f}={i}" for f, i in DEFAULT_BOX_IDS.items())
-    parser = argparse.ArgumentParser(
-        description="Write the marker map (parquet, metres) of a cube with one tag centred on "
-        "each listed face, and a true-scale PDF with one page per face. See docs/marker-map.md."
-    )
-    parser.add_argument("--box-size-mm", type=float, default=600.0, help="cube side (600)")
-    parser.add_argument(
-        "--tag-size-mm", type=float, default=450.0, help="side of the tag's black square (450)"
-    )
-    parser.add_argument("--dictionary", default=DEFAULT_DICTIONARY, help=DEFAULT_DICTIONARY)
-    parser.add_argument(
-        "--ids",
-        default=default_ids,
-        help=f"the tagged faces and their ids, exactly these faces ({default_ids})",
-    )
-    parser.add_argument("--out", type=Path, default=Path("box.parquet"), help="marker map")
-    parser.add_argument(
-        "--pdf", type=Path, default=None, help="printable faces (default: <out>_faces.pdf)"
-    )
-    parser.add_argument("--no-pdf", action="store_true", help="write the marker map only")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    pdf = None if args.no_pdf else (args.pdf or args.out.with_name(f"{args.out.stem}_faces.pdf"))
-    try:
-        marker_map = make_box_files(
-            args.out,
-            pdf,
-            args.box_size_mm,
-            args.tag_size_mm,
-            args.dictionary,
-            parse_face_ids(args.ids),
-        )
-    except InputError as e:
-        print(f"error: {e.message}", file=sys.stderr)
-        return int(e.exit_code)
-    except OSError as e:
-        print(
-            f"error: {e.filename or args.out}: cannot write ({e.strerror or e})\n"
-            "  fix: choose a folder you can write to with --out / --pdf",
-            file=sys.stderr,
-        )
-        return int(ExitCode.USAGE)
-    print(marker_map_summary(marker_map))
-    if pdf is not None:
-        print(f"faces: {pdf} (one page per face, print at 100 % / actual size)")
-    return 0

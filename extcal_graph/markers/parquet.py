@@ -179,7 +179,7 @@ def _read_parquet(path: Path) -> pa.Table:
             path,
             "marker map file not found",
             "check the path; a box map can be written with "
-            "`uv run python scripts/make_box_map.py --out box.parquet`",
+            "`extcal-graph-map box --out box.parquet`",
         )
     if path.is_dir():
         raise InputError(path, "is a directory, not a marker map file", "pass the .parquet file")
@@ -289,7 +289,7 @@ def _format_info(metadata: dict[bytes, bytes] | None) -> dict:
 CHARUCO_FIX = (
     "the `charuco_boards` entry of the parquet metadata `extcal_graph.marker_map` lists each "
     "board's face, cols, rows, square_m, marker_m, dictionary, marker_ids (and optionally "
-    "legacy_pattern, object_from_board); rewrite the map with scripts/make_board_map.py, see "
+    "legacy_pattern, object_from_board); rewrite the map with `extcal-graph-map board`, see "
     f"{DOC}"
 )
 
@@ -388,7 +388,7 @@ def _faces_from_table(table: pa.Table, path: Path) -> tuple[list[_Face], bool, l
             path,
             "the marker map is empty (0 rows, no tags)",
             "write at least one face with its tags; "
-            "`scripts/make_box_map.py` writes the map of a tagged box",
+            "`extcal-graph-map box` writes the map of a tagged box",
         )
     warnings: list[str] = []
     if "ids" in names and pa.types.is_integer(table.schema.field("ids").type):
