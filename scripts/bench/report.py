@@ -4,7 +4,9 @@
 Reads what scripts/bench/run_all.sh wrote into OUT (seeds/seed_XXXX.json + .npz from
 seed_job.py, speed.json from speed.py, run_info.json), pools the detector's measured error
 statistics into the measurement model, computes every camera's Cramer-Rao bound under it
-(extcal_graph.baselines.crlb), and writes the document.
+(extcal_graph.baselines.crlb), and writes the document. The analysis lives in
+extcal_graph.bench.analysis (tested), the plots in extcal_graph.bench.figures, the page's text in
+scripts/bench/benchmarks_template.md (str.format fields); this script makes the tables.
 
     uv run python scripts/bench/report.py --out outputs/bench --doc docs/benchmarks.md
     uv run python scripts/bench/report.py machine outputs/bench/machine.json
@@ -27,7 +29,18 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from extcal_graph.bench import figures  # noqa: E402
+from extcal_graph.bench.analysis import (  # noqa: E402
+    CHI2_6,
+    OUTLIER_GATE,
+    bounds,
+    load_seeds,
+    percentile,
+    pooled_noise,
+)
+
 ROOT = Path(__file__).resolve().parents[2]
+TEMPLATE = Path(__file__).resolve().parent / "benchmarks_template.md"  # the page, str.format
 
 VARIANT_LABELS = {
     "old_pnp_only": "old method, PnP stage only (no depth refinement)",
@@ -46,8 +59,6 @@ FAULT_LABELS = {
     "depth_scale_bias": "depth scale bias (measured Z = (1 + b) Z, all cameras)",
     "duplicate_id_prints": "duplicate-id prints on the floor (rendered spare prints of map tags)",
 }
-OUTLIER_GATE = 5.0  # corner groups beyond this many robust sigmas: outliers of the core model
-CHI2_6 = {"mean": 6.0, "median": 5.348, "p95": 12.592, "p997": 20.062}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -68,11 +79,6 @@ def _f(x, nd: int = 3) -> str:
     if abs(x) >= 100:
         return f"{x:.0f}"
     return f"{x:.{nd}g}"
-
-
-def _pct(a, q) -> float:
-    a = np.asarray([v for v in a if v is not None and np.isfinite(v)], dtype=float)
-    return float(np.percentile(a, q)) if len(a) else float("nan")
 
 
 def _table(header: list[str], rows: list[list]) -> str:
@@ -132,255 +138,6 @@ def machine_info() -> dict:
     }
 
 
-# ----------------------------------------------------------------------------- loading
-
-
-def load_seeds(out: Path) -> tuple[list[dict], dict[int, dict]]:
-    docs, arrays = [], {}
-    for p in sorted((out / "seeds").glob("seed_*.json")):
-        d = json.loads(p.read_text())
-        docs.append(d)
-        with np.load(p.with_suffix(".npz")) as z:
-            arrays[d["seed"]] = {k: z[k] for k in z.files}
-    return docs, arrays
-
-
-def pooled_noise(arrays: dict[int, dict]):
-    """The measurement model from the detector's errors against the truth, all seeds pooled."""
-    from dataclasses import replace
-
-    from extcal_graph.baselines.crlb import (
-        GroupErrorStats,
-        MeasurementModel,
-        student_t_location_information,
-    )
-    from extcal_graph.geometry import invert_pose, project_points
-    from extcal_graph.graph.measurements import foreshortening_direction
-    from extcal_graph.markers import box_marker_map
-
-    def stats(kind: str) -> GroupErrorStats:
-        parts = []
-        for a in arrays.values():
-            cams = sorted({k.split("/")[1] for k in a if k.startswith(f"{kind}_stats/")})
-            for c in cams:
-                p = f"{kind}_stats/{c}/"
-                parts.append(
-                    GroupErrorStats(
-                        a[p + "mean"], a[p + "count"], a[p + "within_ss"], a[p + "keys"]
-                    )
-                )
-        return GroupErrorStats.concat(parts)
-
-    cs, ds, es = stats("corner"), stats("depth"), stats("edge")
-    sb, se, bias, inl = cs.sigmas(gate=OUTLIER_GATE)
-    sb_all, se_all, _, _ = cs.sigmas()
-    kb, ke, kbias, _ = ds.sigmas()
-    robust = 1.4826 * np.median(np.abs(cs.mean - np.median(cs.mean, axis=0)), axis=0)
-    threshold = OUTLIER_GATE * robust  # the gate GroupErrorStats.sigmas applied
-    outliers: dict[tuple[int, str], set] = {}
-    cbi = box_marker_map().corners_by_id()
-    # (viewing angle of the tag in deg, outlier?, |mean error| x, y, along / across the
-    # foreshortening direction, measurements.foreshortening_direction)
-    rows_angle = []
-    for seed, a in arrays.items():
-        for c in sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")}):
-            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
-            bad = np.any(np.abs(mean) > threshold, axis=1)
-            outliers[(seed, c)] = {(int(t), int(k)) for (t, k) in keys[bad]}
-            T, K = a[f"design/{c}/world_from_cam"], a[f"design/{c}/K"]
-            eye = T[:3, 3]
-            for (t, k), b, m in zip(keys, bad, mean, strict=True):
-                q = cbi[int(t)]
-                n = -np.cross(q[1] - q[0], q[3] - q[0])
-                v = eye - q.mean(axis=0)
-                cosang = n @ v / (np.linalg.norm(n) * np.linalg.norm(v))
-                ang = np.degrees(np.arccos(np.clip(cosang, -1, 1)))
-                d = foreshortening_direction(K, invert_pose(T), q[int(k)], n / np.linalg.norm(n))
-                along, across = m @ d, m[1] * d[0] - m[0] * d[1]
-                rows_angle.append((ang, float(b), abs(m[0]), abs(m[1]), abs(along), abs(across)))
-    ra = np.array(rows_angle)
-    by_angle = []
-    for lo, hi in ((0, 45), (45, 60), (60, 70), (70, 80), (80, 90)):
-        sel = (ra[:, 0] >= lo) & (ra[:, 0] < hi)
-        core_sel = sel & (ra[:, 1] == 0)
-        if not sel.any():
-            continue
-
-        def core_rms(cols, core_sel=core_sel):
-            return float(np.sqrt(np.mean(ra[core_sel][:, cols] ** 2))) if core_sel.any() else np.nan
-
-        inv_cos = float(np.mean(1.0 / np.cos(np.radians(ra[sel, 0]))))
-        by_angle.append([f"{lo}-{hi}", int(sel.sum()), float(ra[sel, 1].mean()),
-                         core_rms([2, 3]), inv_cos, core_rms([4]), core_rms([5])])  # fmt: skip
-    # adjacent corners of one tag (they share an edge line in the edge fit): correlation of
-    # their systematic errors, per axis
-    corr = []
-    for a in arrays.values():
-        cams = sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")})
-        for c in cams:
-            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
-            lut = {(int(t), int(k)): m for (t, k), m in zip(keys, mean, strict=True)}
-            for (t, k), m in lut.items():
-                n = lut.get((t, (k + 1) % 4))
-                if (
-                    n is not None
-                    and np.all(np.abs(m) <= threshold)
-                    and np.all(np.abs(n) <= threshold)
-                ):
-                    corr.append(np.concatenate([m, n]))
-    corr = np.array(corr)
-    # the same pairs along their shared edge's normal (true normal), per edge of the tag
-    along = {e: [] for e in range(4)}
-    for a in arrays.values():
-        for c in sorted({k.split("/")[1] for k in a if k.startswith("corner_stats/")}):
-            keys, mean = a[f"corner_stats/{c}/keys"], a[f"corner_stats/{c}/mean"]
-            T, K = a[f"design/{c}/world_from_cam"], a[f"design/{c}/K"]
-            lut = {(int(t), int(k)): m for (t, k), m in zip(keys, mean, strict=True)}
-            for t in sorted({int(t) for t, _ in keys}):
-                uv = project_points(K, invert_pose(T), cbi[t])
-                for e in range(4):
-                    ma, mb = lut.get((t, e)), lut.get((t, (e + 1) % 4))
-                    if ma is None or mb is None:
-                        continue
-                    if np.any(np.abs(ma) > threshold) or np.any(np.abs(mb) > threshold):
-                        continue
-                    d = uv[(e + 1) % 4] - uv[e]
-                    n = np.array([-d[1], d[0]]) / np.linalg.norm(d)
-                    along[e].append((n @ ma, n @ mb))
-    rho_normal = [
-        float(np.corrcoef(np.array(v).T)[0, 1]) if len(v) > 3 else float("nan")
-        for v in along.values()
-    ]
-    rho = (
-        [float(np.corrcoef(corr[:, i], corr[:, 2 + i])[0, 1]) for i in range(2)]
-        if len(corr) > 3
-        else [float("nan")] * 2
-    )
-    model = MeasurementModel(
-        corner_systematic_px=float(np.sqrt(np.mean(sb**2))),
-        corner_temporal_px=float(np.sqrt(np.mean(se**2))),
-        depth_static_k_per_m=float(kb[0]),
-        depth_temporal_k_per_m=float(ke[0]),
-    )
-    model_all = MeasurementModel(
-        corner_systematic_px=float(np.sqrt(np.mean(sb_all**2))),
-        corner_temporal_px=float(np.sqrt(np.mean(se_all**2))),
-        depth_static_k_per_m=float(kb[0]),
-        depth_temporal_k_per_m=float(ke[0]),
-    )
-    nu, t_scale, t_info = student_t_location_information(cs.mean)
-    model_t = replace(model_all, corner_group_information=t_info)
-    # the edge-line law (graph/edges.py): offsets and angles, in units of (L / 100 px)^-1/2
-    edge = {}
-    for kind, label in ((0, "offset"), (1, "angle")):
-        sel = es.keys[:, 2] == kind
-        part = GroupErrorStats(es.mean[sel], es.count[sel], es.within_ss[sel], es.keys[sel])
-        e_sb, e_se, e_bias, e_inl = part.sigmas(gate=OUTLIER_GATE)
-        e_nu, e_scale, e_info = student_t_location_information(part.mean)
-        edge[label] = {
-            "groups": int(sel.sum()),
-            "sigma_b": float(e_sb[0]),
-            "sigma_e": float(e_se[0]),
-            "bias": float(e_bias[0]),
-            "outlier_groups": int((~e_inl).sum()),
-            "t_nu": e_nu,
-            "t_scale": e_scale,
-            "t_information": e_info,
-        }
-    # independence of the 8 line parameters of a tag (the model's assumption), core groups
-    vecs = []
-    for a in arrays.values():
-        for c in sorted({k.split("/")[1] for k in a if k.startswith("edge_stats/")}):
-            keys, mean = a[f"edge_stats/{c}/keys"], a[f"edge_stats/{c}/mean"]
-            by = {tuple(int(v) for v in k): float(m[0]) for k, m in zip(keys, mean, strict=True)}
-            for t in sorted({int(k[0]) for k in keys}):
-                v = [by.get((t, e, kd)) for kd in (0, 1) for e in range(4)]
-                if all(x is not None for x in v):
-                    vecs.append(v)
-    vecs = np.array(vecs)
-    if len(vecs) > 8:
-        core_v = np.all(np.abs(vecs) < OUTLIER_GATE * 1.4826 * np.median(np.abs(vecs), 0), 1)
-        cm = np.corrcoef(vecs[core_v].T)
-        edge["max_abs_corr"] = float(np.max(np.abs(cm - np.eye(8))))
-        edge["tags"] = int(core_v.sum())
-    model_edges = replace(
-        model_all,
-        edge_offset_information=edge["offset"]["t_information"],
-        edge_angle_information=edge["angle"]["t_information"],
-    )
-    big = np.linalg.norm(cs.mean, axis=1)
-    info = {
-        "t_nu": nu,
-        "t_scale_px": t_scale,
-        "t_information_px2": t_info,
-        "t_equivalent_sigma_px": float(1.0 / np.sqrt(t_info)),
-        "corner_group_counts": np.unique(cs.count).tolist(),
-        "corner_groups": int(len(cs.count)),
-        "corner_measurements": int(cs.count.sum()),
-        "corner_outlier_groups": int((~inl).sum()),
-        "corner_outliers_by_view_angle": by_angle,
-        "corner_outlier_threshold_px": threshold.tolist(),
-        "corner_sigma_b_px": sb.tolist(),
-        "corner_sigma_e_px": se.tolist(),
-        "corner_sigma_b_all_px": sb_all.tolist(),
-        "corner_sigma_e_all_px": se_all.tolist(),
-        "corner_bias_px": bias.tolist(),
-        "corner_adjacent_corr": rho,
-        "corner_adjacent_corr_along_edge_normal": rho_normal,
-        "corner_err_p50_p99_max_px": [
-            float(np.median(big)),
-            float(np.percentile(big, 99)),
-            float(big.max()),
-        ],
-        "depth_groups": int(len(ds.count)),
-        "depth_measurements": int(ds.count.sum()),
-        "depth_k_static": float(kb[0]),
-        "depth_k_temporal": float(ke[0]),
-        "depth_bias_k": float(kbias[0]),
-    }
-    info["edge"] = edge
-    models = {"edges_t": model_edges, "t": model_t, "core": model, "gauss": model_all}
-    return models, outliers, info
-
-
-def bounds(arrays: dict[int, dict], models: dict, outliers) -> dict[tuple[int, str], dict]:
-    """Every camera's CRLB under three corner laws (see crlb_section): "t" (the measured
-    heavy-tailed law, every corner: the bound used), "gauss" (a Gaussian of the measured
-    variance, every corner) and "core" (the core Gaussian, outlier corners left out), plus two
-    sensitivities of the "t" bound (depth scale known, corners only)."""
-    from dataclasses import replace
-
-    from extcal_graph.baselines.crlb import CameraDesign, cramer_rao_bound
-
-    out = {}
-    for seed, a in arrays.items():
-        cams = sorted({k.split("/")[1] for k in a if k.startswith("design/")})
-        for c in cams:
-            full = CameraDesign.from_arrays(
-                c, {k.split("/")[2]: v for k, v in a.items() if k.startswith(f"design/{c}/")}
-            )
-            core = full.without_corners(outliers.get((seed, c), set()))
-            b = cramer_rao_bound(full, models["edges_t"])
-            out[(seed, c)] = {
-                "bound": b,
-                "trans_mse_mm2": b.trans_mse_mm2,
-                "rot_mse_deg2": b.rot_mse_deg2,
-                "trans_mse_iid_t_mm2": cramer_rao_bound(full, models["t"]).trans_mse_mm2,
-                "trans_mse_gauss_mm2": cramer_rao_bound(full, models["gauss"]).trans_mse_mm2,
-                "trans_mse_core_mm2": cramer_rao_bound(core, models["core"]).trans_mse_mm2,
-                "trans_mse_scale_known_mm2": cramer_rao_bound(
-                    full, replace(models["edges_t"], depth_scale_prior_sigma=None)
-                ).trans_mse_mm2,
-                "trans_mse_corners_only_mm2": cramer_rao_bound(
-                    full, replace(models["edges_t"], use_depth=False)
-                ).trans_mse_mm2,
-                "n_corner_groups": len(full.corner_counts),
-                "n_outlier_corners": len(full.corner_counts) - len(core.corner_counts),
-                "n_depth_groups": len(full.depth_counts),
-            }
-    return out
-
-
 # ----------------------------------------------------------------------------- sections
 
 
@@ -406,7 +163,7 @@ def accuracy_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         dva = [1e3 * r["depth_verify_after_m"] for r in rs if r.get("depth_verify_after_m")]
         it = [r["iterations"] for r in rs]
         summary[v] = {
-            "median_trans_mm": _pct(t, 50),
+            "median_trans_mm": percentile(t, 50),
             "rms_trans_mm": float(np.sqrt(mse)),
             "efficiency": float(mse / bound),
             "n": len(rs),
@@ -417,13 +174,13 @@ def accuracy_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
                 VARIANT_LABELS[v],
                 f"{len(ok)}/{len(rs)}",
                 ", ".join(f"{k} {n}" for k, n in sorted(st.items())),
-                _f(_pct(t, 50)),
-                _f(_pct(t, 95)),
+                _f(percentile(t, 50)),
+                _f(percentile(t, 95)),
                 _f(max(t) if t else None),
-                _f(_pct(rot, 50), 2),
-                _f(_pct(rot, 95), 2),
-                f"{_f(_pct(dvb, 50))} / {_f(_pct(dva, 50))}",
-                _f(_pct(it, 50)),
+                _f(percentile(rot, 50), 2),
+                _f(percentile(rot, 95), 2),
+                f"{_f(percentile(dvb, 50))} / {_f(percentile(dva, 50))}",
+                _f(percentile(it, 50)),
                 _f(mse / bound),
             ]
         )
@@ -449,12 +206,12 @@ def accuracy_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         for c in cams:
             t = [r["trans_err_mm"] for r in by_v[v] if r["camera"] == c and r.get("solved")]
             rr = [r["rot_err_deg"] for r in by_v[v] if r["camera"] == c and r.get("solved")]
-            line.append(f"{_f(_pct(t, 50))} mm, {_f(_pct(rr, 50), 2)} deg")
+            line.append(f"{_f(percentile(t, 50))} mm, {_f(percentile(rr, 50), 2)} deg")
         per_cam.append(line)
     line = ["sqrt(CRLB), median"]
     for c in cams:
         b = [np.sqrt(v["trans_mse_mm2"]) for (_, cc), v in crlb.items() if cc == c]
-        line.append(f"{_f(_pct(b, 50))} mm")
+        line.append(f"{_f(percentile(b, 50))} mm")
     per_cam.append(line)
     s += [
         "Per camera of the rig (median over the seeds; `camN` is the N-th camera of "
@@ -464,47 +221,8 @@ def accuracy_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         "",
     ]
 
-    # plot
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8.5, 3.6), dpi=90)
-    data, labels = [], []
-    for v in order:
-        t = [r["trans_err_mm"] for r in by_v[v] if r.get("solved")]
-        data.append(np.maximum(t, 1e-4))
-        labels.append(v.replace("_", "\n"))
-    data.append([np.sqrt(v["trans_mse_mm2"]) for v in crlb.values()])
-    labels.append("sqrt\n(CRLB)")
-    ax.boxplot(data, whis=(5, 95), showfliers=True, flierprops={"markersize": 2})
-    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
-    ax.set_yscale("log")
-    ax.set_ylabel("translation error (mm)")
-    ax.set_title(
-        f"Default rig, {len({r['seed'] for r in rows})} seeds x {len(cams)} cameras "
-        "(box: quartiles, whiskers 5-95 %)",
-        fontsize=9,
-    )
-    ax.grid(True, which="both", axis="y", alpha=0.3)
-    fig.tight_layout()
-    _save(fig, img_dir / "bench_accuracy.png")
+    figures.accuracy(by_v, order, crlb, rows, cams, img_dir / "bench_accuracy.png")
     return "\n".join(s), summary
-
-
-def _save(fig, path: Path) -> None:
-    import io
-
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    data = buf.getvalue()
-    if len(data) > 200_000:
-        raise RuntimeError(f"{path.name} is {len(data)} bytes (> 200 kB)")
-    _atomic_write(path, data)
 
 
 def crlb_section(docs, crlb, noise_info, models) -> tuple[str, dict]:
@@ -817,31 +535,7 @@ def nees_section(docs, crlb, img_dir: Path) -> tuple[str, dict]:
         f"Reported translation sigma / sqrt(CRLB): median {_f(np.median(sig_ratio))} "
         f"(p5 {_f(np.percentile(sig_ratio, 5))}, p95 {_f(np.percentile(sig_ratio, 95))}). " + own,
     ]
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from scipy.stats import chi2
-
-    fig, ax = plt.subplots(figsize=(6.5, 3.2), dpi=90)
-    bins = np.linspace(0, 25, 41)
-    ax.hist(np.minimum(n, 25), bins=bins, density=True, alpha=0.6, label="graph marginal")
-    ax.hist(
-        np.minimum(n_crlb, 25),
-        bins=bins,
-        density=True,
-        histtype="step",
-        lw=1.5,
-        label="CRLB at the truth",
-    )
-    x = np.linspace(0, 25, 200)
-    ax.plot(x, chi2.pdf(x, 6), "k-", lw=1.2, label="chi-square(6)")
-    ax.set_xlabel("NEES (values > 25 in the last bin)")
-    ax.set_ylabel("density")
-    ax.legend(fontsize=8)
-    ax.set_title(f"NEES of the joint graph, {len(n)} cameras", fontsize=9)
-    fig.tight_layout()
-    _save(fig, img_dir / "bench_nees.png")
+    figures.nees(n, n_crlb, img_dir / "bench_nees.png")
     return "\n".join(s), {
         "sigma_over_crlb_median": float(np.median(sig_ratio)),
         "nees_mean": float(n.mean()),
@@ -884,32 +578,32 @@ def opencv_section(docs) -> tuple[str, dict]:
                 [
                     "OpenCV calibrateMultiview",
                     len(ot),
-                    _f(_pct(ot, 50)),
-                    _f(_pct(ot, 95)),
-                    _f(_pct(orr, 50), 2),
-                    _f(_pct(orr, 95), 2),
+                    _f(percentile(ot, 50)),
+                    _f(percentile(ot, 95)),
+                    _f(percentile(orr, 50), 2),
+                    _f(percentile(orr, 95), 2),
                 ],
                 [
                     "joint graph (ours)",
                     len(ut),
-                    _f(_pct(ut, 50)),
-                    _f(_pct(ut, 95)),
-                    _f(_pct(ur, 50), 2),
-                    _f(_pct(ur, 95), 2),
+                    _f(percentile(ut, 50)),
+                    _f(percentile(ut, 95)),
+                    _f(percentile(ur, 50), 2),
+                    _f(percentile(ur, 95), 2),
                 ],
             ],
         ),
         "",
         f"Error ratio OpenCV / ours (translation, per camera pair): median {_f(np.median(ratio))}"
         f", p5 {_f(np.percentile(ratio, 5))}, p95 {_f(np.percentile(ratio, 95))}; ratio of the "
-        f"medians {_f(_pct(ot, 50) / _pct(ut, 50))}. OpenCV failures: {len(fails)} of "
+        f"medians {_f(percentile(ot, 50) / percentile(ut, 50))}. OpenCV failures: {len(fails)} of "
         f"{len(rel)} pairs. OpenCV's final reprojection RMS: median {_f(np.median(rms))} px; "
         f"wall time per rig median {_f(np.median(wall))} s.",
         "",
         "The documented input (the whole box as one pattern, unseen corners at (-1, -1)) on the "
-        f"same detections: final reprojection RMS median {_f(_pct(wm_rms, 50))} px (min "
+        f"same detections: final reprojection RMS median {_f(percentile(wm_rms, 50))} px (min "
         f"{_f(min(wm_rms) if wm_rms else None)}), relative translation error median "
-        f"{_f(_pct(wm_t, 50))} mm over {len(wm_t)} pairs: it does not work in OpenCV 5.1.0.",
+        f"{_f(percentile(wm_t, 50))} mm over {len(wm_t)} pairs: it does not work in OpenCV 5.1.0.",
     ]
     return "\n".join(s), {"ratio_median": float(np.median(ratio))}
 
@@ -931,13 +625,8 @@ def robustness_section(docs, img_dir: Path) -> str:
         "(old method: status ok; graph: every gate passed).",
         "",
     ]
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 4, figsize=(12, 3.0), dpi=85)
-    for ax, fault in zip(axes, FAULT_LABELS, strict=True):
+    plots = {}
+    for fault in FAULT_LABELS:
         levels = sorted({r["level"] for r in faults if r["fault"] == fault})
         levels = [0] + levels
         rows = []
@@ -959,8 +648,8 @@ def robustness_section(docs, img_dir: Path) -> str:
                         if r["status"] != "ok" and r.get("message"):
                             first = r["message"].split(";")[0]
                             reasons[re.sub(r"\d+(\.\d+)?(e-?\d+)?", "#", first)[:120]] += 1
-                line.append(f"{_f(_pct(t, 50))} / {_f(_pct(t, 95))} ({good}/{len(rs)})")
-                curves[m].append((_pct(t, 50), _pct(t, 90)))
+                line.append(f"{_f(percentile(t, 50))} / {_f(percentile(t, 95))} ({good}/{len(rs)})")
+                curves[m].append((percentile(t, 50), percentile(t, 90)))
             rows.append(line)
         out += [
             f"**{FAULT_LABELS[fault]}**",
@@ -976,20 +665,8 @@ def robustness_section(docs, img_dir: Path) -> str:
                 + ".",
                 "",
             ]
-        x = np.array(levels, dtype=float) * (1 if fault == "duplicate_id_prints" else 100)
-        for m, style in zip(methods, ("o-", "s--", "^-"), strict=True):
-            med = np.array([c[0] for c in curves[m]])
-            p90 = np.array([c[1] for c in curves[m]])
-            ax.plot(x, med, style, label=m, ms=4)
-            ax.fill_between(x, med, p90, alpha=0.15)
-        ax.set_yscale("log")
-        ax.set_title(fault.replace("_", " "), fontsize=9)
-        ax.set_xlabel("prints" if fault == "duplicate_id_prints" else "%")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("trans. error mm (median, to p90)")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    _save(fig, img_dir / "bench_robustness.png")
+        plots[fault] = (levels, curves)
+    figures.robustness(plots, methods, img_dir / "bench_robustness.png")
     return "\n".join(out)
 
 
@@ -1084,34 +761,7 @@ def speed_section(speed: dict, img_dir: Path) -> tuple[str, dict]:
         + " (1 = linear)."
     )
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.3), dpi=90)
-    for key, st in (("total_s", "ko-"), ("build", "s--"), ("solve", "^--"), ("marginals", "v--")):
-        a1.plot(x, [r["best"][key] for r in fr], st, ms=4, label=key.replace("_s", ""))
-    ref = np.array([r["best"]["total_s"] for r in fr])
-    a1.plot(x, ref[-1] * x / x[-1], "k:", lw=1, label="linear")
-    a1.set_xscale("log")
-    a1.set_yscale("log")
-    a1.set_xlabel("frames per camera (4 cameras)")
-    a1.set_ylabel("seconds")
-    a1.legend(fontsize=7)
-    a1.grid(True, which="both", alpha=0.3)
-    cr = sorted([r for r in g if r["frames"] == 100], key=lambda r: r["cameras"])
-    xc = [r["cameras"] for r in cr]
-    for key, st in (("total_s", "ko-"), ("build", "s--"), ("solve", "^--"), ("marginals", "v--")):
-        a2.plot(xc, [r["best"][key] for r in cr], st, ms=4, label=key.replace("_s", ""))
-    a2.set_xlabel("cameras (100 frames each)")
-    a2.set_ylabel("seconds")
-    a2.grid(True, alpha=0.3)
-    a3 = a2.twinx()
-    a3.plot(xc, [r["peak_rss_mb"] for r in cr], "r.:", label="peak RSS")
-    a3.set_ylabel("peak RSS (MB)", color="r")
-    fig.tight_layout()
-    _save(fig, img_dir / "bench_scaling.png")
+    figures.scaling(x, fr, g, img_dir / "bench_scaling.png")
     return "\n".join(s), fit
 
 
@@ -1241,133 +891,40 @@ def write_doc(out: Path, doc_path: Path, img_dir: Path) -> None:
     cmd = info.get("command", "scripts/bench/run_all.sh")
     stages = info.get("stages_s", {})
     m = machine
-    head = f"""# Benchmarks: accuracy, the Cramer-Rao bound, the old method, OpenCV; speed
-
-Every table and plot on this page comes from one recorded run of
-
-    {cmd}
-
-on {m.get("cpu")}, {m.get("cores")} cores, {m.get("memory_gb")} GB RAM, {m.get("os")};
-Python {m.get("python")}, numpy {m.get("numpy")}, scipy {m.get("scipy")}, OpenCV
-{m.get("opencv")}, GTSAM {m.get("gtsam")}; extcal-graph at commit {m.get("git_commit")}
-({dirty}). {note} The machine was shared
-with other jobs (load average at the start {", ".join(_f(v, 2) for v in m.get("loadavg", []))}),
-so wall times are upper bounds; CPU times are given beside them.
-Wall time of the whole run: {_f(info.get("wall_s"))} s ({
-        ", ".join(f"{k} {_f(v)} s" for k, v in stages.items())
-    }). `run_all.sh` regenerates everything; outputs in `outputs/bench/` (not committed).
-
-**Set-up.** The default rig of the rendered simulator (`extcal_graph.sim.default_rig`,
-docs/simulator.md): {n_cams} ZED 2i cameras at 1920x1080 (fx = 1066 px), 2-3 m from the
-600 mm box with one 450 mm AprilTag 36h11 per face, {frames} frames per camera (the CLI's
-default session), blur sigma 0.7 px, sensor noise 1.5 grey levels, depth noise sigma = k Z^2
-(static k = 0.0008 /m, temporal 0.0006 /m), 2 % depth outliers (93 % flagged by confidence),
-3 % holes; seeds {seeds[0]}-{seeds[-1]} ({len(seeds)} rigs, {len(seeds) * n_cams} cameras).
-Images are rendered and detected by our detector (edge-fit corners, docs/detection.md); every
-method below gets the same detections (`pipeline.observe`), except the row marked "OpenCV
-SUBPIX corners".
-
-## Targets
-
-{targets}
-
-{analysis}
-
-## 1. Accuracy matrix: the old method, its variants, the joint graph
-
-The old method is implemented as the seed ran it (`extcal_graph/baselines/legacy.py`):
-per camera, the latest frame with a detected map tag, `cv2.solvePnP` (ITERATIVE) on all its
-corners, then `scipy.optimize.minimize(method="L-BFGS-B")` over (rotation vector, translation
-offset) of PnP's pose, bounded to +-5 deg / +-5 cm, on the sum of plain squared depth
-residuals at the tag pixels (corners, 8 x 8 grid). The variants change one ingredient at a
-time, same optimiser and bounds: Huber loss at 2 depth sigmas (one sigma k Z^2 at the frame's
-median depth), then each residual weighted by the graph's depth model k Z^2 (1 + confidence /
-25), then the best frame (quality score of `graph/frame_select.py`) instead of the latest. The
-joint graph is `pipeline.calibrate_from_observations` with its defaults (all frames,
-reprojection + depth factors, depth scale, honest repeat-group noise model, Cauchy loss on
-corners, Huber on depth).
-Status: `ok`, `at_bound` (the solution sits on a +-5 deg / 5 cm bound), `not_converged`,
-`pnp_failed`; for the graph `ok` = every gate passed. "Depth check" is the seed's own check
-(5 x 5 median depth at the projected map corners vs the predicted Z, the `depth_verify` of the
-JSON), before (PnP / initial pose) and after. "MSE / CRLB" = mean squared translation error /
-mean Cramer-Rao bound (section 3).
-
-{acc_md}
-![Translation error per variant](img/bench_accuracy.png)
-
-{old_note}
-
-## 2. A peer on the same detections: OpenCV calibrateMultiview
-
-`extcal_graph/baselines/opencv_multiview.py`, intrinsics fixed (`CALIB_USE_INTRINSIC_GUESS`,
-`CALIB_FIX_INTRINSIC`), no distortion, all {frames} frames. OpenCV 5.1.0 cannot take the box as
-one partially seen pattern (its docstring promises unobserved points as (-1, -1), but its 5.1.0
-code feeds them to solvePnP: the solve ends at > 1000 px RMS, measured), so every tag is a
-4-point planar pattern of its own, one "view" per (frame, tag). OpenCV returns poses relative
-to camera 0; ours are compared on the same relative poses.
-
-{ocv_md}
-
-## 3. The limit: the Cramer-Rao bound
-
-`extcal_graph/baselines/crlb.py`. Fisher information J^T Sigma^-1 J at the true poses for the
-measurements the graph uses: every corner of every map tag the camera detected (within 1 px of
-the truth) and every depth sample on them (within 5 sigma of the true Z), with the repeat-group
-model of docs/method.md: a measurement is truth + b_g + e_k, b_g shared by all frames of its
-group (the same corner, the same depth pixel) and e_k fresh, so a group seen in N_g frames
-contributes J^T J / (sigma_b^2 + sigma_e^2 / N_g), not N_g times one frame (with a
-non-Gaussian law: the Fisher information of the group mean under that law). The corners enter
-the bound used for the targets as edge line parameters (below). Parameters: the camera pose
-(GTSAM tangent, the chart of the marginals) and the depth scale. The error laws are measured, not
-assumed: the corner errors of our detector against the exact projections, pooled over every seed
-of this run (below). Efficiency = mean squared error / CRLB.
-
-{crlb_md}
-
-## 4. Covariance consistency
-
-NEES = e^T C^-1 e per camera, e = the estimate's error in the GTSAM tangent at the truth, C the
-graph's reported 6x6 marginal (body frame); for an honest C it follows chi-square(6). The same
-errors normalised by the CRLB show what an efficient estimator with exact covariances would
-give. Coverage: the share of per-world-axis errors within 3 reported sigmas (0.997 expected).
-
-{nees_md}
-
-![NEES against chi-square(6)](img/bench_nees.png)
-
-## 5. Robustness
-
-Faults on top of the default rig. Outlier corners (`sim.faults.inject_outlier_corners`),
-depth outliers and the depth scale bias are injected into copies of the clean observations of
-the same seeds (so each level differs from the clean run by the fault alone); the depth
-outliers keep their confidence (the simulator's flagged outliers are already removed by the
-confidence threshold before any method sees them: these are the ones the threshold misses).
-Duplicate ids are rendered: 1 = a spare print of the top tag on the floor
-(`sim.spare_print_distractor`), 2 = that and a spare print of the front tag.
-
-{rob_md}
-![Robustness sweeps](img/bench_robustness.png)
-
-## 6. Speed and scaling
-
-`scripts/bench/speed.py`: sequential, each graph size in its own process (peak RSS = VmHWM of
-that process), best of 3 (1 above 300 frames). The graph sizes use the fast simulator
-(`sim.observations`, no rendering: the graph stage alone), default rig and noise.
-
-{speed_md}
-
-![Time against frames and cameras](img/bench_scaling.png)
-
-## Reproducing
-
-    scripts/bench/run_all.sh                 # everything, then this page
-    uv run python scripts/bench/seed_job.py seed=7          # one rig, all variants
-    uv run python scripts/bench/report.py --out outputs/bench --doc docs/benchmarks.md
-
-The seed matrix is a Hydra multirun (`scripts/bench/seed_job.py`, config
-`scripts/bench/conf/bench.yaml`, joblib launcher with 2 workers); speed is a plain sequential
-loop (see above). Raw per-camera rows: `outputs/bench/seeds/seed_XXXX.json`.
-"""
+    fields = {
+        "cmd": cmd,
+        "cpu": m.get("cpu"),
+        "cores": m.get("cores"),
+        "memory_gb": m.get("memory_gb"),
+        "os": m.get("os"),
+        "python": m.get("python"),
+        "numpy": m.get("numpy"),
+        "scipy": m.get("scipy"),
+        "opencv": m.get("opencv"),
+        "gtsam": m.get("gtsam"),
+        "git_commit": m.get("git_commit"),
+        "dirty": dirty,
+        "note": note,
+        "loadavg": ", ".join(_f(v, 2) for v in m.get("loadavg", [])),
+        "wall_s": _f(info.get("wall_s")),
+        "stages": ", ".join(f"{k} {_f(v)} s" for k, v in stages.items()),
+        "n_cams": n_cams,
+        "frames": frames,
+        "first_seed": seeds[0],
+        "last_seed": seeds[-1],
+        "n_seeds": len(seeds),
+        "n_cameras_total": len(seeds) * n_cams,
+        "targets": targets,
+        "analysis": analysis,
+        "acc_md": acc_md,
+        "old_note": old_note,
+        "ocv_md": ocv_md,
+        "crlb_md": crlb_md,
+        "nees_md": nees_md,
+        "rob_md": rob_md,
+        "speed_md": speed_md,
+    }
+    head = TEMPLATE.read_text().format(**fields)
     _atomic_write(doc_path, head)
     summary = {
         "accuracy": acc,
