@@ -1,6 +1,6 @@
 """Thin wrapper of `extcal-graph-map box` (extcal_graph/tools/map_cli.py):
 
-    uv run extcal-graph-map box --box-size-mm 600 --tag-size-mm 450 --out box.parquet
+uv run extcal-graph-map box --box-size-mm 600 --tag-size-mm 450 --out box.parquet
 """
 
 import sys

@@ -1,6 +1,6 @@
 """Thin wrapper of the `extcal-graph-sim` console script (extcal_graph/tools/sim_cli.py):
 
-    uv run extcal-graph-sim OUT_DIR [--cameras 4 --frames 10 --seed 0]
+uv run extcal-graph-sim OUT_DIR [--cameras 4 --frames 10 --seed 0]
 """
 
 import sys

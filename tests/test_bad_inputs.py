@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,31 +14,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from extcal_graph import cli
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.errors import ExitCode
-from extcal_graph.markers import box_marker_map, save_marker_map
+from extcal_graph.markers import save_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
 from extcal_graph.sources.folder import write_session
-
-MAP = box_marker_map()
-
-
-def run_cli(tmp_path: Path, capsys, *overrides: str) -> tuple[int, str, str, Path]:
-    """Run the command in this process (Hydra and all): (exit code, stdout, stderr, json path)."""
-    out = tmp_path / "out" / "result.json"
-    argv = ["extcal-graph", *overrides, f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}"]
-    saved = sys.argv
-    sys.argv = argv
-    try:
-        cli.main()
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    finally:
-        sys.argv = saved
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err, out
 
 
 def assert_user_error(
@@ -61,11 +40,11 @@ def assert_user_error(
 
 
 @pytest.fixture(scope="module")
-def base_session(tmp_path_factory) -> Path:
+def base_session(tmp_path_factory, box_map) -> Path:
     """2 cameras x 3 frames at 960x540 with depth and confidence, in the open folder format."""
     root = tmp_path_factory.mktemp("base") / "session"
-    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
-    session = simulate_session(MAP, rig, SimConfig(n_frames=3, seed=3))
+    rig = default_rig(box_map, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    session = simulate_session(box_map, rig, SimConfig(n_frames=3, seed=3))
     write_session(root, session.streams)
     return root
 
@@ -83,8 +62,8 @@ def folder_args(session: Path) -> tuple[str, ...]:
             "gates.max_sigma_rot_deg=0.3")  # fmt: skip
 
 
-def test_the_unmodified_session_calibrates(session, tmp_path, capsys):
-    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session))
+def test_the_unmodified_session_calibrates(session, tmp_path, capsys, run_cli):
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert code == 0, err
     doc = json.loads(result.read_text())
     assert doc["all_passed"] and set(doc["cameras"]) == {"cam0", "cam1"}
@@ -93,72 +72,72 @@ def test_the_unmodified_session_calibrates(session, tmp_path, capsys):
 # ----------------------------------------------------------------------------- marker map
 
 
-def _good_map(tmp_path: Path) -> Path:
+def _good_map(tmp_path: Path, box_map) -> Path:
     path = tmp_path / "map.parquet"
-    save_marker_map(MAP, path)
+    save_marker_map(box_map, path)
     return path
 
 
-def test_truncated_parquet(tmp_path, capsys):
-    good = _good_map(tmp_path)
+def test_truncated_parquet(tmp_path, capsys, run_cli, box_map):
+    good = _good_map(tmp_path, box_map)
     bad = tmp_path / "cut.parquet"
     bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    code, _, err, out = run_cli(tmp_path, capsys, f"markers.path={bad}")
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "truncated parquet", "export it again")
 
 
-def test_corrupt_parquet_footer(tmp_path, capsys):
-    data = bytearray(_good_map(tmp_path).read_bytes())
+def test_corrupt_parquet_footer(tmp_path, capsys, run_cli, box_map):
+    data = bytearray(_good_map(tmp_path, box_map).read_bytes())
     footer_len = int.from_bytes(data[-8:-4], "little")
     data[-8 - footer_len : -8] = b"\xff" * footer_len
     bad = tmp_path / "corrupt.parquet"
     bad.write_bytes(bytes(data))
-    code, _, err, out = run_cli(tmp_path, capsys, f"markers.path={bad}")
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "corrupt parquet")
 
 
-def test_parquet_wrong_column_type(tmp_path, capsys):
-    table = pq.read_table(_good_map(tmp_path))
+def test_parquet_wrong_column_type(tmp_path, capsys, run_cli, box_map):
+    table = pq.read_table(_good_map(tmp_path, box_map))
     table = table.set_column(
         table.schema.get_field_index("name"), "name", pa.array(range(table.num_rows))
     )
     bad = tmp_path / "types.parquet"
     pq.write_table(table, bad)
-    code, _, err, out = run_cli(tmp_path, capsys, f"markers.path={bad}")
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "column `name` has type int64")
 
 
-def test_marker_map_in_millimetres(tmp_path, capsys):
-    table = pq.read_table(_good_map(tmp_path))
+def test_marker_map_in_millimetres(tmp_path, capsys, run_cli, box_map):
+    table = pq.read_table(_good_map(tmp_path, box_map))
     i = table.schema.get_field_index("corners")
     mm = [(np.array(c) * 1000.0).tolist() for c in table.column("corners").to_pylist()]
     table = table.set_column(i, "corners", pa.array(mm, table.schema.field(i).type))
     bad = tmp_path / "mm.parquet"
     pq.write_table(table, bad)
-    code, _, err, out = run_cli(tmp_path, capsys, f"markers.path={bad}")
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "millimetres", "divide by 1000")
 
 
 # ----------------------------------------------------------------------------- missing files
 
 
-def test_missing_session_folder(tmp_path, capsys):
+def test_missing_session_folder(tmp_path, capsys, run_cli):
     missing = tmp_path / "no_such_session"
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(missing))
+    code, _, err, out = run_cli(tmp_path, *folder_args(missing), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, missing, "does not exist")
 
 
-def test_missing_camera_json(session, tmp_path, capsys):
+def test_missing_camera_json(session, tmp_path, capsys, run_cli):
     (session / "cam1" / "camera.json").unlink()
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(
         code, err, out, ExitCode.INPUT, session / "cam1" / "camera.json", "missing file"
     )
 
 
-def test_missing_image_listed_in_frames_csv(session, tmp_path, capsys):
+def test_missing_image_listed_in_frames_csv(session, tmp_path, capsys, run_cli):
     (session / "cam0" / "image" / "000002.png").unlink()
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(
         code, err, out, ExitCode.INPUT, session / "cam0" / "image", "000002.png", "are missing"
     )
@@ -167,17 +146,17 @@ def test_missing_image_listed_in_frames_csv(session, tmp_path, capsys):
 # ----------------------------------------------------------------------------- truncated files
 
 
-def test_truncated_png_fails_mid_run_naming_the_file(session, tmp_path, capsys):
+def test_truncated_png_fails_mid_run_naming_the_file(session, tmp_path, capsys, run_cli):
     png = session / "cam1" / "image" / "000001.png"
     png.write_bytes(png.read_bytes()[:2000])
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, png, "truncated or corrupt PNG", "re-export")
 
 
-def test_truncated_depth_npy(session, tmp_path, capsys):
+def test_truncated_depth_npy(session, tmp_path, capsys, run_cli):
     npy = session / "cam0" / "depth" / "000000.npy"
     npy.write_bytes(npy.read_bytes()[:5000])
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, npy, "truncated")
 
 
@@ -192,10 +171,10 @@ def _edit_camera_json(session: Path, camera: str, **changes) -> Path:
     return path
 
 
-def test_image_size_disagrees_with_camera_json(session, tmp_path, capsys):
+def test_image_size_disagrees_with_camera_json(session, tmp_path, capsys, run_cli):
     full = zed2i_1080p()  # camera.json of 1080p, images recorded at 960x540
     _edit_camera_json(session, "cam0", **{k: v for k, v in full.to_json().items()})
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     png = session / "cam0" / "image" / "000000.png"
     assert_user_error(
         code, err, out, ExitCode.INPUT, png, "image is 960x540 but camera.json says 1920x1080"
@@ -208,9 +187,9 @@ def test_image_size_disagrees_with_camera_json(session, tmp_path, capsys):
      ({"fy": -533.0}, "fy = -533.0 is not positive"),
      ({"fx": 0.55}, "looks like normalised intrinsics")],
 )  # fmt: skip
-def test_bad_intrinsics(session, tmp_path, capsys, changes, phrase):
+def test_bad_intrinsics(session, tmp_path, capsys, changes, phrase, run_cli):
     path = _edit_camera_json(session, "cam1", **changes)
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, path, phrase)
 
 
@@ -227,27 +206,27 @@ def _write_rows(session: Path, camera: str, rows: list[str]) -> Path:
     return path
 
 
-def test_frames_csv_duplicate_index(session, tmp_path, capsys):
+def test_frames_csv_duplicate_index(session, tmp_path, capsys, run_cli):
     rows = _rows(session, "cam0")
     path = _write_rows(session, "cam0", [*rows, rows[-1]])
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, path, "duplicate index: index 2")
 
 
-def test_frames_csv_timestamps_going_backwards(session, tmp_path, capsys):
+def test_frames_csv_timestamps_going_backwards(session, tmp_path, capsys, run_cli):
     rows = _rows(session, "cam1")
     i2, t2 = rows[3].split(",")
     t1 = rows[2].split(",")[1]
     path = _write_rows(session, "cam1", [*rows[:3], f"{i2},{int(t1) - 1000}"])
     assert int(t2) > int(t1)
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, path, "timestamps not increasing", "line 4")
 
 
-def test_frames_csv_gap_is_a_warning_and_the_run_goes_on(session, tmp_path, capsys):
+def test_frames_csv_gap_is_a_warning_and_the_run_goes_on(session, tmp_path, capsys, run_cli):
     rows = _rows(session, "cam0")
     _write_rows(session, "cam0", [rows[0], rows[1], rows[3]])  # frame 1 dropped
-    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session))
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert code == ExitCode.OK, err
     assert "index has 1 gap(s), 1 frame(s) missing: 0 -> 2" in out
     doc = json.loads(result.read_text())
@@ -257,10 +236,10 @@ def test_frames_csv_gap_is_a_warning_and_the_run_goes_on(session, tmp_path, caps
 # ----------------------------------------------------------------------------- depth, confidence
 
 
-def test_depth_in_millimetres(session, tmp_path, capsys):
+def test_depth_in_millimetres(session, tmp_path, capsys, run_cli):
     npy = session / "cam1" / "depth" / "000002.npy"
     np.save(npy, np.load(npy) * np.float32(1000.0))
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(
         code, err, out, ExitCode.INPUT, npy, "looks like millimetres", "sl.UNIT.METER"
     )
@@ -271,12 +250,12 @@ def test_depth_in_millimetres(session, tmp_path, capsys):
     [(lambda c: (c - 1.0) / 99.0, "looks like a 0..1 map"),
      (lambda c: c * 2.55, "looks like an 8-bit 0..255 image")],
 )  # fmt: skip
-def test_confidence_with_the_wrong_range(session, tmp_path, capsys, transform, phrase):
+def test_confidence_with_the_wrong_range(session, tmp_path, capsys, transform, phrase, run_cli):
     npy = session / "cam0" / "confidence" / "000001.npy"
     conf = np.load(npy)
     conf[0, 0] = 100.0  # the full ZED range, so the rescaled map spans the other convention's
     np.save(npy, transform(conf).astype(np.float32))
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, npy, "expected the ZED convention", phrase)
 
 
@@ -291,19 +270,21 @@ def _blank_images(session: Path, camera: str) -> None:
         cv2.imwrite(str(png), np.full_like(img, 128))
 
 
-def test_recording_with_zero_detections(session, tmp_path, capsys):
+def test_recording_with_zero_detections(session, tmp_path, capsys, run_cli):
     _blank_images(session, "cam0")
     _blank_images(session, "cam1")
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert_user_error(
         code, err, out, ExitCode.NO_DATA, None,
         "no tag of DICT_APRILTAG_36h11 was detected", "cam0 (", "dictionary",
     )  # fmt: skip
 
 
-def test_one_camera_without_detections_fails_its_gate_the_other_passes(session, tmp_path, capsys):
+def test_one_camera_without_detections_fails_its_gate_the_other_passes(
+    session, tmp_path, capsys, run_cli
+):
     _blank_images(session, "cam1")
-    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session))
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), capsys=capsys)
     assert code == ExitCode.GATE_FAILED, err
     assert "Traceback" not in err
     cams = json.loads(result.read_text())["cameras"]
@@ -315,27 +296,27 @@ def test_one_camera_without_detections_fails_its_gate_the_other_passes(session, 
     assert "FAIL" in out
 
 
-def test_tags_from_another_dictionary(tmp_path, capsys):
+def test_tags_from_another_dictionary(tmp_path, capsys, run_cli, box_map):
     root = tmp_path / "session4x4"
-    rig = default_rig(MAP, 1, seed=5, intrinsics=zed2i_1080p().scaled(0.5))
+    rig = default_rig(box_map, 1, seed=5, intrinsics=zed2i_1080p().scaled(0.5))
     cfg = SimConfig(n_frames=2, seed=5, dictionary="DICT_4X4_50", with_depth=False)
-    write_session(root, simulate_session(MAP, rig, cfg).streams)
-    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(root))
+    write_session(root, simulate_session(box_map, rig, cfg).streams)
+    code, _, err, out = run_cli(tmp_path, *folder_args(root), capsys=capsys)
     assert_user_error(
         code, err, out, ExitCode.NO_DATA, None,
         "no tag of DICT_APRILTAG_36h11 was detected", "set detect.dictionary=DICT_4X4_1000",
     )  # fmt: skip
     # the same recording with the right dictionary calibrates
     code, _, err, out = run_cli(
-        tmp_path, capsys, *folder_args(root), "detect.dictionary=DICT_4X4_50"
+        tmp_path, *folder_args(root), "detect.dictionary=DICT_4X4_50", capsys=capsys
     )
     assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
     assert out.exists()
 
 
-def test_unknown_dictionary_is_a_usage_error(session, tmp_path, capsys):
+def test_unknown_dictionary_is_a_usage_error(session, tmp_path, capsys, run_cli):
     # the configuration is checked before any frame is read: nothing is written
     code, _, err, out = run_cli(
-        tmp_path, capsys, *folder_args(session), "detect.dictionary=DICT_APRILTAG_36h12"
+        tmp_path, *folder_args(session), "detect.dictionary=DICT_APRILTAG_36h12", capsys=capsys
     )
     assert_user_error(code, err, out, ExitCode.USAGE, None, "is not an OpenCV dictionary")

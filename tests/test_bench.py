@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from extcal_graph.bench.harness import pose_errors
 from extcal_graph.geometry import rodrigues
@@ -52,6 +53,7 @@ def _seed_arrays(seed: int, noise) -> dict:
     return arrays
 
 
+@pytest.mark.slow
 def test_pooled_noise_recovers_the_simulated_error_model():
     """Independent corner errors (sigma_b 0.12 px, sigma_e 0.06 px) and depth sigma k Z^2 with
     70 % of the variance static: the pooled model finds them again, and every camera gets a

@@ -11,39 +11,28 @@ import numpy as np
 import pytest
 
 from extcal_graph.geometry import pose_error
-from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_cli(*overrides: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "extcal_graph.cli", *overrides, f"hydra.run.dir={cwd / 'hydra'}"],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-
-
 @pytest.fixture(scope="module")
-def sim_run(tmp_path_factory):
+def sim_run(tmp_path_factory, run_cli):
     tmp = tmp_path_factory.mktemp("cli")
     out = tmp / "result.json"
     proc = run_cli(
-        "source.cameras=3", "source.frames=3", "source.seed=4", f"output.json={out}", cwd=tmp
+        tmp, "source.cameras=3", "source.frames=3", "source.seed=4", f"output.json={out}"
     )
     return proc, out
 
 
-def test_default_sim_run_writes_json_close_to_truth(sim_run):
+def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
     proc, out = sim_run
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.code == 0, proc.err[-3000:]
     doc = json.loads(out.read_text())
     assert doc["schema"] == "extcal-graph/result" and doc["schema_version"] == 1
     assert doc["all_passed"] is True
-    mm = box_marker_map()
+    mm = box_map
     truth = simulate_session(mm, default_rig(mm, 3, 4), SimConfig(n_frames=1, seed=4)).truth
     assert set(doc["cameras"]) == set(truth.world_from_cam)
     for name, cam in doc["cameras"].items():
@@ -58,39 +47,39 @@ def test_default_sim_run_writes_json_close_to_truth(sim_run):
     assert doc["solver"]["termination"] == "converged"
     assert doc["inputs"]["frames"] == {n: 3 for n in truth.world_from_cam}
     # the summary table is printed
-    assert "camera" in proc.stdout and "PASS" in proc.stdout
+    assert "camera" in proc.out and "PASS" in proc.out
 
 
-def test_gate_failure_exits_3_with_reasons(tmp_path):
+def test_gate_failure_exits_3_with_reasons(tmp_path, run_cli):
     out = tmp_path / "r.json"
     proc = run_cli(
+        tmp_path,
         "source.cameras=2",
         "source.frames=2",
         "gates.max_sigma_trans_mm=0.001",
         f"output.json={out}",
-        cwd=tmp_path,
     )
-    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert proc.code == 3, proc.err[-2000:]
     doc = json.loads(out.read_text())
     for cam in doc["cameras"].values():
         assert not cam["gates"]["passed"]
         assert any("max_sigma_trans_mm" in r for r in cam["gates"]["failed"])
-    assert "FAIL" in proc.stdout
+    assert "FAIL" in proc.out
 
 
-def test_missing_marker_map_exits_4_without_traceback(tmp_path):
+def test_missing_marker_map_exits_4_without_traceback(tmp_path, run_cli):
     missing = tmp_path / "nope.parquet"
     out = tmp_path / "r.json"
-    proc = run_cli(f"markers.path={missing}", f"output.json={out}", cwd=tmp_path)
-    assert proc.returncode == 4
-    assert "nope.parquet" in proc.stderr and "Traceback" not in proc.stderr
+    proc = run_cli(tmp_path, f"markers.path={missing}", f"output.json={out}")
+    assert proc.code == 4
+    assert "nope.parquet" in proc.err and "Traceback" not in proc.err
     assert not out.exists()
 
 
-def test_folder_source_without_path_is_a_usage_error(tmp_path):
-    proc = run_cli("source=folder", cwd=tmp_path)
-    assert proc.returncode == 2
-    assert "source.path" in proc.stderr and "Traceback" not in proc.stderr
+def test_folder_source_without_path_is_a_usage_error(tmp_path, run_cli):
+    proc = run_cli(tmp_path, "source=folder")
+    assert proc.code == 2
+    assert "source.path" in proc.err and "Traceback" not in proc.err
 
 
 @pytest.mark.parametrize(
@@ -100,11 +89,11 @@ def test_folder_source_without_path_is_a_usage_error(tmp_path):
         ("graph.corner_loss=l2", "graph.corner_loss"),
     ],
 )
-def test_an_unknown_model_choice_is_a_usage_error(tmp_path, override, key):
+def test_an_unknown_model_choice_is_a_usage_error(tmp_path, override, key, run_cli):
     out = tmp_path / "r.json"
-    proc = run_cli(override, f"output.json={out}", cwd=tmp_path)
-    assert proc.returncode == 2
-    assert key in proc.stderr and "use " in proc.stderr and "Traceback" not in proc.stderr
+    proc = run_cli(tmp_path, override, f"output.json={out}")
+    assert proc.code == 2
+    assert key in proc.err and "use " in proc.err and "Traceback" not in proc.err
     assert not out.exists()
 
 
@@ -119,3 +108,32 @@ def test_multirun_with_the_joblib_launcher(tmp_path):
     docs = [json.loads((tmp_path / "mr" / str(i) / "result.json").read_text()) for i in (0, 1)]
     assert [d["inputs"]["seed"] for d in docs] == [0, 1]
     assert all(d["all_passed"] for d in docs)
+
+
+def test_source_detections_reads_the_observations_layer(tmp_path, capsys, run_cli, box_map):
+    """source=detections: our own detections of a rendered rig, written as a detections
+    parquet, calibrate through the observations layer to the truth (in-process run)."""
+    from extcal_graph.observations.detections import (
+        CameraDetections,
+        DetectionRecord,
+        write_detections_parquet,
+    )
+    from extcal_graph.pipeline import PipelineConfig, observe
+
+    sess = simulate_session(box_map, default_rig(box_map, 2, 6), SimConfig(n_frames=3, seed=6))
+    cams = [
+        CameraDetections(o.name, o.intrinsics, [
+            DetectionRecord(f.frame_index, f.timestamp_ns, f.ids, f.corners_px) for f in o.frames
+        ]) for o in observe(sess.streams, PipelineConfig())
+    ]  # fmt: skip
+    path = write_detections_parquet(tmp_path / "det.parquet", cams)
+    run = run_cli(tmp_path, "source=detections", f"source.path={path}", "output.html=false",
+                  "output.cloud=false", capsys=capsys)  # fmt: skip
+    assert run.code == 0, run.err[-3000:]
+    doc = json.loads(run.json.read_text())
+    assert doc["inputs"]["source"] == "detections" and doc["inputs"]["path"] == str(path)
+    assert doc["inputs"]["frames"] == {c.name: 3 for c in cams}
+    assert "read_detect" not in doc["timings_s"]  # no image was read
+    for name, cam in doc["cameras"].items():
+        rot, trans = pose_error(np.array(cam["world_from_cam"]), sess.truth.world_from_cam[name])
+        assert trans < 0.002 and rot < 0.05, (name, trans, rot)

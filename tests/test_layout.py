@@ -9,6 +9,7 @@ name no private (`_name`) attribute of another module."""
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -124,6 +125,7 @@ def _resolve(importer: str, is_package: bool, level: int, module: str | None) ->
     return ".".join(base + ([module] if module else []))
 
 
+@functools.cache
 def _imports(name: str) -> list[tuple[str, str | None, int]]:
     """(imported module, imported attribute or None, line) for every import in module `name`."""
     path = MODULES[name]
@@ -143,6 +145,7 @@ def _imports(name: str) -> list[tuple[str, str | None, int]]:
     return [(m, a, ln) for m, a, ln in out if m == PACKAGE or m.startswith(PACKAGE + ".")]
 
 
+@functools.cache
 def _graph() -> dict[str, set[str]]:
     """Module -> the package modules it imports (a package's __init__ is an edge only when it
     is imported itself; importing a submodule does not count its parents)."""

@@ -32,6 +32,7 @@ def test_map_usage(tmp_path):
     assert p.returncode == 2 and "usage:" in p.stderr
 
 
+@pytest.mark.slow
 def test_map_box_writes_map_and_faces(tmp_path):
     out = tmp_path / "maps" / "b.parquet"
     p = tool("extcal-graph-map", "box", "--out", str(out), "--box-size-mm", "300",

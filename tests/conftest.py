@@ -1,0 +1,116 @@
+"""Shared test fixtures: one way to run the `extcal-graph` command (`run_cli`), one box map
+(`box_map`). The `slow` marker (pyproject) tags the long simulator sweeps and end-to-end runs:
+`pytest -m "not slow"` is the everyday subset, plain `pytest` runs everything (README)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import NamedTuple
+
+import pytest
+
+from extcal_graph.markers import MarkerMap, box_marker_map
+
+# Marked `slow` here, in one place (besides @pytest.mark.slow in the files): modules whose
+# fixtures render whole sessions, run the command end to end, or sweep many simulated rigs.
+# `pytest -m "not slow"` must stay under 60 s wall on 2 cores (README, Development).
+SLOW_MODULES = {
+    "test_accuracy_sim.py",  # 12 rendered 4-camera rigs
+    "test_baselines.py",  # every baseline on several rigs, CRLB
+    "test_charuco.py",  # rendered moving ChArUco sessions
+    "test_cli.py",  # the command end to end (subprocesses, multirun)
+    "test_ground.py",  # rendered sessions with floor
+    "test_interrupt.py",  # signals to running commands
+    "test_legacy_cli.py",
+    "test_moving.py",  # moving-target graphs over many frames
+    "test_moving_ground.py",
+    "test_reliability.py",  # fault sweeps
+    "test_report.py",  # HTML report, headless browser
+    "test_source_svo2.py",  # SVO2 files + stereo matching
+    "test_tagslam_calibration.py",  # the real 8-camera data set, calibrated
+}
+# single slow tests of otherwise fast modules, "file.py::test_name" (measured with --durations)
+SLOW_TESTS = {
+    "test_bad_inputs.py::test_the_unmodified_session_calibrates",
+    "test_bad_inputs.py::test_frames_csv_gap_is_a_warning_and_the_run_goes_on",
+    "test_edges.py::test_edge_model_is_more_accurate_and_honest_on_line_structured_corner_errors",
+    "test_edges.py::test_our_detector_on_rendered_frames_has_the_edge_line_structure",
+    "test_edges.py::test_simulated_edge_errors_are_the_line_parameters_the_graph_reads",
+    "test_graph_static.py::test_accuracy_and_sigma_honesty_over_seeds",
+    "test_graph_static.py::test_independent_frames_would_shrink_sigma_dishonestly",
+    "test_graph_static.py::test_tag_pose_refinement_absorbs_a_hand_built_box",
+    "test_sim.py::test_rendered_corners_match_projected_truth",
+    "test_sim.py::test_distractor_renders_and_is_detected",
+    "test_source_rosbag2.py::test_multi_camera_mcap_bag_round_trip_calibrates",
+    "test_source_rosbag2.py::test_db3_compressed_mm_depth_old_topic_names",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    modules, names = set(), set()
+    for item in items:
+        module = item.path.name
+        name = f"{module}::{item.originalname}"
+        modules.add(module)
+        names.add(name)
+        if module in SLOW_MODULES or name in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
+    # a renamed test must not leave the fast subset silently (only checked for full modules)
+    whole_modules = not any("::" in str(a) for a in config.args)
+    if whole_modules and not config.getoption("keyword") and not config.getoption("deselect"):
+        stale = sorted(n for n in SLOW_TESTS if n.split("::")[0] in modules and n not in names)
+        if stale:
+            raise pytest.UsageError(f"tests/conftest.py SLOW_TESTS names no test: {stale}")
+
+
+class CliRun(NamedTuple):
+    """One run of the command: exit code, stdout, stderr, and the result JSON's path."""
+
+    code: int
+    out: str
+    err: str
+    json: Path
+
+
+def _run_cli(cwd: Path, *overrides: str, capsys=None) -> CliRun:
+    """`extcal-graph <overrides>` with Hydra's run folder under `cwd` and, unless an override
+    sets it, output.json=cwd/out/result.json. With `capsys`: in this process (Hydra and all,
+    fast); without: as a subprocess `python -m extcal_graph.cli` (the real entry point)."""
+    cwd = Path(cwd)
+    out = cwd / "out" / "result.json"
+    args = [*overrides, f"hydra.run.dir={cwd / 'hydra'}"]
+    if not any(o.startswith("output.json=") for o in overrides):
+        args.append(f"output.json={out}")
+    else:
+        out = Path(next(o for o in overrides if o.startswith("output.json=")).split("=", 1)[1])
+    if capsys is None:
+        proc = subprocess.run([sys.executable, "-m", "extcal_graph.cli", *args], cwd=cwd,
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
+        return CliRun(proc.returncode, proc.stdout, proc.stderr, out)
+    from extcal_graph import cli
+
+    saved = sys.argv
+    sys.argv = ["extcal-graph", *args]
+    try:
+        cli.main()
+        code = 0
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    finally:
+        sys.argv = saved
+    captured = capsys.readouterr()
+    return CliRun(code, captured.out, captured.err, out)
+
+
+@pytest.fixture(scope="session")
+def run_cli():
+    """The command runner `run_cli(cwd, *overrides, capsys=None) -> CliRun` (see `_run_cli`)."""
+    return _run_cli
+
+
+@pytest.fixture(scope="session")
+def box_map() -> MarkerMap:
+    """The built-in 600 mm box with one 450 mm AprilTag 36h11 per face (ids 21-26)."""
+    return box_marker_map()
