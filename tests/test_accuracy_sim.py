@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from honesty_bands import check_honest
 
+from extcal_graph.bench.accuracy import run_seed, summarise
 from extcal_graph.pipeline import PipelineConfig
-from extcal_graph.sim.evaluate import run_seed
 
 SEEDS = range(100, 110)
 
