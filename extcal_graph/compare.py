@@ -1,5 +1,5 @@
 """Cross-validation of calibration results: are two results' camera poses the same within their
-reported covariances? (docs/compare.md; the command: extcal_graph/compare_cli.py)
+reported covariances? (docs/compare.md; the command: extcal_graph/tools/compare_cli.py)
 
 Poses are compared relative to a reference camera that both results determine, so the world
 frame's own choice (marker map, reference camera, ground) drops out. Per camera k, with the

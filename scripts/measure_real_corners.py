@@ -36,7 +36,6 @@ import cv2
 import numpy as np
 
 from extcal_graph.atomic import write_text_atomic
-from extcal_graph.boards import charuco_spec, opencv_board
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect import (
     DetectConfig,
@@ -47,6 +46,7 @@ from extcal_graph.detect import (
     quad_area,
 )
 from extcal_graph.errors import ExitCode
+from extcal_graph.markers import charuco_spec, opencv_board
 from extcal_graph.undistort import undistort_corners_px
 
 

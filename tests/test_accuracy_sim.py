@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from honesty_bands import check_honest
 
-from extcal_graph.bench.accuracy import run_seed, summarise
+from extcal_graph.bench.accuracy import run_seed
 from extcal_graph.pipeline import PipelineConfig
 
 SEEDS = range(100, 110)

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from extcal_graph.compare import CHI2_THRESHOLD, compare_files, relative_pose
-from extcal_graph.compare_cli import main
 from extcal_graph.geometry import make_pose, rodrigues
+from extcal_graph.tools.compare_cli import main
 
 MM, MRAD = 1e-3, 1e-3
 

@@ -66,7 +66,14 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
             "extcal_graph.baselines",  # the other solvers, compared with the graph
         ),
     ),
-    ("gates", ("extcal_graph.gates",)),
+    (
+        "gates",
+        (
+            "extcal_graph.gates",
+            # the verdict across runs: are two results consistent under their covariances
+            "extcal_graph.compare",
+        ),
+    ),
     ("report", ("extcal_graph.report",)),
 )
 APPS = (
@@ -75,7 +82,7 @@ APPS = (
     "extcal_graph.cli",
     "extcal_graph.legacy_cli",
     "extcal_graph.bench",  # benchmarks and evaluation against simulator truth
-    "extcal_graph.tools",  # the console scripts extcal-graph-map, extcal-graph-sim
+    "extcal_graph.tools",  # the console scripts extcal-graph-map, -sim, -compare
 )
 
 # Violations that the graph/ rewrite removes (the lead clears these lists at merge); every

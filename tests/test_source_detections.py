@@ -31,8 +31,8 @@ from extcal_graph.observations.detections import (
     read_detections_parquet,
     write_detections_parquet,
 )
-from extcal_graph.observations.kalibr_yaml import read_cameras_yaml, read_cameras_yaml_entries
 from extcal_graph.observations.tagslam import tagslam_tag_corners_m
+from extcal_graph.sources.kalibr_yaml import read_cameras_yaml, read_cameras_yaml_entries
 from extcal_graph.undistort import distort_pixels, ideal_pinhole, undistort_corners_px
 
 # cam0 of the TagSLAM aviary data set: strong barrel distortion (k1 = -0.2) at 1920x1200.

@@ -15,13 +15,12 @@ import numpy as np
 import pytest
 import yaml
 from real_data import shared_data
-from test_bad_inputs import assert_user_error, run_cli
+from test_bad_inputs import assert_user_error
 
-from extcal_graph.boards import board_marker_map, opencv_board
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import ExitCode, InputError
-from extcal_graph.markers import box_marker_map
+from extcal_graph.markers import board_marker_map, box_marker_map, opencv_board
 from extcal_graph.pipeline import PipelineConfig, calibrate
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
 from extcal_graph.sources.discover import open_source
@@ -209,9 +208,9 @@ def one_video(sim_videos, tmp_path) -> Path:
     return dst
 
 
-def test_one_video_calibrates_through_the_command(one_video, tmp_path, capsys):
+def test_one_video_calibrates_through_the_command(one_video, tmp_path, capsys, run_cli):
     args = ("source=video", f"source.path={one_video}", "output.html=false", "output.cloud=false")
-    code, out, err, result = run_cli(tmp_path, capsys, *args)
+    code, out, err, result = run_cli(tmp_path, *args, capsys=capsys)
     assert code in (0, 3), err
     doc = json.loads(result.read_text())
     assert list(doc["cameras"]) == ["cam0"] and doc["inputs"]["source"] == "video"
@@ -228,7 +227,9 @@ def test_one_video_calibrates_through_the_command(one_video, tmp_path, capsys):
         ("not_a_video", "rec/cam0.mkv", ("cannot be read as a video",)),
     ],
 )
-def test_bad_video_inputs_are_clear_errors(one_video, tmp_path, capsys, change, culprit, phrases):
+def test_bad_video_inputs_are_clear_errors(
+    one_video, tmp_path, capsys, run_cli, change, culprit, phrases
+):
     path = one_video
     if change == "missing_video":
         path = one_video / "nope.mkv"
@@ -242,7 +243,7 @@ def test_bad_video_inputs_are_clear_errors(one_video, tmp_path, capsys, change, 
         (one_video / "cam0.json").unlink()
     elif change == "not_a_video":
         (one_video / "cam0.mkv").write_bytes(b"not a video at all" * 100)
-    code, _, err, result = run_cli(tmp_path, capsys, "source=video", f"source.path={path}")
+    code, _, err, result = run_cli(tmp_path, "source=video", f"source.path={path}", capsys=capsys)
     assert_user_error(code, err, result, ExitCode.INPUT, tmp_path / culprit, *phrases)
 
 

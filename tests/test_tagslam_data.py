@@ -25,7 +25,6 @@ from extcal_graph.observations.detections import (
     detections_to_observations,
     read_apriltag_bag,
 )
-from extcal_graph.observations.kalibr_yaml import read_cameras_yaml
 from extcal_graph.observations.tagslam import (
     CameraPosePrior,
     TagSlamReference,
@@ -36,6 +35,7 @@ from extcal_graph.observations.tagslam import (
     relative_pose_differences,
     tagslam_tag_corners_m,
 )
+from extcal_graph.sources.kalibr_yaml import read_cameras_yaml
 
 DATA = TAGSLAM_TEST4  # in the repository: these tests never skip
 CAMERAS = [f"cam{i}" for i in range(8)]

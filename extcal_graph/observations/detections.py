@@ -31,7 +31,7 @@ from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError, NoDataError
 from extcal_graph.observations.data import CameraObservations, FrameObservation
-from extcal_graph.observations.kalibr_yaml import read_cameras_yaml_entries
+from extcal_graph.sources.kalibr_yaml import read_cameras_yaml_entries
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
 
 # AprilTag detectors (UMich apriltag 3; MIT/Kaess as in TagSLAM) report the corners

@@ -22,7 +22,7 @@ from extcal_graph.observations.detections import (
     decompressed_path,
     open_bag_reader,
 )
-from extcal_graph.observations.kalibr_yaml import load_yaml
+from extcal_graph.sources.kalibr_yaml import load_yaml
 
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 STATIC_TOLERANCE_M = 1e-6  # a "static" transform may not move more than this between messages

@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from extcal_graph.boards import board_marker_map, opencv_board
 from extcal_graph.compare import compare_files
 from extcal_graph.config import pipeline_config
+from extcal_graph.markers import board_marker_map, opencv_board
 from extcal_graph.observations import CameraObservations
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground, observe
 from extcal_graph.report.compare import comparison_table
@@ -66,8 +66,8 @@ def caliscope(path: Path):
 
 def tagslam(path: Path):
     """(observations, marker map, config, inputs) of TagSLAM's test_4 (8 cameras, a wand)."""
-    from extcal_graph.sources.detections import detections_to_observations, read_apriltag_bag
-    from extcal_graph.sources.tagslam import read_tagslam_body
+    from extcal_graph.observations.detections import detections_to_observations, read_apriltag_bag
+    from extcal_graph.observations.tagslam import read_tagslam_body
 
     # cam5 sees the wand in every frame: the world (reference camera) both halves determine
     overrides = (
