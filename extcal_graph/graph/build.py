@@ -17,6 +17,7 @@ import numpy as np
 
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pinhole_pixels, transform_points
+from extcal_graph.graph import keys
 from extcal_graph.graph.edges import EdgeMeasurements, camera_edges, make_edge_factor
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
@@ -26,11 +27,6 @@ from extcal_graph.graph.factors import (
     projection_noise,
 )
 from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurements
-
-X = gtsam.symbol_shorthand.X
-S = gtsam.symbol_shorthand.S
-L = gtsam.symbol_shorthand.L
-T = gtsam.symbol_shorthand.T  # tag_from_world of tag j (refine_tag_poses)
 
 POINT_PRIOR_SIGMA_M = 1e-8
 MAX_DEPTH_PER_FACTOR = 20_000
@@ -93,7 +89,7 @@ def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
         world_from_tag = gtsam.Pose3(gtsam.Rot3(), gtsam.Point3(*centre))
         ad = world_from_tag.AdjointMap()
         cov = ad @ np.diag(sig**2) @ ad.T
-        key = T(tid)
+        key = keys.tag_pose(tid)
         nominal = world_from_tag.inverse()
         values.insert(key, nominal)
         graph.add(gtsam.PriorFactorPose3(key, nominal, gtsam.noiseModel.Gaussian.Covariance(cov)))
@@ -137,7 +133,7 @@ def build_graph(
     values = gtsam.Values()
     cams = sorted(initial_world_from_cam)
     for ci in cams:
-        values.insert(X(ci), pose3(initial_world_from_cam[ci]))
+        values.insert(keys.world_from_cam(ci), pose3(initial_world_from_cam[ci]))
 
     in_graph = np.isin(corners.cam, cams)
     n_edge_rows = 0
@@ -154,7 +150,7 @@ def build_graph(
                     local,
                     edges.sigma[rows],
                     np.asarray(edge_robust_k, dtype=float)[rows],
-                    X(ci),
+                    keys.world_from_cam(ci),
                     loss=cfg.corner_loss,
                 )
             )
@@ -170,7 +166,7 @@ def build_graph(
     ):
         key = (int(tid), int(c))
         if key not in point_key_of:
-            k = L(len(point_key_of))
+            k = keys.map_point(len(point_key_of))
             point_key_of[key] = k
             # tag mode: the corner in its tag's frame (origin at the tag centre, map axes)
             q = p - tag_centre[int(tid)] if cfg.refine_tag_poses else p
@@ -201,7 +197,7 @@ def build_graph(
                     np.asarray(corners.uv_px[k], dtype=float),
                     noise,
                     tag_key_of[int(corners.tag_id[k])],
-                    X(ci),
+                    keys.world_from_cam(ci),
                     pk,
                     cal[ci],
                     False,
@@ -209,7 +205,11 @@ def build_graph(
                 )
             )
         else:
-            graph.add(make_projection_factor(corners.uv_px[k], noise, X(ci), pk, cal[ci]))
+            graph.add(
+                make_projection_factor(
+                    corners.uv_px[k], noise, keys.world_from_cam(ci), pk, cal[ci]
+                )
+            )
         n_proj += 1
 
     n_depth_f = n_depth_s = 0
@@ -217,10 +217,12 @@ def build_graph(
         scale_cams = sorted(set(int(c) for c in depth.cam) & set(cams))
         for ci in scale_cams:
             s0 = 1.0 if initial_scale is None else float(initial_scale.get(ci, 1.0))
-            values.insert(S(ci), s0)
+            values.insert(keys.depth_scale(ci), s0)
             sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
             graph.add(
-                gtsam.PriorFactorDouble(S(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma))
+                gtsam.PriorFactorDouble(
+                    keys.depth_scale(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+                )
             )
         # static mode: one vectorised factor per camera (chunks bound the Jacobian size)
         for ci in scale_cams:
@@ -239,7 +241,11 @@ def build_graph(
                 )
                 graph.add(
                     make_depth_factor(
-                        X(ci), S(ci), samples, depth.sigma_m[chunk], depth_huber_k[chunk]
+                        keys.world_from_cam(ci),
+                        keys.depth_scale(ci),
+                        samples,
+                        depth.sigma_m[chunk],
+                        depth_huber_k[chunk],
                     )
                 )
                 n_depth_f += 1

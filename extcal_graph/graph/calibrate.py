@@ -13,10 +13,9 @@ import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
+from extcal_graph.graph import keys
 from extcal_graph.graph.build import (
     GraphConfig,
-    S,
-    X,
     build_graph,
     corner_residuals_px,
     depth_residuals_m,
@@ -265,8 +264,14 @@ def calibrate_observations(
         timings["build"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         values, report = solve(problem.graph, problem.initial, cfg.solver)
-        world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in problem.cam_indices}
-        scale = {ci: values.atDouble(S(ci)) for ci in problem.cam_indices if values.exists(S(ci))}
+        world_from_cam = {
+            ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in problem.cam_indices
+        }
+        scale = {
+            ci: values.atDouble(keys.depth_scale(ci))
+            for ci in problem.cam_indices
+            if values.exists(keys.depth_scale(ci))
+        }
         timings["solve"] += time.perf_counter() - t0
         again = cfg.noise.estimate_from_residuals and (
             problem.tag_key_of or cfg.noise.reestimate_after_solve

@@ -19,7 +19,7 @@ import gtsam
 import numpy as np
 
 from extcal_graph.floor import FloorFit
-from extcal_graph.graph.build import S, X
+from extcal_graph.graph import keys
 from extcal_graph.graph.factors import FactorAdder
 
 
@@ -107,10 +107,10 @@ def floor_factor_adders(
 
     def adder(ci: int, fit: FloorFit) -> FactorAdder:
         def add(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
-            if not values.exists(X(ci)):
+            if not values.exists(keys.world_from_cam(ci)):
                 return
-            scale_key = S(ci) if values.exists(S(ci)) else None
-            graph.add(make_floor_factor(X(ci), scale_key, fit, plane, huber_k))
+            scale_key = keys.depth_scale(ci) if values.exists(keys.depth_scale(ci)) else None
+            graph.add(make_floor_factor(keys.world_from_cam(ci), scale_key, fit, plane, huber_k))
 
         return add
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from extcal_graph.graph.build import S, X
+from extcal_graph.graph import keys
 
 
 @dataclass
@@ -56,8 +56,8 @@ def camera_marginals(
             marg = gtsam.Marginals(g, values)
             out = {}
             for ci in remaining:
-                cov = np.asarray(marg.marginalCovariance(X(ci)))
-                T = values.atPose3(X(ci)).matrix()
+                cov = np.asarray(marg.marginalCovariance(keys.world_from_cam(ci)))
+                T = values.atPose3(keys.world_from_cam(ci)).matrix()
                 r, t = world_axis_sigmas(T, cov)
                 out[ci] = CameraMarginal(cov, r, t)
             return out, failures
@@ -79,14 +79,14 @@ def camera_marginals(
 
 
 def _without_camera(graph: gtsam.NonlinearFactorGraph, ci: int) -> gtsam.NonlinearFactorGraph:
-    key, scale_key = X(ci), S(ci)
+    key, scale_key = keys.world_from_cam(ci), keys.depth_scale(ci)
     out = gtsam.NonlinearFactorGraph()
     for i in range(graph.size()):
         f = graph.at(i)
         if f is None:
             continue
-        keys = list(f.keys())
-        if key in keys or scale_key in keys:
+        factor_keys = list(f.keys())
+        if key in factor_keys or scale_key in factor_keys:
             continue
         out.add(f)
     return out

@@ -25,6 +25,7 @@ import numpy as np
 
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
+from extcal_graph.graph import keys
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
@@ -50,13 +51,6 @@ from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
 
-X = gtsam.symbol_shorthand.X
-O = gtsam.symbol_shorthand.O  # noqa: E741 - target pose of frame set k
-L = gtsam.symbol_shorthand.L
-W = gtsam.symbol_shorthand.W  # tag_from_world of a static tag (not on the target)
-P = gtsam.symbol_shorthand.P  # a static tag's corner in its own frame
-S = gtsam.symbol_shorthand.S  # depth scale of camera i
-Q = gtsam.symbol_shorthand.Q  # a ChArUco chessboard corner of the target (its map point id)
 _POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
@@ -429,10 +423,18 @@ def calibrate_moving(
         ):
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(graph, initial, cfg.solver)
-        world_from_cam = {ci: values.atPose3(X(ci)).matrix() for ci in world_from_cam}
-        target_from_world = {k: values.atPose3(O(k)).matrix() for k in target_from_world}
-        tag_from_world = {t: values.atPose3(W(t)).matrix() for t in tag_from_world}
-        depth_scale = {ci: values.atDouble(S(ci)) for ci in world_from_cam if values.exists(S(ci))}
+        world_from_cam = {
+            ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in world_from_cam
+        }
+        target_from_world = {
+            k: values.atPose3(keys.moving_target(k)).matrix() for k in target_from_world
+        }
+        tag_from_world = {t: values.atPose3(keys.tag_pose(t)).matrix() for t in tag_from_world}
+        depth_scale = {
+            ci: values.atDouble(keys.depth_scale(ci))
+            for ci in world_from_cam
+            if values.exists(keys.depth_scale(ci))
+        }
         if has_depth and pass_ == 0:
             depth_sigma_b = _depth_sigma_b(cams, views, values, planes, cfg)
         res = {
@@ -609,12 +611,12 @@ def _build(
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for ci, T in world_from_cam.items():
-        values.insert(X(ci), pose3(T))
+        values.insert(keys.world_from_cam(ci), pose3(T))
     # the gauge: the reference camera, or the target at the reference frame, held in place
     anchor_key, anchor_pose = (
-        (X(ref), world_from_cam[ref])
+        (keys.world_from_cam(ref), world_from_cam[ref])
         if anchor_set is None
-        else (O(anchor_set), target_from_world[anchor_set])
+        else (keys.moving_target(anchor_set), target_from_world[anchor_set])
     )
     graph.add(
         gtsam.PriorFactorPose3(
@@ -622,7 +624,7 @@ def _build(
         )
     )
     for k, T in target_from_world.items():
-        values.insert(O(k), pose3(T))
+        values.insert(keys.moving_target(k), pose3(T))
     point_key: dict[tuple[int, int], int] = {}
     cal = _calibrations(cams)
     noise = projection_noise(sigma, huber_k)
@@ -634,31 +636,49 @@ def _build(
                                   edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale
-                graph.add(make_edge_factor(K, e, sig, huber_k, X(v.cam), O(v.set_index), "huber"))
+                graph.add(
+                    make_edge_factor(
+                        K,
+                        e,
+                        sig,
+                        huber_k,
+                        keys.world_from_cam(v.cam),
+                        keys.moving_target(v.set_index),
+                        "huber",
+                    )
+                )
             continue
+        o_key = keys.moving_target(v.set_index)
+        x_key = keys.world_from_cam(v.cam)
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
                 key = (int(tid), int(c))
                 if key not in point_key:
-                    point_key[key] = L(len(point_key))
+                    point_key[key] = keys.map_point(len(point_key))
                     _add_fixed_point(graph, values, point_key[key], corners_by_id[int(tid)][c])
                 graph.add(
                     _target_projection(
-                        v.corners_px[i, c], noise, O(v.set_index), X(v.cam), point_key[key],
-                        cal[v.cam],
+                        v.corners_px[i, c], noise, o_key, x_key, point_key[key], cal[v.cam]
                     )
-                )  # fmt: skip
+                )
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
     chess_noise = projection_noise(chess_sigma, huber_k) if chess_sigma else None
     for v in views:
         if v.set_index not in target_from_world or not len(v.chess_ids):
             continue
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
-            key = Q(int(pid))
+            key = keys.chessboard_point(pid)
             if not values.exists(key):
                 _add_fixed_point(graph, values, key, chess_by_id[int(pid)])
             graph.add(
-                _target_projection(uv, chess_noise, O(v.set_index), X(v.cam), key, cal[v.cam])
+                _target_projection(
+                    uv,
+                    chess_noise,
+                    keys.moving_target(v.set_index),
+                    keys.world_from_cam(v.cam),
+                    key,
+                    cal[v.cam],
+                )
             )
     return graph, values
 
@@ -910,7 +930,7 @@ def _add_static_tags(
     if not statics:
         return
     for tid, T in tag_from_world.items():
-        values.insert(W(tid), pose3(T))
+        values.insert(keys.tag_pose(tid), pose3(T))
     if edge_sigma is not None:
         for (ci, tid), uv in _static_medians(statics).items():
             K = cams[ci].intrinsics.K
@@ -918,16 +938,35 @@ def _add_static_tags(
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
                            edge_length_exponent)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
-            graph.add(make_edge_factor(K, e, sig, huber_k, X(ci), W(tid), "huber"))
+            graph.add(
+                make_edge_factor(
+                    K,
+                    e,
+                    sig,
+                    huber_k,
+                    keys.world_from_cam(ci),
+                    keys.tag_pose(tid),
+                    "huber",
+                )
+            )
         return
     for tid in tag_from_world:
         for c in range(4):
-            _add_fixed_point(graph, values, P(tid * 4 + c), local[c])
+            _add_fixed_point(graph, values, keys.tag_corner_point(tid, c), local[c])
     cal = _calibrations(cams)
     noise = projection_noise(sigma, huber_k)
     for (ci, tid), uv in _static_medians(statics).items():
         for c in range(4):
-            graph.add(_target_projection(uv[c], noise, W(tid), X(ci), P(tid * 4 + c), cal[ci]))
+            graph.add(
+                _target_projection(
+                    uv[c],
+                    noise,
+                    keys.tag_pose(tid),
+                    keys.world_from_cam(ci),
+                    keys.tag_corner_point(tid, c),
+                    cal[ci],
+                )
+            )
 
 
 def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
@@ -963,18 +1002,25 @@ def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, c
     for v in views:
         if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
             continue
-        if not values.exists(S(v.cam)):
-            values.insert(S(v.cam), 1.0)
+        if not values.exists(keys.depth_scale(v.cam)):
+            values.insert(keys.depth_scale(v.cam), 1.0)
             graph.add(
                 gtsam.PriorFactorDouble(
-                    S(v.cam), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, cfg.depth_scale_sigma)
+                    keys.depth_scale(v.cam),
+                    1.0,
+                    gtsam.noiseModel.Isotropic.Sigma(1, cfg.depth_scale_sigma),
                 )
             )
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
         graph.add(
             make_depth_factor(
-                X(v.cam), S(v.cam), samples, sig, np.full(len(sig), cfg.huber_k), O(v.set_index)
+                keys.world_from_cam(v.cam),
+                keys.depth_scale(v.cam),
+                samples,
+                sig,
+                np.full(len(sig), cfg.huber_k),
+                keys.moving_target(v.set_index),
             )
         )
         used = True
@@ -985,11 +1031,19 @@ def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
     """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
-        if v.depth is None or not len(v.depth) or not values.exists(O(v.set_index)):
+        if (
+            v.depth is None
+            or not len(v.depth)
+            or not values.exists(keys.moving_target(v.set_index))
+        ):
             continue
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
-        C = values.atPose3(O(v.set_index)).compose(values.atPose3(X(v.cam)))
-        res, _, _ = depth_plane_residuals(C, values.atDouble(S(v.cam)), samples, False)
+        C = values.atPose3(keys.moving_target(v.set_index)).compose(
+            values.atPose3(keys.world_from_cam(v.cam))
+        )
+        res, _, _ = depth_plane_residuals(
+            C, values.atDouble(keys.depth_scale(v.cam)), samples, False
+        )
         per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
     out = {}
     for ci, rs in per_cam.items():

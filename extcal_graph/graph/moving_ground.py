@@ -28,9 +28,10 @@ from extcal_graph.floor import (
     object_pixel_mask,
     record_floor_result,
 )
+from extcal_graph.graph import keys
 from extcal_graph.graph.calibrate import CalibrationResult
 from extcal_graph.graph.ground_factor import FloorPlane, floor_noise, floor_residual
-from extcal_graph.graph.moving import MovingConfig, S, X, _view_pose
+from extcal_graph.graph.moving import MovingConfig, _view_pose
 from extcal_graph.ground import (
     GroundConfig,
     camera_attitude,
@@ -43,8 +44,6 @@ from extcal_graph.observations import CameraObservations
 
 log = logging.getLogger(__name__)
 
-F = gtsam.symbol_shorthand.F
-FLOOR_KEY = F(0)
 YAW_RULE_MOVING = (
     "world +X (+Y when up is +-X) is the reference camera's x axis projected onto the floor; its "
     "optical axis (z) is used instead when its x axis is within 45 deg of vertical"
@@ -87,7 +86,7 @@ def make_floor_plane_factor(
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         s = values.atDouble(scale_key) if scale_key is not None else 1.0
         res, J = floor_plane_residual(
-            values.atPose3(pose_key), s, values.atOrientedPlane3(FLOOR_KEY), fit, H is not None
+            values.atPose3(pose_key), s, values.atOrientedPlane3(keys.FLOOR), fit, H is not None
         )
         if H is not None:
             H[0] = J[0]
@@ -97,8 +96,8 @@ def make_floor_plane_factor(
                 H[1] = J[2]
         return res
 
-    keys = [pose_key, FLOOR_KEY] if scale_key is None else [pose_key, scale_key, FLOOR_KEY]
-    return gtsam.CustomFactor(noise, keys, error)
+    key_list = [pose_key, keys.FLOOR] if scale_key is None else [pose_key, scale_key, keys.FLOOR]
+    return gtsam.CustomFactor(noise, key_list, error)
 
 
 @dataclass
@@ -144,10 +143,14 @@ class MovingGroundPlan:
                 del self.floor_skipped[ci]
         planes = {}
         for ci, fit in self.floor_fits.items():
-            if not values.exists(X(ci)):
+            if not values.exists(keys.world_from_cam(ci)):
                 continue
-            T = values.atPose3(X(ci)).matrix()
-            s = values.atDouble(S(ci)) if values.exists(S(ci)) else 1.0
+            T = values.atPose3(keys.world_from_cam(ci)).matrix()
+            s = (
+                values.atDouble(keys.depth_scale(ci))
+                if values.exists(keys.depth_scale(ci))
+                else 1.0
+            )
             n = T[:3, :3] @ fit.normal_cam
             planes[ci] = (n, fit.height_m / s - n @ T[:3, 3], T)
         agree = self._consensus(planes)
@@ -156,10 +159,14 @@ class MovingGroundPlan:
         n = np.sum([planes[ci][0] for ci in agree], axis=0)
         n /= np.linalg.norm(n)
         d = float(np.mean([planes[ci][1] for ci in agree]))
-        values.insert(FLOOR_KEY, gtsam.OrientedPlane3(gtsam.Unit3(n), d))
+        values.insert(keys.FLOOR, gtsam.OrientedPlane3(gtsam.Unit3(n), d))
         for ci in agree:
-            scale_key = S(ci) if values.exists(S(ci)) else None
-            graph.add(make_floor_plane_factor(X(ci), scale_key, self.floor_fits[ci], self.huber_k))
+            scale_key = keys.depth_scale(ci) if values.exists(keys.depth_scale(ci)) else None
+            graph.add(
+                make_floor_plane_factor(
+                    keys.world_from_cam(ci), scale_key, self.floor_fits[ci], self.huber_k
+                )
+            )
         self.used = sorted(agree)
 
     def _consensus(self, planes: dict) -> list[int]:
@@ -198,27 +205,32 @@ class MovingGroundPlan:
     def on_solved(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
         """Read f0 and the joint marginals of (camera, floor): each camera's height and tilt
         sigma relative to the floor (the gauge, the reference camera, cancels out)."""
-        if not values.exists(FLOOR_KEY):
+        if not values.exists(keys.FLOOR):
             self.solved = None
             return
-        p = values.atOrientedPlane3(FLOOR_KEY)
+        p = values.atOrientedPlane3(keys.FLOOR)
         n = np.asarray(p.normal().point3(), dtype=float)
         B = np.asarray(p.normal().basis(), dtype=float)
         solved = SolvedFloor(n, float(p.distance()), None)
         try:
             marg = gtsam.Marginals(graph, values)
-            solved.covariance = np.asarray(marg.marginalCovariance(FLOOR_KEY))
+            solved.covariance = np.asarray(marg.marginalCovariance(keys.FLOOR))
             for ci in range(len(self.camera_names)):
-                if not values.exists(X(ci)):
+                if not values.exists(keys.world_from_cam(ci)):
                     continue
-                jm = marg.jointMarginalCovariance(gtsam.KeyVector([X(ci), FLOOR_KEY]))
+                jm = marg.jointMarginalCovariance(
+                    gtsam.KeyVector([keys.world_from_cam(ci), keys.FLOOR])
+                )
                 C = np.block(
                     [
-                        [jm.at(X(ci), X(ci)), jm.at(X(ci), FLOOR_KEY)],
-                        [jm.at(FLOOR_KEY, X(ci)), jm.at(FLOOR_KEY, FLOOR_KEY)],
+                        [
+                            jm.at(keys.world_from_cam(ci), keys.world_from_cam(ci)),
+                            jm.at(keys.world_from_cam(ci), keys.FLOOR),
+                        ],
+                        [jm.at(keys.FLOOR, keys.world_from_cam(ci)), jm.at(keys.FLOOR, keys.FLOOR)],
                     ]
                 )
-                T = values.atPose3(X(ci)).matrix()
+                T = values.atPose3(keys.world_from_cam(ci)).matrix()
                 R, t = T[:3, :3], T[:3, 3]
                 n_c = R.T @ n
                 J_h = np.concatenate([np.zeros(3), n_c, t @ B, [1.0]])
