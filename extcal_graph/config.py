@@ -1,9 +1,20 @@
-"""Hydra/OmegaConf config -> the plain dataclass configs each stage takes."""
+"""The configuration's one definition: Hydra structured configs (registered in Hydra's
+ConfigStore), and the composed config -> the plain dataclass configs each stage takes.
+
+Every default is a stage dataclass's default (DetectConfig, NoiseConfig, ...); the sections
+below only regroup them as the user sees them (depth.* feeds the collector, the noise model
+and the graph). conf/config.yaml picks the groups and overrides nothing; docs/configuration.md
+lists every field (tests/test_config_docs.py checks it).
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import typing
+from dataclasses import dataclass, field
 from typing import Any
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.collect import CollectConfig
@@ -22,7 +33,106 @@ from extcal_graph.ground import GroundConfig
 from extcal_graph.pipeline import PipelineConfig
 
 
-def _section(cfg: DictConfig, name: str) -> dict[str, Any]:
+def _section(name: str, cls: type, exclude: tuple[str, ...] = (), extra: tuple = ()) -> type:
+    """A schema dataclass with `cls`'s fields and defaults (nested dataclasses as sections
+    too) but those in `exclude` (set from another section), plus `extra` (name, type, field)
+    entries. Not frozen, as Hydra needs (the stage configs are)."""
+    hints = typing.get_type_hints(cls)
+    rows = []
+    for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            kind = _section(kind.__name__ + "Section", kind)
+            rows.append((f.name, kind, field(default_factory=kind)))
+        elif f.default_factory is not dataclasses.MISSING:
+            rows.append((f.name, kind, field(default_factory=f.default_factory)))
+        else:
+            rows.append((f.name, kind, field(default=f.default)))
+    section = dataclasses.make_dataclass(name, [*extra, *rows])
+    # a module-level name, so a pickled config (the joblib launcher) finds the same class
+    section.__module__ = __name__
+    globals()[name] = section
+    return section
+
+
+@dataclass
+class DepthSection:
+    """depth.*: the depth samples, their noise model and the per-camera depth scale."""
+
+    use: bool = GraphConfig.use_depth
+    confidence_threshold: float = DepthSamplingConfig.confidence_threshold
+    grid_n: int = DepthSamplingConfig.grid_n
+    sigma_k_per_m: float = NoiseConfig.depth_sigma_k_per_m
+    confidence_scale: float = NoiseConfig.depth_confidence_scale
+    estimate_scale: bool = GraphConfig.estimate_depth_scale
+    scale_sigma: float = GraphConfig.depth_scale_sigma
+
+
+@dataclass
+class WorldSection:
+    """world.*: the result's frame."""
+
+    up: str = GroundConfig.up
+    reference_camera: str | None = MovingConfig.reference_camera
+    reference_frame: int | None = MovingConfig.reference_frame
+
+
+DetectSection = _section("DetectSection", DetectConfig)
+InitSection = _section("InitSection", InitConfig)
+SolverSection = _section("SolverSection", SolverConfig)
+GateSection = _section("GateSection", GateConfig)
+_DEPTH = ("use_depth", "depth_sigma_k_per_m", "depth_confidence_scale", "depth_scale_sigma")
+CollectSection = _section("CollectSection", CollectConfig, ("use_depth",))
+NoiseSection = _section("NoiseSection", NoiseConfig, _DEPTH)
+GraphSection = _section("GraphSection", GraphConfig, (*_DEPTH, "estimate_depth_scale"))
+GroundSection = _section("GroundSection", GroundConfig, ("up",))
+TargetSection = _section(
+    "TargetSection",
+    MovingConfig,
+    ("reference_camera", "reference_frame", "noise", "graph", "solver"),
+    (
+        ("moving", bool, field(default=PipelineConfig.moving_target)),
+        # alias (one version) of noise.corner_model, which the moving target now shares
+        ("corner_model", str | None, field(default=None)),
+    ),
+)
+
+
+@dataclass
+class Config:
+    """The whole configuration; source, markers and output are yaml groups (conf/)."""
+
+    source: Any = None
+    markers: Any = None
+    output: Any = None
+    detect: DetectSection = field(default_factory=DetectSection)
+    collect: CollectSection = field(default_factory=CollectSection)
+    depth: DepthSection = field(default_factory=DepthSection)
+    noise: NoiseSection = field(default_factory=NoiseSection)
+    graph: GraphSection = field(default_factory=GraphSection)
+    init: InitSection = field(default_factory=InitSection)
+    target: TargetSection = field(default_factory=TargetSection)
+    ground: GroundSection = field(default_factory=GroundSection)
+    world: WorldSection = field(default_factory=WorldSection)
+    solver: SolverSection = field(default_factory=SolverSection)
+    gates: GateSection = field(default_factory=GateSection)
+    debug: bool = False
+
+
+def register_configs() -> None:
+    """Put the schema and the solver/gates group options into Hydra's ConfigStore."""
+    cs = ConfigStore.instance()
+    cs.store(name="extcal_graph_schema", node=Config)
+    cs.store(group="solver", name="lm", node=SolverSection)
+    cs.store(group="gates", name="default", node=GateSection)
+
+
+register_configs()
+
+
+def _values(cfg: DictConfig, name: str) -> dict[str, Any]:
     node = cfg.get(name)
     return {} if node is None else dict(OmegaConf.to_container(node, resolve=True))
 
@@ -36,75 +146,67 @@ def _build(cls: type, values: dict[str, Any], where: str) -> Any:
 
 
 def pipeline_config(cfg: DictConfig) -> PipelineConfig:
-    depth = _section(cfg, "depth")
-    noise = _section(cfg, "noise")
-    use_depth = bool(depth.get("use", True))
-    depth_sigma_k_per_m = float(depth.get("sigma_k_per_m", 0.001))
-    depth_confidence_scale = float(depth.get("confidence_scale", 25.0))
-    depth_scale_sigma = float(depth.get("scale_sigma", 0.01))
-    world = _section(cfg, "world")
-    collect = _section(cfg, "collect")
-    best_k = collect.pop("best_k", None)
-    g = _section(cfg, "ground")
-    floor = dict(g.pop("floor", None) or {})
-    ground = _build(
-        GroundConfig,
+    """The stage configs of a composed configuration (a plain dict config works too: missing
+    keys take the schema's defaults)."""
+    base = OmegaConf.structured(Config)
+    OmegaConf.set_struct(base, False)
+    cfg = OmegaConf.merge(base, cfg)
+    depth, world, target = _values(cfg, "depth"), _values(cfg, "world"), _values(cfg, "target")
+    noise_values = _values(cfg, "noise")
+    if target.pop("corner_model", None) is not None:  # the documented alias
+        noise_values["corner_model"] = cfg.target.corner_model
+    noise = _build(
+        NoiseConfig,
         {
-            **g,
-            "up": str(world.get("up", "+Y")),
-            "floor": _build(FloorConfig, floor, "ground.floor"),
+            **noise_values,
+            "depth_sigma_k_per_m": depth["sigma_k_per_m"],
+            "depth_confidence_scale": depth["confidence_scale"],
         },
-        "ground",
+        "noise",
     )
-    target = _section(cfg, "target")
-    solver = _build(SolverConfig, _section(cfg, "solver"), "solver")
+    graph = _build(
+        GraphConfig,
+        {
+            **_values(cfg, "graph"),
+            "use_depth": depth["use"],
+            "estimate_depth_scale": depth["estimate_scale"],
+            "depth_scale_sigma": depth["scale_sigma"],
+        },
+        "graph",
+    )
+    solver = _build(SolverConfig, _values(cfg, "solver"), "solver")
+    collect = _values(cfg, "collect")
+    best_k = collect.pop("best_k")
+    g = _values(cfg, "ground")
+    floor = _build(FloorConfig, g.pop("floor") or {}, "ground.floor")
+    moving_target = bool(target.pop("moving"))
     moving = _build(
         MovingConfig,
         {
-            **{k: v for k, v in target.items() if k != "moving"},
-            "reference_camera": world.get("reference_camera"),
-            "reference_frame": world.get("reference_frame"),
+            **target,
+            "reference_camera": world["reference_camera"],
+            "reference_frame": world["reference_frame"],
+            "noise": noise,
+            "graph": graph,
             "solver": solver,
-            "use_depth": use_depth,
-            "depth_sigma_k_per_m": depth_sigma_k_per_m,
-            "depth_confidence_scale": depth_confidence_scale,
-            "depth_scale_sigma": depth_scale_sigma,
         },
         "target",
     )
     return PipelineConfig(
-        moving_target=bool(target.get("moving", False)),
+        moving_target=moving_target,
         moving=moving,
-        ground=ground,
-        detect=_build(DetectConfig, _section(cfg, "detect"), "detect"),
-        collect=_build(CollectConfig, {**collect, "use_depth": use_depth}, "collect"),
+        ground=_build(GroundConfig, {**g, "up": world["up"], "floor": floor}, "ground"),
+        detect=_build(DetectConfig, _values(cfg, "detect"), "detect"),
+        collect=_build(CollectConfig, {**collect, "use_depth": depth["use"]}, "collect"),
         calibration=CalibrationConfig(
-            best_k=None if best_k is None else int(best_k),
-            init=_build(InitConfig, _section(cfg, "init"), "init"),
-            noise=_build(
-                NoiseConfig,
-                {
-                    **noise,
-                    "depth_sigma_k_per_m": depth_sigma_k_per_m,
-                    "depth_confidence_scale": depth_confidence_scale,
-                },
-                "noise",
-            ),
-            graph=_build(
-                GraphConfig,
-                {
-                    **_section(cfg, "graph"),
-                    "use_depth": use_depth,
-                    "estimate_depth_scale": bool(depth.get("estimate_scale", True)),
-                    "depth_scale_sigma": depth_scale_sigma,
-                },
-                "graph",
-            ),
+            best_k=best_k,
+            init=_build(InitConfig, _values(cfg, "init"), "init"),
+            noise=noise,
+            graph=graph,
             solver=solver,
             depth_sampling=DepthSamplingConfig(
-                grid_n=int(depth.get("grid_n", 8)),
-                confidence_threshold=float(depth.get("confidence_threshold", 50.0)),
+                grid_n=depth["grid_n"], confidence_threshold=depth["confidence_threshold"]
             ),
         ),
-        gates=_build(GateConfig, _section(cfg, "gates"), "gates"),
+        gates=_build(GateConfig, _values(cfg, "gates"), "gates"),
     )

@@ -14,6 +14,7 @@ import argparse
 import numpy as np
 
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 from extcal_graph.sim.observations import ObservationNoise, corner_errors
 
@@ -43,7 +44,9 @@ def main() -> None:
                                 rng, f.corners_px[i], args.sigma_px, ObservationNoise()
                             )
             for model in err:
-                res, _ = calibrate_moving(obs, board, MovingConfig(corner_model=model))
+                res, _ = calibrate_moving(
+                    obs, board, MovingConfig(noise=NoiseConfig(corner_model=model))
+                )
                 for c in res.cameras[1:]:
                     e = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
                     err[model].append(float(np.linalg.norm(e)))

@@ -9,6 +9,7 @@ import pytest
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.observations import FrameObservation
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
@@ -133,7 +134,9 @@ def test_edge_model_is_honest_on_edge_line_corner_noise():
                         rng, f.corners_px[i], 0.15, ObservationNoise()
                     )
         for model in ratios:
-            res, _ = calibrate_moving(obs, BOARD, MovingConfig(corner_model=model))
+            res, _ = calibrate_moving(
+                obs, BOARD, MovingConfig(noise=NoiseConfig(corner_model=model))
+            )
             for c in res.cameras[1:]:
                 err_mm = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
                 ratios[model].append(err_mm / c.marginal.sigma_trans_mm)

@@ -14,6 +14,7 @@ from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
 from extcal_graph.floor import FloorConfig, find_floor_candidate, fit_floor_without_prior
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
+from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.graph.moving_ground import (
     finish_moving_ground,
@@ -219,7 +220,9 @@ def test_pipeline_moving_ground_world_block_and_reference_frame():
     # world.reference_frame: the origin is the target's origin at that frame, on the floor
     k = next(f.frame_index for f in obs[0].frames if len(f.ids) >= 8)
     # (and no depth factors: the floor factors then carry no depth-scale key)
-    cfg = dataclasses.replace(base, moving=MovingConfig(reference_frame=k, use_depth=False))
+    cfg = dataclasses.replace(
+        base, moving=MovingConfig(reference_frame=k, graph=GraphConfig(use_depth=False))
+    )
     result, _, world, extra = calibrate_with_ground(obs, BOARD, cfg)
     assert world["solve_frame"] == "target" and world["reference_frame"] == k
     assert all(c.depth_scale is None for c in result.cameras)

@@ -205,11 +205,8 @@ def build_graph(
                 )
             )
         else:
-            graph.add(
-                make_projection_factor(
-                    corners.uv_px[k], noise, keys.world_from_cam(ci), pk, cal[ci]
-                )
-            )
+            x_key = keys.world_from_cam(ci)
+            graph.add(make_projection_factor(corners.uv_px[k], noise, x_key, pk, cal[ci]))
         n_proj += 1
 
     n_depth_f = n_depth_s = 0
@@ -217,12 +214,11 @@ def build_graph(
         scale_cams = sorted(set(int(c) for c in depth.cam) & set(cams))
         for ci in scale_cams:
             s0 = 1.0 if initial_scale is None else float(initial_scale.get(ci, 1.0))
-            values.insert(keys.depth_scale(ci), s0)
+            s_key = keys.depth_scale(ci)
+            values.insert(s_key, s0)
             sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
             graph.add(
-                gtsam.PriorFactorDouble(
-                    keys.depth_scale(ci), 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)
-                )
+                gtsam.PriorFactorDouble(s_key, 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma))
             )
         # static mode: one vectorised factor per camera (chunks bound the Jacobian size)
         for ci in scale_cams:
@@ -239,15 +235,9 @@ def build_graph(
                     depth.plane_offset[chunk],
                     depth.depth_m[chunk],
                 )
-                graph.add(
-                    make_depth_factor(
-                        keys.world_from_cam(ci),
-                        keys.depth_scale(ci),
-                        samples,
-                        depth.sigma_m[chunk],
-                        depth_huber_k[chunk],
-                    )
-                )
+                x_key, s_key = keys.world_from_cam(ci), keys.depth_scale(ci)
+                sig, hk = depth.sigma_m[chunk], depth_huber_k[chunk]
+                graph.add(make_depth_factor(x_key, s_key, samples, sig, hk))
                 n_depth_f += 1
                 n_depth_s += len(chunk)
 

@@ -26,7 +26,7 @@ import numpy as np
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys
-from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, pose3
+from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
     ANGLE,
@@ -45,7 +45,7 @@ from extcal_graph.graph.factors import (
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.graph.noise import CORNER_MODELS
+from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations, DepthSamples
@@ -56,12 +56,13 @@ _POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 @dataclass(frozen=True)
 class MovingConfig:
+    """target.* (and world.reference_*) of the configuration; the corner and depth noise
+    model, the robust loss and the depth scale prior are the static graph's (noise.*, graph.*,
+    depth.*), one definition for both."""
+
     reference_camera: str | None = None  # world = this camera (default: the first)
     reference_frame: int | None = None  # or: world = the target at this frame (its index)
     sync_tolerance_ns: int | None = None  # default: half a frame period
-    corner_sigma_px: float = 0.3  # prior; re-estimated from the residuals of a first solve
-    corner_sigma_floor_px: float = 0.02
-    huber_k: float = 2.0
     view_inlier_px: float = 3.0  # tag corners further from their view's PnP are dropped
     drop_view_rmse_px: float = 1.5  # after the first solve: views worse than this and
     drop_view_factor: float = 4.0  # worse than factor x the median view RMSE are dropped
@@ -69,23 +70,12 @@ class MovingConfig:
     static_tag_size_m: float | None = None  # tags not on the target: static landmarks this size
     min_strong_support: int = 5  # a camera placed by fewer shared frames is re-located by PnP
     #                              on the static tags (when there are static tags)
-    use_depth: bool = True  # depth factors on the target's tag planes, where depth was sampled
-    depth_sigma_k_per_m: float = 0.001  # depth sigma model k z^2 (1 + confidence / scale)
-    depth_confidence_scale: float = 25.0
-    depth_scale_sigma: float = 0.01  # per-camera depth scale prior 1 +- this
     use_chessboard: bool = True  # ChArUco chessboard corners as extra points, where detected
     chessboard_sigma_px: float = 0.3  # prior; re-estimated from residuals as its own level
-    corner_model: str = "edges"  # edges: each view's tags as fitted edge lines (graph/edges.py)
-    edge_length_exponent: float = 0.5  # edge line sigma x (edge length / 100 px)^-exponent
+    noise: NoiseConfig = field(default_factory=NoiseConfig)  # corner_sigma_px (prior), its
+    #   floor, huber_k, corner_model, edge_length_exponent, the depth sigma model
+    graph: GraphConfig = field(default_factory=GraphConfig)  # use_depth, depth_scale_sigma
     solver: SolverConfig = field(default_factory=SolverConfig)
-
-    def __post_init__(self) -> None:
-        if self.corner_model not in CORNER_MODELS:
-            raise ConfigError(
-                None,
-                f"target.corner_model={self.corner_model!r} is unknown",
-                f"use one of {', '.join(CORNER_MODELS)} (docs/moving-target.md)",
-            )
 
 
 @dataclass
@@ -273,7 +263,7 @@ def calibrate_moving(
             )
             n_chess_dropped += n_out
             depth = None
-            if cfg.use_depth and len(f.depth):
+            if cfg.graph.use_depth and len(f.depth):
                 uniq, counts = np.unique(f.ids, return_counts=True)
                 good = np.intersect1d(ids, uniq[counts == 1])
                 sel = np.isin(f.depth.tag_ids, good)
@@ -363,12 +353,12 @@ def calibrate_moving(
         target_from_world = {k: T @ world_from_target for k, T in target_from_world.items()}
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
-    sigma = cfg.corner_sigma_px
+    sigma = cfg.noise.corner_sigma_px
     chess_sigma = cfg.chessboard_sigma_px
     # edge model: one level per kind, the corner prior spread over the two line parameters
     edge_sigma = (
         {OFFSET: sigma / np.sqrt(2.0), ANGLE: sigma / np.sqrt(2.0)}
-        if cfg.corner_model == "edges"
+        if cfg.noise.corner_model == "edges"
         else None
     )
     has_chess = any(len(v.chess_ids) for v in views)
@@ -388,12 +378,12 @@ def calibrate_moving(
             corners_by_id,
             ref,
             sigma,
-            cfg.huber_k,
+            cfg.noise.huber_k,
             anchor_set,
             chess_by_id,
             chess_sigma,
             edge_sigma,
-            cfg.edge_length_exponent,
+            cfg.noise.edge_length_exponent,
         )
         _add_static_tags(
             graph,
@@ -403,10 +393,10 @@ def calibrate_moving(
             tag_from_world,
             static_local,
             sigma,
-            cfg.huber_k,
+            cfg.noise.huber_k,
             world_from_cam,
             edge_sigma,
-            cfg.edge_length_exponent,
+            cfg.noise.edge_length_exponent,
         )
         has_depth = _add_depth(
             graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
@@ -423,18 +413,11 @@ def calibrate_moving(
         ):
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(graph, initial, cfg.solver)
-        world_from_cam = {
-            ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in world_from_cam
-        }
-        target_from_world = {
-            k: values.atPose3(keys.moving_target(k)).matrix() for k in target_from_world
-        }
-        tag_from_world = {t: values.atPose3(keys.tag_pose(t)).matrix() for t in tag_from_world}
-        depth_scale = {
-            ci: values.atDouble(keys.depth_scale(ci))
-            for ci in world_from_cam
-            if values.exists(keys.depth_scale(ci))
-        }
+        world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
+        target_from_world = _poses(values, keys.moving_target, target_from_world)
+        tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
+        depth_scale = {ci: values.atDouble(keys.depth_scale(ci)) for ci in world_from_cam
+                       if values.exists(keys.depth_scale(ci))}  # fmt: skip
         if has_depth and pass_ == 0:
             depth_sigma_b = _depth_sigma_b(cams, views, values, planes, cfg)
         res = {
@@ -476,7 +459,7 @@ def calibrate_moving(
         if edge_sigma is not None:
             ve = [
                 _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
-                            cfg.edge_length_exponent)
+                            cfg.noise.edge_length_exponent)
                 for v in views
             ]  # fmt: skip
             unit_e = np.concatenate([np.zeros(0)] + [e.unit_residuals(T, K) for e, T, K in ve])
@@ -485,14 +468,14 @@ def calibrate_moving(
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
-        sigma = _level(r, dof, cfg.corner_sigma_floor_px)
+        sigma = _level(r, dof, cfg.noise.corner_sigma_floor_px)
         if unit_e is not None:
             for kind in (OFFSET, ANGLE):
                 u = unit_e[kind_e == kind]
                 if len(u):
-                    edge_sigma[kind] = _level(u, dof, cfg.corner_sigma_floor_px)
+                    edge_sigma[kind] = _level(u, dof, cfg.noise.corner_sigma_floor_px)
         if rc.size:
-            chess_sigma = _level(rc, dof, cfg.corner_sigma_floor_px)
+            chess_sigma = _level(rc, dof, cfg.noise.corner_sigma_floor_px)
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()
@@ -631,25 +614,14 @@ def _build(
     for v in views:
         if v.set_index not in target_from_world:
             continue
+        o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
         if edge_sigma is not None:
             e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
                                   edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale
-                graph.add(
-                    make_edge_factor(
-                        K,
-                        e,
-                        sig,
-                        huber_k,
-                        keys.world_from_cam(v.cam),
-                        keys.moving_target(v.set_index),
-                        "huber",
-                    )
-                )
+                graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
             continue
-        o_key = keys.moving_target(v.set_index)
-        x_key = keys.world_from_cam(v.cam)
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
                 key = (int(tid), int(c))
@@ -670,17 +642,14 @@ def _build(
             key = keys.chessboard_point(pid)
             if not values.exists(key):
                 _add_fixed_point(graph, values, key, chess_by_id[int(pid)])
-            graph.add(
-                _target_projection(
-                    uv,
-                    chess_noise,
-                    keys.moving_target(v.set_index),
-                    keys.world_from_cam(v.cam),
-                    key,
-                    cal[v.cam],
-                )
-            )
+            o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
+            graph.add(_target_projection(uv, chess_noise, o_key, x_key, key, cal[v.cam]))
     return graph, values
+
+
+def _poses(values: gtsam.Values, key, indices) -> dict[int, np.ndarray]:
+    """index -> the solved Pose3 of key(index) as a 4x4 matrix."""
+    return {i: values.atPose3(key(i)).matrix() for i in indices}
 
 
 def _calibrations(cams: list[CameraObservations]) -> dict[int, gtsam.Cal3_S2]:
@@ -938,17 +907,8 @@ def _add_static_tags(
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
                            edge_length_exponent)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
-            graph.add(
-                make_edge_factor(
-                    K,
-                    e,
-                    sig,
-                    huber_k,
-                    keys.world_from_cam(ci),
-                    keys.tag_pose(tid),
-                    "huber",
-                )
-            )
+            x_key, o_key = keys.world_from_cam(ci), keys.tag_pose(tid)
+            graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
         return
     for tid in tag_from_world:
         for c in range(4):
@@ -956,17 +916,10 @@ def _add_static_tags(
     cal = _calibrations(cams)
     noise = projection_noise(sigma, huber_k)
     for (ci, tid), uv in _static_medians(statics).items():
+        o_key, x_key = keys.tag_pose(tid), keys.world_from_cam(ci)
         for c in range(4):
-            graph.add(
-                _target_projection(
-                    uv[c],
-                    noise,
-                    keys.tag_pose(tid),
-                    keys.world_from_cam(ci),
-                    keys.tag_corner_point(tid, c),
-                    cal[ci],
-                )
-            )
+            p_key = keys.tag_corner_point(tid, c)
+            graph.add(_target_projection(uv[c], noise, o_key, x_key, p_key, cal[ci]))
 
 
 def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
@@ -991,8 +944,8 @@ def _view_depth_samples(v: View, K: np.ndarray, planes) -> DepthPlaneSamples:
 
 
 def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
-    z = v.depth.depth_m
-    return cfg.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / cfg.depth_confidence_scale)
+    z, n = v.depth.depth_m, cfg.noise
+    return n.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / n.depth_confidence_scale)
 
 
 def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
@@ -1002,27 +955,16 @@ def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, c
     for v in views:
         if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
             continue
-        if not values.exists(keys.depth_scale(v.cam)):
-            values.insert(keys.depth_scale(v.cam), 1.0)
-            graph.add(
-                gtsam.PriorFactorDouble(
-                    keys.depth_scale(v.cam),
-                    1.0,
-                    gtsam.noiseModel.Isotropic.Sigma(1, cfg.depth_scale_sigma),
-                )
-            )
+        s_key = keys.depth_scale(v.cam)
+        if not values.exists(s_key):
+            values.insert(s_key, 1.0)
+            prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.graph.depth_scale_sigma)
+            graph.add(gtsam.PriorFactorDouble(s_key, 1.0, prior))
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
-        graph.add(
-            make_depth_factor(
-                keys.world_from_cam(v.cam),
-                keys.depth_scale(v.cam),
-                samples,
-                sig,
-                np.full(len(sig), cfg.huber_k),
-                keys.moving_target(v.set_index),
-            )
-        )
+        hk = np.full(len(sig), cfg.noise.huber_k)
+        x_key, o_key = keys.world_from_cam(v.cam), keys.moving_target(v.set_index)
+        graph.add(make_depth_factor(x_key, s_key, samples, sig, hk, o_key))
         used = True
     return used
 
@@ -1031,19 +973,13 @@ def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
     """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
-        if (
-            v.depth is None
-            or not len(v.depth)
-            or not values.exists(keys.moving_target(v.set_index))
-        ):
+        o_key = keys.moving_target(v.set_index)
+        if v.depth is None or not len(v.depth) or not values.exists(o_key):
             continue
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
-        C = values.atPose3(keys.moving_target(v.set_index)).compose(
-            values.atPose3(keys.world_from_cam(v.cam))
-        )
-        res, _, _ = depth_plane_residuals(
-            C, values.atDouble(keys.depth_scale(v.cam)), samples, False
-        )
+        C = values.atPose3(o_key).compose(values.atPose3(keys.world_from_cam(v.cam)))
+        s = values.atDouble(keys.depth_scale(v.cam))
+        res, _, _ = depth_plane_residuals(C, s, samples, False)
         per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
     out = {}
     for ci, rs in per_cam.items():

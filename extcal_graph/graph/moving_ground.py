@@ -143,14 +143,11 @@ class MovingGroundPlan:
                 del self.floor_skipped[ci]
         planes = {}
         for ci, fit in self.floor_fits.items():
-            if not values.exists(keys.world_from_cam(ci)):
+            x_key, s_key = keys.world_from_cam(ci), keys.depth_scale(ci)
+            if not values.exists(x_key):
                 continue
-            T = values.atPose3(keys.world_from_cam(ci)).matrix()
-            s = (
-                values.atDouble(keys.depth_scale(ci))
-                if values.exists(keys.depth_scale(ci))
-                else 1.0
-            )
+            T = values.atPose3(x_key).matrix()
+            s = values.atDouble(s_key) if values.exists(s_key) else 1.0
             n = T[:3, :3] @ fit.normal_cam
             planes[ci] = (n, fit.height_m / s - n @ T[:3, 3], T)
         agree = self._consensus(planes)
@@ -161,12 +158,9 @@ class MovingGroundPlan:
         d = float(np.mean([planes[ci][1] for ci in agree]))
         values.insert(keys.FLOOR, gtsam.OrientedPlane3(gtsam.Unit3(n), d))
         for ci in agree:
-            scale_key = keys.depth_scale(ci) if values.exists(keys.depth_scale(ci)) else None
-            graph.add(
-                make_floor_plane_factor(
-                    keys.world_from_cam(ci), scale_key, self.floor_fits[ci], self.huber_k
-                )
-            )
+            s_key = keys.depth_scale(ci) if values.exists(keys.depth_scale(ci)) else None
+            fit = self.floor_fits[ci]
+            graph.add(make_floor_plane_factor(keys.world_from_cam(ci), s_key, fit, self.huber_k))
         self.used = sorted(agree)
 
     def _consensus(self, planes: dict) -> list[int]:
@@ -216,21 +210,12 @@ class MovingGroundPlan:
             marg = gtsam.Marginals(graph, values)
             solved.covariance = np.asarray(marg.marginalCovariance(keys.FLOOR))
             for ci in range(len(self.camera_names)):
-                if not values.exists(keys.world_from_cam(ci)):
+                x, f = keys.world_from_cam(ci), keys.FLOOR
+                if not values.exists(x):
                     continue
-                jm = marg.jointMarginalCovariance(
-                    gtsam.KeyVector([keys.world_from_cam(ci), keys.FLOOR])
-                )
-                C = np.block(
-                    [
-                        [
-                            jm.at(keys.world_from_cam(ci), keys.world_from_cam(ci)),
-                            jm.at(keys.world_from_cam(ci), keys.FLOOR),
-                        ],
-                        [jm.at(keys.FLOOR, keys.world_from_cam(ci)), jm.at(keys.FLOOR, keys.FLOOR)],
-                    ]
-                )
-                T = values.atPose3(keys.world_from_cam(ci)).matrix()
+                jm = marg.jointMarginalCovariance(gtsam.KeyVector([x, f]))
+                C = np.block([[jm.at(x, x), jm.at(x, f)], [jm.at(f, x), jm.at(f, f)]])
+                T = values.atPose3(x).matrix()
                 R, t = T[:3, :3], T[:3, 3]
                 n_c = R.T @ n
                 J_h = np.concatenate([np.zeros(3), n_c, t @ B, [1.0]])
