@@ -11,14 +11,14 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from extcal_graph.cli import _conf_dir
+from extcal_graph.cli import conf_dir
 from extcal_graph.config import pipeline_config
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "configuration.md"
 
 
 def _compose(*overrides: str):
-    with initialize_config_dir(config_dir=_conf_dir(), version_base="1.3"):
+    with initialize_config_dir(config_dir=conf_dir(), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))
 
 
