@@ -18,7 +18,7 @@ from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_defer
 from extcal_graph.markers import MarkerMap, box_marker_map
 from extcal_graph.pipeline import RunResult, calibrate, calibrate_with_ground
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
-from extcal_graph.report.json_out import result_json, write_json_atomic
+from extcal_graph.report.json_out import DepthBlocks, result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
 
 log = logging.getLogger("extcal_graph")
@@ -126,6 +126,25 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
     return pcd
 
 
+def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> DepthBlocks:
+    """The per-camera depth blocks: what the depth changed (a depth-free solve, static object
+    with depth.use=true), the seed's unit check, the seed's key names with output.legacy_keys
+    (set by calibrate-extrinsics; docs/legacy-cli.md)."""
+    from extcal_graph.depth_effect import depth_effects, unit_checks
+
+    obs, result = run_result.observations, run_result.calibration
+    effects = {}
+    if pcfg.calibration.graph.use_depth and not pcfg.moving_target:
+        with stage("solving again without depth (the depth's effect)"):
+            effects = depth_effects(obs, marker_map, pcfg, result)
+    return DepthBlocks(
+        effects,
+        unit_checks(obs, marker_map, result, run_result.world, pcfg.moving_target),
+        depth_used=pcfg.calibration.graph.use_depth,
+        legacy_keys=bool(cfg.output.get("legacy_keys", False)),
+    )
+
+
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
@@ -158,8 +177,9 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     extra = dict(run_result.extra)
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(
-        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra
-    )
+        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra,
+        depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map),
+    )  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     stages.begin("writing the result", "result written")
     with signals_deferred():  # the JSON is written whole or not at all

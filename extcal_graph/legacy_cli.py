@@ -78,6 +78,8 @@ def to_overrides(args: argparse.Namespace) -> list[str]:
         f"output.json={args.output}",
         "output.preview=false",
     ]
+    if args.verify_depth or args.refine_depth:
+        ov.append("++output.legacy_keys=true")  # the seed's key names too (docs/legacy-cli.md)
     if args.auto_align:
         ov.append("ground.auto_align=true")
     if args.ground_face:

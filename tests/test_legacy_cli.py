@@ -56,10 +56,12 @@ def test_every_flag_maps_to_an_override(tmp_path):
         "output.json=o.json",
         "depth.confidence_threshold=40",
         "+source.confidence_threshold=40",
+        "++output.legacy_keys=true",
     ]:
         assert expected in ov, (expected, ov)
     plain = to_overrides(build_parser().parse_args(["--svo", "x.svo2", "--markers", "m.parquet"]))
     assert "depth.use=false" in plain  # the seed refined with depth only when asked
+    assert not any("legacy_keys" in o for o in plain)  # the seed's keys with its depth flags
 
 
 def test_legacy_run_on_a_folder_session(tmp_path, capsys):

@@ -444,6 +444,32 @@ def _cloud_section(cloud: Mapping) -> str:
     )
 
 
+def _depth_blocks_table(name: str, cam: Mapping) -> str:
+    """The depth unit check and what the depth changed (docs/output-json.md, depth blocks)."""
+    uc = (cam.get("depth_verify") or {}).get("unit_check")
+    eff = cam.get("depth_effect")
+    if uc is None and eff is None:
+        return ""
+    row = ""
+    if uc is not None:
+        row += (
+            f"<th>depth units</th><td>{html.escape(str(uc.get('status')))}</td>"
+            "<th>median depth [m]</th>"
+            + _num_cell(name, cam, "depth_verify.unit_check.median_depth_m", 1.0, ".3f")
+        )
+    if eff is not None:
+        row += (
+            "<th>depth moved the pose [deg / mm / sigmas]</th>"
+            + _num_cell(name, cam, "depth_effect.delta_rotation_deg", 1.0, ".4f")
+            + _num_cell(name, cam, "depth_effect.delta_translation_mm", 1.0, ".3f")
+            + _num_cell(name, cam, "depth_effect.change_sigmas", 1.0, ".2f")
+            + f"<td>{'changed' if eff.get('changed_pose') else 'no effective change'}</td>"
+        )
+    why = " ".join(str(b.get("reason")) for b in (uc or {}, eff or {}) if b.get("reason"))
+    note = f'<p class="meta">{html.escape(why)}</p>' if why else ""
+    return f'<table class="depth-blocks"><tr>{row}</tr></table>{note}'
+
+
 def _camera_section(
     name: str,
     cam: Mapping,
@@ -473,6 +499,7 @@ def _camera_section(
         + _num_cell(name, cam, "depth_verify.after.rmse_m", 1e3, ".2f")
         + f"<td>n={before.get('n_valid', 0)}/{after.get('n_valid', 0)}</td></tr></table>"
     )
+    out.append(_depth_blocks_table(name, cam))
     if world_from_cam is not None:
         mat = "\n".join("  ".join(f"{v: .6f}" for v in row) for row in world_from_cam)
         out.append(f"<p>world_from_cam:</p><pre>{html.escape(mat)}</pre>")

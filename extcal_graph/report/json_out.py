@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -13,6 +14,10 @@ from extcal_graph import __version__
 from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.solve import SolveReport
+
+if TYPE_CHECKING:  # plain data of extcal_graph/depth_effect.py (which runs a solve)
+    from extcal_graph.depth_effect import DepthEffect, UnitCheck
 
 SCHEMA = "extcal-graph/result"
 SCHEMA_VERSION = 1
@@ -32,9 +37,91 @@ def _num(x: Any) -> Any:
     return x
 
 
-def camera_json(cam: CameraResult, gate: GateResult) -> dict:
-    m = cam.marginal
+def depth_effect_json(e: DepthEffect) -> dict:
+    """Our block: what the depth factors changed (extcal_graph/depth_effect.py)."""
     return {
+        "changed_pose": e.changed_pose,
+        "change_sigmas": _num(e.change_sigmas),
+        "delta_rotation_deg": _num(e.delta_rotation_deg),
+        "delta_translation_mm": _num(e.delta_translation_mm),
+        "depth_verify_without_depth": e.verify_without_depth.to_json(),
+        "rmse_reduction_m": _num(e.rmse_reduction_m),
+        "depth_samples": e.depth_samples,
+        "sigma_rot_deg_without_depth": _num(e.sigma_rot_deg_without_depth),
+        "sigma_trans_mm_without_depth": _num(e.sigma_trans_mm_without_depth),
+        "reason": e.reason,
+    }
+
+
+def refine_depth_json(e: DepthEffect | None, solve: SolveReport | None) -> dict:
+    """The seed's `refine_depth` keys (docs/legacy-cli.md maps them to `depth_effect`)."""
+    run = {
+        "iterations": solve.iterations if solve else 0,
+        "termination": solve.termination if solve else None,
+    }
+    if e is None:
+        none = dict.fromkeys(("delta_rotation_deg", "delta_translation_mm", "rmse_before",
+                              "rmse_after", "rmse_reduction", "change_sigmas"))  # fmt: skip
+        why = "not computed (target.moving: the moving graph is solved once)"
+        return {"success": False, **run, **none, "effective_points": 0, "reason": why}
+    return {
+        "success": e.changed_pose is True,
+        **run,
+        "delta_rotation_deg": _num(e.delta_rotation_deg),
+        "delta_translation_mm": _num(e.delta_translation_mm),
+        "rmse_before": _num(e.verify_without_depth.rmse_m),
+        "rmse_after": _num(e.verify_with_depth.rmse_m),
+        "rmse_reduction": _num(e.rmse_reduction_m),
+        "effective_points": e.depth_samples,
+        "change_sigmas": _num(e.change_sigmas),
+        "reason": e.reason,
+    }
+
+
+def unit_check_json(u: UnitCheck) -> dict:
+    return {
+        "status": u.status,
+        "median_depth_m": _num(u.median_depth_m),
+        "rmse_m": _num(u.rmse_m),
+        "n_valid": u.n_valid,
+        "rule": "healthy: rmse < 0.5 m; mismatch: rmse > 100 (depth likely in millimetres)",
+        "reason": u.reason,
+    }
+
+
+@dataclass(frozen=True)
+class DepthBlocks:
+    """Optional per-camera depth blocks of the JSON. legacy_keys: also the seed's key names
+    (`depth_verify.rmse` / `n_valid`, and `refine_depth` when depth was used)."""
+
+    effects: dict[str, DepthEffect] = field(default_factory=dict)
+    unit_checks: dict[str, UnitCheck] = field(default_factory=dict)
+    depth_used: bool = False
+    legacy_keys: bool = False
+
+
+def _depth_verify_json(cam: CameraResult, blocks: DepthBlocks) -> dict:
+    out: dict = {
+        "before": cam.depth_verify_before.to_json(),
+        "after": cam.depth_verify_after.to_json(),
+    }
+    if cam.name in blocks.unit_checks:
+        out["unit_check"] = unit_check_json(blocks.unit_checks[cam.name])
+    if blocks.legacy_keys:
+        out["rmse"] = _num(cam.depth_verify_after.rmse_m)
+        out["n_valid"] = cam.depth_verify_after.n_valid
+    return out
+
+
+def camera_json(
+    cam: CameraResult,
+    gate: GateResult,
+    blocks: DepthBlocks | None = None,
+    solve: SolveReport | None = None,
+) -> dict:
+    m = cam.marginal
+    blocks = DepthBlocks() if blocks is None else blocks
+    doc = {
         "serial": cam.serial,
         "world_from_cam": _num(cam.world_from_cam),
         "covariance": _num(m.covariance) if m else None,
@@ -44,10 +131,7 @@ def camera_json(cam: CameraResult, gate: GateResult) -> dict:
         "reprojection_rmse_px": _num(cam.reprojection_rmse_px),
         "depth_rmse_m": _num(cam.depth_rmse_m),
         "depth_outlier_fraction": _num(cam.depth_outlier_fraction),
-        "depth_verify": {
-            "before": cam.depth_verify_before.to_json(),
-            "after": cam.depth_verify_after.to_json(),
-        },
+        "depth_verify": _depth_verify_json(cam, blocks),
         "depth_scale": _num(cam.depth_scale),
         "counts": {
             "frames": cam.n_frames,
@@ -61,6 +145,12 @@ def camera_json(cam: CameraResult, gate: GateResult) -> dict:
         "initial_world_from_cam": _num(cam.init_world_from_cam),
         "gates": gate.to_json(),
     }
+    effect = blocks.effects.get(cam.name)
+    if effect is not None:
+        doc["depth_effect"] = depth_effect_json(effect)
+    if blocks.legacy_keys and blocks.depth_used:
+        doc["refine_depth"] = refine_depth_json(effect, solve)
+    return doc
 
 
 def result_json(
@@ -69,6 +159,7 @@ def result_json(
     inputs: dict,
     world: dict | None = None,
     extra: dict | None = None,
+    depth_blocks: DepthBlocks | None = None,
 ) -> dict:
     doc = {
         "schema": SCHEMA,
@@ -81,7 +172,10 @@ def result_json(
             "cameras x right, y down, z forward",
         },
         "all_passed": all(g.passed for g in gates.values()),
-        "cameras": {c.name: camera_json(c, gates[c.name]) for c in calibration.cameras},
+        "cameras": {
+            c.name: camera_json(c, gates[c.name], depth_blocks, calibration.solve)
+            for c in calibration.cameras
+        },
         "solver": calibration.solve.to_json() if calibration.solve else None,
         "noise": _num(calibration.noise)
         if isinstance(calibration.noise, list)
