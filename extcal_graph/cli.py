@@ -145,9 +145,23 @@ def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> De
     )
 
 
+def _checked_output_json(cfg: DictConfig) -> Path:
+    """output.json (default: the Hydra run folder's result.json), refused before any work when
+    it would overwrite an input or cannot be written (extcal_graph/output_guard.py)."""
+    from extcal_graph.output_guard import check_output_paths, input_paths
+
+    out = cfg.output.get("json")
+    if not out:
+        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
+        out = base / "result.json"
+    check_output_paths(Path(out), input_paths(cfg))
+    return Path(out)
+
+
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
+    out = _checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
     pcfg = pipeline_config(cfg)
@@ -169,11 +183,6 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
             run_result = calibrate(streams, marker_map, pcfg, progress=progress)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
-    out = cfg.output.get("json")
-    if not out:
-        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
-        out = base / "result.json"
-    out = Path(out)
     extra = dict(run_result.extra)
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(

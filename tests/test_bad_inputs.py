@@ -25,9 +25,11 @@ from extcal_graph.sources.folder import write_session
 MAP = box_marker_map()
 
 
-def run_cli(tmp_path: Path, capsys, *overrides: str) -> tuple[int, str, str, Path]:
+def run_cli(
+    tmp_path: Path, capsys, *overrides: str, out: Path | None = None
+) -> tuple[int, str, str, Path]:
     """Run the command in this process (Hydra and all): (exit code, stdout, stderr, json path)."""
-    out = tmp_path / "out" / "result.json"
+    out = tmp_path / "out" / "result.json" if out is None else out
     argv = ["extcal-graph", *overrides, f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}"]
     saved = sys.argv
     sys.argv = argv
@@ -339,3 +341,57 @@ def test_unknown_dictionary_is_a_usage_error(session, tmp_path, capsys):
         tmp_path, capsys, *folder_args(session), "detect.dictionary=DICT_APRILTAG_36h12"
     )
     assert_user_error(code, err, out, ExitCode.USAGE, None, "is not an OpenCV dictionary")
+
+
+# ----------------------------------------------------------------------------- output paths
+# issue 17 items 1 and 7: refused before any frame is read (exit 2), nothing written or changed
+
+
+def _assert_refused(code, err, *phrases):
+    assert code == ExitCode.USAGE, err
+    assert "Traceback" not in err and err.startswith("error: ") and "\n  fix: " in err, err
+    for phrase in phrases:
+        assert phrase in err, err
+    assert "reading + detecting" not in err  # before any heavy work
+
+
+def test_output_over_the_marker_map_is_refused(session, tmp_path, capsys):
+    mp = _good_map(tmp_path)
+    before = mp.read_bytes()
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), f"markers.path={mp}",
+                              out=mp)  # fmt: skip
+    _assert_refused(code, err, f"would overwrite the input {mp}", "output.json=")
+    assert mp.read_bytes() == before
+
+
+@pytest.mark.parametrize("where", ["session", "cam0", "cam0/image"])
+def test_output_inside_the_recording_is_refused(session, tmp_path, capsys, where):
+    listing = sorted(p.relative_to(session) for p in session.rglob("*"))
+    out = session / where / "result.json"
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), out=out)
+    _assert_refused(code, err, "inside the input", str(session))
+    assert sorted(p.relative_to(session) for p in session.rglob("*")) == listing
+
+
+def test_output_json_an_existing_folder(session, tmp_path, capsys):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), out=folder)
+    _assert_refused(code, err, "is an existing folder", f"output.json={folder / 'result.json'}")
+    assert not any(folder.iterdir()) and not (tmp_path / "cloud.ply").exists()
+
+
+def test_output_json_under_a_regular_file(session, tmp_path, capsys):
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("x")
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session),
+                              out=blocker / "sub" / "result.json")  # fmt: skip
+    _assert_refused(code, err, f"{blocker} is a file")
+    assert blocker.read_text() == "x"
+
+
+def test_output_json_on_a_read_only_filesystem(session, tmp_path, capsys):
+    # sysfs refuses new files even to root (EACCES; a read-only mount's EROFS takes the same path)
+    ro = Path("/sys/kernel")
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), out=ro / "x" / "r.json")
+    _assert_refused(code, err, "cannot write in /sys/kernel (Permission denied)", "writable folder")
