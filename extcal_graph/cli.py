@@ -12,6 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
@@ -183,11 +184,13 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
             run_result = calibrate(streams, marker_map, pcfg, progress=progress)
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
+    checks = run_checks(run_result.observations, marker_map, run_result.calibration,
+                        run_result.gates, pcfg.moving_target, pcfg.collect.use_depth)  # fmt: skip
     extra = dict(run_result.extra)
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(
         run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra,
-        depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map),
+        depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map), checks=checks,
     )  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     stages.begin("writing the result", "result written")

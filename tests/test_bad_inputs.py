@@ -395,3 +395,101 @@ def test_output_json_on_a_read_only_filesystem(session, tmp_path, capsys):
     ro = Path("/sys/kernel")
     code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), out=ro / "x" / "r.json")
     _assert_refused(code, err, "cannot write in /sys/kernel (Permission denied)", "writable folder")
+
+
+# ----------------------------------------------------------------------------- run checks
+# issue 17 items 3, 4, 5 (extcal_graph/checks.py): silent wrong results made visible
+
+
+def _bumped_session(root: Path, shift_mm: float, turn_deg: float, n_before=4, n_after=4) -> Path:
+    """2 cameras; the box is bumped (shift_mm along x, turn_deg about the vertical) after frame
+    n_before - 1: frames n_before.. see the moved box (the cameras see the inverse motion)."""
+    import dataclasses
+
+    from extcal_graph.geometry import invert_pose, make_pose
+    from extcal_graph.sources.base import InMemoryStream
+
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    a = np.radians(turn_deg)
+    bump = make_pose(
+        np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]),
+        np.array([shift_mm / 1e3, 0.0, 0.0]),
+    )  # world_from_world': the object's motion (the box's up axis is the map's z)
+    moved = dataclasses.replace(rig, cameras=[
+        dataclasses.replace(c, world_from_cam=invert_pose(bump) @ c.world_from_cam)
+        for c in rig.cameras])  # fmt: skip
+    before = simulate_session(MAP, rig, SimConfig(n_frames=n_before, seed=3))
+    after = simulate_session(MAP, moved, SimConfig(n_frames=n_after, seed=4))
+    streams = []
+    for s0, s1 in zip(before.streams, after.streams, strict=True):
+        f0 = list(s0.frames())
+        f1 = [dataclasses.replace(f, index=f.index + len(f0),
+                                  timestamp_ns=f.timestamp_ns + len(f0) * 33_333_333)
+              for f in s1.frames()]  # fmt: skip
+        streams.append(InMemoryStream(s0.name, s0.intrinsics, f0 + f1, s0.serial))
+    write_session(root, streams)
+    return root
+
+
+@pytest.mark.parametrize(("shift_mm", "turn_deg"), [(10.0, 1.0), (4.0, 0.3)])
+def test_object_bumped_mid_recording_fails_with_the_frame(tmp_path, capsys, shift_mm, turn_deg):
+    root = _bumped_session(tmp_path / "bumped", shift_mm, turn_deg)
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(root))
+    assert code == ExitCode.GATE_FAILED, err
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    moved = [c for c in doc["checks"] if c["kind"] == "object_moved"]
+    assert {c["cameras"][0] for c in moved} == {"cam0", "cam1"}
+    for c in moved:
+        assert c["frame"] == 4 and c["fails_gate"]
+        assert "moved at about frame 4" in c["message"] and "collect.max_frames=4" in c["message"]
+        assert c["values"]["sigmas"] > 3
+        cam = doc["cameras"][c["cameras"][0]]
+        assert not cam["gates"]["passed"] and c["message"] in cam["gates"]["failed"]
+    assert "moved at about frame 4" in out + err and not doc["all_passed"]  # logged too
+    # the advice works: the frames before the bump calibrate and pass
+    code, _, err, result = run_cli(tmp_path, capsys, *folder_args(root), "collect.max_frames=4")
+    assert code == ExitCode.OK, err
+    assert not json.loads(result.read_text())["checks"]
+
+
+def test_a_still_object_passes_the_stillness_check(tmp_path, capsys):
+    root = _bumped_session(tmp_path / "still", 0.0, 0.0)
+    code, _, err, result = run_cli(tmp_path, capsys, *folder_args(root))
+    assert code == ExitCode.OK, err
+    assert json.loads(result.read_text())["checks"] == []
+
+
+def test_cameras_that_are_copies_of_one_recording_are_a_warning(session, tmp_path, capsys):
+    for name, serial in (("cam1", "40000001"), ("cam2", "40000002")):
+        shutil.rmtree(session / name, ignore_errors=True)
+        shutil.copytree(session / "cam0", session / name)
+        _edit_camera_json(session, name, serial=serial)
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session))
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    same = [c for c in doc["checks"] if c["kind"] == "identical_cameras"]
+    assert sorted(tuple(c["cameras"]) for c in same) == [("cam0", "cam1"), ("cam0", "cam2"),
+                                                         ("cam1", "cam2")]  # fmt: skip
+    for c in same:
+        assert c["values"]["identical_images"] and c["values"]["translation_mm"] < 0.01
+        assert "is one recording listed twice" in c["message"] and not c["fails_gate"]
+        assert c["message"] in out + err
+    assert "identical images" in (result.parent / "report.html").read_text()
+
+
+@pytest.mark.parametrize("value", [np.nan, 0.0, -1.0, np.inf])
+def test_depth_without_one_valid_value_is_a_warning(session, tmp_path, capsys, value):
+    for f in (session / "cam1" / "depth").glob("*.npy"):
+        d = np.load(f)
+        np.save(f, np.full_like(d, value))
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session))
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    found = [c for c in doc["checks"] if c["kind"] == "no_valid_depth"]
+    assert [c["cameras"] for c in found] == [["cam1"]]
+    assert "not one depth value on the tags is usable" in found[0]["message"]
+    assert found[0]["message"] in out + err
+    assert doc["cameras"]["cam1"]["counts"]["depth_samples"] == 0
+    assert doc["cameras"]["cam0"]["counts"]["depth_samples"] > 0

@@ -258,6 +258,7 @@ def write_report(
 
     parts = [
         _header(doc),
+        _checks_section(doc.get("checks") or []),
         _summary_table(cams, colours),
         "<h2>Rig</h2>",
         rig_html,
@@ -442,6 +443,18 @@ def _cloud_section(cloud: Mapping) -> str:
         "<th>per face, median [mm]</th></tr>"
         f"{''.join(rows)}</table>" + (f"<p>Left out:</p><ul>{skipped}</ul>" if skipped else "")
     )
+
+
+def _checks_section(checks: list) -> str:
+    """The run checks (extcal_graph/checks.py): failures first, then warnings."""
+    if not checks:
+        return ""
+    items = "".join(
+        f'<li class="{"fail" if c.get("fails_gate") else "warn"}" data-kind='
+        f'"{html.escape(str(c.get("kind")))}">{html.escape(str(c.get("message")))}</li>'
+        for c in sorted(checks, key=lambda c: not c.get("fails_gate"))
+    )
+    return f'<h2>Checks</h2><ul id="checks">{items}</ul>'
 
 
 def _depth_blocks_table(name: str, cam: Mapping) -> str:

@@ -17,6 +17,7 @@ from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 from extcal_graph.graph.solve import SolveReport
 
 if TYPE_CHECKING:  # plain data of extcal_graph/depth_effect.py (which runs a solve)
+    from extcal_graph.checks import RunCheck
     from extcal_graph.depth_effect import DepthEffect, UnitCheck
 
 SCHEMA = "extcal-graph/result"
@@ -160,6 +161,7 @@ def result_json(
     world: dict | None = None,
     extra: dict | None = None,
     depth_blocks: DepthBlocks | None = None,
+    checks: list[RunCheck] | None = None,
 ) -> dict:
     doc = {
         "schema": SCHEMA,
@@ -184,9 +186,18 @@ def result_json(
         "timings_s": calibration.timings_s,
         "inputs": inputs,
     }
+    if checks is not None:
+        doc["checks"] = [checks_json(c) for c in checks]
     if extra:
         doc.update(extra)
     return doc
+
+
+def checks_json(c: RunCheck) -> dict:
+    """One finding of extcal_graph/checks.py (docs/output-json.md, `checks`)."""
+    values = {k: _num(v) for k, v in (c.values or {}).items()}
+    return {"kind": c.kind, "cameras": list(c.cameras), "fails_gate": c.fails_gate,
+            "frame": c.frame, "message": c.message, "values": values}  # fmt: skip
 
 
 def write_json_atomic(doc: dict, path: str | Path) -> Path:

@@ -1,0 +1,252 @@
+"""Checks of a finished static-object run that no single factor can see (issue 17):
+
+- `object_moved` (fails the camera's gates): the object (or the camera) was bumped during the
+  recording. Each frame's own PnP pose of the camera, over the frames that see the camera's
+  usual set of map tags, is split at every frame; when the median poses before and after the
+  best split differ by more than STILL_SIGMAS x the camera's solved sigma (rotation or camera
+  centre) and by more than STEP_SCATTER x the step's own noise (from the frame-to-frame
+  scatter), the camera fails with
+  "the object moved at about frame N".
+- `identical_cameras` (a warning): two cameras with identical images, or poses equal within
+  their noise (one recording copied under two names).
+- `no_valid_depth` (a warning): depth maps were recorded but not one value on the tags was
+  usable (NaN / <= 0 / inf / out of range / above the confidence threshold).
+
+Plain data; the JSON is built in report/json_out.py. Called once after the gates
+(extcal_graph/cli.py `run`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import gtsam
+import numpy as np
+
+from extcal_graph.gates import GateResult
+from extcal_graph.geometry import invert_pose, make_pose, rotation_angle_deg
+from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.markers import MarkerMap
+from extcal_graph.observations import CameraObservations
+
+log = logging.getLogger(__name__)
+
+STILL_SIGMAS = 3.0  # a step beyond this many solved sigmas fails the camera
+STEP_SCATTER = 5.0  # ...and beyond this many sigmas of the step's own noise (frame scatter)
+MIN_STILL_FRAMES = 4  # frames with the usual tag set needed to test stillness
+IDENTICAL_SIGMAS = 3.0  # two poses closer than this (Mahalanobis, summed covariances)
+
+
+@dataclass
+class RunCheck:
+    kind: str  # object_moved | identical_cameras | no_valid_depth
+    cameras: list[str]
+    message: str
+    fails_gate: bool = False
+    frame: int | None = None  # object_moved: the first frame after the step
+    values: dict | None = None  # the measured numbers behind the message
+
+
+def run_checks(
+    observations: Sequence[CameraObservations],
+    marker_map: MarkerMap,
+    result: CalibrationResult,
+    gates: dict[str, GateResult],
+    moving_target: bool = False,
+    use_depth: bool = True,
+) -> list[RunCheck]:
+    """Every check; failing ones are added to `gates` (in place); each is logged."""
+    obs = {o.name: o for o in observations}
+    checks: list[RunCheck] = []
+    if not moving_target:
+        corners_by_id = marker_map.corners_by_id()
+        for cam in result.cameras:
+            o = obs.get(cam.name)
+            c = _stillness(o, cam, corners_by_id) if o is not None else None
+            if c is not None:
+                checks.append(c)
+        checks += _identical_cameras(observations, result)
+    if use_depth:
+        checks += [c for o in observations if (c := _no_valid_depth(o)) is not None]
+    for c in checks:
+        (log.error if c.fails_gate else log.warning)("%s", c.message)
+        if c.fails_gate:
+            for name in c.cameras:
+                g = gates.get(name)
+                if g is not None:
+                    g.failed.append(c.message)
+                    g.passed = False
+    return checks
+
+
+# ----------------------------------------------------------------------------- stillness
+
+
+def _frame_pose(K: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray | None:
+    """world_from_cam of one frame by PnP (SQPnP, then Levenberg-Marquardt refinement)."""
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            return None
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvec, tvec)
+    except cv2.error:
+        return None
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return None
+    return invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+
+
+def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCheck | None:
+    if cam.marginal is None or len(o.frames) < MIN_STILL_FRAMES:
+        return None
+    sets = [frozenset(int(t) for t in f.ids if int(t) in corners_by_id) for f in o.frames]
+    usual, n = (
+        Counter(s for s in sets if len(s) >= 2).most_common(1)[0]
+        if any(len(s) >= 2 for s in sets)
+        else (None, 0)
+    )
+    if usual is None or n < MIN_STILL_FRAMES:
+        return None
+    index, poses = [], []
+    for f, s in zip(o.frames, sets, strict=True):
+        if s != usual:
+            continue
+        keep = [i for i, t in enumerate(f.ids) if int(t) in usual]
+        obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
+        img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
+        T = _frame_pose(o.intrinsics.K, obj, img)
+        if T is not None:
+            index.append(f.frame_index)
+            poses.append(T)
+    if len(poses) < MIN_STILL_FRAMES:
+        return None
+    order = np.argsort(index)
+    index = [index[i] for i in order]
+    poses = [poses[i] for i in order]
+    ref = poses[0]
+    # tangent coordinates about the first frame: [rx ry rz] (rad), camera centre (m)
+    xi = np.array([np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(ref[:3, :3].T @ T[:3, :3])))
+                   for T in poses])  # fmt: skip
+    centre = np.array([T[:3, 3] for T in poses])
+    sig_r = max(float(np.linalg.norm(cam.marginal.sigma_rot_deg)), 1e-9)
+    sig_t = max(float(np.linalg.norm(cam.marginal.sigma_trans_mm)), 1e-9)
+    n = len(poses)
+
+    def shift(a: np.ndarray, s: int, centre_of=np.mean) -> float:
+        return float(np.linalg.norm(centre_of(a[s:], 0) - centre_of(a[:s], 0)))
+
+    # the step's place: the split with the largest mean shift weighted by sqrt(s (n - s) / n)
+    # (the change-point statistic); its size: the medians on either side
+    s = max(range(1, n), key=lambda k: math.sqrt(k * (n - k) / n) * max(
+        np.degrees(shift(xi, k)) / sig_r, 1e3 * shift(centre, k) / sig_t))  # fmt: skip
+    d_rot = np.degrees(shift(xi, s, np.median))
+    d_t = 1e3 * shift(centre, s, np.median)
+    score = max(d_rot / sig_r, d_t / sig_t)
+    # the step against its own noise: one frame's scatter from the frame-to-frame differences
+    # (median: the step itself is one of them; a difference of two frames has sqrt(2) x the
+    # scatter), times sqrt(1/n1 + 1/n2) for the two groups, x 1.25 for medians, not means
+    step_r = np.degrees(np.linalg.norm(np.diff(xi, axis=0), axis=1))
+    step_t = 1e3 * np.linalg.norm(np.diff(centre, axis=0), axis=1)
+    scatter_r = float(np.median(step_r)) / math.sqrt(2.0)
+    scatter_t = float(np.median(step_t)) / math.sqrt(2.0)
+    group = 1.25 * math.sqrt(1.0 / s + 1.0 / (n - s))
+    z = max(d_rot / max(scatter_r * group, 1e-12), d_t / max(scatter_t * group, 1e-12))
+    beyond_noise = z > STEP_SCATTER
+    if score <= STILL_SIGMAS or not beyond_noise:
+        return None
+    frame = int(index[s])
+    values = {"rotation_deg": d_rot, "camera_centre_mm": d_t, "sigmas": score,
+              "frames_before": s, "frames_after": len(poses) - s,
+              "frame_scatter_deg": scatter_r, "frame_scatter_mm": scatter_t,
+              "step_noise_sigmas": z}  # fmt: skip
+    msg = (
+        f"{cam.name}: the object (or this camera) moved at about frame {frame}: the camera's "
+        f"pose relative to the object changes by {d_rot:.2f} deg / {d_t:.1f} mm between the "
+        f"{s} frames before and the {len(poses) - s} after ({score:.0f} x the solved sigma); "
+        "record again without touching the object or the cameras, or calibrate from the frames "
+        f"before it (collect.max_frames={frame})"
+    )
+    return RunCheck("object_moved", [cam.name], msg, True, frame, values)
+
+
+# ----------------------------------------------------------------------------- identical
+
+
+def _identical_cameras(
+    observations: Sequence[CameraObservations], result: CalibrationResult
+) -> list[RunCheck]:
+    obs = {o.name: o for o in observations}
+    cams = [c for c in result.cameras if c.world_from_cam is not None]
+    out = []
+    for i, a in enumerate(cams):
+        for b in cams[i + 1 :]:
+            ia, ib = obs.get(a.name), obs.get(b.name)
+            same_image = (
+                ia is not None and ib is not None and ia.verify_image is not None
+                and ib.verify_image is not None and ia.verify_image.shape == ib.verify_image.shape
+                and np.array_equal(ia.verify_image, ib.verify_image)
+            )  # fmt: skip
+            sigmas = _pose_distance_sigmas(a, b)
+            if not same_image and (sigmas is None or sigmas >= IDENTICAL_SIGMAS):
+                continue
+            dT = invert_pose(a.world_from_cam) @ b.world_from_cam
+            d_t = 1e3 * float(np.linalg.norm(dT[:3, 3]))
+            why = "identical images" if same_image else "the same pose"
+            msg = (
+                f"{a.name} and {b.name} have {why} ({d_t:.2f} mm / "
+                f"{rotation_angle_deg(dT[:3, :3]):.3f} deg apart"
+                + (f", {sigmas:.1f} sigmas" if sigmas is not None else "")
+                + "): two cameras cannot stand in one place; is one recording listed twice or "
+                "copied under another name? Check source.path"
+            )
+            out.append(RunCheck("identical_cameras", [a.name, b.name], msg,
+                                values={"translation_mm": d_t, "sigmas": sigmas,
+                                        "identical_images": same_image}))  # fmt: skip
+    return out
+
+
+def _pose_distance_sigmas(a: CameraResult, b: CameraResult) -> float | None:
+    if a.marginal is None or b.marginal is None:
+        return None
+    dT = invert_pose(a.world_from_cam) @ b.world_from_cam
+    xi = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(dT)))
+    # both covariances in a's body frame (b's rotated by the adjoint of a_from_b)
+    ad = np.asarray(gtsam.Pose3(dT).AdjointMap())
+    cov = a.marginal.covariance + ad @ b.marginal.covariance @ ad.T
+    try:
+        d2 = float(xi @ np.linalg.solve(cov, xi))
+    except np.linalg.LinAlgError:
+        return None
+    return math.sqrt(d2) if d2 >= 0 and math.isfinite(d2) else None
+
+
+# ----------------------------------------------------------------------------- depth
+
+
+def _no_valid_depth(o: CameraObservations) -> RunCheck | None:
+    # valid_depth_ratio is a number for every frame that had a depth map (NaN without one)
+    had_depth = o.verify_depth_m is not None or any(
+        math.isfinite(f.valid_depth_ratio) for f in o.frames
+    )
+    if not had_depth or any(len(f.depth) for f in o.frames) or not o.n_detections:
+        return None
+    what = ""
+    values: dict = {}
+    d = o.verify_depth_m
+    if d is not None and d.size:
+        with np.errstate(invalid="ignore"):
+            values = {"nan": float(np.isnan(d).mean()), "inf": float(np.isinf(d).mean()),
+                      "zero_or_negative": float((d <= 0).mean())}  # fmt: skip
+        parts = [f"{100 * v:.0f} % {k.replace('_', ' ')}" for k, v in values.items() if v > 0]
+        what = f" (frame {o.verify_frame_index}: {', '.join(parts) or 'values out of range'})"
+    msg = (
+        f"{o.name}: the recording has depth but not one depth value on the tags is usable"
+        f"{what}: this camera is calibrated from its corners alone; check the depth export "
+        "(metres, invalid = NaN) and depth.confidence_threshold"
+    )
+    return RunCheck("no_valid_depth", [o.name], msg, values=values)
