@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
+from extcal_graph.config_checks import check_config
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
@@ -162,6 +163,7 @@ def _checked_output_json(cfg: DictConfig) -> Path:
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
+    check_config(cfg)  # every value typed and in range before any work
     out = _checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)

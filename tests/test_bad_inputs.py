@@ -493,3 +493,48 @@ def test_depth_without_one_valid_value_is_a_warning(session, tmp_path, capsys, v
     assert found[0]["message"] in out + err
     assert doc["cameras"]["cam1"]["counts"]["depth_samples"] == 0
     assert doc["cameras"]["cam0"]["counts"]["depth_samples"] > 0
+
+
+# ----------------------------------------------------------------------------- config values
+# issue 17 item 6: typed and in range before any frame is read (exit 2, the key named)
+
+
+@pytest.mark.parametrize(
+    ("override", "phrase"),
+    [
+        ("gates.max_sigma_rot_deg=abc", "gates.max_sigma_rot_deg='abc' is not a number"),
+        ("depth.confidence_threshold=abc", "depth.confidence_threshold='abc' is not a number"),
+        ("collect.frame_stride=0", "collect.frame_stride=0 must be >= 1"),
+        ("collect.max_frames=0", "collect.max_frames=0 must be >= 1"),
+        ("collect.max_frames=-1", "collect.max_frames=-1 must be >= 1"),
+        ("gates.max_sigma_trans_mm=-1", "gates.max_sigma_trans_mm=-1 must be > 0"),
+        ("depth.grid_n=0", "depth.grid_n=0 must be >= 1"),
+        ("depth.grid_n=-3", "depth.grid_n=-3 must be >= 1"),
+        ("collect.frame_stride=1.5", "collect.frame_stride=1.5 is not a whole number"),
+        ("depth.confidence_threshold=101", "depth.confidence_threshold=101 must be <= 100"),
+        ("gates.max_depth_rmse_m=nan", "gates.max_depth_rmse_m=nan is not finite"),
+        ("output.html=maybe", "output.html='maybe' is not true or false"),
+    ],
+)
+def test_bad_config_values_are_usage_errors(session, tmp_path, capsys, override, phrase):
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(session), override)
+    assert_user_error(code, err, result, ExitCode.USAGE, None, phrase, "e.g. ")
+    assert "reading + detecting" not in out + err  # before any heavy work
+
+
+def test_bad_config_value_under_multirun(session, tmp_path, capsys):
+    """-m: each job reports the usage error, no ZeroDivisionError traceback."""
+    saved = sys.argv
+    sweep = f"hydra.sweep.dir={tmp_path / 'sweep'}"
+    sys.argv = ["extcal-graph", "-m", *folder_args(session), "collect.frame_stride=0,-2", sweep,
+                f"output.json={tmp_path / 'o.json'}"]  # fmt: skip
+    try:
+        cli.main()
+    except SystemExit:
+        pass
+    finally:
+        sys.argv = saved
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "ZeroDivisionError" not in err
+    assert "collect.frame_stride=0 must be >= 1" in err
+    assert "collect.frame_stride=-2 must be >= 1" in err

@@ -1,0 +1,117 @@
+"""Every numeric and boolean configuration value checked before any work (issue 17 item 6):
+a wrong type or an out-of-range value is a usage error (exit 2) naming the key, the value, what
+it must be and an example, instead of a TypeError / ZeroDivisionError after the read and solve.
+Keys absent from the configuration are skipped (each section is optional)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from extcal_graph.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Rule:
+    kind: str  # number | int | bool
+    low: float | None = None  # bound (inclusive unless strict)
+    high: float | None = None
+    strict_low: bool = False  # low itself not allowed
+    nullable: bool = False  # null (None) allowed
+    example: str = ""
+
+
+POS = {"kind": "number", "low": 0.0, "strict_low": True}
+RULES: dict[str, Rule] = {
+    "gates.max_sigma_rot_deg": Rule(**POS, example="0.1"),
+    "gates.max_sigma_trans_mm": Rule(**POS, example="3.0"),
+    "gates.max_reprojection_rmse_px": Rule(**POS, example="1.0"),
+    "gates.max_depth_rmse_m": Rule(**POS, example="0.05"),
+    "gates.max_depth_scale_dev": Rule(**POS, example="0.015"),
+    "gates.min_tags": Rule("int", 1, example="2"),
+    "gates.min_corners": Rule("int", 1, example="8"),
+    "depth.use": Rule("bool", example="true"),
+    "depth.estimate_scale": Rule("bool", example="true"),
+    "depth.confidence_threshold": Rule("number", 0, 100, example="50"),
+    "depth.grid_n": Rule("int", 1, example="8"),
+    "depth.sigma_k_per_m": Rule(**POS, example="0.001"),
+    "depth.confidence_scale": Rule(**POS, example="25"),
+    "depth.scale_sigma": Rule(**POS, example="0.01"),
+    "collect.max_frames": Rule("int", 1, nullable=True, example="300 (or null: all)"),
+    "collect.frame_stride": Rule("int", 1, example="1"),
+    "collect.max_samples": Rule("int", 1, nullable=True, example="30 (or null: all)"),
+    "collect.keep_frames": Rule("int", 1, example="300"),
+    "collect.best_k": Rule("int", 1, nullable=True, example="10 (or null: all)"),
+    "collect.track": Rule("bool", example="true"),
+    "collect.full_search_every": Rule("int", 1, example="30"),
+    "noise.corner_sigma_px": Rule(**POS, example="0.15"),
+    "noise.corner_sigma_floor_px": Rule(**POS, example="0.001"),
+    "noise.huber_k": Rule(**POS, example="2.0"),
+    "init.tag_inlier_px": Rule(**POS, example="3.0"),
+    "init.corner_outlier_px": Rule(**POS, example="2.0"),
+    "init.temporal_outlier_px": Rule(**POS, example="1.0"),
+    "init.max_view_angle_deg": Rule("number", 0, 90, strict_low=True, example="80"),
+    "solver.max_iterations": Rule("int", 1, example="100"),
+    "solver.relative_error_tol": Rule("number", 0, example="1e-7"),
+    "solver.absolute_error_tol": Rule("number", 0, example="1e-9"),
+    "output.html": Rule("bool", example="true"),
+    "output.cloud": Rule("bool", example="true"),
+    "output.preview": Rule("bool", example="false"),
+    "output.cloud_pixel_stride": Rule("int", 1, example="2"),
+    "markers.box_size_m": Rule(**POS, example="0.6"),
+    "markers.tag_size_m": Rule(**POS, example="0.45"),
+    "target.moving": Rule("bool", example="false"),
+    "ground.auto_align": Rule("bool", example="true"),
+    "ground.floor_factor": Rule("bool", example="true"),
+}
+SIM_RULES = {  # source=sim only
+    "source.cameras": Rule("int", 1, example="4"),
+    "source.frames": Rule("int", 1, example="10"),
+    "source.seed": Rule("int", 0, example="0"),
+}
+
+
+def _problem(value: Any, rule: Rule) -> str | None:
+    """Why `value` breaks `rule`, or None."""
+    if value is None:
+        return None if rule.nullable else "is null"
+    if rule.kind == "bool":
+        return None if isinstance(value, bool) else "is not true or false"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return "is not a number"
+    if rule.kind == "int" and not isinstance(value, int):
+        return "is not a whole number"
+    if not math.isfinite(value):
+        return "is not finite"
+    if rule.low is not None and (value < rule.low or (rule.strict_low and value == rule.low)):
+        return f"must be {'>' if rule.strict_low else '>='} {rule.low:g}"
+    if rule.high is not None and value > rule.high:
+        return f"must be <= {rule.high:g}"
+    return None
+
+
+def check_config(cfg: DictConfig) -> None:
+    """Raise ConfigError for the first value that breaks its rule (docs/configuration.md)."""
+    rules = dict(RULES)
+    if OmegaConf.select(cfg, "source.kind") == "sim":
+        rules.update(SIM_RULES)
+    for key, rule in rules.items():
+        node = OmegaConf.select(cfg, key, default="__absent__", throw_on_missing=False)
+        if isinstance(node, str) and node == "__absent__":
+            continue
+        problem = _problem(node, rule)
+        if problem is not None:
+            raise ConfigError(
+                None,
+                f"{key}={node!r} {problem}",
+                f"set a valid value, e.g. {key}={rule.example} (docs/configuration.md)",
+            )
+    box = OmegaConf.select(cfg, "markers.box_size_m")
+    tag = OmegaConf.select(cfg, "markers.tag_size_m")
+    built_in = not OmegaConf.select(cfg, "markers.path")
+    if built_in and isinstance(box, int | float) and isinstance(tag, int | float) and tag >= box:
+        problem = f"markers.tag_size_m={tag} is not smaller than markers.box_size_m={box}"
+        raise ConfigError(None, problem, "a tag must fit on a face of the box")
