@@ -538,3 +538,34 @@ def test_bad_config_value_under_multirun(session, tmp_path, capsys):
     assert "Traceback" not in err and "ZeroDivisionError" not in err
     assert "collect.frame_stride=0 must be >= 1" in err
     assert "collect.frame_stride=-2 must be >= 1" in err
+
+
+def test_camera_folder_name_not_utf8(session, tmp_path, capsys):
+    """issue 17 item 8: was result.json + cloud.ply written, then a report traceback."""
+    import os
+
+    os.rename(os.fsencode(session / "cam1"), os.fsencode(session) + b"/cam\xff1")
+    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    assert_user_error(code, err, out, ExitCode.INPUT, None, "cam\\xff1",
+                      "is not valid UTF-8", "rename the folder")  # fmt: skip
+
+
+def test_second_run_into_one_folder_owns_its_figures(tmp_path, capsys):
+    """issue 17 item 12: a 2-camera run after a 3-camera run into the same output folder: no
+    depth_cam2 / overlay_cam2 left from the first."""
+    roots = {}
+    for n in (3, 2):
+        roots[n] = tmp_path / f"s{n}"
+        rig = default_rig(MAP, n, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+        write_session(roots[n], simulate_session(MAP, rig, SimConfig(n_frames=2, seed=3)).streams)
+    out = tmp_path / "same" / "result.json"
+    figures = out.parent / "figures"
+    run_cli(tmp_path, capsys, *folder_args(roots[3]), out=out)
+    assert (figures / "overlay_cam2.png").exists()
+    code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(roots[2]), out=out)
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    names = sorted(p.name for p in figures.iterdir())
+    assert not [n for n in names if "cam2" in n], names
+    assert "overlay_cam1.png" in names and "depth_cam0.png" in names
+    page = (out.parent / "report.html").read_text()
+    assert all(f"figures/{n}" in page for n in names)  # every file left is one the page shows

@@ -146,6 +146,13 @@ class _Figures:
         self.dir = out_dir / FIGURES_DIR
         self.files: dict[str, Path] = {}
 
+    def remove_others(self) -> None:
+        """A run owns its figures: PNGs an earlier run left in figures/ are removed."""
+        mine = {p.name for p in self.files.values()}
+        for old in self.dir.glob("*.png") if self.dir.is_dir() else ():
+            if old.name not in mine:
+                old.unlink(missing_ok=True)
+
     def add(self, name: str, png: bytes, alt: str, element_id: str = "") -> str:
         path = self.dir / f"{name}.png"
         _atomic_write_bytes(png, path)
@@ -295,7 +302,8 @@ def write_report(
         "</head><body>\n" + "\n".join(parts) + "\n</body></html>\n"
     )
     path = out_dir / REPORT_NAME
-    _atomic_write_bytes(page.encode("utf-8"), path)
+    _atomic_write_bytes(page.encode("utf-8", "backslashreplace"), path)
+    figs.remove_others()
     log.info("report: %s (%d figures, %.1f s)", path, len(figs.files), time.perf_counter() - t0)
     return path
 

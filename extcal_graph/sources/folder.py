@@ -615,6 +615,11 @@ class FolderCameraStream:
     def __init__(self, folder: str | Path, prefetch: int = 2, workers: int = 1) -> None:
         self.folder = Path(folder)
         self.name = self.folder.resolve().name
+        if not _is_text(self.name):  # a name the JSON, the report and the log can all show
+            shown = os.fsencode(self.folder).decode("utf-8", "backslashreplace")
+            raise InputError(shown, "the camera folder's name is not valid UTF-8 text",
+                             "rename the folder (e.g. to cam0): its name becomes the camera's "
+                             "name in the result")  # fmt: skip
         self.prefetch = int(prefetch)
         self.workers = max(1, int(workers))
         self.warnings: list[str] = []
@@ -843,6 +848,15 @@ def open_session(path: str | Path, prefetch: int = 2, workers: int = 1) -> list[
 # ----------------------------------------------------------------------------- writer
 
 _WRITTEN = ("camera.json", "frames.csv", "image", "depth", "confidence")
+
+
+def _is_text(name: str) -> bool:
+    """False for a file name that is not valid UTF-8 (Python decodes it with surrogates)."""
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 def _check_camera_name(name: str) -> None:
