@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
-from extcal_graph.config_checks import check_config
+from extcal_graph.config_checks import check_config, check_overrides
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
@@ -251,6 +251,11 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     sys.argv[1:] = expand_flags(sys.argv[1:])
+    try:
+        check_overrides(sys.argv[1:])  # Hydra's parse errors, with the quoted form to type
+    except ConfigError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        sys.exit(int(exc.exit_code))
     _hydra_main()
 
 

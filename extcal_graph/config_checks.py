@@ -6,6 +6,8 @@ Keys absent from the configuration are skipped (each section is optional)."""
 from __future__ import annotations
 
 import math
+import shlex
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -115,3 +117,53 @@ def check_config(cfg: DictConfig) -> None:
     if built_in and isinstance(box, int | float) and isinstance(tag, int | float) and tag >= box:
         problem = f"markers.tag_size_m={tag} is not smaller than markers.box_size_m={box}"
         raise ConfigError(None, problem, "a tag must fit on a face of the box")
+
+
+VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn",
+               "--config-dir", "-cd", "--info", "-i", "--experimental-rerun"}  # fmt: skip
+
+
+def _quoted(key: str, value: str) -> str:
+    """The shell form of key="value" (Hydra's quoted string, then quoted for the shell)."""
+    inner = value.replace("\\", "\\\\").replace('"', '\\"')
+    return shlex.quote(f'{key}="{inner}"')
+
+
+def check_overrides(args: Sequence[str]) -> None:
+    """Raise ConfigError (exit 2) for a command-line override Hydra's grammar cannot parse,
+    with the quoted form to type instead (a path with spaces, quotes or brackets)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    parser = OverridesParser.create()
+    skip = False
+    plain: list[str] = []
+    for a in args:
+        if skip or a.startswith("-"):
+            skip = not skip and a in VALUE_FLAGS
+            continue
+        plain.append(a)
+    for i, a in enumerate(plain):
+        try:
+            parser.parse_overrides([a])
+        except OverrideParseException as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else "cannot be parsed"
+            if "=" not in a and i > 0 and "=" in plain[i - 1]:
+                key, value = plain[i - 1].split("=", 1)
+                words = [value, a]
+                for b in plain[i + 1 :]:
+                    if "=" in b:
+                        break
+                    words.append(b)
+                raise ConfigError(
+                    None,
+                    f"'{a}' is not a key=value override: the value of {key} was cut at a space",
+                    f"quote the whole override: {_quoted(key, ' '.join(words))}",
+                ) from None
+            problem = f"the override {a!r} cannot be parsed ({first})"
+            if "=" in a:
+                key, value = a.split("=", 1)
+                raise ConfigError(
+                    None, problem, f"quote the value: {_quoted(key, value)}"
+                ) from None
+            raise ConfigError(None, problem, "write overrides as key=value") from None

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import logging
+import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -59,6 +61,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+SAFE_VALUE = re.compile(r"[A-Za-z0-9_./:@+-]+")
+
+
+def _value(text: str) -> str:
+    """A flag's text as a Hydra override value: as is when plain, else a quoted string (a
+    path with spaces, quotes, brackets or commas stays one value)."""
+    if SAFE_VALUE.fullmatch(text):
+        return text
+    # Hydra's quoted strings: backslashes are escaped only before a quote or at the end
+    inner = re.sub(r"(\\*)('|$)", lambda m: 2 * m.group(1) + ("\\'" if m.group(2) else ""), text)
+    return f"'{inner}'"
+
+
 def to_overrides(args: argparse.Namespace) -> list[str]:
     """The Hydra overrides equivalent to the seed's flags."""
     kind = args.source
@@ -68,14 +83,15 @@ def to_overrides(args: argparse.Namespace) -> list[str]:
             kind = "folder"
         else:
             kind = "zed_sdk" if importlib.util.find_spec("pyzed") else "svo2"
-    path = args.svo[0] if len(args.svo) == 1 else "[" + ",".join(args.svo) + "]"
+    svo = [_value(p) for p in args.svo]
+    path = svo[0] if len(svo) == 1 else "[" + ",".join(svo) + "]"
     ov = [
         f"source={kind}",
         f"source.path={path}",
-        f"markers.path={args.markers}",
-        f"detect.dictionary={args.aruco_dictionary}",
+        f"markers.path={_value(args.markers)}",
+        f"detect.dictionary={_value(args.aruco_dictionary)}",
         f"depth.use={'true' if args.refine_depth else 'false'}",
-        f"output.json={args.output}",
+        f"output.json={_value(args.output)}",
         "output.preview=false",
     ]
     if args.verify_depth or args.refine_depth:
@@ -104,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.debug else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",
     )
-    print("equivalent: extcal-graph " + " ".join(overrides), file=sys.stderr)
+    print("equivalent: extcal-graph " + shlex.join(overrides), file=sys.stderr)
     from extcal_graph.cli import _conf_dir, run_guarded
 
     with initialize_config_dir(config_dir=_conf_dir(), version_base="1.3"):

@@ -569,3 +569,33 @@ def test_second_run_into_one_folder_owns_its_figures(tmp_path, capsys):
     assert "overlay_cam1.png" in names and "depth_cam0.png" in names
     page = (out.parent / "report.html").read_text()
     assert all(f"figures/{n}" in page for n in names)  # every file left is one the page shows
+
+
+@pytest.mark.parametrize(
+    ("argv", "phrase", "fixed"),
+    [
+        (["source.path=/tmp/my", "session", "gates.min_tags=2"], "was cut at a space",
+         "source.path=/tmp/my session"),
+        (["source.path=/tmp/it's"], "cannot be parsed", "source.path=/tmp/it's"),
+        (["-m", "source.path=/tmp/a(b"], "cannot be parsed", "source.path=/tmp/a(b"),
+    ],
+)  # fmt: skip
+def test_unparsable_override_shows_the_quoted_form(tmp_path, capsys, argv, phrase, fixed):
+    """issue 17 item 13: was Hydra's LexerNoViableAltException / 'missing EQUAL'."""
+    import shlex
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    saved = sys.argv
+    sys.argv = ["extcal-graph", "source=folder", *argv]
+    try:
+        with pytest.raises(SystemExit) as exc:
+            cli.main()
+    finally:
+        sys.argv = saved
+    err = capsys.readouterr().err
+    assert exc.value.code == ExitCode.USAGE and err.startswith("error: ") and phrase in err, err
+    assert "Traceback" not in err
+    suggestion = shlex.split(err.split("fix: ")[1].split(": ", 1)[1].strip())
+    parsed = OverridesParser.create().parse_overrides(suggestion)  # what the shell passes
+    assert f"{parsed[0].key_or_group}={parsed[0].value()}" == fixed

@@ -91,3 +91,19 @@ def test_legacy_run_on_a_folder_session(tmp_path, capsys):
         rot, trans = pose_error(np.array(cam["world_from_cam"]), sess.truth.world_from_cam[name])
         assert trans < 0.002 and rot < 0.05
     assert "equivalent: extcal-graph source=folder" in capsys.readouterr().err
+
+
+def test_paths_with_spaces_quotes_and_brackets_stay_one_value(tmp_path):
+    """issue 17 item 13: the seed's flags take any path; each override parses back to it."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    odd = ["/tmp/it's a (b)/x,y.svo2", "b c.svo2", "back\\slash\\", "[x]=y.svo2"]
+    args = build_parser().parse_args(
+        ["--svo", *odd, "--markers", "my map.parquet", "--output", "out dir/r.json",
+         "--source", "svo2"]
+    )  # fmt: skip
+    parsed = {o.key_or_group: o.value() for o in OverridesParser.create().parse_overrides(
+        to_overrides(args))}  # fmt: skip
+    assert parsed["source.path"] == odd
+    assert parsed["markers.path"] == "my map.parquet"
+    assert parsed["output.json"] == "out dir/r.json"
