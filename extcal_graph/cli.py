@@ -106,6 +106,12 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
         write_ply_atomic,
     )
 
+    if all(o.verify_depth_m is None for o in run_result.observations):
+        log.info("point cloud skipped: no camera has depth")
+        why = "no camera has depth: the cloud step was skipped"
+        extra["cloud"] = {"n_points": 0, "skipped": {o.name: "no depth map" for o in
+                          run_result.observations}, "consistency": {"reason": why}}  # fmt: skip
+        return None
     stages.begin("fusing the point cloud", "point cloud written")
     ccfg = CloudConfig(
         confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
@@ -119,9 +125,9 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
             ccfg,
         )
     if len(pcd.points):
-        with signals_deferred():
+        with signals_deferred():  # a signal held here is delivered after wrote(): listed
             ply = write_ply_atomic(pcd, out.with_name("cloud.ply"))
-        stages.wrote(ply)
+            stages.wrote(ply)
         extra["cloud"]["ply"] = ply.name
     else:
         stages.done("point cloud skipped (no valid depth)")
@@ -198,7 +204,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages.begin("writing the result", "result written")
     with signals_deferred():  # the JSON is written whole or not at all
         path = write_json_atomic(doc, out)
-    stages.wrote(path)
+        stages.wrote(path)
     if cfg.output.get("html", True):
         from extcal_graph.report.html import write_report
 
@@ -212,7 +218,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
                 pcfg.gates,
                 confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
             )
-        stages.wrote(page)
+            stages.wrote(page)
     if pcd is not None:
         from extcal_graph.report.cloud import show_preview
 
@@ -231,13 +237,14 @@ def run_guarded(cfg: DictConfig) -> int:
     stages = StageLog()
     try:
         with signals_as_interrupt():
-            return run(cfg, stages)
+            try:
+                return run(cfg, stages)
+            except KeyboardInterrupt as exc:  # inside: more signals now are ignored
+                print(stages.interrupted_message(exc), file=sys.stderr)
+                return int(ExitCode.INTERRUPTED)
     except InputError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return int(exc.exit_code)
-    except KeyboardInterrupt as exc:
-        print(stages.interrupted_message(exc), file=sys.stderr)
-        return int(ExitCode.INTERRUPTED)
 
 
 @hydra.main(version_base="1.3", config_path=_conf_dir(), config_name="config")

@@ -39,10 +39,6 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _raise_interrupted(signum: int, frame: object) -> None:
-    raise Interrupted(signum)
-
-
 @contextlib.contextmanager
 def _handlers(signums: Sequence[int], handler: Callable) -> Iterator[dict[int, object]]:
     previous = {s: signal.getsignal(s) for s in signums}
@@ -57,14 +53,24 @@ def _handlers(signums: Sequence[int], handler: Callable) -> Iterator[dict[int, o
 
 @contextlib.contextmanager
 def signals_as_interrupt(signums: Sequence[int] = DEFAULT_SIGNALS) -> Iterator[None]:
-    """Inside the block, each of `signums` raises `Interrupted` (a KeyboardInterrupt).
+    """Inside the block, the first of `signums` to arrive raises `Interrupted` (a
+    KeyboardInterrupt); later ones inside the block are ignored.
 
     Outside the main thread this does nothing (Python delivers signals to the main thread).
     """
     if not _in_main_thread():
         yield
         return
-    with _handlers(signums, _raise_interrupted):
+    raised: list[int] = []
+
+    def once(signum: int, frame: object) -> None:
+        # the first signal ends the run; more while it cleans up and reports (Ctrl-C pressed
+        # twice, a TERM after an INT) are ignored, so clean-up finishes and the exit code is 130
+        if not raised:
+            raised.append(signum)
+            raise Interrupted(signum)
+
+    with _handlers(signums, once):
         yield
 
 

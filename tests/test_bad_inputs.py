@@ -599,3 +599,79 @@ def test_unparsable_override_shows_the_quoted_form(tmp_path, capsys, argv, phras
     suggestion = shlex.split(err.split("fix: ")[1].split(": ", 1)[1].strip())
     parsed = OverridesParser.create().parse_overrides(suggestion)  # what the shell passes
     assert f"{parsed[0].key_or_group}={parsed[0].value()}" == fixed
+
+
+# ----------------------------------------------------------------------------- interrupts
+# issue 17 item 11: what the message lists is what exists; repeated signals end with 130
+
+
+def test_more_signals_while_the_run_stops_are_ignored():
+    import os
+    import signal
+    import time
+
+    from extcal_graph.interrupt import Interrupted, signals_as_interrupt
+
+    def send(signum):
+        os.kill(os.getpid(), signum)
+        for _ in range(40):
+            time.sleep(0.005)
+
+    after = []
+    with signals_as_interrupt():
+        try:
+            send(signal.SIGINT)
+        except Interrupted as exc:
+            assert exc.signal_name == "SIGINT"
+            send(signal.SIGINT)  # Ctrl-C again during clean-up, then a TERM: both ignored
+            send(signal.SIGTERM)
+            after.append("clean-up finished")
+    assert after == ["clean-up finished"]
+
+
+def test_sigint_during_the_report_lists_the_report(session, tmp_path, capsys):
+    """The report is written whole (signal held); the message then lists it with the JSON."""
+    import os
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "out" / "result.json"
+    stop = threading.Event()
+
+    def watch():  # the first figure file appears inside the report's held block
+        while not stop.is_set():
+            if (out.parent / "figures").exists():
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.001)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    try:
+        code, _, err, _ = run_cli(tmp_path, capsys, *folder_args(session), out=out)
+    finally:
+        stop.set()
+        t.join()
+    assert code == ExitCode.INTERRUPTED, err
+    assert "interrupted by SIGINT" in err and "Traceback" not in err
+    listed = err.split("complete outputs: ")[1].splitlines()[0].split(", ")
+    assert str(out.parent / "report.html") in listed and str(out) in listed
+    assert (out.parent / "report.html").exists()
+    assert not [p for p in out.parent.rglob(".*") if p.is_file()]  # no temporary file
+
+
+def test_no_camera_with_depth_skips_the_cloud_and_says_so(tmp_path, capsys):
+    """issue 17 item 14 (cloud): no depth anywhere: no cloud step, a line in the log."""
+    root = tmp_path / "nodepth"
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    sim = SimConfig(n_frames=3, seed=3, with_depth=False)
+    write_session(root, simulate_session(MAP, rig, sim).streams)
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(root))
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    assert "point cloud skipped: no camera has depth" in out + err
+    assert "fusing the point cloud" not in out + err
+    cloud = json.loads(result.read_text())["cloud"]
+    assert cloud["n_points"] == 0 and "skipped" in cloud["consistency"]["reason"]
+    assert cloud["skipped"] == {"cam0": "no depth map", "cam1": "no depth map"}
+    assert not (result.parent / "cloud.ply").exists()
