@@ -11,6 +11,14 @@ box) is simulated with the fault injected, calibrated with the default pipeline 
               from its map position in a random 3D direction; calibrated with the nominal map.
 - depth_bias: cam0's depth reads 1 % long (x1.01, even seeds) or short (x0.99, odd); the
               depth-scale prior (1 +- 1 %) is on, as by default.
+- moved_object: the box is bumped 4 mm (random direction) and 0.3 deg (random axis) after the
+              first half of the frames (issue 17 item 4); every camera carries the fault.
+- identical_cameras: cam1's observations are a copy of cam0's (one recording under two names,
+              issue 17 item 3); cam1 carries the fault.
+
+The run checks (extcal_graph/checks.py) run after the gates as in the command: a camera they
+fail is not passed; a camera a warning names (identical_cameras) counts as flagged, not as a
+silent accept.
 
 A camera's true error "exceeds the gates" when on some world axis its translation error is
 beyond 3 x gates.max_sigma_trans_mm or its rotation error beyond 3 x gates.max_sigma_rot_deg:
@@ -33,23 +41,29 @@ disagree on the distance: wrong intrinsics), and lower max_reprojection_rmse_px 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import sys
 import time
 from collections.abc import Sequence
 
+import cv2
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
+from extcal_graph.checks import run_checks
 from extcal_graph.gates import GateConfig
+from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map
 from extcal_graph.observations import CameraObservations
 from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations, visible_tags
 from extcal_graph.sim.rig import RigSpec, default_rig
 
-FAULTS = ("none", "intrinsics", "moved_tag", "depth_bias")
+FAULTS = ("none", "intrinsics", "moved_tag", "depth_bias", "moved_object", "identical_cameras")
+BUMP_MM = 4.0
+BUMP_DEG = 0.3
 INTRINSICS_ERROR = 0.02
 TAG_SHIFT_M = 0.005
 DEPTH_BIAS = 0.01
@@ -85,6 +99,7 @@ class FaultCase:
     faulty: set[str]
     focal_factor: dict[str, float]
     detail: str
+    rig_after: RigSpec | None = None  # moved_object: the rig as it sees the bumped box
 
 
 def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
@@ -115,11 +130,34 @@ def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
         real = moved_tag_map(nominal, tag, shift)
         faulty = {n for n, v in seen.items() if tag in v}
         detail = f"tag {tag} moved {np.round(shift * 1e3, 2).tolist()} mm"
+    elif fault == "moved_object":
+        d, axis = rng.normal(size=3), rng.normal(size=3)
+        rot = cv2.Rodrigues(np.radians(BUMP_DEG) * axis / np.linalg.norm(axis))[0]
+        bump = make_pose(rot, BUMP_MM * 1e-3 * d / np.linalg.norm(d))  # world_from_world'
+        moved = [dataclasses.replace(c, world_from_cam=invert_pose(bump) @ c.world_from_cam)
+                 for c in rig.cameras]  # fmt: skip
+        after = RigSpec(moved, rig.floor_normal_world, rig.floor_offset_m)
+        faulty = {c.name for c in rig.cameras}
+        detail = f"box bumped {BUMP_MM:g} mm / {BUMP_DEG:g} deg mid-recording"
+        return FaultCase(fault, seed, rig, real, faulty, focal, detail, after)
+    elif fault == "identical_cameras":
+        faulty = {rig.cameras[1].name}
+        detail = f"{rig.cameras[1].name} is a copy of {cam0.name}"
     return FaultCase(fault, seed, rig, real, faulty, focal, detail)
 
 
 def observations_fast(case: FaultCase, frames: int) -> list[CameraObservations]:
+    if case.rig_after is not None:  # the bump after the first half of the frames
+        k = frames // 2
+        obs = simulate_observations(case.real_map, case.rig, k, ObservationNoise(), case.seed)
+        late = simulate_observations(case.real_map, case.rig_after, frames - k,
+                                     ObservationNoise(), case.seed + 1_000_003)  # fmt: skip
+        for o, o2 in zip(obs, late, strict=True):
+            o.frames += [dataclasses.replace(f, frame_index=f.frame_index + k) for f in o2.frames]
+        return obs
     obs = simulate_observations(case.real_map, case.rig, frames, ObservationNoise(), case.seed)
+    if case.fault == "identical_cameras":
+        obs[1] = dataclasses.replace(copy.deepcopy(obs[0]), name=obs[1].name, serial=obs[1].serial)
     for o in obs:
         if o.name in case.focal_factor:
             o.intrinsics = scaled_focal(o.intrinsics, case.focal_factor[o.name])
@@ -156,14 +194,19 @@ def _per_camera(value: float | dict, name: str) -> float | None:
 def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: int,
              rendered: bool = False) -> list[dict]:  # fmt: skip
     """Calibrate one faulty rig with the nominal map: one row per camera."""
+    if rendered and case.fault in ("moved_object", "identical_cameras"):
+        raise ValueError(f"{case.fault}: fast simulator only")
     obs = observations_rendered(case, frames, cfg) if rendered else observations_fast(case, frames)
     result, gates = calibrate_from_observations(obs, nominal, cfg)
+    checks = run_checks(obs, nominal, result, gates)
+    named = {n for c in checks for n in c.cameras}
     g = cfg.gates
     rows = []
     for cam in result.cameras:
         row = {"fault": case.fault, "seed": case.seed, "camera": cam.name, "detail": case.detail,
                "faulty": cam.name in case.faulty, "passed": gates[cam.name].passed,
-               "reasons": gates[cam.name].failed, "solved": cam.marginal is not None}  # fmt: skip
+               "reasons": gates[cam.name].failed, "solved": cam.marginal is not None,
+               "flagged": cam.name in named}  # fmt: skip
         if cam.marginal is not None:
             et, er = world_axis_errors(cam.world_from_cam, case.rig.camera(cam.name).world_from_cam)
             st, sr = cam.marginal.sigma_trans_mm, cam.marginal.sigma_rot_deg
@@ -204,7 +247,7 @@ def summarise(rows: Sequence[dict]) -> dict:
     for fault in dict.fromkeys(r["fault"] for r in rows):
         rs = [r for r in rows if r["fault"] == fault]
         solved = [r for r in rs if r["solved"]]
-        fa = [r for r in solved if r["passed"] and r["exceeds_gates"]]
+        fa = [r for r in solved if r["passed"] and r["exceeds_gates"] and not r["flagged"]]
         strict = [r for r in solved if r["passed"] and r["beyond_3_own_sigma"]]
         passed_prop = [r for r in solved if r["passed"] and not r["proposed_fails"]]
         faulty = [r for r in solved if r["faulty"]]
@@ -216,6 +259,7 @@ def summarise(rows: Sequence[dict]) -> dict:
             "passed": sum(r["passed"] for r in rs),
             "exceeding_gates": sum(r["exceeds_gates"] for r in solved),
             "false_accepts": len(fa),
+            "passed_but_flagged_by_a_warning": sum(r["passed"] and r["flagged"] for r in solved),
             "false_accept_rate": len(fa) / max(1, len(rs)),
             "passed_beyond_3_own_sigma": len(strict),
             "proposed_passed": len(passed_prop),
