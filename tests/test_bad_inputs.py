@@ -675,3 +675,18 @@ def test_no_camera_with_depth_skips_the_cloud_and_says_so(tmp_path, capsys):
     assert cloud["n_points"] == 0 and "skipped" in cloud["consistency"]["reason"]
     assert cloud["skipped"] == {"cam0": "no depth map", "cam1": "no depth map"}
     assert not (result.parent / "cloud.ply").exists()
+
+
+@pytest.mark.parametrize(
+    ("changes", "phrase"),
+    [
+        ({"width": 10**9, "height": 10**9}, "width = 1000000000 is implausibly large"),
+        ({"fx": 1e308}, "fx = 1e+308 is implausibly large for a 960x540 image"),
+    ],
+)
+def test_camera_json_implausible_sizes_name_the_right_key(session, tmp_path, capsys, changes,
+                                                          phrase):  # fmt: skip
+    """issue 17 item 13: width = height = 1e9 blamed fx; fx = 1e308 failed later as PnP."""
+    path = _edit_camera_json(session, "cam0", **changes)
+    code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
+    assert_user_error(code, err, out, ExitCode.INPUT, path, phrase, "in pixels")

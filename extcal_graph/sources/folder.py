@@ -71,6 +71,10 @@ def _is_number(value: object) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+MAX_IMAGE_SIDE_PX = 65535  # image width / height beyond this are not a camera's
+MAX_FOCAL_PER_SIDE = 100.0  # fx / width beyond this: a field of view under 0.6 deg
+
+
 def parse_camera_json(
     data: object, warn: Warn = _ignore_warning
 ) -> tuple[PinholeIntrinsics, str | None]:
@@ -104,6 +108,11 @@ def parse_camera_json(
                 f"{key} = {v!r} is not a positive integer",
                 f"write {key} as the image {key} in pixels",
             )
+        if v > MAX_IMAGE_SIDE_PX:
+            raise _Invalid(
+                f"{key} = {v} is implausibly large (more than {MAX_IMAGE_SIDE_PX} pixels)",
+                f"write {key} as the image {key} in pixels (a ZED 2i at 1080p: 1920 x 1080)",
+            )
     width, height = int(data["width"]), int(data["height"])
     for key in ("fx", "fy", "cx", "cy"):
         v = data[key]
@@ -117,6 +126,12 @@ def parse_camera_json(
         if v <= 0:
             raise _Invalid(
                 f"{key} = {v} is not positive", f"write {key} as a positive focal length in pixels"
+            )
+        if v > MAX_FOCAL_PER_SIDE * size:
+            raise _Invalid(
+                f"{key} = {v:g} is implausibly large for a {width}x{height} image (a field of "
+                f"view below {math.degrees(2 * math.atan(0.5 / MAX_FOCAL_PER_SIDE)):.2f} deg)",
+                f"write {key} in pixels (a ZED 2i at 1920x1080 has fx ~ 1066)",
             )
         if v < 0.05 * size:
             raise _Invalid(
