@@ -153,6 +153,29 @@ def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> De
     )
 
 
+DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
+
+
+def _use_map_dictionary(cfg: DictConfig, marker_map: MarkerMap) -> None:
+    """detect.dictionary = the marker map's recorded dictionary unless the user set one (on the
+    command line; without Hydra's record: a value other than the default)."""
+    if not marker_map.dictionary or marker_map.dictionary == cfg.detect.dictionary:
+        return
+    if HydraConfig.initialized():
+        given = any(o.lstrip("+~").startswith("detect.dictionary=")
+                    for o in HydraConfig.get().overrides.task)  # fmt: skip
+    else:
+        given = cfg.detect.dictionary != DEFAULT_DICTIONARY
+    if given:
+        d = cfg.detect.dictionary
+        log.warning("detect.dictionary=%s differs from the marker map's %s: using %s as set",
+                    d, marker_map.dictionary, d)  # fmt: skip
+        return
+    log.info("detecting %s tags, the marker map's dictionary (detect.dictionary=... to change)",
+             marker_map.dictionary)  # fmt: skip
+    cfg.detect.dictionary = marker_map.dictionary
+
+
 def _checked_output_json(cfg: DictConfig) -> Path:
     """output.json (default: the Hydra run folder's result.json), refused before any work when
     it would overwrite an input or cannot be written (extcal_graph/output_guard.py)."""
@@ -173,6 +196,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     out = _checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
+    _use_map_dictionary(cfg, marker_map)
     pcfg = pipeline_config(cfg)
     if cfg.source.kind == "detections":
         stages.begin("reading the detections", "detections read")

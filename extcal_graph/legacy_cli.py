@@ -29,7 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="one recording per camera (.svo/.svo2), or a folder of them",
     )
     p.add_argument("--markers", required=True, help="marker map parquet")
-    p.add_argument("--aruco-dictionary", default="DICT_APRILTAG_36h11")
+    p.add_argument(
+        "--aruco-dictionary",
+        help="tag dictionary (default: the marker map's recorded one, else DICT_APRILTAG_36h11)",
+    )
     p.add_argument("--auto-align", action="store_true", help="align the world to the ground face")
     p.add_argument("--ground-face", help="ground face name (with --auto-align)")
     p.add_argument("--ground-marker-id", type=int, help="a marker on the ground face")
@@ -89,13 +92,14 @@ def to_overrides(args: argparse.Namespace) -> list[str]:
         f"source={kind}",
         f"source.path={path}",
         f"markers.path={_value(args.markers)}",
-        f"detect.dictionary={_value(args.aruco_dictionary)}",
         f"depth.use={'true' if args.refine_depth else 'false'}",
         f"output.json={_value(args.output)}",
         "output.preview=false",
     ]
     if args.verify_depth or args.refine_depth:
         ov.append("++output.legacy_keys=true")  # the seed's key names too (docs/legacy-cli.md)
+    if args.aruco_dictionary:
+        ov.append(f"detect.dictionary={_value(args.aruco_dictionary)}")
     if args.auto_align:
         ov.append("ground.auto_align=true")
     if args.ground_face:

@@ -690,3 +690,23 @@ def test_camera_json_implausible_sizes_name_the_right_key(session, tmp_path, cap
     path = _edit_camera_json(session, "cam0", **changes)
     code, _, err, out = run_cli(tmp_path, capsys, *folder_args(session))
     assert_user_error(code, err, out, ExitCode.INPUT, path, phrase, "in pixels")
+
+
+def test_the_maps_dictionary_is_used_unless_the_user_sets_one(tmp_path, capsys):
+    """issue 17 item 14: a map recording DICT_4X4_50 with 4x4 prints: detected without
+    detect.dictionary; an explicit detect.dictionary still wins (and is warned about)."""
+    import dataclasses
+
+    mm = dataclasses.replace(MAP, dictionary="DICT_4X4_50")
+    mp = tmp_path / "map4x4.parquet"
+    save_marker_map(mm, mp)
+    root = tmp_path / "s4x4"
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    write_session(root, simulate_session(mm, rig, SimConfig(n_frames=2, seed=3)).streams)
+    code, out, err, result = run_cli(tmp_path, capsys, *folder_args(root), f"markers.path={mp}")
+    assert code == ExitCode.OK, err
+    assert "detecting DICT_4X4_50 tags, the marker map's dictionary" in out + err
+    assert set(json.loads(result.read_text())["cameras"]) == {"cam0", "cam1"}
+    code, out, err, _ = run_cli(tmp_path, capsys, *folder_args(root), f"markers.path={mp}",
+                                "detect.dictionary=DICT_APRILTAG_36h11")  # fmt: skip
+    assert code == ExitCode.NO_DATA and "differs from the marker map's DICT_4X4_50" in out + err

@@ -60,6 +60,7 @@ def test_every_flag_maps_to_an_override(tmp_path):
     ]:
         assert expected in ov, (expected, ov)
     plain = to_overrides(build_parser().parse_args(["--svo", "x.svo2", "--markers", "m.parquet"]))
+    assert not any(o.startswith("detect.dictionary=") for o in plain)  # the map's, by default
     assert "depth.use=false" in plain  # the seed refined with depth only when asked
     assert not any("legacy_keys" in o for o in plain)  # the seed's keys with its depth flags
 
