@@ -90,6 +90,8 @@ def depth_effects(
     the target moved: the moving graph is not solved twice)."""
     if cfg.moving_target or not cfg.calibration.graph.use_depth:
         return {}
+    if not any(c.n_depth_samples for c in result.cameras):  # nothing to compare: no re-solve
+        return {c.name: _compare(c, None) for c in result.cameras}
     graph = dataclasses.replace(cfg.calibration.graph, use_depth=False)
     no_depth = dataclasses.replace(
         cfg, calibration=dataclasses.replace(cfg.calibration, graph=graph)
