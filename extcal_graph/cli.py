@@ -247,7 +247,8 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
         from extcal_graph.report.cloud import show_preview
 
         show_preview(pcd, bool(cfg.output.get("preview", False)))
-    print(summary_table(run_result.calibration, run_result.gates))
+    warned = [c.message for c in checks if not c.fails_gate]
+    print(summary_table(run_result.calibration, run_result.gates, warned))
     worst = doc.get("cloud", {}).get("consistency", {}).get("max_median_nn_mm")
     if worst is not None:
         print(f"cloud: worst camera pair {worst:.2f} mm (median nearest neighbour on the object)")

@@ -475,6 +475,7 @@ def test_cameras_that_are_copies_of_one_recording_are_a_warning(session, tmp_pat
         assert c["values"]["identical_images"] and c["values"]["translation_mm"] < 0.01
         assert "is one recording listed twice" in c["message"] and not c["fails_gate"]
         assert c["message"] in out + err
+        assert f"warning: {c['message']}" in out  # under the summary table
     assert "identical images" in (result.parent / "report.html").read_text()
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from extcal_graph.gates import GateResult
@@ -12,7 +14,13 @@ def _f(x: float | None, fmt: str) -> str:
     return "-" if x is None or not np.isfinite(x) else format(x, fmt)
 
 
-def summary_table(calibration: CalibrationResult, gates: dict[str, GateResult]) -> str:
+def summary_table(
+    calibration: CalibrationResult,
+    gates: dict[str, GateResult],
+    warnings: Sequence[str] = (),
+) -> str:
+    """The per-camera table, each failed gate's reason, then the run's warnings (e.g. the
+    checks of extcal_graph/checks.py that do not fail a gate)."""
     head = ("camera", "tags", "corners", "reproj px", "depth mm", "sig_rot deg", "sig_t mm", "gate")
     rows = []
     for c in calibration.cameras:
@@ -40,4 +48,5 @@ def summary_table(calibration: CalibrationResult, gates: dict[str, GateResult]) 
     for c in calibration.cameras:
         for reason in gates[c.name].failed:
             out.append(f"  {c.name}: {reason}")
+    out += [f"warning: {w}" for w in warnings]
     return "\n".join(out)
