@@ -1,12 +1,11 @@
 """Checks of a finished static-object run that no single factor can see (issue 17):
 
 - `object_moved` (fails the camera's gates): the object (or the camera) was bumped during the
-  recording. Each frame's own PnP pose of the camera, over the frames that see the camera's
-  usual set of map tags, is split at every frame; when the median poses before and after the
-  best split differ by more than STILL_SIGMAS x the camera's solved sigma (rotation or camera
+  recording. Each frame's own PnP pose of the camera, on the map tags most frames see together,
+  is split at every frame; when the median poses before and after the best split differ by more
+  than STILL_SIGMAS x the camera's solved sigma (Mahalanobis, of the rotation or of the camera
   centre) and by more than STEP_SCATTER x the step's own noise (from the frame-to-frame
-  scatter), the camera fails with
-  "the object moved at about frame N".
+  scatter), the camera fails with "the object moved at about frame N".
 - `identical_cameras` (a warning): two cameras with identical images, or poses equal within
   their noise (one recording copied under two names).
 - `no_valid_depth` (a warning): depth maps were recorded but not one value on the tags was
@@ -20,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -105,18 +103,14 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
     if cam.marginal is None or len(o.frames) < MIN_STILL_FRAMES:
         return None
     sets = [frozenset(int(t) for t in f.ids if int(t) in corners_by_id) for f in o.frames]
-    usual, n = (
-        Counter(s for s in sets if len(s) >= 2).most_common(1)[0]
-        if any(len(s) >= 2 for s in sets)
-        else (None, 0)
-    )
-    if usual is None or n < MIN_STILL_FRAMES:
+    core = _core_tags(sets)
+    if core is None:
         return None
     index, poses = [], []
     for f, s in zip(o.frames, sets, strict=True):
-        if s != usual:
+        if not core <= s:
             continue
-        keep = [i for i, t in enumerate(f.ids) if int(t) in usual]
+        keep = [i for i, t in enumerate(f.ids) if int(t) in core]
         obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
         img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
         T = _frame_pose(o.intrinsics.K, obj, img)
@@ -132,21 +126,27 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
     # tangent coordinates about the first frame: [rx ry rz] (rad), camera centre (m)
     xi = np.array([np.asarray(gtsam.Rot3.Logmap(gtsam.Rot3(ref[:3, :3].T @ T[:3, :3])))
                    for T in poses])  # fmt: skip
-    centre = np.array([T[:3, 3] for T in poses])
-    sig_r = max(float(np.linalg.norm(cam.marginal.sigma_rot_deg)), 1e-9)
-    sig_t = max(float(np.linalg.norm(cam.marginal.sigma_trans_mm)), 1e-9)
+    # the camera centre in the first frame's camera axes: the solved covariance's body frame
+    centre = np.array([ref[:3, :3].T @ (T[:3, 3] - ref[:3, 3]) for T in poses])
+    cov = cam.marginal.covariance
+    inv_r = np.linalg.pinv(cov[:3, :3])
+    inv_t = np.linalg.pinv(cov[3:, 3:])
     n = len(poses)
 
-    def shift(a: np.ndarray, s: int, centre_of=np.mean) -> float:
-        return float(np.linalg.norm(centre_of(a[s:], 0) - centre_of(a[:s], 0)))
+    def step(a: np.ndarray, s: int, centre_of=np.mean) -> np.ndarray:
+        return centre_of(a[s:], 0) - centre_of(a[:s], 0)
 
-    # the step's place: the split with the largest mean shift weighted by sqrt(s (n - s) / n)
+    def sigmas(s: int, centre_of=np.mean) -> float:
+        """The step in solved sigmas: Mahalanobis of rotation and of centre, the larger."""
+        r, t = step(xi, s, centre_of), step(centre, s, centre_of)
+        return math.sqrt(max(float(r @ inv_r @ r), float(t @ inv_t @ t), 0.0))
+
+    # the step's place: the split with the largest mean step weighted by sqrt(s (n - s) / n)
     # (the change-point statistic); its size: the medians on either side
-    s = max(range(1, n), key=lambda k: math.sqrt(k * (n - k) / n) * max(
-        np.degrees(shift(xi, k)) / sig_r, 1e3 * shift(centre, k) / sig_t))  # fmt: skip
-    d_rot = np.degrees(shift(xi, s, np.median))
-    d_t = 1e3 * shift(centre, s, np.median)
-    score = max(d_rot / sig_r, d_t / sig_t)
+    s = max(range(1, n), key=lambda k: math.sqrt(k * (n - k) / n) * sigmas(k))
+    d_rot = float(np.degrees(np.linalg.norm(step(xi, s, np.median))))
+    d_t = 1e3 * float(np.linalg.norm(step(centre, s, np.median)))
+    score = sigmas(s, np.median)
     # the step against its own noise: one frame's scatter from the frame-to-frame differences
     # (median: the step itself is one of them; a difference of two frames has sqrt(2) x the
     # scatter), times sqrt(1/n1 + 1/n2) for the two groups, x 1.25 for medians, not means
@@ -172,6 +172,18 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
         f"before it (collect.max_frames={frame})"
     )
     return RunCheck("object_moved", [cam.name], msg, True, frame, values)
+
+
+def _core_tags(sets: list[frozenset]) -> frozenset | None:
+    """The set of >= 2 map tags seen together in the most frames (ties: the larger set), when
+    at least MIN_STILL_FRAMES frames see it: tags that come and go are left out, so each
+    frame's pose is fitted to the same corners."""
+    cands = {s for s in sets if len(s) >= 2}
+    cands |= {a & b for a in cands for b in cands if len(a & b) >= 2}
+    best = max(cands, key=lambda c: (sum(c <= s for s in sets), len(c)), default=None)
+    if best is None or sum(best <= s for s in sets) < MIN_STILL_FRAMES:
+        return None
+    return best
 
 
 # ----------------------------------------------------------------------------- identical
