@@ -14,10 +14,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
-from extcal_graph.config_checks import check_config, check_overrides
+from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
+from extcal_graph.output_guard import checked_output_json
 from extcal_graph.pipeline import RunResult, calibrate, calibrate_with_ground
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
 from extcal_graph.report.json_out import DepthBlocks, result_json, write_json_atomic
@@ -153,50 +154,14 @@ def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> De
     )
 
 
-DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
-
-
-def _use_map_dictionary(cfg: DictConfig, marker_map: MarkerMap) -> None:
-    """detect.dictionary = the marker map's recorded dictionary unless the user set one (on the
-    command line; without Hydra's record: a value other than the default)."""
-    if not marker_map.dictionary or marker_map.dictionary == cfg.detect.dictionary:
-        return
-    if HydraConfig.initialized():
-        given = any(o.lstrip("+~").startswith("detect.dictionary=")
-                    for o in HydraConfig.get().overrides.task)  # fmt: skip
-    else:
-        given = cfg.detect.dictionary != DEFAULT_DICTIONARY
-    if given:
-        d = cfg.detect.dictionary
-        log.warning("detect.dictionary=%s differs from the marker map's %s: using %s as set",
-                    d, marker_map.dictionary, d)  # fmt: skip
-        return
-    log.info("detecting %s tags, the marker map's dictionary (detect.dictionary=... to change)",
-             marker_map.dictionary)  # fmt: skip
-    cfg.detect.dictionary = marker_map.dictionary
-
-
-def _checked_output_json(cfg: DictConfig) -> Path:
-    """output.json (default: the Hydra run folder's result.json), refused before any work when
-    it would overwrite an input or cannot be written (extcal_graph/output_guard.py)."""
-    from extcal_graph.output_guard import check_output_paths, input_paths
-
-    out = cfg.output.get("json")
-    if not out:
-        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
-        out = base / "result.json"
-    check_output_paths(Path(out), input_paths(cfg))
-    return Path(out)
-
-
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
     check_config(cfg)  # every value typed and in range before any work
-    out = _checked_output_json(cfg)
+    out = checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
-    _use_map_dictionary(cfg, marker_map)
+    use_map_dictionary(cfg, marker_map)
     pcfg = pipeline_config(cfg)
     if cfg.source.kind == "detections":
         stages.begin("reading the detections", "detections read")

@@ -5,15 +5,20 @@ Keys absent from the configuration are skipped (each section is optional)."""
 
 from __future__ import annotations
 
+import logging
 import math
 import shlex
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.errors import ConfigError
+from extcal_graph.markers import MarkerMap
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -167,3 +172,26 @@ def check_overrides(args: Sequence[str]) -> None:
                     None, problem, f"quote the value: {_quoted(key, value)}"
                 ) from None
             raise ConfigError(None, problem, "write overrides as key=value") from None
+
+
+DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"
+
+
+def use_map_dictionary(cfg: DictConfig, marker_map: MarkerMap) -> None:
+    """detect.dictionary = the marker map's recorded dictionary unless the user set one (on the
+    command line; without Hydra's record: a value other than the default)."""
+    if not marker_map.dictionary or marker_map.dictionary == cfg.detect.dictionary:
+        return
+    if HydraConfig.initialized():
+        given = any(o.lstrip("+~").startswith("detect.dictionary=")
+                    for o in HydraConfig.get().overrides.task)  # fmt: skip
+    else:
+        given = cfg.detect.dictionary != DEFAULT_DICTIONARY
+    if given:
+        d = cfg.detect.dictionary
+        log.warning("detect.dictionary=%s differs from the marker map's %s: using %s as set",
+                    d, marker_map.dictionary, d)  # fmt: skip
+        return
+    log.info("detecting %s tags, the marker map's dictionary (detect.dictionary=... to change)",
+             marker_map.dictionary)  # fmt: skip
+    cfg.detect.dictionary = marker_map.dictionary

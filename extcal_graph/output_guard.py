@@ -8,6 +8,7 @@ import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from extcal_graph.errors import ConfigError
@@ -98,3 +99,14 @@ def _check_writable(folder: Path, where: str) -> None:
             f"{where}: cannot write in {probe} ({exc.strerror or exc})",
             "choose a writable folder (check permissions, free space and read-only mounts)",
         ) from None
+
+
+def checked_output_json(cfg: DictConfig) -> Path:
+    """output.json (default: the Hydra run folder's result.json), refused before any work when
+    it would overwrite an input or cannot be written (extcal_graph/output_guard.py)."""
+    out = cfg.output.get("json")
+    if not out:
+        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
+        out = base / "result.json"
+    check_output_paths(Path(out), input_paths(cfg))
+    return Path(out)
