@@ -711,3 +711,29 @@ def test_the_maps_dictionary_is_used_unless_the_user_sets_one(tmp_path, capsys):
     code, out, err, _ = run_cli(tmp_path, capsys, *folder_args(root), f"markers.path={mp}",
                                 "detect.dictionary=DICT_APRILTAG_36h11")  # fmt: skip
     assert code == ExitCode.NO_DATA and "differs from the marker map's DICT_4X4_50" in out + err
+
+
+@pytest.mark.parametrize("fault", ["moved_object", "identical_cameras"])
+def test_false_accept_sweep_flags_the_new_faults(fault):
+    """scripts/false_accept.py's new faults on 3 rigs (fast simulator): every camera with the
+    fault is failed (moved object) or named by a warning (identical cameras); none passes
+    silently. The 200-rig figures are in docs/reliability.md."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "false_accept_t", Path(__file__).resolve().parents[1] / "scripts" / "false_accept.py"
+    )
+    fa = importlib.util.module_from_spec(spec)
+    sys.modules["false_accept_t"] = fa
+    spec.loader.exec_module(fa)
+    rows = fa.sweep([fault], rigs=3, first_seed=300)
+    s = fa.summarise(rows)[fault]
+    assert s["crashes"] == 0 and s["false_accepts"] == 0
+    faulty = [r for r in rows if r["faulty"]]
+    assert len(faulty) == (12 if fault == "moved_object" else 3)
+    if fault == "moved_object":
+        assert all(not r["passed"] and any("moved at about frame 5" in x for x in r["reasons"])
+                   for r in faulty)  # fmt: skip
+    else:
+        assert all(r["flagged"] and r["exceeds_gates"] for r in faulty)
+        assert not any(r["flagged"] for r in rows if r["camera"] not in ("cam0", "cam1"))
