@@ -12,13 +12,16 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
+from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
+from extcal_graph.output_guard import checked_output_json
 from extcal_graph.pipeline import RunResult, calibrate_with_ground, observe
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
-from extcal_graph.report.json_out import result_json, write_json_atomic
+from extcal_graph.report.json_out import DepthBlocks, result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
 
 log = logging.getLogger("extcal_graph")
@@ -97,6 +100,12 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
         write_ply_atomic,
     )
 
+    if all(o.verify_depth_m is None for o in run_result.observations):
+        log.info("point cloud skipped: no camera has depth")
+        why = "no camera has depth: the cloud step was skipped"
+        extra["cloud"] = {"n_points": 0, "skipped": {o.name: "no depth map" for o in
+                          run_result.observations}, "consistency": {"reason": why}}  # fmt: skip
+        return None
     stages.begin("fusing the point cloud", "point cloud written")
     ccfg = CloudConfig(
         confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
@@ -110,20 +119,42 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
             ccfg,
         )
     if len(pcd.points):
-        with signals_deferred():
+        with signals_deferred():  # a signal held here is delivered after wrote(): listed
             ply = write_ply_atomic(pcd, out.with_name("cloud.ply"))
-        stages.wrote(ply)
+            stages.wrote(ply)
         extra["cloud"]["ply"] = ply.name
     else:
         stages.done("point cloud skipped (no valid depth)")
     return pcd
 
 
+def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> DepthBlocks:
+    """The per-camera depth blocks: what the depth changed (a depth-free solve, static object
+    with depth.use=true), the seed's unit check, the seed's key names with output.legacy_keys
+    (set by calibrate-extrinsics; docs/legacy-cli.md)."""
+    from extcal_graph.depth_effect import depth_effects, unit_checks
+
+    obs, result = run_result.observations, run_result.calibration
+    effects = {}
+    if pcfg.calibration.graph.use_depth and not pcfg.moving_target:
+        with stage("solving again without depth (the depth's effect)"):
+            effects = depth_effects(obs, marker_map, pcfg, result)
+    return DepthBlocks(
+        effects,
+        unit_checks(obs, marker_map, result, run_result.world, pcfg.moving_target),
+        depth_used=pcfg.calibration.graph.use_depth,
+        legacy_keys=bool(cfg.output.get("legacy_keys", False)),
+    )
+
+
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
+    check_config(cfg)  # every value typed and in range before any work
+    out = checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
+    use_map_dictionary(cfg, marker_map)
     pcfg = pipeline_config(cfg)
     if cfg.source.kind == "detections":  # the observations layer, read from a file
         stages.begin("reading the detections", "detections read")
@@ -151,21 +182,19 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     )
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
-    out = cfg.output.get("json")
-    if not out:
-        base = Path(HydraConfig.get().runtime.output_dir) if HydraConfig.initialized() else Path()
-        out = base / "result.json"
-    out = Path(out)
+    checks = run_checks(run_result.observations, marker_map, run_result.calibration,
+                        run_result.gates, pcfg.moving_target, pcfg.collect.use_depth)  # fmt: skip
     extra = dict(run_result.extra)
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(
-        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra
-    )
+        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra,
+        depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map), checks=checks,
+    )  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     stages.begin("writing the result", "result written")
     with signals_deferred():  # the JSON is written whole or not at all
         path = write_json_atomic(doc, out)
-    stages.wrote(path)
+        stages.wrote(path)
     if cfg.output.get("html", True):
         from extcal_graph.report.html import write_report
 
@@ -179,12 +208,13 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
                 pcfg.gates,
                 confidence_threshold=pcfg.calibration.depth_sampling.confidence_threshold,
             )
-        stages.wrote(page)
+            stages.wrote(page)
     if pcd is not None:
         from extcal_graph.report.cloud import show_preview
 
         show_preview(pcd, bool(cfg.output.get("preview", False)))
-    print(summary_table(run_result.calibration, run_result.gates))
+    warned = [c.message for c in checks if not c.fails_gate]
+    print(summary_table(run_result.calibration, run_result.gates, warned))
     worst = doc.get("cloud", {}).get("consistency", {}).get("max_median_nn_mm")
     if worst is not None:
         print(f"cloud: worst camera pair {worst:.2f} mm (median nearest neighbour on the object)")
@@ -198,13 +228,14 @@ def run_guarded(cfg: DictConfig) -> int:
     stages = StageLog()
     try:
         with signals_as_interrupt():
-            return run(cfg, stages)
+            try:
+                return run(cfg, stages)
+            except KeyboardInterrupt as exc:  # inside: more signals now are ignored
+                print(stages.interrupted_message(exc), file=sys.stderr)
+                return int(ExitCode.INTERRUPTED)
     except InputError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return int(exc.exit_code)
-    except KeyboardInterrupt as exc:
-        print(stages.interrupted_message(exc), file=sys.stderr)
-        return int(ExitCode.INTERRUPTED)
 
 
 @hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")
@@ -218,6 +249,11 @@ def _hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     sys.argv[1:] = expand_flags(sys.argv[1:])
+    try:
+        check_overrides(sys.argv[1:])  # Hydra's parse errors, with the quoted form to type
+    except ConfigError as exc:
+        print(f"error: {exc.message}", file=sys.stderr)
+        sys.exit(int(exc.exit_code))
     _hydra_main()
 
 

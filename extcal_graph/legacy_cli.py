@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import logging
+import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -27,7 +29,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="one recording per camera (.svo/.svo2), or a folder of them",
     )
     p.add_argument("--markers", required=True, help="marker map parquet")
-    p.add_argument("--aruco-dictionary", default="DICT_APRILTAG_36h11")
+    p.add_argument(
+        "--aruco-dictionary",
+        help="tag dictionary (default: the marker map's recorded one, else DICT_APRILTAG_36h11)",
+    )
     p.add_argument("--auto-align", action="store_true", help="align the world to the ground face")
     p.add_argument("--ground-face", help="ground face name (with --auto-align)")
     p.add_argument("--ground-marker-id", type=int, help="a marker on the ground face")
@@ -59,6 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+SAFE_VALUE = re.compile(r"[A-Za-z0-9_./:@+-]+")
+
+
+def _value(text: str) -> str:
+    """A flag's text as a Hydra override value: as is when plain, else a quoted string (a
+    path with spaces, quotes, brackets or commas stays one value)."""
+    if SAFE_VALUE.fullmatch(text):
+        return text
+    # Hydra's quoted strings: backslashes are escaped only before a quote or at the end
+    inner = re.sub(r"(\\*)('|$)", lambda m: 2 * m.group(1) + ("\\'" if m.group(2) else ""), text)
+    return f"'{inner}'"
+
+
 def to_overrides(args: argparse.Namespace) -> list[str]:
     """The Hydra overrides equivalent to the seed's flags."""
     kind = args.source
@@ -68,16 +86,20 @@ def to_overrides(args: argparse.Namespace) -> list[str]:
             kind = "folder"
         else:
             kind = "zed_sdk" if importlib.util.find_spec("pyzed") else "svo2"
-    path = args.svo[0] if len(args.svo) == 1 else "[" + ",".join(args.svo) + "]"
+    svo = [_value(p) for p in args.svo]
+    path = svo[0] if len(svo) == 1 else "[" + ",".join(svo) + "]"
     ov = [
         f"source={kind}",
         f"source.path={path}",
-        f"markers.path={args.markers}",
-        f"detect.dictionary={args.aruco_dictionary}",
+        f"markers.path={_value(args.markers)}",
         f"depth.use={'true' if args.refine_depth else 'false'}",
-        f"output.json={args.output}",
+        f"output.json={_value(args.output)}",
         "output.preview=false",
     ]
+    if args.verify_depth or args.refine_depth:
+        ov.append("++output.legacy_keys=true")  # the seed's key names too (docs/legacy-cli.md)
+    if args.aruco_dictionary:
+        ov.append(f"detect.dictionary={_value(args.aruco_dictionary)}")
     if args.auto_align:
         ov.append("ground.auto_align=true")
     if args.ground_face:
@@ -102,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.debug else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",
     )
-    print("equivalent: extcal-graph " + " ".join(overrides), file=sys.stderr)
+    print("equivalent: extcal-graph " + shlex.join(overrides), file=sys.stderr)
     from extcal_graph.cli import conf_dir, run_guarded
 
     with initialize_config_dir(config_dir=conf_dir(), version_base="1.3"):

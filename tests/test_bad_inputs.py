@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +15,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from extcal_graph import cli
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.errors import ExitCode
-from extcal_graph.markers import save_marker_map
+from extcal_graph.markers import box_marker_map, save_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
 from extcal_graph.sources.folder import write_session
+
+MAP = box_marker_map()
 
 
 def assert_user_error(
@@ -320,3 +324,416 @@ def test_unknown_dictionary_is_a_usage_error(session, tmp_path, capsys, run_cli)
         tmp_path, *folder_args(session), "detect.dictionary=DICT_APRILTAG_36h12", capsys=capsys
     )
     assert_user_error(code, err, out, ExitCode.USAGE, None, "is not an OpenCV dictionary")
+
+
+# ----------------------------------------------------------------------------- output paths
+# issue 17 items 1 and 7: refused before any frame is read (exit 2), nothing written or changed
+
+
+def _assert_refused(code, err, *phrases):
+    assert code == ExitCode.USAGE, err
+    assert "Traceback" not in err and err.startswith("error: ") and "\n  fix: " in err, err
+    for phrase in phrases:
+        assert phrase in err, err
+    assert "reading + detecting" not in err  # before any heavy work
+
+
+def test_output_over_the_marker_map_is_refused(session, tmp_path, capsys, run_cli):
+    mp = _good_map(tmp_path)
+    before = mp.read_bytes()
+    args = (*folder_args(session), f"markers.path={mp}", f"output.json={mp}")
+    code, _, err, _ = run_cli(tmp_path, *args, capsys=capsys)
+    _assert_refused(code, err, f"would overwrite the input {mp}", "output.json=")
+    assert mp.read_bytes() == before
+
+
+@pytest.mark.parametrize("where", ["session", "cam0", "cam0/image"])
+def test_output_inside_the_recording_is_refused(session, tmp_path, capsys, run_cli, where):
+    listing = sorted(p.relative_to(session) for p in session.rglob("*"))
+    out = session / where / "result.json"
+    code, _, err, _ = run_cli(
+        tmp_path, *folder_args(session), "output.json=" + str(out), capsys=capsys
+    )
+    _assert_refused(code, err, "inside the input", str(session))
+    assert sorted(p.relative_to(session) for p in session.rglob("*")) == listing
+
+
+def test_output_json_an_existing_folder(session, tmp_path, capsys, run_cli):
+    folder = tmp_path / "results"
+    folder.mkdir()
+    code, _, err, _ = run_cli(
+        tmp_path, *folder_args(session), "output.json=" + str(folder), capsys=capsys
+    )
+    _assert_refused(code, err, "is an existing folder", f"output.json={folder / 'result.json'}")
+    assert not any(folder.iterdir()) and not (tmp_path / "cloud.ply").exists()
+
+
+def test_output_json_under_a_regular_file(session, tmp_path, capsys, run_cli):
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("x")
+    out = blocker / "sub" / "result.json"
+    code, _, err, _ = run_cli(tmp_path, *folder_args(session), f"output.json={out}", capsys=capsys)
+    _assert_refused(code, err, f"{blocker} is a file")
+    assert blocker.read_text() == "x"
+
+
+def test_output_json_on_a_read_only_filesystem(session, tmp_path, capsys, run_cli):
+    # sysfs refuses new files even to root (EACCES; a read-only mount's EROFS takes the same path)
+    ro = Path("/sys/kernel")
+    code, _, err, _ = run_cli(
+        tmp_path, *folder_args(session), "output.json=" + str(ro / "x" / "r.json"), capsys=capsys
+    )
+    _assert_refused(code, err, "cannot write in /sys/kernel (Permission denied)", "writable folder")
+
+
+# ----------------------------------------------------------------------------- run checks
+# issue 17 items 3, 4, 5 (extcal_graph/checks.py): silent wrong results made visible
+
+
+def _bumped_session(root: Path, shift_mm: float, turn_deg: float, n_before=4, n_after=4) -> Path:
+    """2 cameras; the box is bumped (shift_mm along x, turn_deg about the vertical) after frame
+    n_before - 1: frames n_before.. see the moved box (the cameras see the inverse motion)."""
+    import dataclasses
+
+    from extcal_graph.geometry import invert_pose, make_pose
+    from extcal_graph.sources.base import InMemoryStream
+
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    a = np.radians(turn_deg)
+    bump = make_pose(
+        np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]),
+        np.array([shift_mm / 1e3, 0.0, 0.0]),
+    )  # world_from_world': the object's motion (the box's up axis is the map's z)
+    moved = dataclasses.replace(rig, cameras=[
+        dataclasses.replace(c, world_from_cam=invert_pose(bump) @ c.world_from_cam)
+        for c in rig.cameras])  # fmt: skip
+    before = simulate_session(MAP, rig, SimConfig(n_frames=n_before, seed=3))
+    after = simulate_session(MAP, moved, SimConfig(n_frames=n_after, seed=4))
+    streams = []
+    for s0, s1 in zip(before.streams, after.streams, strict=True):
+        f0 = list(s0.frames())
+        f1 = [dataclasses.replace(f, index=f.index + len(f0),
+                                  timestamp_ns=f.timestamp_ns + len(f0) * 33_333_333)
+              for f in s1.frames()]  # fmt: skip
+        streams.append(InMemoryStream(s0.name, s0.intrinsics, f0 + f1, s0.serial))
+    write_session(root, streams)
+    return root
+
+
+@pytest.mark.parametrize(("shift_mm", "turn_deg"), [(10.0, 1.0), (4.0, 0.3)])
+def test_object_bumped_mid_recording_fails_with_the_frame(
+    tmp_path, capsys, run_cli, shift_mm, turn_deg
+):
+    root = _bumped_session(tmp_path / "bumped", shift_mm, turn_deg)
+    code, out, err, result = run_cli(tmp_path, *folder_args(root), capsys=capsys)
+    assert code == ExitCode.GATE_FAILED, err
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    moved = [c for c in doc["checks"] if c["kind"] == "object_moved"]
+    assert {c["cameras"][0] for c in moved} == {"cam0", "cam1"}
+    for c in moved:
+        assert c["frame"] == 4 and c["fails_gate"]
+        assert "moved at about frame 4" in c["message"] and "collect.max_frames=4" in c["message"]
+        assert c["values"]["sigmas"] > 3
+        cam = doc["cameras"][c["cameras"][0]]
+        assert not cam["gates"]["passed"] and c["message"] in cam["gates"]["failed"]
+    assert "moved at about frame 4" in out + err and not doc["all_passed"]  # logged too
+    # the advice works: the frames before the bump calibrate and pass
+    code, _, err, result = run_cli(
+        tmp_path, *folder_args(root), "collect.max_frames=4", capsys=capsys
+    )
+    assert code == ExitCode.OK, err
+    assert not json.loads(result.read_text())["checks"]
+
+
+def test_a_still_object_passes_the_stillness_check(tmp_path, capsys, run_cli):
+    root = _bumped_session(tmp_path / "still", 0.0, 0.0)
+    code, _, err, result = run_cli(tmp_path, *folder_args(root), capsys=capsys)
+    assert code == ExitCode.OK, err
+    assert json.loads(result.read_text())["checks"] == []
+
+
+def test_cameras_that_are_copies_of_one_recording_are_a_warning(session, tmp_path, capsys, run_cli):
+    for name, serial in (("cam1", "40000001"), ("cam2", "40000002")):
+        shutil.rmtree(session / name, ignore_errors=True)
+        shutil.copytree(session / "cam0", session / name)
+        _edit_camera_json(session, name, serial=serial)
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), capsys=capsys)
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    same = [c for c in doc["checks"] if c["kind"] == "identical_cameras"]
+    assert sorted(tuple(c["cameras"]) for c in same) == [("cam0", "cam1"), ("cam0", "cam2"),
+                                                         ("cam1", "cam2")]  # fmt: skip
+    for c in same:
+        assert c["values"]["identical_images"] and c["values"]["translation_mm"] < 0.01
+        assert "is one recording listed twice" in c["message"] and not c["fails_gate"]
+        assert c["message"] in out + err
+        assert f"warning: {c['message']}" in out  # under the summary table
+    assert "identical images" in (result.parent / "report.html").read_text()
+
+
+@pytest.mark.parametrize("value", [np.nan, 0.0, -1.0, np.inf])
+def test_depth_without_one_valid_value_is_a_warning(session, tmp_path, capsys, run_cli, value):
+    for f in (session / "cam1" / "depth").glob("*.npy"):
+        d = np.load(f)
+        np.save(f, np.full_like(d, value))
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), capsys=capsys)
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    assert "Traceback" not in err
+    doc = json.loads(result.read_text())
+    found = [c for c in doc["checks"] if c["kind"] == "no_valid_depth"]
+    assert [c["cameras"] for c in found] == [["cam1"]]
+    assert "not one depth value on the tags is usable" in found[0]["message"]
+    assert found[0]["message"] in out + err
+    assert doc["cameras"]["cam1"]["counts"]["depth_samples"] == 0
+    assert doc["cameras"]["cam0"]["counts"]["depth_samples"] > 0
+
+
+# ----------------------------------------------------------------------------- config values
+# issue 17 item 6: typed and in range before any frame is read (exit 2, the key named)
+
+
+@pytest.mark.parametrize(
+    ("override", "phrase"),
+    [
+        ("gates.max_sigma_rot_deg=abc", "gates.max_sigma_rot_deg='abc' is not a number"),
+        ("depth.confidence_threshold=abc", "depth.confidence_threshold='abc' is not a number"),
+        ("collect.frame_stride=0", "collect.frame_stride=0 must be >= 1"),
+        ("collect.max_frames=0", "collect.max_frames=0 must be >= 1"),
+        ("collect.max_frames=-1", "collect.max_frames=-1 must be >= 1"),
+        ("gates.max_sigma_trans_mm=-1", "gates.max_sigma_trans_mm=-1 must be > 0"),
+        ("depth.grid_n=0", "depth.grid_n=0 must be >= 1"),
+        ("depth.grid_n=-3", "depth.grid_n=-3 must be >= 1"),
+        ("collect.frame_stride=1.5", "collect.frame_stride=1.5 is not a whole number"),
+        ("depth.confidence_threshold=101", "depth.confidence_threshold=101 must be <= 100"),
+        ("gates.max_depth_rmse_m=nan", "gates.max_depth_rmse_m=nan is not finite"),
+        ("output.html=maybe", "output.html='maybe' is not true or false"),
+    ],
+)
+def test_bad_config_values_are_usage_errors(session, tmp_path, capsys, run_cli, override, phrase):
+    code, out, err, result = run_cli(tmp_path, *folder_args(session), override, capsys=capsys)
+    assert_user_error(code, err, result, ExitCode.USAGE, None, phrase, "e.g. ")
+    assert "reading + detecting" not in out + err  # before any heavy work
+
+
+def test_bad_config_value_under_multirun(session, tmp_path, capsys):
+    """-m: each job reports the usage error, no ZeroDivisionError traceback."""
+    saved = sys.argv
+    sweep = f"hydra.sweep.dir={tmp_path / 'sweep'}"
+    sys.argv = ["extcal-graph", "-m", *folder_args(session), "collect.frame_stride=0,-2", sweep,
+                f"output.json={tmp_path / 'o.json'}"]  # fmt: skip
+    try:
+        cli.main()
+    except SystemExit:
+        pass
+    finally:
+        sys.argv = saved
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "ZeroDivisionError" not in err
+    assert "collect.frame_stride=0 must be >= 1" in err
+    assert "collect.frame_stride=-2 must be >= 1" in err
+
+
+def test_camera_folder_name_not_utf8(session, tmp_path, capsys, run_cli):
+    """issue 17 item 8: was result.json + cloud.ply written, then a report traceback."""
+    import os
+
+    os.rename(os.fsencode(session / "cam1"), os.fsencode(session) + b"/cam\xff1")
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, None, "cam\\xff1",
+                      "is not valid UTF-8", "rename the folder")  # fmt: skip
+
+
+def test_second_run_into_one_folder_owns_its_figures(tmp_path, capsys, run_cli):
+    """issue 17 item 12: a 2-camera run after a 3-camera run into the same output folder: no
+    depth_cam2 / overlay_cam2 left from the first."""
+    roots = {}
+    for n in (3, 2):
+        roots[n] = tmp_path / f"s{n}"
+        rig = default_rig(MAP, n, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+        write_session(roots[n], simulate_session(MAP, rig, SimConfig(n_frames=2, seed=3)).streams)
+    out = tmp_path / "same" / "result.json"
+    figures = out.parent / "figures"
+    run_cli(tmp_path, *folder_args(roots[3]), "output.json=" + str(out), capsys=capsys)
+    assert (figures / "overlay_cam2.png").exists()
+    code, _, err, _ = run_cli(
+        tmp_path, *folder_args(roots[2]), "output.json=" + str(out), capsys=capsys
+    )
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    names = sorted(p.name for p in figures.iterdir())
+    assert not [n for n in names if "cam2" in n], names
+    assert "overlay_cam1.png" in names and "depth_cam0.png" in names
+    page = (out.parent / "report.html").read_text()
+    assert all(f"figures/{n}" in page for n in names)  # every file left is one the page shows
+
+
+@pytest.mark.parametrize(
+    ("argv", "phrase", "fixed"),
+    [
+        (["source.path=/tmp/my", "session", "gates.min_tags=2"], "was cut at a space",
+         "source.path=/tmp/my session"),
+        (["source.path=/tmp/it's"], "cannot be parsed", "source.path=/tmp/it's"),
+        (["-m", "source.path=/tmp/a(b"], "cannot be parsed", "source.path=/tmp/a(b"),
+    ],
+)  # fmt: skip
+def test_unparsable_override_shows_the_quoted_form(tmp_path, capsys, argv, phrase, fixed):
+    """issue 17 item 13: was Hydra's LexerNoViableAltException / 'missing EQUAL'."""
+    import shlex
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    saved = sys.argv
+    sys.argv = ["extcal-graph", "source=folder", *argv]
+    try:
+        with pytest.raises(SystemExit) as exc:
+            cli.main()
+    finally:
+        sys.argv = saved
+    err = capsys.readouterr().err
+    assert exc.value.code == ExitCode.USAGE and err.startswith("error: ") and phrase in err, err
+    assert "Traceback" not in err
+    suggestion = shlex.split(err.split("fix: ")[1].split(": ", 1)[1].strip())
+    parsed = OverridesParser.create().parse_overrides(suggestion)  # what the shell passes
+    assert f"{parsed[0].key_or_group}={parsed[0].value()}" == fixed
+
+
+# ----------------------------------------------------------------------------- interrupts
+# issue 17 item 11: what the message lists is what exists; repeated signals end with 130
+
+
+def test_more_signals_while_the_run_stops_are_ignored():
+    import os
+    import signal
+    import time
+
+    from extcal_graph.interrupt import Interrupted, signals_as_interrupt
+
+    def send(signum):
+        os.kill(os.getpid(), signum)
+        for _ in range(40):
+            time.sleep(0.005)
+
+    after = []
+    with signals_as_interrupt():
+        try:
+            send(signal.SIGINT)
+        except Interrupted as exc:
+            assert exc.signal_name == "SIGINT"
+            send(signal.SIGINT)  # Ctrl-C again during clean-up, then a TERM: both ignored
+            send(signal.SIGTERM)
+            after.append("clean-up finished")
+    assert after == ["clean-up finished"]
+
+
+def test_sigint_during_the_report_lists_the_report(session, tmp_path, capsys, run_cli):
+    """The report is written whole (signal held); the message then lists it with the JSON."""
+    import os
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "out" / "result.json"
+    stop = threading.Event()
+
+    def watch():  # the first figure file appears inside the report's held block
+        while not stop.is_set():
+            if (out.parent / "figures").exists():
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.001)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    try:
+        code, _, err, _ = run_cli(
+            tmp_path, *folder_args(session), "output.json=" + str(out), capsys=capsys
+        )
+    finally:
+        stop.set()
+        t.join()
+    assert code == ExitCode.INTERRUPTED, err
+    assert "interrupted by SIGINT" in err and "Traceback" not in err
+    listed = err.split("complete outputs: ")[1].splitlines()[0].split(", ")
+    assert str(out.parent / "report.html") in listed and str(out) in listed
+    assert (out.parent / "report.html").exists()
+    assert not [p for p in out.parent.rglob(".*") if p.is_file()]  # no temporary file
+
+
+def test_no_camera_with_depth_skips_the_cloud_and_says_so(tmp_path, capsys, run_cli):
+    """issue 17 item 14 (cloud): no depth anywhere: no cloud step, a line in the log."""
+    root = tmp_path / "nodepth"
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    sim = SimConfig(n_frames=3, seed=3, with_depth=False)
+    write_session(root, simulate_session(MAP, rig, sim).streams)
+    code, out, err, result = run_cli(tmp_path, *folder_args(root), capsys=capsys)
+    assert code in (ExitCode.OK, ExitCode.GATE_FAILED), err
+    assert "point cloud skipped: no camera has depth" in out + err
+    assert "fusing the point cloud" not in out + err
+    cloud = json.loads(result.read_text())["cloud"]
+    assert cloud["n_points"] == 0 and "skipped" in cloud["consistency"]["reason"]
+    assert cloud["skipped"] == {"cam0": "no depth map", "cam1": "no depth map"}
+    assert not (result.parent / "cloud.ply").exists()
+
+
+@pytest.mark.parametrize(
+    ("changes", "phrase"),
+    [
+        ({"width": 10**9, "height": 10**9}, "width = 1000000000 is implausibly large"),
+        ({"fx": 1e308}, "fx = 1e+308 is implausibly large for a 960x540 image"),
+    ],
+)
+def test_camera_json_implausible_sizes_name_the_right_key(
+    session, tmp_path, capsys, run_cli, changes, phrase
+):
+    """issue 17 item 13: width = height = 1e9 blamed fx; fx = 1e308 failed later as PnP."""
+    path = _edit_camera_json(session, "cam0", **changes)
+    code, _, err, out = run_cli(tmp_path, *folder_args(session), capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, path, phrase, "in pixels")
+
+
+def test_the_maps_dictionary_is_used_unless_the_user_sets_one(tmp_path, capsys, run_cli):
+    """issue 17 item 14: a map recording DICT_4X4_50 with 4x4 prints: detected without
+    detect.dictionary; an explicit detect.dictionary still wins (and is warned about)."""
+    import dataclasses
+
+    mm = dataclasses.replace(MAP, dictionary="DICT_4X4_50")
+    mp = tmp_path / "map4x4.parquet"
+    save_marker_map(mm, mp)
+    root = tmp_path / "s4x4"
+    rig = default_rig(MAP, 2, seed=3, intrinsics=zed2i_1080p().scaled(0.5))
+    write_session(root, simulate_session(mm, rig, SimConfig(n_frames=2, seed=3)).streams)
+    code, out, err, result = run_cli(
+        tmp_path, *folder_args(root), f"markers.path={mp}", capsys=capsys
+    )
+    assert code == ExitCode.OK, err
+    assert "detecting DICT_4X4_50 tags, the marker map's dictionary" in out + err
+    assert set(json.loads(result.read_text())["cameras"]) == {"cam0", "cam1"}
+    code, out, err, _ = run_cli(tmp_path, *folder_args(root), f"markers.path={mp}",
+                                "detect.dictionary=DICT_APRILTAG_36h11", capsys=capsys)  # fmt: skip
+    assert code == ExitCode.NO_DATA and "differs from the marker map's DICT_4X4_50" in out + err
+
+
+@pytest.mark.parametrize("fault", ["moved_object", "identical_cameras"])
+def test_false_accept_sweep_flags_the_new_faults(fault):
+    """scripts/false_accept.py's new faults on 3 rigs (fast simulator): every camera with the
+    fault is failed (moved object) or named by a warning (identical cameras); none passes
+    silently. The 200-rig figures are in docs/reliability.md."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "false_accept_t", Path(__file__).resolve().parents[1] / "scripts" / "false_accept.py"
+    )
+    fa = importlib.util.module_from_spec(spec)
+    sys.modules["false_accept_t"] = fa
+    spec.loader.exec_module(fa)
+    rows = fa.sweep([fault], rigs=3, first_seed=300)
+    s = fa.summarise(rows)[fault]
+    assert s["crashes"] == 0 and s["false_accepts"] == 0
+    faulty = [r for r in rows if r["faulty"]]
+    assert len(faulty) == (12 if fault == "moved_object" else 3)
+    if fault == "moved_object":
+        assert all(not r["passed"] and any("moved at about frame 5" in x for x in r["reasons"])
+                   for r in faulty)  # fmt: skip
+    else:
+        assert all(r["flagged"] and r["exceeds_gates"] for r in faulty)
+        assert not any(r["flagged"] for r in rows if r["camera"] not in ("cam0", "cam1"))

@@ -146,6 +146,13 @@ class _Figures:
         self.dir = out_dir / FIGURES_DIR
         self.files: dict[str, Path] = {}
 
+    def remove_others(self) -> None:
+        """A run owns its figures: PNGs an earlier run left in figures/ are removed."""
+        mine = {p.name for p in self.files.values()}
+        for old in self.dir.glob("*.png") if self.dir.is_dir() else ():
+            if old.name not in mine:
+                old.unlink(missing_ok=True)
+
     def add(self, name: str, png: bytes, alt: str, element_id: str = "") -> str:
         path = self.dir / f"{name}.png"
         _atomic_write_bytes(png, path)
@@ -258,6 +265,7 @@ def write_report(
 
     parts = [
         _header(doc),
+        _checks_section(doc.get("checks") or []),
         _summary_table(cams, colours),
         "<h2>Rig</h2>",
         rig_html,
@@ -294,7 +302,8 @@ def write_report(
         "</head><body>\n" + "\n".join(parts) + "\n</body></html>\n"
     )
     path = out_dir / REPORT_NAME
-    _atomic_write_bytes(page.encode("utf-8"), path)
+    _atomic_write_bytes(page.encode("utf-8", "backslashreplace"), path)
+    figs.remove_others()
     log.info("report: %s (%d figures, %.1f s)", path, len(figs.files), time.perf_counter() - t0)
     return path
 
@@ -444,6 +453,44 @@ def _cloud_section(cloud: Mapping) -> str:
     )
 
 
+def _checks_section(checks: list) -> str:
+    """The run checks (extcal_graph/checks.py): failures first, then warnings."""
+    if not checks:
+        return ""
+    items = "".join(
+        f'<li class="{"fail" if c.get("fails_gate") else "warn"}" data-kind='
+        f'"{html.escape(str(c.get("kind")))}">{html.escape(str(c.get("message")))}</li>'
+        for c in sorted(checks, key=lambda c: not c.get("fails_gate"))
+    )
+    return f'<h2>Checks</h2><ul id="checks">{items}</ul>'
+
+
+def _depth_blocks_table(name: str, cam: Mapping) -> str:
+    """The depth unit check and what the depth changed (docs/output-json.md, depth blocks)."""
+    uc = (cam.get("depth_verify") or {}).get("unit_check")
+    eff = cam.get("depth_effect")
+    if uc is None and eff is None:
+        return ""
+    row = ""
+    if uc is not None:
+        row += (
+            f"<th>depth units</th><td>{html.escape(str(uc.get('status')))}</td>"
+            "<th>median depth [m]</th>"
+            + _num_cell(name, cam, "depth_verify.unit_check.median_depth_m", 1.0, ".3f")
+        )
+    if eff is not None:
+        row += (
+            "<th>depth moved the pose [deg / mm / sigmas]</th>"
+            + _num_cell(name, cam, "depth_effect.delta_rotation_deg", 1.0, ".4f")
+            + _num_cell(name, cam, "depth_effect.delta_translation_mm", 1.0, ".3f")
+            + _num_cell(name, cam, "depth_effect.change_sigmas", 1.0, ".2f")
+            + f"<td>{'changed' if eff.get('changed_pose') else 'no effective change'}</td>"
+        )
+    why = " ".join(str(b.get("reason")) for b in (uc or {}, eff or {}) if b.get("reason"))
+    note = f'<p class="meta">{html.escape(why)}</p>' if why else ""
+    return f'<table class="depth-blocks"><tr>{row}</tr></table>{note}'
+
+
 def _camera_section(
     name: str,
     cam: Mapping,
@@ -473,6 +520,7 @@ def _camera_section(
         + _num_cell(name, cam, "depth_verify.after.rmse_m", 1e3, ".2f")
         + f"<td>n={before.get('n_valid', 0)}/{after.get('n_valid', 0)}</td></tr></table>"
     )
+    out.append(_depth_blocks_table(name, cam))
     if world_from_cam is not None:
         mat = "\n".join("  ".join(f"{v: .6f}" for v in row) for row in world_from_cam)
         out.append(f"<p>world_from_cam:</p><pre>{html.escape(mat)}</pre>")
