@@ -136,11 +136,13 @@ def _quoted(key: str, value: str) -> str:
 
 def check_overrides(args: Sequence[str]) -> None:
     """Raise ConfigError (exit 2) for a command-line override Hydra's grammar cannot parse,
-    with the quoted form to type instead (a path with spaces, quotes or brackets)."""
+    with the quoted form to type instead (a path with spaces, quotes or brackets), and for
+    values that break their RULES (every value of a sweep; all of them named at once)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import OverrideParseException
 
     parser = OverridesParser.create()
+    problems: list[tuple[str, str]] = []
     skip = False
     plain: list[str] = []
     for a in args:
@@ -150,7 +152,7 @@ def check_overrides(args: Sequence[str]) -> None:
         plain.append(a)
     for i, a in enumerate(plain):
         try:
-            parser.parse_overrides([a])
+            (parsed,) = parser.parse_overrides([a])
         except OverrideParseException as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else "cannot be parsed"
             if "=" not in a and i > 0 and "=" in plain[i - 1]:
@@ -172,6 +174,29 @@ def check_overrides(args: Sequence[str]) -> None:
                     None, problem, f"quote the value: {_quoted(key, value)}"
                 ) from None
             raise ConfigError(None, problem, "write overrides as key=value") from None
+        problems += _override_value_problems(parsed)
+    if problems:
+        keys = ", ".join(dict.fromkeys(k for k, _ in problems))
+        examples = " ".join(
+            f"{k}={(RULES.get(k) or SIM_RULES[k]).example}" for k in keys.split(", ")
+        )
+        raise ConfigError(
+            None,
+            "; ".join(p for _, p in problems),
+            f"set a valid value, e.g. {examples} (docs/configuration.md)",
+        )
+
+
+def _override_value_problems(parsed: Any) -> list[tuple[str, str]]:
+    """The typed schema rejects `gates.max_sigma_rot_deg=abc` inside Hydra (exit 1, its own
+    message); checking each command-line value against RULES first keeps it a usage error that
+    names the key. Every value of a sweep (`a=1,2`) is checked."""
+    key = parsed.key_or_group
+    rule = RULES.get(key) or SIM_RULES.get(key)
+    if rule is None or parsed.is_delete():
+        return []
+    values = list(parsed.sweep_iterator()) if parsed.is_sweep_override() else [parsed.value()]
+    return [(key, f"{key}={v!r} {p}") for v in values if (p := _problem(v, rule)) is not None]
 
 
 DEFAULT_DICTIONARY = "DICT_APRILTAG_36h11"

@@ -338,8 +338,8 @@ def _assert_refused(code, err, *phrases):
     assert "reading + detecting" not in err  # before any heavy work
 
 
-def test_output_over_the_marker_map_is_refused(session, tmp_path, capsys, run_cli):
-    mp = _good_map(tmp_path)
+def test_output_over_the_marker_map_is_refused(session, tmp_path, capsys, run_cli, box_map):
+    mp = _good_map(tmp_path, box_map)
     before = mp.read_bytes()
     args = (*folder_args(session), f"markers.path={mp}", f"output.json={mp}")
     code, _, err, _ = run_cli(tmp_path, *args, capsys=capsys)
