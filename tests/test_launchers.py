@@ -19,11 +19,19 @@ import pytest
 
 LAUNCHERS = {
     # launcher: (plugin module, extra, launcher-specific overrides)
-    "submitit_local": ("hydra_plugins.hydra_submitit_launcher", "slurm", ["hydra.launcher.timeout_min=10"]),
+    "submitit_local": (
+        "hydra_plugins.hydra_submitit_launcher",
+        "slurm",
+        ["hydra.launcher.timeout_min=10"],
+    ),
     "ray": (
         "hydra_plugins.hydra_ray_launcher",
         "ray",
-        ["+hydra.launcher.ray.init.num_cpus=2", "+hydra.launcher.ray.init.include_dashboard=false"],
+        [
+            "+hydra.launcher.ray.init.num_cpus=2",
+            "+hydra.launcher.ray.init.include_dashboard=false",
+            "+hydra.launcher.ray.init._node_ip_address=127.0.0.1",
+        ],
     ),
 }
 
