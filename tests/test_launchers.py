@@ -11,8 +11,10 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -36,14 +38,15 @@ LAUNCHERS = {
 }
 
 
-def _ray_env(tmp_path: Path) -> dict[str, str]:
-    """A private Ray session (its own temp dir) without usage reporting; generous start-up waits
-    because the test shares two cores with the rest of the suite."""
+def _ray_env(ray_tmp: Path) -> dict[str, str]:
+    """A private Ray session (its own temp dir: short, Ray's sockets live there and AF_UNIX
+    paths stop at 107 bytes) without usage reporting; a generous start-up wait because the test
+    shares two cores with the rest of the suite."""
     env = dict(os.environ)
     env.update(
         RAY_USAGE_STATS_ENABLED="0",
         RAY_raylet_start_wait_time_s="120",
-        RAY_TMPDIR=str(tmp_path / "ray"),
+        RAY_TMPDIR=str(ray_tmp),
     )
     return env
 
@@ -55,13 +58,17 @@ def test_a_two_job_sweep_through_the_launcher(tmp_path, launcher):
     if importlib.util.find_spec(module) is None:
         pytest.skip(f"the {launcher} launcher is not installed: python3 -m uv sync --extra {extra}")
     sweep = tmp_path / "mr"
-    env = _ray_env(tmp_path) if launcher == "ray" else dict(os.environ)
-    proc = subprocess.run(
-        [sys.executable, "-m", "extcal_graph.cli", "-m", f"hydra/launcher={launcher}", *overrides,
-         "source.seed=0,1", "source.cameras=2", "source.frames=2",
-         "output.html=false", "output.cloud=false", f"hydra.sweep.dir={sweep}"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=480, env=env,
-    )  # fmt: skip
+    ray_tmp = Path(tempfile.mkdtemp(prefix="ecg-ray-", dir="/tmp"))
+    env = _ray_env(ray_tmp) if launcher == "ray" else dict(os.environ)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "extcal_graph.cli", "-m", f"hydra/launcher={launcher}",
+             *overrides, "source.seed=0,1", "source.cameras=2", "source.frames=2",
+             "output.html=false", "output.cloud=false", f"hydra.sweep.dir={sweep}"],
+            cwd=tmp_path, capture_output=True, text=True, timeout=480, env=env,
+        )  # fmt: skip
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     docs = [json.loads((sweep / str(i) / "result.json").read_text()) for i in (0, 1)]
     # Each job got its own overrides and solved its own rig: different seeds, different poses.
