@@ -229,3 +229,157 @@ def compare_files(paths: list[str | Path], reference: str | None = None) -> list
         raise ConfigError(None, "needs at least two result files", "give A.json B.json [...]")
     results = [load_result(p) for p in paths]
     return [compare_cameras(results[0], r, reference) for r in results[1:]]
+
+
+# ----------------------------------------------------------------------------- sweeps
+
+
+@dataclass(frozen=True)
+class JobPose:
+    """One job's pose of a camera relative to the sweep's reference camera, against the
+    consensus of the other jobs."""
+
+    job: Path
+    ref_from_cam: np.ndarray
+    covariance: np.ndarray  # 6x6, body frame of ref_from_cam
+    trans_diff_mm: float  # |t - t_consensus|
+    rot_diff_deg: float
+    mahalanobis: float  # under this job's covariance + the consensus's
+    in_consensus: bool  # one of the jobs the consensus is made of
+
+    @property
+    def moved(self) -> bool:
+        """Outside chi-square(6)'s 99 % quantile of the other jobs' consensus."""
+        return self.mahalanobis**2 > CHI2_THRESHOLD
+
+
+@dataclass(frozen=True)
+class SweepCamera:
+    """One camera over the jobs of a sweep."""
+
+    name: str
+    reference: str
+    consensus: np.ndarray  # ref_from_cam, information-weighted over the consistent jobs
+    jobs: list[JobPose]
+
+    @property
+    def spread_trans_mm(self) -> float:
+        """RMS over the jobs of |t - t_consensus|."""
+        return float(np.sqrt(np.mean([j.trans_diff_mm**2 for j in self.jobs])))
+
+    @property
+    def spread_rot_deg(self) -> float:
+        return float(np.sqrt(np.mean([j.rot_diff_deg**2 for j in self.jobs])))
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    reference: str
+    jobs: list[Path]
+    cameras: list[SweepCamera]
+    not_compared: list[str]  # cameras not determined by every job
+
+    @property
+    def flagged(self) -> list[tuple[str, Path]]:
+        return [(c.name, j.job) for c in self.cameras for j in c.jobs if j.moved]
+
+
+def _fuse(poses: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Information-weighted mean of poses (4x4, 6x6 body-frame covariance) on the tangent space
+    at the running mean (Gauss-Newton, 3 steps); its covariance (sum of informations)^-1."""
+    mean = poses[0][0]
+    infos = [np.linalg.inv(cov) for _, cov in poses]
+    info_sum = np.sum(infos, axis=0)
+    for _ in range(3):
+        g = np.sum(
+            [
+                w @ np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(mean) @ T)))
+                for (T, _), w in zip(poses, infos, strict=True)
+            ],
+            axis=0,
+        )
+        mean = mean @ gtsam.Pose3.Expmap(np.linalg.solve(info_sum, g)).matrix()
+    return mean, np.linalg.inv(info_sum)
+
+
+def _job_pose(job: Path, T: np.ndarray, S: np.ndarray, others: list, inside: bool) -> JobPose:  # noqa: N803
+    mean, cov = _fuse(others)
+    delta = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(mean) @ T)), dtype=float)
+    return JobPose(
+        job=job,
+        ref_from_cam=T,
+        covariance=S,
+        trans_diff_mm=1e3 * float(np.linalg.norm(T[:3, 3] - mean[:3, 3])),
+        rot_diff_deg=rotation_angle_deg(mean[:3, :3].T @ T[:3, :3]),
+        mahalanobis=_mahalanobis(delta, S + cov),
+        in_consensus=inside,
+    )
+
+
+def sweep_camera(name: str, reference: str, jobs: list[Path], poses: list) -> SweepCamera:
+    """One camera over the jobs. The consensus starts from every job; the job furthest from the
+    consensus of the others leaves it while it is outside chi-square(6) 99 % (at least two jobs
+    stay), so one moved camera does not drag the consensus towards itself. Every job is then
+    judged against the consensus of the others (itself left out)."""
+    keep = list(range(len(jobs)))
+    while len(keep) > 2:
+        rows = [
+            _job_pose(jobs[i], *poses[i], [poses[k] for k in keep if k != i], True) for i in keep
+        ]
+        worst = max(range(len(rows)), key=lambda r: rows[r].mahalanobis)
+        if not rows[worst].moved:
+            break
+        keep.pop(worst)
+    out = [
+        _job_pose(jobs[i], *poses[i], [poses[k] for k in keep if k != i] or [poses[i]], i in keep)
+        for i in range(len(jobs))
+    ]
+    return SweepCamera(name, reference, _fuse([poses[k] for k in keep])[0], out)
+
+
+def sweep_results(paths: list[Path], reference: str | None = None) -> SweepSummary:
+    """Every job's per-camera pose relative to a reference camera every job determines, the
+    spread over the jobs and each job's Mahalanobis distance to the consensus of the others."""
+    if len(paths) < 3:
+        raise ConfigError(None, "a sweep summary needs at least three results",
+                          "give three or more result files, or a multirun folder")  # fmt: skip
+    results = [load_result(p) for p in paths]
+    determined = [{n for n, c in r.cameras.items() if c.covariance is not None} for r in results]
+    shared = [n for n in results[0].cameras if all(n in d for d in determined)]
+    if reference is None:
+        worlds = [r.world_camera for r in results if r.world_camera in shared]
+        reference = worlds[0] if worlds else (shared[0] if shared else None)
+    if reference is None or reference not in shared:
+        raise ConfigError(
+            None,
+            "no reference camera with a pose and covariance in every job"
+            if reference is None
+            else f"reference camera {reference!r} is not determined by every job",
+            f"choose one of {', '.join(shared)}" if shared else "sweep results of one rig",
+        )
+    cameras = []
+    for name in shared:
+        if name == reference:
+            continue
+        poses = [
+            relative_pose(r.cameras[reference].world_from_cam, r.cameras[reference].covariance,
+                          r.cameras[name].world_from_cam, r.cameras[name].covariance)
+            for r in results
+        ]  # fmt: skip
+        cameras.append(sweep_camera(name, reference, list(paths), poses))
+    names = set().union(*(r.cameras for r in results))
+    return SweepSummary(reference, list(paths), cameras, sorted(names - set(shared)))
+
+
+def multirun_results(folder: Path) -> list[Path]:
+    """The result.json of every job of a Hydra multirun folder, in job order."""
+    jobs = sorted((p for p in folder.iterdir() if p.is_dir() and p.name.isdigit()),
+                  key=lambda p: int(p.name))  # fmt: skip
+    found = [p / "result.json" for p in jobs if (p / "result.json").is_file()]
+    if not found:
+        raise InputError(
+            folder,
+            "holds no job folders with a result.json",
+            "give a multirun folder (multirun/<date>/<time>) or result files",
+        )
+    return found

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from extcal_graph import __version__
-from extcal_graph.compare import CHI2_THRESHOLD, CONFIDENCE, DOF, Comparison
+from extcal_graph.compare import CHI2_THRESHOLD, CONFIDENCE, DOF, Comparison, SweepSummary
 
 SCHEMA = "extcal-graph/compare"
 SCHEMA_VERSION = 1
@@ -91,4 +91,76 @@ def comparison_table(comparisons: list[Comparison]) -> str:
             lines.append(f"not compared (no pose or covariance in one result): "
                          f"{', '.join(cmp.only_in_one)}")  # fmt: skip
         lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _rows_text(head: tuple[str, ...], rows: list[tuple[str, ...]]) -> list[str]:
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    return [
+        "  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip()
+        for r in [head, tuple("-" * w for w in widths), *rows]
+    ]
+
+
+def sweep_json(summary: SweepSummary) -> dict:
+    """The JSON document of a sweep summary (every job against the consensus of the others)."""
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "extcal_graph_version": __version__,
+        "test": {"dof": DOF, "confidence": CONFIDENCE, "chi2_threshold": CHI2_THRESHOLD},
+        "kind": "sweep",
+        "reference_camera": summary.reference,
+        "jobs": [str(j) for j in summary.jobs],
+        "not_compared": summary.not_compared,
+        "flagged": [{"camera": c, "job": str(j)} for c, j in summary.flagged],
+        "cameras": {
+            cam.name: {
+                "spread_trans_mm": _num(cam.spread_trans_mm),
+                "spread_rot_deg": _num(cam.spread_rot_deg),
+                "consensus_ref_from_cam": np.asarray(cam.consensus).tolist(),
+                "jobs": [
+                    {
+                        "job": str(j.job),
+                        "trans_diff_mm": _num(j.trans_diff_mm),
+                        "rot_diff_deg": _num(j.rot_diff_deg),
+                        "mahalanobis": _num(j.mahalanobis),
+                        "in_consensus": j.in_consensus,
+                        "verdict": "moved" if j.moved else "consistent",
+                    }
+                    for j in cam.jobs
+                ],
+            }
+            for cam in summary.cameras
+        },
+    }
+
+
+def sweep_table(summary: SweepSummary) -> str:
+    """Per camera: every job's difference from the consensus of the others, and the spread."""
+    lines = [f"{len(summary.jobs)} jobs, relative to {summary.reference}:"]
+    lines += [f"  job {i}: {j}" for i, j in enumerate(summary.jobs)]
+    for cam in summary.cameras:
+        lines.append("")
+        lines.append(
+            f"{cam.name}: spread {cam.spread_trans_mm:.2f} mm, {cam.spread_rot_deg:.3f} deg"
+        )
+        head = ("job", "diff mm", "diff deg", "mahal", "verdict")
+        rows = [
+            (str(i), f"{j.trans_diff_mm:.2f}", f"{j.rot_diff_deg:.3f}", f"{j.mahalanobis:.2f}",
+             "MOVED" if j.moved else "consistent")
+            for i, j in enumerate(cam.jobs)
+        ]  # fmt: skip
+        lines += _rows_text(head, rows)
+    lines.append("")
+    flagged = summary.flagged
+    lines.append(
+        "moved (Mahalanobis^2 to the other jobs' consensus > "
+        f"chi2({DOF}) {CONFIDENCE:.0%} = {CHI2_THRESHOLD:.2f}): "
+        + (", ".join(f"{c} in job {summary.jobs.index(j)}" for c, j in flagged) or "none")
+    )
+    if summary.not_compared:
+        lines.append(
+            f"not compared (not determined by every job): {', '.join(summary.not_compared)}"
+        )
     return "\n".join(lines).rstrip() + "\n"

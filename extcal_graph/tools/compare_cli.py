@@ -1,5 +1,7 @@
 """`extcal-graph-compare A.json B.json [more.json ...]`: every later result against the first,
 per camera relative to a reference camera both determine (docs/compare.md).
+`extcal-graph-compare MULTIRUN_DIR` or `--sweep R1.json R2.json R3.json ...`: a sweep summary,
+every job against the consensus of the others, flagging a camera that moved.
 
 Exit codes (docs/exit-codes.md): 0 every camera consistent, 3 at least one camera differs
 (chi-square(6) 99 %), 2 bad command line, 4 a result file that cannot be read."""
@@ -11,32 +13,48 @@ import json
 import sys
 from pathlib import Path
 
-from extcal_graph.compare import compare_files
-from extcal_graph.errors import ExitCode, InputError
-from extcal_graph.report.compare import comparison_json, comparison_table
+from extcal_graph.compare import compare_files, multirun_results, sweep_results
+from extcal_graph.errors import ConfigError, ExitCode, InputError
+from extcal_graph.report.compare import (
+    comparison_json,
+    comparison_table,
+    sweep_json,
+    sweep_table,
+)
 from extcal_graph.report.json_out import write_json_atomic
 
-USAGE = "extcal-graph-compare A.json B.json [C.json ...] [--reference CAM] [--json] [--out FILE]"
+USAGE = """extcal-graph-compare A.json B.json [C.json ...] [--reference CAM] [--json] [--out FILE]
+       extcal-graph-compare MULTIRUN_DIR | --sweep R1.json R2.json R3.json [...] [options]"""
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="extcal-graph-compare", usage=USAGE, description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("results", nargs="+", type=Path, help="result JSON files (the first is A)")
+    ap.add_argument("results", nargs="+", type=Path,
+                    help="result JSON files (the first is A), or multirun folders")  # fmt: skip
+    ap.add_argument("--sweep", action="store_true",
+                    help="summarise the results as one sweep (implied by a folder)")  # fmt: skip
     ap.add_argument("--reference", help="reference camera (default: a camera both determine)")
     ap.add_argument("--json", action="store_true", help="print the JSON instead of the table")
     ap.add_argument("--out", type=Path, help="also write the JSON to this file")
     args = ap.parse_args(argv)
+    sweep = args.sweep or any(p.is_dir() for p in args.results)
     try:
-        comparisons = compare_files(args.results, args.reference)
-    except InputError as exc:
+        if sweep:
+            paths = [q for p in args.results for q in (multirun_results(p) if p.is_dir() else [p])]
+            summary = sweep_results(paths, args.reference)
+            doc, text, ok = sweep_json(summary), sweep_table(summary), not summary.flagged
+        else:
+            comparisons = compare_files(args.results, args.reference)
+            doc, text = comparison_json(comparisons), comparison_table(comparisons)
+            ok = doc["all_consistent"]
+    except (InputError, ConfigError) as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return int(exc.exit_code)
-    doc = comparison_json(comparisons)
     if args.out is not None:
         write_json_atomic(doc, args.out)
-    print(json.dumps(doc, indent=2) if args.json else comparison_table(comparisons), end="\n")
-    return int(ExitCode.OK if doc["all_consistent"] else ExitCode.GATE_FAILED)
+    print(json.dumps(doc, indent=2) if args.json else text, end="\n")
+    return int(ExitCode.OK if ok else ExitCode.GATE_FAILED)
 
 
 if __name__ == "__main__":
