@@ -47,6 +47,12 @@ from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig, solve
+from extcal_graph.graph.view_noise import (
+    CameraViewNoise,
+    ViewResiduals,
+    estimate_view_noise,
+    view_sigma_scale,
+)
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
@@ -91,6 +97,7 @@ class View:
     rmse_px: float = float("nan")
     chess_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     chess_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # kept, (P, 2)
+    sigma_scale: float = 1.0  # per-view shared errors: factor on its rows' sigmas (view_noise)
 
 
 @dataclass
@@ -120,6 +127,7 @@ class MovingReport:
     chessboard_points_dropped: int = 0  # detected but > view_inlier_px from their view's PnP
     chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
     edge_sigma_px: dict | None = None  # corner_model=edges: offset / angle levels at 100 px
+    view_noise: dict | None = None  # camera -> per-view shared error levels (view_noise.py)
 
     def to_json(self) -> dict:
         return self.__dict__.copy()
@@ -366,6 +374,7 @@ def calibrate_moving(
     depth_sigma_b: dict[int, float] = {}
     depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
+    view_noise: dict[int, CameraViewNoise] = {}
     values = report = None
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
@@ -410,6 +419,7 @@ def calibrate_moving(
             and not has_chess
             and not extra_factors
             and edge_sigma is None
+            and not cfg.noise.view_errors
         ):
             break  # same views, one common sigma: the solution is unchanged, only its weight
         values, report = solve(graph, initial, cfg.solver)
@@ -476,6 +486,9 @@ def calibrate_moving(
                     edge_sigma[kind] = _level(u, dof, cfg.noise.corner_sigma_floor_px)
         if rc.size:
             chess_sigma = _level(rc, dof, cfg.noise.corner_sigma_floor_px)
+        if cfg.noise.view_errors:
+            view_noise = _set_view_scales(views, cams, world_from_cam, target_from_world,
+                                          res, chess_by_id, cfg)  # fmt: skip
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()
@@ -559,8 +572,14 @@ def calibrate_moving(
         edge_sigma_px=(
             {"offset": edge_sigma[OFFSET], "angle": edge_sigma[ANGLE]} if edge_sigma else None
         ),
+        view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
     )
-    noise = {"corner_sigma_px": sigma, "mode": "moving target: frames independent"}
+    noise = {
+        "corner_sigma_px": sigma,
+        "mode": "moving target: per-view shared errors"
+        if view_noise
+        else "moving target: frames independent",
+    }
     if has_chess:
         noise["chessboard_sigma_px"] = chess_sigma
     if edge_sigma is not None:
@@ -610,16 +629,16 @@ def _build(
         values.insert(keys.moving_target(k), pose3(T))
     point_key: dict[tuple[int, int], int] = {}
     cal = _calibrations(cams)
-    noise = projection_noise(sigma, huber_k)
     for v in views:
         if v.set_index not in target_from_world:
             continue
+        noise = projection_noise(sigma * v.sigma_scale, huber_k)
         o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
         if edge_sigma is not None:
             e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
                                   edge_length_exponent)  # fmt: skip
             if len(e):
-                sig = _edge_level(e, edge_sigma) * e.scale
+                sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
                 graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
             continue
         for i, tid in enumerate(v.ids):
@@ -634,10 +653,10 @@ def _build(
                     )
                 )
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
-    chess_noise = projection_noise(chess_sigma, huber_k) if chess_sigma else None
     for v in views:
-        if v.set_index not in target_from_world or not len(v.chess_ids):
+        if v.set_index not in target_from_world or not len(v.chess_ids) or not chess_sigma:
             continue
+        chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = keys.chessboard_point(pid)
             if not values.exists(key):
@@ -645,6 +664,23 @@ def _build(
             o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
             graph.add(_target_projection(uv, chess_noise, o_key, x_key, key, cal[v.cam]))
     return graph, values
+
+
+def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
+    """Estimate the per-view shared error levels from the residuals (marker and chessboard
+    corners) and set each view's sigma scale; camera -> its levels."""
+    per_view = []
+    for v in views:
+        rc = _chess_residuals(
+            v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, chess_by_id
+        )
+        per_view.append(ViewResiduals(v.cam, v.set_index, np.concatenate([res[id(v)], rc])))
+    levels = estimate_view_noise(
+        per_view, cfg.noise.corner_sigma_floor_px, cfg.noise.corner_sigma_prior_dof
+    )
+    for v, r in zip(views, per_view, strict=True):
+        v.sigma_scale = view_sigma_scale(len(r.residuals_px), levels.get(v.cam))
+    return levels
 
 
 def _poses(values: gtsam.Values, key, indices) -> dict[int, np.ndarray]:

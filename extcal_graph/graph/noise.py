@@ -40,6 +40,7 @@ class NoiseConfig:
     view_angle_exponent_along: float = 0.0  # along it: measured flat (docs/method.md)
     per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
     corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
+    view_errors: bool = True  # moving target: corners of a view share an error (view_noise.py)
 
     def __post_init__(self) -> None:
         if self.corner_model not in CORNER_MODELS:
