@@ -25,6 +25,7 @@ from extcal_graph.floor import FloorConfig
 from extcal_graph.gates import GateConfig
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
+from extcal_graph.graph.folds import ValidateConfig
 from extcal_graph.graph.initialise import InitConfig
 from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.noise import NoiseConfig
@@ -83,6 +84,7 @@ DetectSection = _section("DetectSection", DetectConfig)
 InitSection = _section("InitSection", InitConfig)
 SolverSection = _section("SolverSection", SolverConfig)
 GateSection = _section("GateSection", GateConfig)
+ValidateSection = _section("ValidateSection", ValidateConfig)
 _DEPTH = ("use_depth", "depth_sigma_k_per_m", "depth_confidence_scale", "depth_scale_sigma")
 CollectSection = _section("CollectSection", CollectConfig, ("use_depth",))
 NoiseSection = _section("NoiseSection", NoiseConfig, _DEPTH)
@@ -118,6 +120,7 @@ class Config:
     world: WorldSection = field(default_factory=WorldSection)
     solver: SolverSection = field(default_factory=SolverSection)
     gates: GateSection = field(default_factory=GateSection)
+    validate: ValidateSection = field(default_factory=ValidateSection)
     debug: bool = False
 
 
@@ -209,4 +212,5 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             ),
         ),
         gates=_build(GateConfig, _values(cfg, "gates"), "gates"),
+        validate=_build(ValidateConfig, _values(cfg, "validate"), "validate"),
     )

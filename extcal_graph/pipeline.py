@@ -17,12 +17,14 @@ from extcal_graph.graph.calibrate import (
     CalibrationResult,
     calibrate_observations,
 )
+from extcal_graph.graph.folds import ValidateConfig, honest_result, validate_folds
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.progress import stage
+from extcal_graph.report.folds_json import folds_json
 from extcal_graph.sources.base import CameraStream
 
 log = logging.getLogger(__name__)
@@ -37,6 +39,7 @@ class PipelineConfig:
     ground: GroundConfig = field(default_factory=GroundConfig)
     moving_target: bool = False  # target.moving: a hand-held board/wand, one pose per frame
     moving: MovingConfig = field(default_factory=MovingConfig)
+    validate: ValidateConfig = field(default_factory=ValidateConfig)  # validate.folds
 
 
 @dataclass
@@ -162,8 +165,15 @@ def _calibrate_moving_target(
     result, moving = calibrate_moving(
         observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
     )
+    folds = None
+    if cfg.validate.folds:
+        with stage(f"validating on {cfg.validate.folds} folds"):
+            folds = validate_folds(observations, marker_map, cfg.moving, result, cfg.validate.folds)
+        result = honest_result(result, folds)
     result, world, ground = finish_moving_ground(result, floor)
     more = {"moving_target": moving.to_json()}
+    if folds is not None:
+        more["validate"] = folds_json(folds)
     if cfg.ground.auto_align:
         more["ground"] = ground
     if world is not None:
