@@ -262,6 +262,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, help="keep each recording's detections here (pickle)")
     ap.add_argument("--residuals", action="store_true",
                     help="also: per-view residuals vs time spread and motion")  # fmt: skip
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a configuration override on top of the recording's (repeatable), "
+                    "e.g. --set validate.folds=3 --set noise.view_errors=false")  # fmt: skip
     a = ap.parse_args(argv)
     tables = []
     for name in a.recordings.split(","):
@@ -273,13 +276,16 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         cached = a.cache / f"{name}.pickle" if a.cache else None
         if cached is not None and cached.is_file():
-            obs, marker_map, cfg, inputs = pickle.loads(cached.read_bytes())
+            obs, marker_map, _, inputs = pickle.loads(cached.read_bytes())
         else:
             obs, marker_map, cfg, inputs = load(path)
             if cached is not None:
                 cached.parent.mkdir(parents=True, exist_ok=True)
                 cached.write_bytes(pickle.dumps((obs, marker_map, cfg, inputs)))
         t_read = time.perf_counter() - t0
+        # the configuration of today's code (a cached one may predate it), plus --set
+        inputs = {**inputs, "overrides": [*inputs["overrides"], *a.set]}
+        cfg = engine_config(*inputs["overrides"])
         if a.residuals:
             print(f"== {name}: residual structure of the whole recording")
             print(residual_structure(obs, marker_map, cfg))
