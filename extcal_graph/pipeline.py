@@ -10,7 +10,7 @@ from pathlib import Path
 
 from extcal_graph.collect import CollectConfig, collect_camera
 from extcal_graph.detect import DetectConfig
-from extcal_graph.errors import NoDataError
+from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
 from extcal_graph.graph.calibrate import (
     CalibrationConfig,
@@ -137,6 +137,13 @@ def calibrate_with_ground(
             Path(sources[0]) if len(sources) == 1 else None,
             f"no tag of {cfg.detect.dictionary} was detected in any frame of any camera: {names}",
             hint,
+        )
+    if cfg.validate.folds and not cfg.moving_target:
+        raise ConfigError(
+            None,
+            f"validate.folds={cfg.validate.folds} needs a moving target (target.moving=true)",
+            "drop validate.folds for a static object: its repeated frames are one scene, "
+            "the noise model already counts them (docs/method.md)",
         )
     if cfg.moving_target:
         result, world, more = _calibrate_moving_target(observations, marker_map, cfg)

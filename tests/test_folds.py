@@ -66,3 +66,6 @@ def test_fold_settings_and_short_recordings_are_refused():
         fold_bounds(obs, 8)
     bounds = fold_bounds(obs, 2)
     assert len(bounds) == 2 and bounds[0][1] == bounds[1][0]
+    static = PipelineConfig(validate=ValidateConfig(folds=3))
+    with pytest.raises(ConfigError, match="needs a moving target"):
+        calibrate_with_ground(obs, BOARD, static)
