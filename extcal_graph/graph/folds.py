@@ -101,12 +101,14 @@ def _split(observations, lo: int, hi: int) -> list[CameraObservations]:
     ]
 
 
-def _inflation(z: list[np.ndarray], d: list[np.ndarray], block: slice) -> float:
-    m = [
-        float(zz[block] @ np.linalg.solve(dd[block, block], zz[block]))
-        for zz, dd in zip(z, d, strict=True)
-    ]
-    return float(np.sqrt(np.mean(m) / 3.0))
+def _inflation(z: list[np.ndarray], d: list[np.ndarray], block: slice) -> float | None:
+    """sqrt(mean_f z_f^T D_f^-1 z_f / 3) over one 3-DoF block; None when no D_f is usable."""
+    m = []
+    for zz, dd in zip(z, d, strict=True):
+        b = dd[block, block]
+        if np.all(np.isfinite(b)) and np.linalg.cond(b) < 1e12:
+            m.append(float(zz[block] @ np.linalg.solve(b, zz[block])))
+    return float(np.sqrt(np.mean(m) / 3.0)) if m else None
 
 
 def _fold_cov(c_fold: np.ndarray, c_full: np.ndarray, k: int) -> np.ndarray:
@@ -161,7 +163,10 @@ def validate_folds(
         er = et = None
         if len(zs) >= 2:
             ir, it = _inflation(zs, d[n], slice(0, 3)), _inflation(zs, d[n], slice(3, 6))
-            er, et = fc.marginal.sigma_rot_deg * ir, fc.marginal.sigma_trans_mm * it
+            if ir is None or it is None:
+                ir = it = None
+            else:
+                er, et = fc.marginal.sigma_rot_deg * ir, fc.marginal.sigma_trans_mm * it
         cams[n] = CameraFolds(
             len(zs), ir, it, fc.marginal.sigma_rot_deg, fc.marginal.sigma_trans_mm, er, et,
             [float(1e3 * np.linalg.norm(v[3:])) for v in zs],

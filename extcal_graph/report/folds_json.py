@@ -7,8 +7,12 @@ import numpy as np
 from extcal_graph.graph.folds import FoldValidation
 
 
-def _list(x: np.ndarray | None) -> list[float] | None:
-    return None if x is None else [float(v) for v in np.asarray(x, dtype=float)]
+def _num(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _list(x: np.ndarray | None) -> list[float | None] | None:
+    return None if x is None else [_num(v) for v in np.asarray(x, dtype=float)]
 
 
 def folds_json(v: FoldValidation) -> dict:
@@ -23,13 +27,13 @@ def folds_json(v: FoldValidation) -> dict:
                 "folds_solved": c.n_folds,
                 "sigma_inflation": None
                 if c.sigma_inflation_rot is None
-                else {"rot": c.sigma_inflation_rot, "trans": c.sigma_inflation_trans},
+                else {"rot": _num(c.sigma_inflation_rot), "trans": _num(c.sigma_inflation_trans)},
                 "sigma_rot_deg_analytic": _list(c.sigma_rot_deg_analytic),
                 "sigma_trans_mm_analytic": _list(c.sigma_trans_mm_analytic),
                 "sigma_rot_deg_empirical": _list(c.sigma_rot_deg_empirical),
                 "sigma_trans_mm_empirical": _list(c.sigma_trans_mm_empirical),
-                "fold_diff_mm": c.fold_diff_mm,
-                "fold_diff_deg": c.fold_diff_deg,
+                "fold_diff_mm": [_num(x) for x in c.fold_diff_mm],
+                "fold_diff_deg": [_num(x) for x in c.fold_diff_deg],
             }
             for name, c in v.cameras.items()
         },
