@@ -69,3 +69,26 @@ def test_fold_settings_and_short_recordings_are_refused():
     static = PipelineConfig(validate=ValidateConfig(folds=3))
     with pytest.raises(ConfigError, match="needs a moving target"):
         calibrate_with_ground(obs, BOARD, static)
+
+
+def test_a_fold_the_reference_camera_does_not_see_is_skipped_with_the_reason():
+    from dataclasses import replace
+
+    obs, _ = simulate_moving_target(BOARD, ring_rig(3, 2), 60, 2, corner_sigma_px=0.15)
+    t = sorted(f.timestamp_ns for f in obs[0].frames)
+    cut = t[3 * len(t) // 4]  # cam0 sees the target only in the last quarter
+    obs[0] = replace(obs[0], frames=[f for f in obs[0].frames if f.timestamp_ns >= cut])
+    cfg = PipelineConfig(
+        moving_target=True,
+        moving=MovingConfig(noise=NoiseConfig(corner_model="corners")),
+        validate=ValidateConfig(folds=2),
+    )
+    result, _, _, extra = calibrate_with_ground(obs, BOARD, cfg)
+    block = extra["validate"]
+    assert "reference camera cam0 sees no target" in block["fold_failures"]["1"]
+    assert "world.reference_camera" in block["fold_failures"]["1"]
+    for c in result.cameras[1:]:  # one fold left: no inflation, the analytic sigma stands
+        assert block["cameras"][c.name]["sigma_inflation"] is None
+        assert np.allclose(
+            c.marginal.sigma_trans_mm, block["cameras"][c.name]["sigma_trans_mm_analytic"]
+        )

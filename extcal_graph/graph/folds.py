@@ -134,9 +134,18 @@ def validate_folds(
     failures: dict[int, str] = {}
     z: dict[str, list[np.ndarray]] = {n: [] for n in names}
     d: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    target_ids = set(int(i) for i in marker_map.ids)
     for i, (lo, hi) in enumerate(bounds):
+        part = _split(observations, lo, hi)
+        if not any(target_ids & set(f.ids.tolist()) for f in part[ref].frames):
+            failures[i] = (
+                f"the reference camera {names[ref]} sees no target in this fold: set "
+                "world.reference_camera to a camera that sees the target throughout"
+            )
+            log.warning("fold %d of %d skipped: %s", i + 1, k, failures[i])
+            continue
         try:
-            fold, _ = calibrate_moving(_split(observations, lo, hi), marker_map, cfg)
+            fold, _ = calibrate_moving(part, marker_map, cfg)
         except (ValueError, InputError, RuntimeError) as exc:  # a fold the graph cannot solve
             failures[i] = str(exc).splitlines()[0][:200]
             log.warning("fold %d of %d did not solve: %s", i + 1, k, failures[i])
