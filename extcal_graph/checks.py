@@ -28,7 +28,7 @@ import numpy as np
 
 from extcal_graph.gates import GateResult
 from extcal_graph.geometry import invert_pose, make_pose, rotation_angle_deg
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -48,6 +48,42 @@ class RunCheck:
     fails_gate: bool = False
     frame: int | None = None  # object_moved: the first frame after the step
     values: dict | None = None  # the measured numbers behind the message
+
+
+# The depth effect and unit check of a run (computed by depth_effect.py, which runs a
+# second solve); plain data here so report/ can read them.
+
+
+@dataclass
+class DepthEffect:
+    """One camera: the joint (corners + depth) pose against the corners-only pose."""
+
+    changed_pose: bool | None  # None: not determined (reason)
+    change_sigmas: float | None  # Mahalanobis distance under the depth-free covariance
+    delta_rotation_deg: float | None
+    delta_translation_mm: float | None  # the camera centre's displacement
+    verify_without_depth: DepthVerify  # depth_verify at the depth-free pose
+    verify_with_depth: DepthVerify  # depth_verify at the joint pose (= depth_verify.after)
+    depth_samples: int  # the camera's depth samples in the joint graph
+    sigma_rot_deg_without_depth: list[float] | None = None
+    sigma_trans_mm_without_depth: list[float] | None = None
+    reason: str = ""
+
+    @property
+    def rmse_reduction_m(self) -> float | None:
+        a, b = self.verify_without_depth.rmse_m, self.verify_with_depth.rmse_m
+        return None if a is None or b is None else a - b
+
+
+@dataclass
+class UnitCheck:
+    """The seed's unit diagnostic of one camera's depth."""
+
+    status: str  # healthy | mismatch | inconclusive | no_depth | not_checked
+    median_depth_m: float | None  # median of the sampled depth values
+    rmse_m: float | None  # sampled depth vs predicted Z, no range limit
+    n_valid: int
+    reason: str = ""
 
 
 def run_checks(

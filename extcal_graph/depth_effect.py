@@ -17,11 +17,11 @@ import logging
 import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
+from extcal_graph.checks import DepthEffect, UnitCheck
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, pinhole_pixels, rotation_angle_deg, transform_points
 from extcal_graph.graph.calibrate import CalibrationResult, DepthVerify
@@ -34,38 +34,6 @@ log = logging.getLogger(__name__)
 CHANGED_POSE_SIGMAS = 1.0  # a change above this many sigmas of the depth-free pose
 UNIT_HEALTHY_RMSE_M = 0.5  # the seed's rule: depth_verify RMSE below 0.5 m is healthy
 UNIT_MISMATCH_RMSE = 100.0  # above 100 "metres": the depth is most likely in millimetres
-
-
-@dataclass
-class DepthEffect:
-    """One camera: the joint (corners + depth) pose against the corners-only pose."""
-
-    changed_pose: bool | None  # None: not determined (reason)
-    change_sigmas: float | None  # Mahalanobis distance under the depth-free covariance
-    delta_rotation_deg: float | None
-    delta_translation_mm: float | None  # the camera centre's displacement
-    verify_without_depth: DepthVerify  # depth_verify at the depth-free pose
-    verify_with_depth: DepthVerify  # depth_verify at the joint pose (= depth_verify.after)
-    depth_samples: int  # the camera's depth samples in the joint graph
-    sigma_rot_deg_without_depth: list[float] | None = None
-    sigma_trans_mm_without_depth: list[float] | None = None
-    reason: str = ""
-
-    @property
-    def rmse_reduction_m(self) -> float | None:
-        a, b = self.verify_without_depth.rmse_m, self.verify_with_depth.rmse_m
-        return None if a is None or b is None else a - b
-
-
-@dataclass
-class UnitCheck:
-    """The seed's unit diagnostic of one camera's depth."""
-
-    status: str  # healthy | mismatch | inconclusive | no_depth | not_checked
-    median_depth_m: float | None  # median of the sampled depth values
-    rmse_m: float | None  # sampled depth vs predicted Z, no range limit
-    n_valid: int
-    reason: str = ""
 
 
 @contextmanager

@@ -72,6 +72,8 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
             "extcal_graph.gates",
             # the verdict across runs: are two results consistent under their covariances
             "extcal_graph.compare",
+            # checks of one run beside the gates: stillness, identical cameras, depth
+            "extcal_graph.checks",
         ),
     ),
     ("report", ("extcal_graph.report",)),
@@ -79,6 +81,9 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
 APPS = (
     "extcal_graph.pipeline",  # composes the stages
     "extcal_graph.config",  # Hydra config -> every stage's settings
+    "extcal_graph.config_checks",  # every value typed and in range before any work
+    "extcal_graph.output_guard",  # where the run may write
+    "extcal_graph.depth_effect",  # a second solve without depth: what the depth changed
     "extcal_graph.cli",
     "extcal_graph.legacy_cli",
     "extcal_graph.bench",  # benchmarks and evaluation against simulator truth

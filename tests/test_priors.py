@@ -177,12 +177,15 @@ def test_moving_pixel_level_recovers_the_simulated_corner_noise():
     SE of the 6-seed mean is 0.0025 px and the bound is 4 SE = 0.01 px; the level without its
     dof share reads 0.161 px."""
     from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.graph.noise import NoiseConfig
     from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
     board = grid_board_map(1, 2, tag_size_m=0.15)
     est = []
     for seed in range(6):
         obs, _ = simulate_moving_target(board, ring_rig(3, seed), 40, seed, corner_sigma_px=0.2)
-        _, rep = calibrate_moving(obs, board, MovingConfig(corner_model="corners"))
+        _, rep = calibrate_moving(
+            obs, board, MovingConfig(noise=NoiseConfig(corner_model="corners"))
+        )
         est.append(rep.corner_sigma_px)
     assert abs(np.mean(est) - 0.2) < 0.01, est

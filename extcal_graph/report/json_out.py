@@ -16,9 +16,8 @@ from extcal_graph.gates import GateResult
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 from extcal_graph.graph.solve import SolveReport
 
-if TYPE_CHECKING:  # plain data of extcal_graph/depth_effect.py (which runs a solve)
-    from extcal_graph.checks import RunCheck
-    from extcal_graph.depth_effect import DepthEffect, UnitCheck
+if TYPE_CHECKING:
+    from extcal_graph.checks import DepthEffect, RunCheck, UnitCheck
 
 SCHEMA = "extcal-graph/result"
 SCHEMA_VERSION = 1
