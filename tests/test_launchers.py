@@ -41,9 +41,12 @@ LAUNCHERS = {
 def _ray_env(ray_tmp: Path) -> dict[str, str]:
     """A private Ray session (its own temp dir: short, Ray's sockets live there and AF_UNIX
     paths stop at 107 bytes) without usage reporting; a generous start-up wait because the test
-    shares two cores with the rest of the suite."""
+    shares two cores with the rest of the suite. Ray's uv hook is off: under `uv run pytest ...`
+    it would start every worker through that same pytest command line, and they never register
+    (the workers run this venv's python, which has the package)."""
     env = dict(os.environ)
     env.update(
+        RAY_ENABLE_UV_RUN_RUNTIME_ENV="0",
         RAY_USAGE_STATS_ENABLED="0",
         RAY_raylet_start_wait_time_s="120",
         RAY_TMPDIR=str(ray_tmp),
