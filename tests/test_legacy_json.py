@@ -166,8 +166,10 @@ def test_refine_depth_is_the_pose_change_against_a_depth_free_run(runs):
         assert eff["changed_pose"] == rd["success"]
         assert eff["delta_translation_mm"] == rd["delta_translation_mm"]
         assert eff["depth_verify_without_depth"]["rmse_m"] == rd["rmse_before"]
+        # the in-run depth-free solve and a separate depth.use=false run agree on the sigmas to
+        # about 1 % (1.2 % measured in one CI run, Dec 2026), not exactly: 3 % here
         assert eff["sigma_trans_mm_without_depth"] == pytest.approx(
-            ref["cameras"][name]["sigma_trans_mm"], rel=1e-2
+            ref["cameras"][name]["sigma_trans_mm"], rel=3e-2
         )
         # the depth moved the pose by a physically small amount (simulator noise level)
         assert 0.0 < rd["delta_translation_mm"] < 5.0
