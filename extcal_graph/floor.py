@@ -1,5 +1,5 @@
-"""The floor seen in one camera's depth map: a RANSAC plane (Open3D) on the back-projected
-points, with the object and points far from the expected floor excluded, refined by a weighted
+"""The floor seen in one camera's depth map: a RANSAC plane (seeded, so a run repeats bit for
+bit) on the back-projected points, with the object and points far from the expected floor excluded, refined by a weighted
 least-squares fit, and a covariance of the plane for the graph's floor factor.
 
 Plane convention (camera frame, metres): {p : normal_cam . p + height_m = 0}, normal_cam the unit
@@ -20,7 +20,6 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
 from extcal_graph.markers import MarkerMap
-from extcal_graph.open3d_loader import open3d
 
 
 @dataclass(frozen=True)
@@ -45,7 +44,7 @@ class FloorConfig:
     tilt_sigma_floor_deg: float = 0.05  # minimum systematic part (a floor is never ideal)
     height_sigma_floor_m: float = 0.002
     huber_k: float = 3.0  # of the floor factor (whitened units)
-    seed: int = 0  # Open3D's RANSAC seed, for repeatable runs
+    seed: int = 0  # the RANSAC's random seed (runs repeat bit for bit)
     # No expected plane (target.moving): the floor is the dominant plane facing the camera's up
     up_tolerance_deg: float = 45.0  # plane normal vs the camera's up (-y), else not the floor
     max_planes: int = 4  # planes peeled off by RANSAC while looking for the floor
@@ -228,11 +227,8 @@ def _fit_floor_points(
     if n_candidates < max(cfg.min_inliers, 3):
         return f"only {n_candidates} depth points near the expected floor (need {cfg.min_inliers})"
 
-    o3d = open3d()
-    o3d.utility.random.seed(int(cfg.seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    model, idx = pcd.segment_plane(cfg.ransac_threshold_m, 3, int(cfg.ransac_iterations))
-    model = np.asarray(model, dtype=float).reshape(4)
+    rng = np.random.default_rng(int(cfg.seed))
+    model, idx = ransac_plane(pts, cfg.ransac_threshold_m, int(cfg.ransac_iterations), rng)
     norm = np.linalg.norm(model[:3])
     if len(idx) < 3 or norm < 1e-12:
         return "RANSAC found no plane"
@@ -297,6 +293,39 @@ def _fit_floor_points(
                 f"(max {1e3 * cfg.max_height_diff_m:.0f} mm)"
             )
     return fit
+
+
+def ransac_plane(
+    pts: np.ndarray, threshold_m: float, iterations: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The plane [a, b, c, d] (unit normal, a x + b y + c z + d = 0) through 3 of `pts` with the
+    most points within threshold_m, least-squares refitted on those, and their indices.
+
+    Our own rather than Open3D's segment_plane: that one draws its samples in OpenMP threads and
+    returns a different inlier set from run to run on a loaded machine (the floor moved by up to
+    5 um between runs of one session); this one is a pure function of the points and the seed."""
+    n_pts = len(pts)
+    if n_pts < 3:
+        return np.zeros(4), np.zeros(0, dtype=int)
+    samples = rng.integers(0, n_pts, size=(max(int(iterations), 1), 3))
+    a, b, c = pts[samples[:, 0]], pts[samples[:, 1]], pts[samples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-12
+    normals, a = normals[ok] / norm[ok, None], a[ok]
+    if not len(normals):
+        return np.zeros(4), np.zeros(0, dtype=int)
+    offsets = -np.einsum("ij,ij->i", normals, a)
+    counts = np.zeros(len(normals), dtype=np.int64)
+    for start in range(0, n_pts, 8192):  # (iterations x chunk) distances at a time
+        chunk = pts[start : start + 8192]
+        counts += (np.abs(chunk @ normals.T + offsets) <= threshold_m).sum(axis=0)
+    best = int(np.argmax(counts))  # the first of equals: deterministic
+    idx = np.flatnonzero(np.abs(pts @ normals[best] + offsets[best]) <= threshold_m)
+    n, h = normals[best], offsets[best]
+    if len(idx) >= 3:
+        n, h = _weighted_plane(pts[idx], np.ones(len(idx)), normals[best])
+    return np.array([*n, h]), idx
 
 
 def _weighted_plane(p: np.ndarray, w: np.ndarray, n_ref: np.ndarray) -> tuple[np.ndarray, float]:
@@ -383,8 +412,7 @@ def _floor_candidate(pts: np.ndarray, cfg: FloorConfig) -> tuple[np.ndarray, flo
     """find_floor_candidate on the candidate points of floor_points."""
     if len(pts) < max(cfg.min_inliers, 3):
         return f"only {len(pts)} valid depth points (need {cfg.min_inliers})"
-    o3d = open3d()
-    o3d.utility.random.seed(int(cfg.seed))
+    rng = np.random.default_rng(int(cfg.seed))
     cos_tol = np.cos(np.radians(cfg.up_tolerance_deg))
     found: list[tuple[np.ndarray, float, int]] = []  # up-facing planes: (n, h, inliers)
     others: list[str] = []
@@ -392,9 +420,7 @@ def _floor_candidate(pts: np.ndarray, cfg: FloorConfig) -> tuple[np.ndarray, flo
     for _ in range(max(int(cfg.max_planes), 1)):
         if len(rest) < max(cfg.min_inliers, 3):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
-        model, idx = pcd.segment_plane(cfg.ransac_threshold_m, 3, int(cfg.ransac_iterations))
-        model = np.asarray(model, dtype=float).reshape(4)
+        model, idx = ransac_plane(rest, cfg.ransac_threshold_m, int(cfg.ransac_iterations), rng)
         norm = np.linalg.norm(model[:3])
         if len(idx) < cfg.min_inliers or norm < 1e-12:
             break

@@ -21,6 +21,7 @@ from extcal_graph.floor import (
     expected_floor_cam,
     fit_floor_or_reason,
     object_pixel_mask,
+    ransac_plane,
     tangent_basis,
 )
 from extcal_graph.geometry import make_pose, pose_error
@@ -280,6 +281,27 @@ def test_floor_fits_in_rendered_depth_match_the_true_floor():
             f"{fit.to_json()['sigma_height_stat_mm']:.3f} mm",
             end="",
         )
+
+
+def test_ransac_plane_finds_the_plane_and_repeats_bit_for_bit():
+    """40 % outliers, a tilted plane with 5 mm noise: the inliers are the plane's points, the
+    normal within 0.1 deg; the same seed gives the same plane and inliers (Open3D's threaded
+    RANSAC did not, which moved the floor between runs)."""
+    rng = np.random.default_rng(3)
+    n_true = np.array([0.1, -0.98, 0.05]) / np.linalg.norm([0.1, -0.98, 0.05])
+    basis = tangent_basis(n_true)
+    uv = rng.uniform(-2.0, 2.0, size=(6000, 2))
+    plane = uv @ basis - 1.5 * n_true + rng.normal(0, 0.005, size=(6000, 1)) * n_true
+    outliers = rng.uniform(-2.0, 2.0, size=(4000, 3))
+    pts = np.vstack([plane, outliers])
+    model, idx = ransac_plane(pts, 0.02, 300, np.random.default_rng(0))
+    n = model[:3] if model[:3] @ n_true > 0 else -model[:3]
+    assert np.degrees(np.arccos(min(n @ n_true, 1.0))) < 0.1
+    assert abs(abs(model[3]) - 1.5) < 2e-3
+    from_plane = np.isin(idx, np.arange(6000))
+    assert from_plane.sum() > 0.99 * 6000 and (~from_plane).sum() < 0.02 * 4000
+    again = ransac_plane(pts, 0.02, 300, np.random.default_rng(0))
+    assert np.array_equal(model, again[0]) and np.array_equal(idx, again[1])
 
 
 def test_warped_depth_inflates_the_floor_sigma():

@@ -128,8 +128,9 @@ def test_old_users_script_reads_both_commands_output(runs, which):
 def test_refine_depth_is_the_pose_change_against_a_depth_free_run(runs):
     """delta_* and change_sigmas recomputed from a separate `depth.use=false` run's JSON (its
     pose and covariance): the block is what --refine-depth changed, measured in that run's sigmas.
-    (Two runs of the same session agree to a few micrometres, not bit for bit: the
-    tolerances below, far under the sigmas of 0.2-1.4 mm.)"""
+    (A run repeats bit for bit; the separate depth.use=false run is not the in-run depth-free
+    solve exactly (its sigmas differ by ~1 %, below): the tolerances below, far under the
+    sigmas of 0.2-1.4 mm.)"""
     doc, ref = runs["doc"], runs["ref"]
     changes = []
     for name, cam in doc["cameras"].items():
@@ -184,7 +185,8 @@ def test_the_printed_equivalent_writes_the_same_keys(runs):
         for block in ("refine_depth", "depth_verify", "depth_effect"):
             assert a[name][block].keys() == b[name][block].keys()
         ra, rb = a[name]["refine_depth"], b[name]["refine_depth"]
-        assert ra["delta_translation_mm"] == pytest.approx(rb["delta_translation_mm"], abs=0.02)
+        # one session, one configuration: the same numbers bit for bit (a seeded floor RANSAC)
+        assert ra["delta_translation_mm"] == rb["delta_translation_mm"]
         assert ra["effective_points"] == rb["effective_points"]
 
 
@@ -194,9 +196,7 @@ def test_extcal_graph_default_has_our_block_not_the_seed_names(runs):
     for name, cam in runs["default"]["cameras"].items():
         assert "refine_depth" not in cam and "rmse" not in cam["depth_verify"]
         legacy = runs["doc"]["cameras"][name]["refine_depth"]
-        assert cam["depth_effect"]["delta_translation_mm"] == pytest.approx(
-            legacy["delta_translation_mm"], abs=0.02
-        )
+        assert cam["depth_effect"]["delta_translation_mm"] == legacy["delta_translation_mm"]
         assert cam["depth_verify"]["unit_check"]["status"] == "healthy"
     for cam in runs["ref"]["cameras"].values():
         assert "depth_effect" not in cam and "refine_depth" not in cam
