@@ -1,6 +1,7 @@
 """The floor seen in one camera's depth map: a RANSAC plane (seeded, so a run repeats bit for
-bit) on the back-projected points, with the object and points far from the expected floor excluded, refined by a weighted
-least-squares fit, and a covariance of the plane for the graph's floor factor.
+bit) on the back-projected points, with the object and points far from the expected floor
+excluded, refined by a weighted least-squares fit, and a covariance of the plane for the graph's
+floor factor.
 
 Plane convention (camera frame, metres): {p : normal_cam . p + height_m = 0}, normal_cam the unit
 normal pointing from the floor towards the camera, so height_m > 0 is the camera's distance to
