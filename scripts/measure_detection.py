@@ -29,6 +29,7 @@ from extcal_graph.detect import (
 )
 from extcal_graph.markers import box_marker_map, tag_viewing_cos
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
+from extcal_graph.sim.realism import realism_preset
 
 METHODS = ("none", "subpix", "contour", "apriltag", "edges")
 LABELS = {
@@ -49,6 +50,7 @@ class MethodStats:
     missed: int = 0
     extra: int = 0
     repeat: list = field(default_factory=list)  # (4,) corner motion frame 0 -> frame 1
+    gammas: list = field(default_factory=list)  # (true or nan, estimated) per image
 
 
 @dataclass
@@ -58,10 +60,16 @@ class View:
     images: list
     truth: dict
     view_angle_deg: dict  # tag id -> angle between the face normal and the ray to the camera
+    true_gamma: float = float("nan")  # the camera's tone curve (realism real), else nan
 
 
 def simulate_views(
-    seeds: list[int], cameras: int, frames: int, scale: float, supersample: int | None
+    seeds: list[int],
+    cameras: int,
+    frames: int,
+    scale: float,
+    supersample: int | None,
+    realism: str = "ideal",
 ) -> list[View]:
     mm = box_marker_map()
     views = []
@@ -69,8 +77,11 @@ def simulate_views(
     for seed in seeds:
         rig = default_rig(mm, cameras, seed, intrinsics=zed2i_1080p().scaled(scale))
         kw = {} if supersample is None else {"supersample": supersample}
-        sim_cfg = SimConfig(n_frames=frames, seed=seed, with_depth=False, **kw)
+        sim_cfg = SimConfig(
+            n_frames=frames, seed=seed, with_depth=False, realism=realism_preset(realism), **kw
+        )
         session = simulate_session(mm, rig, sim_cfg)
+        chain = (session.truth.realism or {}).get("cameras", {})
         for st in session.streams:
             images = [f.image for f in st.frames()]
             eye = session.truth.world_from_cam[st.name][:3, 3]
@@ -79,7 +90,8 @@ def simulate_views(
                 cos = tag_viewing_cos(corners_m[i], eye)
                 angles[i] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
             truth = session.truth.corners_px[st.name]
-            views.append(View(seed, st.name, images, truth, angles))
+            gamma = chain.get(st.name, {}).get("gamma")
+            views.append(View(seed, st.name, images, truth, angles, float(gamma or "nan")))
     return views
 
 
@@ -102,6 +114,7 @@ def measure(
                 t0 = time.process_time()
                 det = detect_tags(img, cfg)
                 stats[m].seconds.append(time.process_time() - t0)
+                stats[m].gammas.append((v.true_gamma, float(det.edge_gamma)))
                 per_frame.append(det.by_id())
                 found = set(int(i) for i in det.ids)
                 stats[m].missed += len(set(v.truth) - found)
@@ -313,6 +326,17 @@ def figures(stats: dict[str, MethodStats], views: list[View], out_dir: Path) -> 
     return written
 
 
+def gamma_table(s: MethodStats) -> str:
+    """The edge fit's gamma (estimated with edge_gamma=auto) against each camera's true one."""
+    g = np.asarray(s.gammas, dtype=float).reshape(-1, 2)
+    rel = g[:, 1] / g[:, 0] - 1.0
+    return (
+        f"tone curve: {len(g)} images, true gamma {g[:, 0].min():.2f}-{g[:, 0].max():.2f}; "
+        f"edge fit's gamma / true - 1: median {np.median(rel):+.3f}, "
+        f"RMS {np.sqrt(np.mean(rel**2)):.3f}, max |.| {np.max(np.abs(rel)):.3f}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5])
@@ -327,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
         default=1.0,
         help="DetectConfig.edge_gamma (a number or auto)",
     )
+    ap.add_argument(
+        "--realism", choices=["ideal", "real"], default="ideal", help="SimConfig.realism preset"
+    )
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
     ap.add_argument("--speed", action="store_true", help="also time full vs ROI detection")
@@ -334,13 +361,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write the raw statistics here")
     args = ap.parse_args(argv)
     cv2.setNumThreads(args.threads)
-    views = simulate_views(args.seeds, args.cameras, args.frames, args.scale, args.supersample)
+    views = simulate_views(
+        args.seeds, args.cameras, args.frames, args.scale, args.supersample, args.realism
+    )
     if args.encode_gamma is not None:
         encode_gamma(views, args.encode_gamma)
     stats = measure(views, args.methods, args.edge_gamma)
     print(table(stats))
     print()
     print(angle_table(stats))
+    if args.realism != "ideal" and "edges" in stats:
+        print()
+        print(gamma_table(stats["edges"]))
     if args.speed:
         print()
         print(speed(views, repeats=3))

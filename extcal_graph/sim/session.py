@@ -11,7 +11,7 @@ repeats every frame and a temporal part), outliers, holes, and a ZED-convention 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -19,6 +19,17 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import make_pose, transform_points
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
+from extcal_graph.sim.realism import (
+    IDEAL,
+    CameraImaging,
+    Realism,
+    camera_imaging,
+    compress,
+    encode_light,
+    noise_sigma_grey,
+    perturbed_marker_map,
+    true_intrinsics,
+)
 from extcal_graph.sim.render import (
     Distractor,
     RenderedView,
@@ -110,6 +121,9 @@ class SimConfig:
     # Scene.
     distractors: tuple[Distractor, ...] = ()
     lazy: bool = False  # True: streams generate frames on iteration (bounded memory)
+    # How imperfect the rig is (sim/realism.py): IDEAL = exactly the above; REAL replaces the
+    # image chain, the intrinsics and the tag placement by draws (docs/simulator.md "Realism").
+    realism: Realism = IDEAL
 
 
 @dataclass
@@ -138,6 +152,9 @@ class SimTruth:
     floor_offset_m: float
     distractors: list[Distractor] = field(default_factory=list)
     seed: int = 0
+    # config.realism other than ideal: its name, the stated intrinsics the streams carry, the
+    # true tag corners (object frame, metres) and every camera's drawn image chain
+    realism: dict | None = None
 
     def to_json(self) -> dict:
         """Plain-JSON form (written as truth.json beside a simulated session's camera folders)."""
@@ -179,6 +196,7 @@ class SimTruth:
                 for d in self.distractors
             ],
             "cameras": cams,
+            **({"realism": self.realism} if self.realism is not None else {}),
         }
 
     @staticmethod
@@ -211,6 +229,7 @@ class SimTruth:
                 for d in data.get("distractors", [])
             ],
             seed=int(data.get("seed", 0)),
+            realism=data.get("realism"),
         )
 
 
@@ -251,24 +270,48 @@ def _rng(config: SimConfig, cam_index: int, purpose: int, *more: int) -> np.rand
     )
 
 
-def _mean_grey(view: RenderedView, config: SimConfig) -> np.ndarray:
+def _mean_grey(view: RenderedView, config: SimConfig, imaging: CameraImaging) -> np.ndarray:
     img = view.linear
-    if config.blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), config.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+    if imaging.blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), imaging.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
+    if imaging.gamma is not None:
+        return encode_light(img, imaging)
     return (config.grey_offset + config.grey_gain * img).astype(np.float32)
 
 
+@dataclass
+class _Imager:
+    """A camera's static image chain: mean grey levels, noise sigma (a map, or the config's
+    scalar) and the compression of every frame."""
+
+    mean_grey: np.ndarray
+    sigma: np.ndarray | None = None  # None: config.noise_grey everywhere
+    jpeg_quality: int | None = None
+
+    @staticmethod
+    def of(view: RenderedView, config: SimConfig, imaging: CameraImaging) -> _Imager:
+        mean = _mean_grey(view, config, imaging)
+        if imaging.gamma is None:
+            return _Imager(mean)
+        return _Imager(mean, noise_sigma_grey(mean, imaging), imaging.jpeg_quality)
+
+
 def _noisy_image(
-    mean_grey: np.ndarray, config: SimConfig, rng: np.random.Generator, bank: _NoiseBank
+    imager: _Imager, config: SimConfig, rng: np.random.Generator, bank: _NoiseBank
 ) -> np.ndarray:
-    if config.noise_grey > 0:
+    mean_grey = imager.mean_grey
+    if imager.sigma is not None:
+        img = bank.window(rng) * imager.sigma
+        img += mean_grey
+    elif config.noise_grey > 0:
         img = bank.window(rng) * np.float32(config.noise_grey)
         img += mean_grey
     else:
         img = mean_grey.copy()
     np.rint(img, out=img)
     np.clip(img, 0, 255, out=img)
-    return img.astype(np.uint8)
+    out = img.astype(np.uint8)
+    return out if imager.jpeg_quality is None else compress(out, imager.jpeg_quality)
 
 
 def _timing(
@@ -415,7 +458,7 @@ class _CameraSim:
     cam: SimCamera
     cam_index: int
     config: SimConfig
-    mean_grey: np.ndarray
+    imager: _Imager
     depth: _DepthModel | None
     frame_numbers: list[int]
     stamps_ns: list[int]
@@ -424,7 +467,8 @@ class _CameraSim:
     def frame(self, position: int) -> Frame:
         number = self.frame_numbers[position]
         rng = _rng(self.config, self.cam_index, _P_FRAME, number)
-        image = _noisy_image(self.mean_grey, self.config, rng, self.banks.get(self.mean_grey.shape))
+        shape = self.imager.mean_grey.shape
+        image = _noisy_image(self.imager, self.config, rng, self.banks.get(shape))
         depth = conf = None
         if self.depth is not None:
             bank = self.banks.get(self.depth.z_meas.shape)
@@ -575,6 +619,28 @@ def make_scene(marker_map: MarkerMap, rig: RigSpec, config: SimConfig) -> Scene:
     )
 
 
+def _as_built(
+    marker_map: MarkerMap, rig: RigSpec, config: SimConfig
+) -> tuple[MarkerMap, RigSpec, list[CameraImaging]]:
+    """The object and the cameras as they really are (config.realism's draws; `ideal`: the
+    map and the rig themselves) and every camera's image chain."""
+    real = config.realism
+    true_map = perturbed_marker_map(marker_map, real, config.seed)
+    cameras = []
+    for ci, cam in enumerate(rig.cameras):
+        intr = true_intrinsics(cam.intrinsics, real, config.seed, ci)
+        cameras.append(cam if intr is cam.intrinsics else replace(cam, intrinsics=intr))
+    true_rig = (
+        rig
+        if all(a is b for a, b in zip(cameras, rig.cameras, strict=True))
+        else replace(rig, cameras=cameras)
+    )
+    imaging = [
+        camera_imaging(real, config.blur_sigma_px, config.seed, ci) for ci in range(len(cameras))
+    ]
+    return true_map, true_rig, imaging
+
+
 def simulate_session(
     marker_map: MarkerMap, rig: RigSpec, config: SimConfig | None = None
 ) -> SimSession:
@@ -582,16 +648,19 @@ def simulate_session(
 
     Streams are InMemoryStreams (or lazy SimStreams with config.lazy); frames carry image,
     depth_m (float32 Z, metres) and confidence (ZED convention), or no depth with
-    config.with_depth=False. Ground truth is in SimSession.truth only.
+    config.with_depth=False. Ground truth is in SimSession.truth only. With config.realism
+    `real` the images show the true object and cameras (truth: their intrinsics and tag
+    corners) while the streams carry the stated intrinsics and the session the given map.
     """
     config = config if config is not None else SimConfig()
-    scene = make_scene(marker_map, rig, config)
+    true_map, true_rig, imaging = _as_built(marker_map, rig, config)
+    scene = make_scene(true_map, true_rig, config)
     streams: list[InMemoryStream | SimStream] = []
     timing = {}
     banks = _Banks(config.seed)
-    for ci, cam in enumerate(rig.cameras):
+    for ci, (cam, true_cam) in enumerate(zip(rig.cameras, true_rig.cameras, strict=True)):
         view = render_view(
-            scene, cam.intrinsics, cam.world_from_cam, config.supersample, config.color
+            scene, true_cam.intrinsics, cam.world_from_cam, config.supersample, config.color
         )
         numbers, nominal, stamps = _timing(cam, ci, config)
         timing[cam.name] = (numbers, nominal)
@@ -599,7 +668,7 @@ def simulate_session(
             cam=cam,
             cam_index=ci,
             config=config,
-            mean_grey=_mean_grey(view, config),
+            imager=_Imager.of(view, config, imaging[ci]),
             depth=_depth_model(view, cam, ci, config, banks) if config.with_depth else None,
             frame_numbers=numbers,
             stamps_ns=stamps,
@@ -607,7 +676,25 @@ def simulate_session(
         )
         stream = SimStream(sim)
         streams.append(stream if config.lazy else stream.to_in_memory())
-    truth = _truth(marker_map, rig, config, scene, timing)
+    truth = _truth(true_map, true_rig, config, scene, timing)
+    if config.realism.name != "ideal":
+        truth.realism = {
+            "name": config.realism.name,
+            "stated_intrinsics": {c.name: c.intrinsics.to_json() for c in rig.cameras},
+            "tag_corners_m": {
+                str(i): c.tolist() for i, c in sorted(true_map.corners_by_id().items())
+            },
+            "cameras": {
+                c.name: {
+                    "gamma": im.gamma,
+                    "blur_sigma_px": im.blur_sigma_px,
+                    "sharpen": im.sharpen,
+                    "exposure": im.exposure,
+                    "jpeg_quality": im.jpeg_quality,
+                }
+                for c, im in zip(rig.cameras, imaging, strict=True)
+            },
+        }
     return SimSession(streams=streams, truth=truth, marker_map=marker_map, rig=rig, config=config)
 
 
@@ -631,15 +718,16 @@ def render_stereo_frames(
     +baseline_m along its x axis, with the same intrinsics. Deterministic by seed.
     """
     config = config if config is not None else SimConfig()
-    scene = make_scene(marker_map, rig, config)
+    true_map, true_rig, imaging = _as_built(marker_map, rig, config)
+    scene = make_scene(true_map, true_rig, config)
     banks = _Banks(config.seed)
-    for ci, cam in enumerate(rig.cameras):
+    for ci, (cam, true_cam) in enumerate(zip(rig.cameras, true_rig.cameras, strict=True)):
         means = []
         for pose in (cam.world_from_cam, right_from_left_pose(cam.world_from_cam, baseline_m)):
-            view = render_view(scene, cam.intrinsics, pose, config.supersample, config.color)
-            means.append(_mean_grey(view, config))
+            view = render_view(scene, true_cam.intrinsics, pose, config.supersample, config.color)
+            means.append(_Imager.of(view, config, imaging[ci]))
         numbers, _, stamps = _timing(cam, ci, config)
-        bank = banks.get(means[0].shape)
+        bank = banks.get(means[0].mean_grey.shape)
         for k, (number, stamp) in enumerate(zip(numbers, stamps, strict=True)):
             rng = _rng(config, ci, _P_STEREO, number)
             yield StereoPair(

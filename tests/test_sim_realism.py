@@ -1,0 +1,138 @@
+"""The `real` simulator preset against its own truth: stated vs true intrinsics, tags off the map,
+the tone curve the edge fit must estimate, corner errors at the real detector's level; and `ideal`
+unchanged."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from extcal_graph.camera import zed2i_1080p
+from extcal_graph.detect import DetectConfig, detect_tags
+from extcal_graph.markers import box_marker_map
+from extcal_graph.sim import SimConfig, SimTruth, default_rig, simulate_session
+from extcal_graph.sim.realism import IDEAL, REAL, realism_preset
+
+HALF = zed2i_1080p().scaled(0.5)
+
+
+@pytest.fixture(scope="module")
+def box():
+    return box_marker_map()
+
+
+@pytest.fixture(scope="module")
+def real_session(box):
+    rig = default_rig(box, 4, 3)
+    return simulate_session(box, rig, SimConfig(n_frames=2, seed=3, realism=REAL))
+
+
+def test_ideal_is_the_simulator_before_realism(box):
+    """`ideal` draws nothing: the arrays of a small session hash as they did before the realism
+    presets existed (main 6a5b005)."""
+    rig = default_rig(box, 2, 1, intrinsics=HALF)
+    h = hashlib.sha256()
+    for color in (False, True):
+        s = simulate_session(box, rig, SimConfig(n_frames=2, seed=1, color=color, realism=IDEAL))
+        for st in s.streams:
+            for f in st.frames():
+                for a in (f.image, f.depth_m, f.confidence):
+                    h.update(np.ascontiguousarray(a).tobytes())
+        h.update(json.dumps(s.truth.to_json(), sort_keys=True).encode())
+        assert s.truth.realism is None
+    assert h.hexdigest() == "cdd7c14ae11f6dad31d8401017f1eb65e9018a3dff3178e334417544d281cb56"
+
+
+def test_unknown_preset_names_the_choices():
+    with pytest.raises(ValueError, match="ideal, real"):
+        realism_preset("perfect")
+
+
+def test_streams_carry_stated_intrinsics_truth_the_drawn_ones(box, real_session):
+    s = real_session
+    stated = zed2i_1080p()
+    df = []
+    for st in s.streams:
+        assert st.intrinsics.to_json() == stated.to_json()
+        true = s.truth.intrinsics[st.name]
+        df.append(true.fx / stated.fx - 1.0)
+        assert true.fy / stated.fy == pytest.approx(true.fx / stated.fx, abs=1e-12)
+        assert abs(true.cx - stated.cx) < 5 * REAL.principal_sigma_px
+        assert (true.cx, true.cy) != (stated.cx, stated.cy)
+    assert 0 < np.max(np.abs(df)) < 5 * REAL.focal_sigma_rel
+    # the truth's corners are the true tags seen through the true intrinsics
+    corners_m = {int(k): np.asarray(v) for k, v in s.truth.realism["tag_corners_m"].items()}
+    for cam in s.rig.cameras:
+        intr = s.truth.intrinsics[cam.name]
+        cw = cam.cam_from_world
+        for i, uv in s.truth.corners_px[cam.name].items():
+            p = corners_m[i] @ cw[:3, :3].T + cw[:3, 3]
+            proj = (intr.K @ p.T).T
+            np.testing.assert_allclose(proj[:, :2] / proj[:, 2:], uv, atol=1e-6)
+
+
+def test_tags_are_glued_off_the_map_within_their_sigma(box, real_session):
+    moved = real_session.truth.realism["tag_corners_m"]
+    shifts, turns = [], []
+    for i, c in box.corners_by_id().items():
+        t = np.asarray(moved[str(i)])
+        n = np.cross(c[1] - c[0], c[3] - c[0])
+        n /= np.linalg.norm(n)
+        np.testing.assert_allclose((t - c) @ n, 0.0, atol=1e-12)  # still on its face
+        shifts.append(np.linalg.norm(t.mean(0) - c.mean(0)))
+        a, b = c[1] - c[0], t[1] - t[0]
+        turns.append(np.degrees(np.arctan2(np.cross(a, b) @ n, a @ b)))
+        assert np.linalg.norm(t[1] - t[0]) == pytest.approx(np.linalg.norm(a), rel=1e-12)
+    assert 0 < max(shifts) < 5 * REAL.tag_sigma_trans_mm * 1e-3
+    assert 0 < max(np.abs(turns)) < 5 * REAL.tag_sigma_rot_deg
+    assert real_session.marker_map is box  # the session keeps the map the user holds
+
+
+def test_tone_curve_is_estimated_and_corners_err_like_real_ones(real_session):
+    """Each camera's gamma (1.5-3) is what edge_gamma=auto finds; the edge fit's corners then
+    err at the real webcams' level (docs/detection.md: 0.21 px RMS, reference error removed;
+    the simulator must agree within 1.5x), not the ideal simulator's 0.04 px."""
+    s = real_session
+    errors, ratios = [], []
+    for st in s.streams:
+        gamma = s.truth.realism["cameras"][st.name]["gamma"]
+        assert 1.5 <= gamma <= 3.0
+        image = next(iter(st.frames())).image
+        det = detect_tags(image, DetectConfig(edge_gamma="auto"))
+        ratios.append(det.edge_gamma / gamma)
+        truth = s.truth.corners_px[st.name]
+        for i, c in zip(det.ids, det.corners_px, strict=True):
+            errors.append(np.linalg.norm(c - truth[int(i)], axis=1))
+    assert np.max(np.abs(np.asarray(ratios) - 1.0)) < 0.05
+    rms = float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+    assert 0.213 / 1.5 <= rms <= 0.213 * 1.5
+
+
+def test_real_frames_repeat_by_seed_and_are_jpeg_compressed(box):
+    rig = default_rig(box, 1, 5, intrinsics=HALF)
+    cfg = SimConfig(n_frames=2, seed=5, with_depth=False, realism=REAL)
+    a = [f.image for f in simulate_session(box, rig, cfg).streams[0].frames()]
+    b = [f.image for f in simulate_session(box, rig, cfg).streams[0].frames()]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], a[1])  # fresh noise per frame
+    # re-encoding at the same quality changes little: the frame already went through JPEG
+    again = cv2.imdecode(
+        cv2.imencode(".jpg", a[0], [cv2.IMWRITE_JPEG_QUALITY, REAL.jpeg_quality])[1], 0
+    )
+    assert np.abs(again.astype(int) - a[0]).mean() < 1.0
+    no_jpeg = replace(REAL, jpeg_quality=None)
+    c = next(simulate_session(box, rig, replace(cfg, realism=no_jpeg)).streams[0].frames())
+    assert np.abs(c.image.astype(int) - a[0]).mean() > 0.3
+
+
+def test_truth_json_keeps_the_realism(real_session):
+    data = json.loads(json.dumps(real_session.truth.to_json()))
+    back = SimTruth.from_json(data)
+    assert back.realism["name"] == "real"
+    assert set(back.realism["stated_intrinsics"]) == set(real_session.truth.intrinsics)
