@@ -62,14 +62,33 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
     """The configured source's camera streams and what to record about the inputs."""
     kind = cfg.source.kind
     if kind == "sim":
+        from extcal_graph.sim.realism import REALISM_CHOICES, realism_preset
         from extcal_graph.sim.rig import default_rig
         from extcal_graph.sim.session import SimConfig, simulate_session
 
+        name = str(OmegaConf.select(cfg, "sim.realism", default="real"))
+        if name not in REALISM_CHOICES:
+            choices = " or ".join(REALISM_CHOICES)
+            raise ConfigError(
+                None,
+                f"sim.realism={name!r} is not a realism preset",
+                f"set sim.realism={choices} (docs/simulator.md)",
+            )
         rig = default_rig(marker_map, n_cameras=int(cfg.source.cameras), seed=int(cfg.source.seed))
         # Lazy: frames are drawn as they are read (the same frames, by seed), never all held.
-        sim_cfg = SimConfig(n_frames=int(cfg.source.frames), seed=int(cfg.source.seed), lazy=True)
+        sim_cfg = SimConfig(
+            n_frames=int(cfg.source.frames),
+            seed=int(cfg.source.seed),
+            lazy=True,
+            realism=realism_preset(name),
+        )
         session = simulate_session(marker_map, rig, sim_cfg)
-        inputs = {"source": "sim", "seed": int(cfg.source.seed), "cameras": int(cfg.source.cameras)}
+        inputs = {
+            "source": "sim",
+            "seed": int(cfg.source.seed),
+            "cameras": int(cfg.source.cameras),
+            "realism": name,
+        }
         return session.streams, inputs
     from extcal_graph.sources.discover import open_source
 

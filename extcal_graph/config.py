@@ -80,6 +80,13 @@ class WorldSection:
     reference_frame: int | None = MovingConfig.reference_frame
 
 
+@dataclass
+class SimSection:
+    """sim.*: how imperfect the built-in simulated rig (source=sim) is (docs/simulator.md)."""
+
+    realism: str = "real"  # sim.realism.REALISM_CHOICES: ideal | real
+
+
 DetectSection = _section("DetectSection", DetectConfig)
 InitSection = _section("InitSection", InitConfig)
 SolverSection = _section("SolverSection", SolverConfig)
@@ -109,6 +116,7 @@ class Config:
     source: Any = None
     markers: Any = None
     output: Any = None
+    sim: SimSection = field(default_factory=SimSection)
     detect: DetectSection = field(default_factory=DetectSection)
     collect: CollectSection = field(default_factory=CollectSection)
     depth: DepthSection = field(default_factory=DepthSection)

@@ -11,14 +11,25 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
+from honesty_bands import check_honest, normalised_errors
 
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.detect import DetectConfig, detect_tags
+from extcal_graph.geometry import invert_pose, project_points
+from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, SimTruth, default_rig, simulate_session
-from extcal_graph.sim.realism import IDEAL, REAL, realism_preset
+from extcal_graph.sim.observations import REAL_NOISE, ObservationNoise, simulate_observations
+from extcal_graph.sim.realism import (
+    IDEAL,
+    REAL,
+    perturbed_marker_map,
+    realism_preset,
+    true_intrinsics,
+)
 
 HALF = zed2i_1080p().scaled(0.5)
+MAP = box_marker_map()
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +147,77 @@ def test_truth_json_keeps_the_realism(real_session):
     back = SimTruth.from_json(data)
     assert back.realism["name"] == "real"
     assert set(back.realism["stated_intrinsics"]) == set(real_session.truth.intrinsics)
+
+
+# ----------------------------------------------------------------------------- fast simulator
+
+
+def _fast_corner_rms(box, realism, noise, seeds=range(6)) -> float:
+    errors = []
+    for seed in seeds:
+        rig = default_rig(box, 4, seed)
+        true_map = perturbed_marker_map(box, realism, seed).corners_by_id()
+        for ci, cam in enumerate(simulate_observations(box, rig, 1, noise, seed, realism)):
+            intr = true_intrinsics(cam.intrinsics, realism, seed, ci)
+            cfw = invert_pose(rig.camera(cam.name).world_from_cam)
+            f = cam.frames[0]
+            for i, c in zip(f.ids, f.corners_px, strict=True):
+                uv = project_points(intr.K, cfw, true_map[int(i)])
+                errors.append(np.linalg.norm(c - uv, axis=1))
+    return float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
+
+
+def test_fast_simulator_real_levels(box):
+    """REAL_NOISE's corners err like the rendered realistic chain and the webcams (0.21 px);
+    the observations carry the stated intrinsics and depth scaled by stated / true focal."""
+    assert 0.18 <= _fast_corner_rms(box, REAL, REAL_NOISE) <= 0.25
+    assert _fast_corner_rms(box, IDEAL, replace(REAL_NOISE, corner_systematic_px=0.0)) > 0.05
+    rig = default_rig(box, 4, 2)
+    ideal = simulate_observations(box, rig, 1, ObservationNoise(depth_k_per_m=0.0), 2)
+    real = simulate_observations(box, rig, 1, ObservationNoise(depth_k_per_m=0.0), 2, REAL)
+    for ci, (a, b) in enumerate(zip(ideal, real, strict=True)):
+        assert b.intrinsics.to_json() == a.intrinsics.to_json()
+        true = true_intrinsics(a.intrinsics, REAL, 2, ci)
+        # same pixels' depth on the (moved) tag planes: the ratio is stated / true focal, up
+        # to the tags' 0.5 mm / 0.1 deg moves (< 0.1 % of Z at 2-3 m)
+        ratio = np.median(b.frames[0].depth.depth_m) / np.median(a.frames[0].depth.depth_m)
+        assert ratio == pytest.approx(a.intrinsics.fx / true.fx, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_graph_is_honest_under_the_real_detector_levels():
+    """30 rigs, exact intrinsics and map, REAL_NOISE's corners (per-edge systematic, a shared
+    per-camera edge bias, a per-view shift): the reported sigma matches the errors (bands:
+    tests/honesty_bands.py). Measured: RMS(z) 0.91-1.10 per axis, 3-sigma coverage 99.6 %."""
+    zt, zr = [], []
+    for seed in range(30):
+        rig = default_rig(MAP, 4, seed)
+        obs = simulate_observations(MAP, rig, 10, REAL_NOISE, seed)
+        res = calibrate_observations(obs, MAP, CalibrationConfig())
+        t, r = normalised_errors(res.cameras, lambda n, rig=rig: rig.camera(n).world_from_cam)
+        zt.append(t)
+        zr.append(r)
+    check_honest(np.concatenate(zt), "REAL_NOISE, translation")
+    check_honest(np.concatenate(zr), "REAL_NOISE, rotation")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 15 items 1b/3 (h/budget): the graph takes intrinsics and tag placement as "
+    "exact; measured over 30 rigs: NEES 24.6, 3-sigma coverage 89.6 %",
+)
+def test_real_preset_sigmas_cover_the_errors():
+    """Issue 15's criteria on the full `real` preset (true intrinsics 0.2 % / 1 px off the
+    stated ones, tags 0.5 mm / 0.1 deg off the map, REAL_NOISE): 3-sigma coverage >= 97 % of
+    camera-axes and NEES mean in [4.2, 9]."""
+    zs = []
+    for seed in range(30):
+        rig = default_rig(MAP, 4, seed)
+        obs = simulate_observations(MAP, rig, 10, REAL_NOISE, seed, REAL)
+        res = calibrate_observations(obs, MAP, CalibrationConfig())
+        t, r = normalised_errors(res.cameras, lambda n, rig=rig: rig.camera(n).world_from_cam)
+        zs.append(np.hstack([t, r]))
+    z = np.concatenate(zs)
+    assert np.mean(np.abs(z) <= 3.0) >= 0.97
+    assert 4.2 <= np.mean(np.sum(z**2, axis=1)) <= 9.0

@@ -7,7 +7,7 @@ tests the detector. The error model mirrors what the rendered rig shows (docs/si
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,7 +16,10 @@ from extcal_graph.graph.edges import edge_scale, tag_edges
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
+from extcal_graph.sim.realism import IDEAL, Realism, perturbed_marker_map, true_intrinsics
 from extcal_graph.sim.rig import RigSpec
+
+_P_REALISM = 0x5EA1  # the realism draws' own stream: `ideal` sessions draw as before
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,22 @@ class ObservationNoise:
     depth_grid_n: int = 8
     confidence: float = 10.0
     min_facing_cos: float = 0.2  # a tag is seen when its normal faces the camera this much
+    # Errors shared by many corners (0 = none; REAL_NOISE has the measured levels):
+    camera_edge_bias_px: float = 0.0  # per camera: every edge moved outward by one N(0, s) draw
+    view_shift_px: float = 0.0  # per view (camera and frame): all corners shifted, per axis
+
+
+# The corner levels of `sim.realism=real` (docs/simulator.md, "Realism: the fit"): the per-edge
+# systematic level reproduces the rendered realistic chain's corner RMS on the default rig
+# (0.19-0.21 px, that of the real webcams); the per-camera edge bias is that chain's measured
+# shrink (-0.064 +- 0.033 px: RMS 0.072); the per-view shift TagSLAM's shared per-view level
+# (0.02-0.14 px per axis).
+REAL_NOISE = ObservationNoise(
+    corner_systematic_px=0.10,
+    corner_temporal_px=0.03,
+    camera_edge_bias_px=0.07,
+    view_shift_px=0.05,
+)
 
 
 def visible_tags(marker_map: MarkerMap, world_from_cam: np.ndarray, intr, min_cos: float) -> list:
@@ -71,27 +90,57 @@ def corner_errors(
     return out
 
 
+def outward_edge_shift(uv_px: np.ndarray, offset_px: float) -> np.ndarray:
+    """(4, 2) corner moves that push every edge of a tag outward by offset_px (a tag seen too
+    large; < 0: too small), the corners staying the intersections of the moved edges."""
+    n, _ = tag_edges(uv_px)
+    centre = uv_px.mean(axis=0)
+    mids = 0.5 * (uv_px + np.roll(uv_px, -1, axis=0))
+    n = n * np.sign(np.sum(n * (mids - centre), axis=1))[:, None]  # outward normals
+    out = np.empty((4, 2))
+    for c in range(4):
+        A = np.stack([n[(c - 1) % 4], n[c]])
+        out[c] = np.linalg.solve(A, [offset_px, offset_px])
+    return out
+
+
 def simulate_observations(
     marker_map: MarkerMap,
     rig: RigSpec,
     n_frames: int,
     noise: ObservationNoise,
     seed: int,
+    realism: Realism = IDEAL,
 ) -> list[CameraObservations]:
+    """Observations of `rig` looking at `marker_map`'s object, without rendering.
+
+    realism (sim/realism.py): the cameras' true intrinsics and the tags' true placement, drawn
+    as for the rendered session (REAL: 0.2 % focal, 1 px principal point, 0.5 mm / 0.1 deg per
+    tag); the observations carry the stated intrinsics, and depth is scaled by stated / true
+    focal length (stereo Z = f B / d). Pair it with REAL_NOISE for the real detector's levels.
+    """
     rng = np.random.default_rng(seed)
-    cbi = marker_map.corners_by_id()
+    extra = np.random.default_rng(np.random.SeedSequence([int(seed), _P_REALISM]))
+    cbi = perturbed_marker_map(marker_map, realism, seed).corners_by_id()
     planes = tag_planes(cbi)
     out = []
     g = np.linspace(0.1, 0.9, noise.depth_grid_n)
     unit = np.array([(a, b) for b in g for a in g])
-    for cam in rig.cameras:
-        intr = cam.intrinsics
-        K, Kinv = intr.K, np.linalg.inv(intr.K)
+    for ci, cam in enumerate(rig.cameras):
+        intr = cam.intrinsics  # stated: what the observations carry
+        true = true_intrinsics(intr, realism, seed, ci)
+        focal_depth_scale = intr.fx / true.fx
+        true = replace(true, width=intr.width, height=intr.height)
+        K, Kinv = true.K, np.linalg.inv(true.K)
         T = cam.world_from_cam
         cfw = invert_pose(T)
-        vis = visible_tags(marker_map, T, intr, noise.min_facing_cos)
+        vis = [t for t in visible_tags(marker_map, T, intr, noise.min_facing_cos) if t in cbi]
         true_uv = {t: project_points(K, cfw, cbi[t]) for t in vis}
         bias = {t: corner_errors(rng, true_uv[t], noise.corner_systematic_px, noise) for t in vis}
+        if noise.camera_edge_bias_px > 0:
+            shrink = noise.camera_edge_bias_px * extra.standard_normal()
+            for t in vis:
+                bias[t] = bias[t] + outward_edge_shift(true_uv[t], shrink)
         # depth pixels (fixed over frames), their true Z and the detection (position in vis)
         # they lie on
         d_tag, d_uv, d_z, d_det = [], [], [], []
@@ -127,8 +176,10 @@ def simulate_observations(
                 if vis
                 else np.zeros((0, 4, 2))
             )
+            if noise.view_shift_px > 0:
+                corners = corners + noise.view_shift_px * extra.standard_normal(2)
             temporal = rng.normal(0, 1, len(d_z)) * sig * np.sqrt(1 - noise.depth_static_fraction)
-            z = cam.depth_scale * d_z + static + temporal
+            z = cam.depth_scale * focal_depth_scale * d_z + static + temporal
             depth = DepthSamples(
                 d_tag.copy(),
                 d_uv.copy(),

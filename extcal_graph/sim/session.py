@@ -629,7 +629,12 @@ def _as_built(
     cameras = []
     for ci, cam in enumerate(rig.cameras):
         intr = true_intrinsics(cam.intrinsics, real, config.seed, ci)
-        cameras.append(cam if intr is cam.intrinsics else replace(cam, intrinsics=intr))
+        if intr is cam.intrinsics:
+            cameras.append(cam)
+            continue
+        # stereo depth Z = f B / d with the stated f: scaled by stated / true focal length
+        scale = cam.depth_scale * cam.intrinsics.fx / intr.fx
+        cameras.append(replace(cam, intrinsics=intr, depth_scale=float(scale)))
     true_rig = (
         rig
         if all(a is b for a, b in zip(cameras, rig.cameras, strict=True))
@@ -669,7 +674,7 @@ def simulate_session(
             cam_index=ci,
             config=config,
             imager=_Imager.of(view, config, imaging[ci]),
-            depth=_depth_model(view, cam, ci, config, banks) if config.with_depth else None,
+            depth=_depth_model(view, true_cam, ci, config, banks) if config.with_depth else None,
             frame_numbers=numbers,
             stamps_ns=stamps,
             banks=banks,
