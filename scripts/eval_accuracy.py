@@ -8,6 +8,7 @@ sigma) and the summary figures used in docs/accuracy.md.
 
     python3 -m uv run python scripts/eval_accuracy.py --seeds 50 --frames 5
     python3 -m uv run python scripts/eval_accuracy.py --seeds 20 --frames 5 --faults
+    python3 -m uv run python scripts/eval_accuracy.py --seeds 10 --realism real --edge-gamma auto
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 
 from extcal_graph.bench.accuracy import run_seed, summarise
 from extcal_graph.pipeline import PipelineConfig
@@ -27,12 +29,19 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--faults", action="store_true", help="15 %% outlier corners + duplicate id")
     ap.add_argument("--json", help="write all rows and the summary here")
+    ap.add_argument("--realism", choices=["ideal", "real"], default="real", help="sim preset")
+    ap.add_argument(
+        "--edge-gamma", default=None, help="detect.edge_gamma (a number or auto; default: 1.0)"
+    )
     args = ap.parse_args()
     cfg = PipelineConfig()
+    if args.edge_gamma is not None:
+        g = args.edge_gamma if args.edge_gamma == "auto" else float(args.edge_gamma)
+        cfg = replace(cfg, detect=replace(cfg.detect, edge_gamma=g))
     rows = []
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        rows += run_seed(seed, args.frames, args.faults, cfg)
+        rows += run_seed(seed, args.frames, args.faults, cfg, realism=args.realism)
         last = rows[-4:]
         print(
             f"seed {seed}: "

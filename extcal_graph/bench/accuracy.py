@@ -13,15 +13,21 @@ from extcal_graph.sim.faults import inject_outlier_corners
 
 
 def run_seed(
-    seed: int, frames: int, faults: bool, cfg: PipelineConfig, n_cameras: int = 4
+    seed: int,
+    frames: int,
+    faults: bool,
+    cfg: PipelineConfig,
+    n_cameras: int = 4,
+    realism: str = "ideal",
 ) -> list[dict]:
     """Render the default rig for `seed`, calibrate, compare with the truth (one row per camera).
 
-    faults: a spare print of a tag on the floor (duplicate id) and 15 % outlier corners."""
+    faults: a spare print of a tag on the floor (duplicate id) and 15 % outlier corners;
+    realism: the simulator preset (`ideal`: exact truth; `real`: sim/realism.py)."""
     mm = box_marker_map()
     rig = default_rig(mm, n_cameras, seed)
     distractors = (spare_print_distractor(mm, rig, seed=seed),) if faults else ()
-    sess, obs = render_and_observe(mm, rig, frames, seed, cfg, distractors)
+    sess, obs = render_and_observe(mm, rig, frames, seed, cfg, distractors, realism=realism)
     if faults:
         inject_outlier_corners(obs, 0.15, seed)
     _, _, cams = calibrate_and_compare(obs, mm, sess.truth.world_from_cam, cfg)

@@ -19,6 +19,7 @@ from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
 from extcal_graph.sim import Distractor, RigSpec, SimConfig, SimSession, simulate_session
+from extcal_graph.sim.realism import realism_preset
 from extcal_graph.sources.base import CameraStream
 
 
@@ -66,11 +67,17 @@ def render_session(
     frames: int,
     seed: int,
     distractors: Sequence[Distractor] = (),
+    realism: str = "ideal",
 ) -> SimSession:
-    """Render `frames` frames of `rig` around `marker_map` (seeded), with optional distractors."""
-    return simulate_session(
-        marker_map, rig, SimConfig(n_frames=frames, seed=seed, distractors=tuple(distractors))
+    """Render `frames` frames of `rig` around `marker_map` (seeded), with optional distractors,
+    at a realism preset (sim/realism.py: `ideal` exact, `real` a rig as imperfect as real ones)."""
+    cfg = SimConfig(
+        n_frames=frames,
+        seed=seed,
+        distractors=tuple(distractors),
+        realism=realism_preset(realism),
     )
+    return simulate_session(marker_map, rig, cfg)
 
 
 def render_and_observe(
@@ -81,12 +88,13 @@ def render_and_observe(
     cfg: PipelineConfig,
     distractors: Sequence[Distractor] = (),
     streams_of=None,
+    realism: str = "ideal",
 ) -> tuple[SimSession, list[CameraObservations]]:
     """Render `frames` frames of `rig` around `marker_map` and run read + detect on them.
 
     streams_of: optional callable mapping the session's streams to the streams to observe
     (e.g. to hand the detector wrong intrinsics)."""
-    session = render_session(marker_map, rig, frames, seed, distractors)
+    session = render_session(marker_map, rig, frames, seed, distractors, realism)
     streams: Sequence[CameraStream] = session.streams
     if streams_of is not None:
         streams = streams_of(session.streams)

@@ -38,6 +38,7 @@ def write_sim_session(
         "supersample": session.config.supersample,
         "with_depth": session.config.with_depth,
         "color": session.config.color,
+        "realism": session.config.realism.name,
     }
     write_text_atomic(out / TRUTH_FILE, json.dumps(truth, indent=1) + "\n", mode=0o644)
     return out

@@ -4,7 +4,7 @@ usage:
   extcal-graph-sim OUT_DIR [--cameras 4] [--frames 10] [--seed 0] [--marker-map MAP.parquet]
                    [--scale 1.0] [--blur 0.7] [--noise 1.5] [--no-depth] [--color]
                    [--depth-scale-sigma 0] [--jitter-ms J] [--dropped 0] [--distractor]
-                   [--depth-format npy|png] [--overwrite]
+                   [--depth-format npy|png] [--realism ideal|real] [--overwrite]
 
 OUT_DIR gets one folder per camera (camera.json, frames.csv, image/, depth/, confidence/),
 truth.json (true poses, depth scales, clock offsets, true corner pixels) and marker_map.parquet;
@@ -25,6 +25,7 @@ from extcal_graph.errors import ExitCode, InputError
 from extcal_graph.markers import box_marker_map, load_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session, spare_print_distractor
 from extcal_graph.sim.export import write_sim_session
+from extcal_graph.sim.realism import realism_preset
 
 USAGE = __doc__.split("usage:\n", 1)[1].split("\n\n", 1)[0]
 
@@ -57,6 +58,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--dropped", type=float, default=0.0, help="fraction of dropped frames")
     ap.add_argument("--distractor", action="store_true", help="a spare print on the floor")
     ap.add_argument("--depth-format", choices=["npy", "png"], default="npy")
+    ap.add_argument(
+        "--realism",
+        choices=["ideal", "real"],
+        default="ideal",
+        help="real: true intrinsics and tags off the stated ones, a webcam-like image chain "
+        "(replaces --blur and --noise; docs/simulator.md)",
+    )
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
     if args.cameras < 1 or args.frames < 1 or args.scale <= 0:
@@ -92,6 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         dropped_frame_fraction=args.dropped,
         distractors=distractors,
         lazy=True,  # frames are drawn while they are written: bounded memory
+        realism=realism_preset(args.realism),
     )
     t0 = time.perf_counter()
     session = simulate_session(marker_map, rig, config)
