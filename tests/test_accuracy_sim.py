@@ -1,6 +1,10 @@
 """The whole pipeline on the rendered simulator (default rig: 4 ZED 2i at 1080p, 2-3 m from a
 600 mm box, blur and depth noise) against ground truth. The full >= 50-seed figures are in
-docs/accuracy.md (scripts/eval_accuracy.py); here a smaller sweep keeps the suite fast."""
+docs/accuracy.md (scripts/eval_accuracy.py); here a smaller sweep keeps the suite fast.
+
+These test the estimator against exact truth, so the simulator is `ideal` (exact intrinsics and
+map, affine sensor); the `real` preset's figures (docs/accuracy.md, "The realistic simulator")
+are tested in tests/test_sim_realism.py and tests/test_cli.py."""
 
 from __future__ import annotations
 
@@ -16,12 +20,12 @@ SEEDS = range(100, 110)
 
 @pytest.fixture(scope="module")
 def clean_rows():
-    return {s: run_seed(s, 3, False, PipelineConfig()) for s in SEEDS}
+    return {s: run_seed(s, 3, False, PipelineConfig(), realism="ideal") for s in SEEDS}
 
 
 @pytest.fixture(scope="module")
 def faulty_rows():
-    return {s: run_seed(s, 3, True, PipelineConfig()) for s in SEEDS[:4]}
+    return {s: run_seed(s, 3, True, PipelineConfig(), realism="ideal") for s in SEEDS[:4]}
 
 
 def test_every_camera_within_2mm_and_0_05deg(clean_rows):

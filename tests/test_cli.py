@@ -21,9 +21,33 @@ def sim_run(tmp_path_factory, run_cli):
     tmp = tmp_path_factory.mktemp("cli")
     out = tmp / "result.json"
     proc = run_cli(
-        tmp, "source.cameras=3", "source.frames=3", "source.seed=4", f"output.json={out}"
+        tmp,
+        "source.cameras=3",
+        "source.frames=3",
+        "source.seed=4",
+        "sim.realism=ideal",  # the estimator against exact truth
+        f"output.json={out}",
     )
     return proc, out
+
+
+def test_default_realistic_run_passes_with_errors_inside_its_sigmas(tmp_path, run_cli, box_map):
+    """The default run's rig (`sim.realism=real`): true intrinsics and tags off the stated
+    ones, a webcam-like image chain. A good rig passes its gates and every camera lies within
+    3 x its reported sigma of the truth (measured at this commit: 3.9-5.6 mm against sigma
+    norms of 2.3-3.6 mm; the graph does not yet carry the intrinsics' uncertainty, issue 15)."""
+    out = tmp_path / "result.json"
+    args = ("source.cameras=3", "source.frames=3", "source.seed=4", "output.html=false")
+    proc = run_cli(tmp_path, *args, f"output.json={out}")
+    assert proc.code == 0, proc.err[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["inputs"]["realism"] == "real" and doc["all_passed"] is True
+    rig = default_rig(box_map, 3, 4)  # the poses do not depend on the realism
+    for name, cam in doc["cameras"].items():
+        rot, trans = pose_error(np.array(cam["world_from_cam"]), rig.camera(name).world_from_cam)
+        sigma_mm = float(np.linalg.norm(cam["sigma_trans_mm"]))
+        assert trans * 1e3 < 3.0 * sigma_mm, (name, trans * 1e3, sigma_mm)
+        assert trans > 5e-4  # not the exact rig: 0.5 mm is below every realistic error here
 
 
 def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
