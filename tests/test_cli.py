@@ -121,6 +121,14 @@ def test_an_unknown_model_choice_is_a_usage_error(tmp_path, override, key, run_c
     assert not out.exists()
 
 
+def test_an_unknown_sim_realism_is_a_usage_error(tmp_path, run_cli):
+    out = tmp_path / "r.json"
+    proc = run_cli(tmp_path, "sim.realism=perfect", f"output.json={out}")
+    assert proc.code == 2
+    assert "sim.realism='perfect'" in proc.err and "ideal or real" in proc.err
+    assert "Traceback" not in proc.err and not out.exists()
+
+
 def test_multirun_with_the_joblib_launcher(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "extcal_graph.cli", "-m", "hydra/launcher=joblib",
