@@ -19,6 +19,7 @@ from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, SimTruth, default_rig, simulate_session
+from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 from extcal_graph.sim.observations import REAL_NOISE, ObservationNoise, simulate_observations
 from extcal_graph.sim.realism import (
     IDEAL,
@@ -221,3 +222,24 @@ def test_real_preset_sigmas_cover_the_errors():
     z = np.concatenate(zs)
     assert np.mean(np.abs(z) <= 3.0) >= 0.97
     assert 4.2 <= np.mean(np.sum(z**2, axis=1)) <= 9.0
+
+
+def test_moving_target_projects_through_the_true_intrinsics():
+    board = grid_board_map()
+    rig = ring_rig(3, 4)
+    ideal, truth = simulate_moving_target(board, rig, 6, 4, corner_sigma_px=0.0)
+    real, _ = simulate_moving_target(board, rig, 6, 4, corner_sigma_px=0.0, realism=REAL)
+    moved = 0.0
+    for ci, (a, b) in enumerate(zip(ideal, real, strict=True)):
+        assert b.intrinsics.to_json() == a.intrinsics.to_json()  # the stated ones
+        true = true_intrinsics(a.intrinsics, REAL, 4, ci)
+        Ks, Kt = a.intrinsics.K, true.K
+        for fa, fb in zip(a.frames, b.frames, strict=True):
+            np.testing.assert_array_equal(fa.ids, fb.ids)
+            # the same ray through the stated and the true camera matrix
+            px = fa.corners_px.reshape(-1, 2)
+            uv = (Kt @ np.linalg.inv(Ks) @ np.column_stack([px, np.ones(len(px))]).T).T
+            np.testing.assert_allclose(uv[:, :2], fb.corners_px.reshape(-1, 2), atol=1e-6)
+            if len(fa.ids):
+                moved = max(moved, float(np.max(np.abs(fb.corners_px - fa.corners_px))))
+    assert moved > 0.5  # 0.2 % of fx and 1 px of principal point move the corners

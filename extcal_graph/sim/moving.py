@@ -18,6 +18,7 @@ from extcal_graph.geometry import (
 )
 from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face, tag_normal
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
+from extcal_graph.sim.realism import IDEAL, Realism, true_camera
 from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
 
 
@@ -76,6 +77,7 @@ def simulate_moving_target(
     depth_k_per_m: float | None = None,
     floor: tuple[np.ndarray, float] | None = None,
     chessboard_sigma_px: float | None = None,
+    realism: Realism = IDEAL,
 ) -> tuple[list[CameraObservations], MovingTruth]:
     """The target waved through the volume around (0, 0, 1.2): random position, its printed side
     turned towards a random azimuth (so different camera subsets see each frame). With
@@ -87,7 +89,9 @@ def simulate_moving_target(
     A map with ChArUco boards also yields their chessboard corners (FrameObservation
     chessboard_ids/_px, noise chessboard_sigma_px, default corner_sigma_px) in views that see
     tags, facing the camera and inside the image. A planar map whose printed side is not +z
-    (OpenCV boards: -z) is turned so that its printed side takes the place of +z."""
+    (OpenCV boards: -z) is turned so that its printed side takes the place of +z. realism
+    (sim/realism.py): the cameras project through their true intrinsics (REAL: drawn as for
+    the rendered session) while the observations carry the stated ones."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3A7]))
     ref = rig.cameras[0]
     ref_from_world = invert_pose(ref.world_from_cam)
@@ -101,6 +105,7 @@ def simulate_moving_target(
     align = _printed_side_to_z(pts_target)
     poses = []
     frames = {c.name: [] for c in rig.cameras}
+    true_cams = [true_camera(c, realism, seed, i) for i, c in enumerate(rig.cameras)]
     for k in range(n_frames):
         pos = np.array([0.0, 0.0, 1.2]) + rng.uniform(-volume_m / 2, volume_m / 2, 3)
         az = rng.uniform(0, 2 * np.pi)
@@ -118,7 +123,7 @@ def simulate_moving_target(
         poses.append(world_from_target)
         pts_world = transform_points(world_from_target, pts_target.reshape(-1, 3)).reshape(-1, 4, 3)
         chess_world = transform_points(world_from_target, chess_target)
-        for cam in rig.cameras:
+        for cam in true_cams:
             frames[cam.name].append(
                 _view(
                     cam,
@@ -152,7 +157,7 @@ def simulate_moving_target(
     if floor is not None:
         up_w, offset = np.asarray(floor[0], dtype=float), float(floor[1])
         k_m = depth_k_per_m if depth_k_per_m is not None else 0.001
-        for cam, o in zip(rig.cameras, obs, strict=True):
+        for cam, o in zip(true_cams, obs, strict=True):
             best = max(range(n_frames), key=lambda i: (len(o.frames[i].ids), -i))
             o.verify_frame_index = o.frames[best].frame_index
             o.verify_depth_m = _floor_depth_map(

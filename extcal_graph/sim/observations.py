@@ -7,7 +7,7 @@ tests the detector. The error model mirrors what the rendered rig shows (docs/si
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from extcal_graph.graph.edges import edge_scale, tag_edges
 from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
-from extcal_graph.sim.realism import IDEAL, Realism, perturbed_marker_map, true_intrinsics
+from extcal_graph.sim.realism import IDEAL, Realism, perturbed_marker_map, true_camera
 from extcal_graph.sim.rig import RigSpec
 
 _P_REALISM = 0x5EA1  # the realism draws' own stream: `ideal` sessions draw as before
@@ -128,10 +128,8 @@ def simulate_observations(
     unit = np.array([(a, b) for b in g for a in g])
     for ci, cam in enumerate(rig.cameras):
         intr = cam.intrinsics  # stated: what the observations carry
-        true = true_intrinsics(intr, realism, seed, ci)
-        focal_depth_scale = intr.fx / true.fx
-        true = replace(true, width=intr.width, height=intr.height)
-        K, Kinv = true.K, np.linalg.inv(true.K)
+        true_cam = true_camera(cam, realism, seed, ci)  # projects; its depth scale
+        K, Kinv = true_cam.intrinsics.K, np.linalg.inv(true_cam.intrinsics.K)
         T = cam.world_from_cam
         cfw = invert_pose(T)
         vis = [t for t in visible_tags(marker_map, T, intr, noise.min_facing_cos) if t in cbi]
@@ -179,7 +177,7 @@ def simulate_observations(
             if noise.view_shift_px > 0:
                 corners = corners + noise.view_shift_px * extra.standard_normal(2)
             temporal = rng.normal(0, 1, len(d_z)) * sig * np.sqrt(1 - noise.depth_static_fraction)
-            z = cam.depth_scale * focal_depth_scale * d_z + static + temporal
+            z = true_cam.depth_scale * d_z + static + temporal
             depth = DepthSamples(
                 d_tag.copy(),
                 d_uv.copy(),

@@ -19,6 +19,7 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import rodrigues
 from extcal_graph.markers import MarkerFace, MarkerMap
+from extcal_graph.sim.rig import SimCamera
 
 REALISM_CHOICES = ("ideal", "real")
 # SeedSequence purposes of the realism draws (session.py uses 1-5).
@@ -113,6 +114,16 @@ def true_intrinsics(
         cy=stated.cy + float(dc[1]),
         distortion=np.asarray(stated.distortion, dtype=float).copy(),
     )
+
+
+def true_camera(cam: SimCamera, realism: Realism, seed: int, cam_index: int) -> SimCamera:
+    """The camera as it really is: `cam` itself for `ideal`; else its true intrinsics and a
+    depth scale times stated / true fx (stereo Z = f B / d, computed with the stated f)."""
+    intr = true_intrinsics(cam.intrinsics, realism, seed, cam_index)
+    if intr is cam.intrinsics:
+        return cam
+    scale = cam.depth_scale * cam.intrinsics.fx / intr.fx
+    return replace(cam, intrinsics=intr, depth_scale=float(scale))
 
 
 def camera_imaging(

@@ -28,7 +28,7 @@ from extcal_graph.sim.realism import (
     encode_light,
     noise_sigma_grey,
     perturbed_marker_map,
-    true_intrinsics,
+    true_camera,
 )
 from extcal_graph.sim.render import (
     Distractor,
@@ -626,15 +626,7 @@ def _as_built(
     map and the rig themselves) and every camera's image chain."""
     real = config.realism
     true_map = perturbed_marker_map(marker_map, real, config.seed)
-    cameras = []
-    for ci, cam in enumerate(rig.cameras):
-        intr = true_intrinsics(cam.intrinsics, real, config.seed, ci)
-        if intr is cam.intrinsics:
-            cameras.append(cam)
-            continue
-        # stereo depth Z = f B / d with the stated f: scaled by stated / true focal length
-        scale = cam.depth_scale * cam.intrinsics.fx / intr.fx
-        cameras.append(replace(cam, intrinsics=intr, depth_scale=float(scale)))
+    cameras = [true_camera(cam, real, config.seed, ci) for ci, cam in enumerate(rig.cameras)]
     true_rig = (
         rig
         if all(a is b for a, b in zip(cameras, rig.cameras, strict=True))
