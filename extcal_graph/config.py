@@ -27,6 +27,7 @@ from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
 from extcal_graph.graph.folds import ValidateConfig
 from extcal_graph.graph.initialise import InitConfig
+from extcal_graph.graph.motion import MotionConfig
 from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig
@@ -183,6 +184,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
     g = _values(cfg, "ground")
     floor = _build(FloorConfig, g.pop("floor") or {}, "ground.floor")
     moving_target = bool(target.pop("moving"))
+    target["motion"] = _build(MotionConfig, target.pop("motion") or {}, "target.motion")
     moving = _build(
         MovingConfig,
         {

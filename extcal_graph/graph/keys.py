@@ -7,6 +7,7 @@ graph.refine_tag_poses) one for the whole recording (epoch 0).
 - world_from_cam(i): Pose3 of camera i
 - target_from_world(target, epoch): Pose3 of a target at an epoch
 - depth_scale(i): double, camera i's depth scale
+- time_offset_ms(i): double, camera i's clock offset in ms (target.motion, graph/motion.py)
 - FLOOR: OrientedPlane3, the floor in the world frame (moving target, ground.auto_align)
 - map_point(j), tag_corner_point(tag, corner), chessboard_point(id): Point3 held by tight
   priors (in the target's frame), so the fast projection factors can be used
@@ -26,6 +27,7 @@ _F = gtsam.symbol_shorthand.F
 _L = gtsam.symbol_shorthand.L
 _P = gtsam.symbol_shorthand.P
 _Q = gtsam.symbol_shorthand.Q
+_D = gtsam.symbol_shorthand.D
 
 FLOOR = _F(0)
 
@@ -45,6 +47,11 @@ def tag_target(tag_id: int) -> int:
 
 def depth_scale(cam: int) -> int:
     return _S(cam)
+
+
+def time_offset_ms(cam: int) -> int:
+    """Camera i's clock offset (ms): its exposures are at recorded time + offset."""
+    return _D(cam)
 
 
 def map_point(index: int) -> int:

@@ -25,7 +25,7 @@ import numpy as np
 
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
-from extcal_graph.graph import keys
+from extcal_graph.graph import keys, motion
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
@@ -45,6 +45,7 @@ from extcal_graph.graph.factors import (
 from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.measurements import tag_planes
+from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.graph.view_noise import (
@@ -78,6 +79,7 @@ class MovingConfig:
     #                              on the static tags (when there are static tags)
     use_chessboard: bool = True  # ChArUco chessboard corners as extra points, where detected
     chessboard_sigma_px: float = 0.3  # prior; re-estimated from residuals as its own level
+    motion: MotionConfig = field(default_factory=MotionConfig)  # time offsets, target motion
     noise: NoiseConfig = field(default_factory=NoiseConfig)  # corner_sigma_px (prior), its
     #   floor, huber_k, corner_model, edge_length_exponent, the depth sigma model
     graph: GraphConfig = field(default_factory=GraphConfig)  # use_depth, depth_scale_sigma
@@ -98,6 +100,8 @@ class View:
     chess_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     chess_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # kept, (P, 2)
     sigma_scale: float = 1.0  # per-view shared errors: factor on its rows' sigmas (view_noise)
+    time_ns: int = 0  # the frame's recorded (exposure) time
+    target_at_exposure: np.ndarray | None = None  # target.motion: target_from_world at time_ns
 
 
 @dataclass
@@ -128,9 +132,13 @@ class MovingReport:
     chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
     edge_sigma_px: dict | None = None  # corner_model=edges: offset / angle levels at 100 px
     view_noise: dict | None = None  # camera -> per-view shared error levels (view_noise.py)
+    time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion (JSON:
+    #   report/motion_json.py)
 
     def to_json(self) -> dict:
-        return self.__dict__.copy()
+        out = self.__dict__.copy()
+        out.pop("time_offsets")
+        return out
 
 
 def _view_pose(ids, corners_px, corners_by_id, K, inlier_px):
@@ -278,8 +286,18 @@ def calibrate_moving(
                 depth = f.depth.select(sel) if sel.any() else None
             views.append(
                 View(
-                    ci, int(fi), k, T, ids, cp, keep, depth, chess_ids=chess_ids, chess_px=chess_px
-                )
+                    ci,
+                    int(fi),
+                    k,
+                    T,
+                    ids,
+                    cp,
+                    keep,
+                    depth,
+                    chess_ids=chess_ids,
+                    chess_px=chess_px,
+                    time_ns=int(f.timestamp_ns),
+                )  # fmt: skip
             )
     timings["view_pnp"] = time.perf_counter() - t_start
 
@@ -361,6 +379,15 @@ def calibrate_moving(
         target_from_world = {k: T @ world_from_target for k, T in target_from_world.items()}
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
+    motion_state = (
+        MotionState(
+            cfg.motion,
+            Timeline.from_slots(sync.slot_times_ns, sync.period_ns, ref),
+            {ci: 0.0 for ci in sorted(world_from_cam)},
+        )
+        if cfg.motion.model == "interpolate"
+        else None
+    )
     sigma = cfg.noise.corner_sigma_px
     chess_sigma = cfg.chessboard_sigma_px
     # edge model: one level per kind, the corner prior spread over the two line parameters
@@ -393,6 +420,7 @@ def calibrate_moving(
             chess_sigma,
             edge_sigma,
             cfg.noise.edge_length_exponent,
+            motion_state,
         )
         _add_static_tags(
             graph,
@@ -426,6 +454,12 @@ def calibrate_moving(
         world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
         target_from_world = _poses(values, keys.moving_target, target_from_world)
         tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
+        if motion_state is not None:
+            motion_state.update(values)
+            for v in views:
+                v.target_at_exposure = motion_state.target_at(
+                    v.set_index, v.cam, v.time_ns, target_from_world
+                )
         depth_scale = {ci: values.atDouble(keys.depth_scale(ci)) for ci in world_from_cam
                        if values.exists(keys.depth_scale(ci))}  # fmt: skip
         if has_depth and pass_ == 0:
@@ -476,6 +510,7 @@ def calibrate_moving(
             kind_e = np.concatenate([np.zeros(0, int)] + [e.kind for e, _, _ in ve])
         n_obs = (r.size if unit_e is None else len(unit_e)) + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
+        n_par += len(motion_state.offsets_ms) - 1 if motion_state is not None else 0
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
         sigma = _level(r, dof, cfg.noise.corner_sigma_floor_px)
@@ -494,6 +529,14 @@ def calibrate_moving(
     t0 = time.perf_counter()
     marginals, marg_fail = camera_marginals(graph, values, sorted(world_from_cam))
     failures.update(marg_fail)
+    time_offsets = []
+    if motion_state is not None:
+        moved = {}
+        for v in views:
+            moved[v.cam] = moved.get(v.cam, 0) + (v.target_at_exposure is not None)
+        time_offsets = motion.offset_estimates(
+            graph, values, names, sorted(world_from_cam), ref, moved
+        )
     if on_solved is not None:
         on_solved(graph, values)
     timings["marginals"] = time.perf_counter() - t0
@@ -573,6 +616,7 @@ def calibrate_moving(
             {"offset": edge_sigma[OFFSET], "angle": edge_sigma[ANGLE]} if edge_sigma else None
         ),
         view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
+        time_offsets=time_offsets,
     )
     noise = {
         "corner_sigma_px": sigma,
@@ -609,11 +653,20 @@ def _build(
     chess_sigma=None,
     edge_sigma=None,
     edge_length_exponent=0.5,
+    motion_state: MotionState | None = None,
 ):
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for ci, T in world_from_cam.items():
         values.insert(keys.world_from_cam(ci), pose3(T))
+    if motion_state is not None:
+        motion_state.add_offsets(graph, values)
+
+    def view_motion(v: View):  # target.motion: the view at its own exposure time, or None
+        if motion_state is None:
+            return None
+        return motion_state.view(v.set_index, v.cam, v.time_ns, target_from_world.__contains__)
+
     # the gauge: the reference camera, or the target at the reference frame, held in place
     anchor_key, anchor_pose = (
         (keys.world_from_cam(ref), world_from_cam[ref])
@@ -634,12 +687,26 @@ def _build(
             continue
         noise = projection_noise(sigma * v.sigma_scale, huber_k)
         o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
+        vm = view_motion(v)
         if edge_sigma is not None:
             e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
                                   edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
-                graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
+                graph.add(
+                    make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber")
+                    if vm is None
+                    else motion.edge_factor(K, e, sig, huber_k, x_key, vm)
+                )
+            continue
+        if vm is not None:
+            pts = [corners_by_id[int(t)][kk] for t, kk in zip(v.ids, v.corner_keep, strict=True)]
+            graph.add(
+                motion.point_factor(
+                    cams[v.cam].intrinsics.K, np.concatenate(pts), v.corners_px[v.corner_keep],
+                    sigma * v.sigma_scale, huber_k, x_key, vm,
+                )
+            )  # fmt: skip
             continue
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
@@ -657,6 +724,16 @@ def _build(
         if v.set_index not in target_from_world or not len(v.chess_ids) or not chess_sigma:
             continue
         chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
+        vm = view_motion(v)
+        if vm is not None:
+            pts = np.stack([chess_by_id[int(pid)] for pid in v.chess_ids])
+            graph.add(
+                motion.point_factor(
+                    cams[v.cam].intrinsics.K, pts, v.chess_px, chess_sigma * v.sigma_scale,
+                    huber_k, keys.world_from_cam(v.cam), vm,
+                )
+            )  # fmt: skip
+            continue
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = keys.chessboard_point(pid)
             if not values.exists(key):
@@ -726,7 +803,7 @@ def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
 
 def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, length_exponent):
     """(the view's edge rows, its target_from_cam, K) at the current poses."""
-    T = target_from_world[v.set_index] @ world_from_cam[v.cam]
+    T = _target_pose(v, target_from_world) @ world_from_cam[v.cam]
     K = cams[v.cam].intrinsics.K
     return (
         view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent),
@@ -777,7 +854,7 @@ def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
 def _chess_residuals(v: View, K, world_from_cam, target_from_world, chess_by_id) -> np.ndarray:
     if not len(v.chess_ids) or v.set_index not in target_from_world:
         return np.zeros((0, 2))
-    cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
+    cam_from_target = invert_pose(_target_pose(v, target_from_world) @ world_from_cam[v.cam])
     obj = np.stack([chess_by_id[int(i)] for i in v.chess_ids])
     return v.chess_px - project_points(K, cam_from_target, obj)
 
@@ -785,12 +862,21 @@ def _chess_residuals(v: View, K, world_from_cam, target_from_world, chess_by_id)
 def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id) -> np.ndarray:
     if v.set_index not in target_from_world or v.cam not in world_from_cam:
         return np.zeros((0, 2))
-    cam_from_target = invert_pose(target_from_world[v.set_index] @ world_from_cam[v.cam])
+    cam_from_target = invert_pose(_target_pose(v, target_from_world) @ world_from_cam[v.cam])
     out = [
         v.corners_px[i][keep] - project_points(K, cam_from_target, corners_by_id[int(tid)][keep])
         for i, (tid, keep) in enumerate(zip(v.ids, v.corner_keep, strict=True))
     ]
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _target_pose(v: View, target_from_world: dict[int, np.ndarray]) -> np.ndarray:
+    """target_from_world at the view's exposure (target.motion) or its set's pose."""
+    return (
+        v.target_at_exposure
+        if v.target_at_exposure is not None
+        else (target_from_world[v.set_index])
+    )
 
 
 def _anchor_set(reference_frame, sync, cams, ref, target_from_world) -> int | None:

@@ -4,7 +4,8 @@ No rendering (the rendered simulator covers the detector); ground truth returned
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +44,8 @@ class MovingTruth:
     reference_camera: str
     floor_up: np.ndarray | None = None  # with a floor: {x : floor_up . x = floor_offset_m} in
     floor_offset_m: float | None = None  # the world (the reference camera), floor_up upwards
+    exposure_offset_ns: dict[str, int] = field(default_factory=dict)  # per camera: exposure =
+    #   frame k's nominal time k * period + this (its recorded timestamp does not show it)
 
 
 def ring_rig(
@@ -76,6 +79,8 @@ def simulate_moving_target(
     depth_k_per_m: float | None = None,
     floor: tuple[np.ndarray, float] | None = None,
     chessboard_sigma_px: float | None = None,
+    motion_hz: float | None = None,
+    exposure_offset_ns: Mapping[str, int] | None = None,
 ) -> tuple[list[CameraObservations], MovingTruth]:
     """The target waved through the volume around (0, 0, 1.2): random position, its printed side
     turned towards a random azimuth (so different camera subsets see each frame). With
@@ -87,7 +92,14 @@ def simulate_moving_target(
     A map with ChArUco boards also yields their chessboard corners (FrameObservation
     chessboard_ids/_px, noise chessboard_sigma_px, default corner_sigma_px) in views that see
     tags, facing the camera and inside the image. A planar map whose printed side is not +z
-    (OpenCV boards: -z) is turned so that its printed side takes the place of +z."""
+    (OpenCV boards: -z) is turned so that its printed side takes the place of +z.
+
+    motion_hz: the target moves smoothly instead (`smooth_target_pose`: its position, tilt and
+    roll oscillate at about this frequency, its printed side turns twice round the rig over the
+    recording); frame k of a camera is exposed at k * frame_period_ns +
+    exposure_offset_ns[camera] and sees the target at that time, while its timestamp stays
+    time_offset_ns + k * frame_period_ns (an unrecorded exposure offset). truth.world_from_target
+    holds the poses at the nominal times k * frame_period_ns."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x3A7]))
     ref = rig.cameras[0]
     ref_from_world = invert_pose(ref.world_from_cam)
@@ -99,9 +111,33 @@ def simulate_moving_target(
     chess_target = np.stack([chess[i] for i in chess_ids]) if chess else np.zeros((0, 3))
     chess_sigma = corner_sigma_px if chessboard_sigma_px is None else chessboard_sigma_px
     align = _printed_side_to_z(pts_target)
+    offsets = {c.name: int((exposure_offset_ns or {}).get(c.name, 0)) for c in rig.cameras}
+    if motion_hz is None and any(offsets.values()):
+        raise ValueError("exposure_offset_ns needs a smooth motion (motion_hz)")
+    smooth = None
+    if motion_hz is not None:
+        duration_s = n_frames * frame_period_ns / 1e9
+        smooth = _smooth_trajectory(seed, float(motion_hz), duration_s, volume_m, align)
     poses = []
     frames = {c.name: [] for c in rig.cameras}
     for k in range(n_frames):
+        if smooth is not None:
+            t_s = k * frame_period_ns / 1e9
+            poses.append(smooth(t_s))
+            for cam in rig.cameras:
+                pose = smooth(t_s + offsets[cam.name] / 1e9)
+                pts_world = transform_points(pose, pts_target.reshape(-1, 3)).reshape(-1, 4, 3)
+                n_world = pose[:3, :3] @ (align.T[:, 2] if align is not None else np.eye(3)[:, 2])
+                frames[cam.name].append(
+                    _view(cam, pts_world, n_world, ids_all, k, rng, corner_sigma_px,
+                          min_facing_cos, frame_period_ns, depth_k_per_m)
+                )  # fmt: skip
+                if len(chess_ids) and len(frames[cam.name][-1].ids):
+                    _add_chessboard(
+                        frames[cam.name][-1], cam, transform_points(pose, chess_target),
+                        chess_ids, n_world, rng, chess_sigma, min_facing_cos,
+                    )  # fmt: skip
+            continue
         pos = np.array([0.0, 0.0, 1.2]) + rng.uniform(-volume_m / 2, volume_m / 2, 3)
         az = rng.uniform(0, 2 * np.pi)
         z_out = np.array([np.cos(az), np.sin(az), rng.uniform(-0.3, 0.3)])
@@ -148,6 +184,7 @@ def simulate_moving_target(
         {c.name: ref_from_world @ c.world_from_cam for c in rig.cameras},
         [ref_from_world @ p for p in poses],
         ref.name,
+        exposure_offset_ns=offsets,
     )
     if floor is not None:
         up_w, offset = np.asarray(floor[0], dtype=float), float(floor[1])
@@ -162,6 +199,35 @@ def simulate_moving_target(
         truth.floor_up = ref_from_world[:3, :3] @ up_w
         truth.floor_offset_m = float(offset - up_w @ ref.world_from_cam[:3, 3])
     return obs, truth
+
+
+def _smooth_trajectory(seed: int, hz: float, duration_s: float, volume_m: float, align):
+    """world_from_target(t) of a smoothly waved target: position, tilt and roll as sums of
+    two sinusoids near `hz` (random phases, seeded), the printed side's azimuth turning twice
+    round the rig over duration_s."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E0]))
+    f = hz * rng.uniform(0.7, 1.3, (5, 2))
+    ph = rng.uniform(0, 2 * np.pi, (5, 2))
+    az0 = rng.uniform(0, 2 * np.pi)
+    w_az = 2 * 2 * np.pi / max(duration_s, 1e-9)
+
+    def wave(i: int, t: float) -> float:
+        return 0.5 * float(np.sum(np.sin(2 * np.pi * f[i] * t + ph[i])))
+
+    def pose(t: float) -> np.ndarray:
+        pos = np.array([0.0, 0.0, 1.2]) + volume_m / 2 * np.array([wave(i, t) for i in range(3)])
+        az = az0 + w_az * t
+        z_out = np.array([np.cos(az), np.sin(az), 0.3 * wave(3, t)])
+        z_out /= np.linalg.norm(z_out)
+        x = np.cross([0.0, 0.0, 1.0], z_out)
+        x /= np.linalg.norm(x)
+        y = np.cross(z_out, x)
+        R = np.column_stack([x, y, z_out]) @ rodrigues(np.array([0, 0, 0.3 * wave(4, t)]))
+        if align is not None:
+            R = R @ align
+        return make_pose(R, pos)
+
+    return pose
 
 
 def _floor_depth_map(cam: SimCamera, up_w, offset, world_from_target, pts_target, k, rng):
