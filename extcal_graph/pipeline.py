@@ -25,6 +25,7 @@ from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.progress import stage
 from extcal_graph.report.folds_json import folds_json
+from extcal_graph.report.motion_json import time_offsets_json
 from extcal_graph.sources.base import CameraStream
 
 log = logging.getLogger(__name__)
@@ -179,6 +180,8 @@ def _calibrate_moving_target(
         result = honest_result(result, folds)
     result, world, ground = finish_moving_ground(result, floor)
     more = {"moving_target": moving.to_json()}
+    if moving.time_offsets:  # target.motion
+        more["moving_target"]["time_offsets"] = time_offsets_json(moving.time_offsets)
     if folds is not None:
         more["validate"] = folds_json(folds)
     if cfg.ground.auto_align:
