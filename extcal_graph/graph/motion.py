@@ -18,7 +18,7 @@ derivatives, right perturbations), checked numerically in tests/test_motion.py.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -102,27 +102,51 @@ class ViewMotion:
         return (self.time_ms + offset_ms - self.epoch_ms) / span, 1.0 / span
 
 
-def view_motion(
+def _nearest(epoch_ms: np.ndarray, candidates: list[int], t: float) -> int | None:
+    return min(candidates, key=lambda n: (abs(epoch_ms[n] - t), n)) if candidates else None
+
+
+def plan_views(
     timeline: Timeline,
-    set_index: int,
-    cam: int,
-    time_ns: int,
-    offset_ms: float,
-    has_pose: Callable[[int], bool],
+    views: list[tuple[int, int, int]],
+    offsets_ms: Mapping[int, float],
     max_gap_frames: float,
-) -> ViewMotion:
-    """The view's interpolation: towards the neighbour on the side of its exposure time
-    (recorded + offset), the other side if that one has no target pose or is too far."""
-    t = timeline.ms(time_ns)
-    tau = float(timeline.epoch_ms[set_index])
-    after = t + offset_ms >= tau
+) -> dict[tuple[int, int], ViewMotion]:
+    """(cam, set) -> the interpolation of each view (set, cam, recorded time ns).
+
+    A view's exposure t = recorded + offset is predicted from the epoch nearest to t (its own
+    set or, with a large offset, a neighbouring one) and the next epoch on t's side (the other
+    side when there is none: extrapolation), both within max_gap_frames periods. Only epochs
+    that are some view's nearest are used, so every epoch in the graph has a view with weight
+    (1 - |s|) >= ~1/2 on it (an epoch touched only at s ~ 0 or s ~ 1 would be indeterminate).
+    A view without a usable pair, or exposed further than that from its own set's epoch, keeps
+    its own set's pose (neighbour None)."""
+    epoch_ms = timeline.epoch_ms
     gap = max_gap_frames * timeline.period_ms
-    for n in (set_index + 1, set_index - 1) if after else (set_index - 1, set_index + 1):
-        if 0 <= n < len(timeline.epoch_ms) and has_pose(n):
-            tn = float(timeline.epoch_ms[n])
-            if 0 < abs(tn - tau) <= gap:
-                return ViewMotion(set_index, n, cam, t, tau, tn)
-    return ViewMotion(set_index, None, cam, t, tau)
+    own = sorted({k for k, _, _ in views})
+    times = {(c, k): timeline.ms(t) for k, c, t in views}
+
+    def near(t: float, pool: list[int]) -> list[int]:
+        return [n for n in pool if abs(epoch_ms[n] - t) <= gap]
+
+    nearest = {}
+    for (c, k), t in times.items():
+        e = t + offsets_ms.get(c, 0.0)
+        far = abs(e - epoch_ms[k]) > gap
+        nearest[(c, k)] = None if far else _nearest(epoch_ms, near(e, own), e)
+    anchors = sorted({a for a in nearest.values() if a is not None})
+    out = {}
+    for (c, k), t in times.items():
+        e = t + offsets_ms.get(c, 0.0)
+        a = nearest[(c, k)]
+        pool = [n for n in near(epoch_ms[a], anchors) if n != a] if a is not None else []
+        side = [n for n in pool if (epoch_ms[n] - epoch_ms[a]) * (e - epoch_ms[a]) > 0]
+        b = _nearest(epoch_ms, side or pool, float(epoch_ms[a]) if a is not None else e)
+        if a is None or b is None:
+            out[(c, k)] = ViewMotion(k, None, c, t, float(epoch_ms[k]))
+        else:
+            out[(c, k)] = ViewMotion(a, b, c, t, float(epoch_ms[a]), float(epoch_ms[b]))
+    return out
 
 
 def interpolate(
@@ -299,21 +323,17 @@ class MotionState:
     cfg: MotionConfig
     timeline: Timeline
     offsets_ms: dict[int, float]
+    chosen: dict[tuple[int, int], ViewMotion] = field(default_factory=dict)  # (cam, set) ->
+    #   the interpolation of the graph last built (plan)
 
-    def view(
-        self, set_index: int, cam: int, time_ns: int, has_pose: Callable[[int], bool]
-    ) -> ViewMotion | None:
-        """The view's interpolation, or None when it has no neighbour (its set's pose)."""
-        vm = view_motion(
-            self.timeline,
-            set_index,
-            cam,
-            time_ns,
-            self.offsets_ms.get(cam, 0.0),
-            has_pose,
-            self.cfg.max_gap_frames,
-        )
-        return vm if vm.neighbour is not None else None
+    def plan(self, views: list[tuple[int, int, int]]) -> None:
+        """Choose every view's interpolation (set, cam, recorded ns) for the next graph."""
+        self.chosen = plan_views(self.timeline, views, self.offsets_ms, self.cfg.max_gap_frames)
+
+    def view(self, set_index: int, cam: int) -> ViewMotion | None:
+        """The view's interpolation, or None when it has none (its set's pose)."""
+        vm = self.chosen.get((cam, set_index))
+        return vm if vm is not None and vm.neighbour is not None else None
 
     def add_offsets(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
         add_offsets(
@@ -328,10 +348,11 @@ class MotionState:
                 self.offsets_ms[ci] = float(values.atDouble(keys.time_offset_ms(ci)))
 
     def target_at(
-        self, set_index: int, cam: int, time_ns: int, poses: Mapping[int, np.ndarray]
+        self, set_index: int, cam: int, poses: Mapping[int, np.ndarray]
     ) -> np.ndarray | None:
-        """target_from_world at the view's exposure (None: its set's pose)."""
-        vm = self.view(set_index, cam, time_ns, poses.__contains__)
-        if vm is None or set_index not in poses:
+        """target_from_world at the view's exposure under the solved graph's interpolation
+        (None: the view used its set's pose)."""
+        vm = self.view(set_index, cam)
+        if vm is None or vm.epoch not in poses or vm.neighbour not in poses:
             return None
         return target_at_exposure(vm, poses, self.offsets_ms.get(cam, 0.0))

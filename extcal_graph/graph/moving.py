@@ -457,9 +457,7 @@ def calibrate_moving(
         if motion_state is not None:
             motion_state.update(values)
             for v in views:
-                v.target_at_exposure = motion_state.target_at(
-                    v.set_index, v.cam, v.time_ns, target_from_world
-                )
+                v.target_at_exposure = motion_state.target_at(v.set_index, v.cam, target_from_world)
         depth_scale = {ci: values.atDouble(keys.depth_scale(ci)) for ci in world_from_cam
                        if values.exists(keys.depth_scale(ci))}  # fmt: skip
         if has_depth and pass_ == 0:
@@ -661,11 +659,12 @@ def _build(
         values.insert(keys.world_from_cam(ci), pose3(T))
     if motion_state is not None:
         motion_state.add_offsets(graph, values)
+        motion_state.plan(
+            [(v.set_index, v.cam, v.time_ns) for v in views if v.set_index in target_from_world]
+        )
 
     def view_motion(v: View):  # target.motion: the view at its own exposure time, or None
-        if motion_state is None:
-            return None
-        return motion_state.view(v.set_index, v.cam, v.time_ns, target_from_world.__contains__)
+        return None if motion_state is None else motion_state.view(v.set_index, v.cam)
 
     # the gauge: the reference camera, or the target at the reference frame, held in place
     anchor_key, anchor_pose = (
