@@ -119,12 +119,17 @@ def plan_views(
     side when there is none: extrapolation), both within max_gap_frames periods. Only epochs
     that are some view's nearest are used, so every epoch in the graph has a view with weight
     (1 - |s|) >= ~1/2 on it (an epoch touched only at s ~ 0 or s ~ 1 would be indeterminate).
-    A view without a usable pair, or exposed further than that from its own set's epoch, keeps
-    its own set's pose (neighbour None)."""
+    A view without a usable pair, or exposed further than that from its own set's epoch, and
+    the view of a set only one camera sees (its pose absorbs the view: no information on the
+    motion or the offset, only a near-degenerate chain of such sets) keep their own set's pose
+    (neighbour None); such a set still serves as an epoch for the others."""
     epoch_ms = timeline.epoch_ms
     gap = max_gap_frames * timeline.period_ms
     own = sorted({k for k, _, _ in views})
     times = {(c, k): timeline.ms(t) for k, c, t in views}
+    cams_in: dict[int, set[int]] = {}
+    for k, c, _ in views:
+        cams_in.setdefault(k, set()).add(c)
 
     def near(t: float, pool: list[int]) -> list[int]:
         return [n for n in pool if abs(epoch_ms[n] - t) <= gap]
@@ -132,6 +137,9 @@ def plan_views(
     nearest = {}
     for (c, k), t in times.items():
         e = t + offsets_ms.get(c, 0.0)
+        if len(cams_in[k]) < 2:  # a set one camera sees: its pose absorbs the view (no motion)
+            nearest[(c, k)] = k
+            continue
         far = abs(e - epoch_ms[k]) > gap
         nearest[(c, k)] = None if far else _nearest(epoch_ms, near(e, own), e)
     anchors = sorted({a for a in nearest.values() if a is not None})
@@ -139,6 +147,9 @@ def plan_views(
     for (c, k), t in times.items():
         e = t + offsets_ms.get(c, 0.0)
         a = nearest[(c, k)]
+        if len(cams_in[k]) < 2:
+            out[(c, k)] = ViewMotion(k, None, c, t, float(epoch_ms[k]))
+            continue
         pool = [n for n in near(epoch_ms[a], anchors) if n != a] if a is not None else []
         side = [n for n in pool if (epoch_ms[n] - epoch_ms[a]) * (e - epoch_ms[a]) > 0]
         b = _nearest(epoch_ms, side or pool, float(epoch_ms[a]) if a is not None else e)
