@@ -114,49 +114,34 @@ def plan_views(
 ) -> dict[tuple[int, int], ViewMotion]:
     """(cam, set) -> the interpolation of each view (set, cam, recorded time ns).
 
-    A view's exposure t = recorded + offset is predicted from the epoch nearest to t (its own
-    set or, with a large offset, a neighbouring one) and the next epoch on t's side (the other
-    side when there is none: extrapolation), both within max_gap_frames periods. Only epochs
-    that are some view's nearest are used, so every epoch in the graph has a view with weight
-    (1 - |s|) >= ~1/2 on it (an epoch touched only at s ~ 0 or s ~ 1 would be indeterminate).
-    A view without a usable pair, or exposed further than that from its own set's epoch, and
-    the view of a set only one camera sees (its pose absorbs the view: no information on the
-    motion or the offset, only a near-degenerate chain of such sets) keep their own set's pose
-    (neighbour None); such a set still serves as an epoch for the others."""
+    A view's exposure t = recorded + offset is predicted from its own set's epoch k and the
+    nearest other epoch on t's side (the other side when there is none: extrapolation), within
+    max_gap_frames periods. Only sets that two or more cameras see take part: a set one camera
+    sees fits its pose to that view (no information on motion, offsets or extrinsics), and its
+    pose is the target at that camera's exposure, not at the set's epoch; chains of such sets
+    interpolated into each other made caliscope's solve ill-conditioned, a pose touched only
+    through another set's view at s ~ 0 indeterminate. Views without such a pair, or exposed
+    further than that from their epoch, keep their set's pose (neighbour None)."""
     epoch_ms = timeline.epoch_ms
     gap = max_gap_frames * timeline.period_ms
-    own = sorted({k for k, _, _ in views})
-    times = {(c, k): timeline.ms(t) for k, c, t in views}
-    cams_in: dict[int, set[int]] = {}
-    for k, c, _ in views:
-        cams_in.setdefault(k, set()).add(c)
-
-    def near(t: float, pool: list[int]) -> list[int]:
-        return [n for n in pool if abs(epoch_ms[n] - t) <= gap]
-
-    nearest = {}
-    for (c, k), t in times.items():
-        e = t + offsets_ms.get(c, 0.0)
-        if len(cams_in[k]) < 2:  # a set one camera sees: its pose absorbs the view (no motion)
-            nearest[(c, k)] = k
-            continue
-        far = abs(e - epoch_ms[k]) > gap
-        nearest[(c, k)] = None if far else _nearest(epoch_ms, near(e, own), e)
-    anchors = sorted({a for a in nearest.values() if a is not None})
+    n_views: dict[int, int] = {}
+    for k, _, _ in views:
+        n_views[k] = n_views.get(k, 0) + 1
+    live = sorted(k for k, n in n_views.items() if n >= 2)
     out = {}
-    for (c, k), t in times.items():
+    for k, c, time_ns in views:
+        t = timeline.ms(time_ns)
         e = t + offsets_ms.get(c, 0.0)
-        a = nearest[(c, k)]
-        if len(cams_in[k]) < 2:
-            out[(c, k)] = ViewMotion(k, None, c, t, float(epoch_ms[k]))
+        tau = float(epoch_ms[k])
+        out[(c, k)] = ViewMotion(k, None, c, t, tau)
+        if abs(e - tau) > gap or n_views[k] < 2:
             continue
-        pool = [n for n in near(epoch_ms[a], anchors) if n != a] if a is not None else []
-        side = [n for n in pool if (epoch_ms[n] - epoch_ms[a]) * (e - epoch_ms[a]) > 0]
-        b = _nearest(epoch_ms, side or pool, float(epoch_ms[a]) if a is not None else e)
-        if a is None or b is None:
-            out[(c, k)] = ViewMotion(k, None, c, t, float(epoch_ms[k]))
-        else:
-            out[(c, k)] = ViewMotion(a, b, c, t, float(epoch_ms[a]), float(epoch_ms[b]))
+        pool = [n for n in live if n != k and abs(epoch_ms[n] - tau) <= gap]
+        side = [n for n in pool if (epoch_ms[n] - tau) * (e - tau) > 0]
+        b = _nearest(epoch_ms, side or pool, tau)
+        if b is None:
+            continue
+        out[(c, k)] = ViewMotion(k, b, c, t, tau, float(epoch_ms[b]))
     return out
 
 
