@@ -110,3 +110,19 @@ def pixels_and_pose_jacobians(
     sk[:, 1, 0], sk[:, 1, 2] = pc[:, 2], -pc[:, 0]
     sk[:, 2, 0], sk[:, 2, 1] = -pc[:, 1], pc[:, 0]
     return uv, np.concatenate([du @ sk, -du], axis=2)
+
+
+EDGE_REFERENCE_PX = 100.0  # the edge length at which an edge row's error scale is 1
+
+
+def tag_edges(uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """((4, 2) unit image normals, (4,) lengths in px) of a tag's edges, edge e running from
+    corner e to corner e + 1 (TL TR BR BL): n = [-t_y, t_x] / |t|, the convention of every row."""
+    t = np.roll(np.asarray(uv_px, dtype=float), -1, axis=0) - uv_px
+    length = np.hypot(t[:, 0], t[:, 1])
+    return np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length
+
+
+def edge_scale(length_px: np.ndarray | float, exponent: float = 0.5) -> np.ndarray:
+    """The known error scale of an edge row: (L / EDGE_REFERENCE_PX)^-exponent, L >= 1 px."""
+    return (np.maximum(length_px, 1.0) / EDGE_REFERENCE_PX) ** -exponent

@@ -143,7 +143,7 @@ MUTATIONS = [
     ),
     Mutation(
         "T11",
-        "extcal_graph/graph/edges.py",
+        "extcal_graph/geometry.py",
         "(np.maximum(length_px, 1.0) / EDGE_REFERENCE_PX) ** -exponent",
         "(np.maximum(length_px, 1.0) / EDGE_REFERENCE_PX) ** exponent",
         (f"{PRIORS}::test_edge_row_scale_follows_the_rendered_detector_on_two_tag_sizes",),

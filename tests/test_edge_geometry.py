@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from extcal_graph.graph.edges import edge_scale, tag_edges
+from extcal_graph.geometry import edge_scale, tag_edges
 
 
 def _quads():

@@ -90,27 +90,11 @@ APPS = (
     "extcal_graph.tools",  # the console scripts extcal-graph-map, -sim, -compare
 )
 
-# Violations that the graph/ rewrite removes (the lead clears these lists at merge); every
-# entry names one import.
+# Known violations, every entry naming one import (empty: the graph/ rewrite removed the last).
 # (importing module, imported module, private name)
-PRIVATE_IMPORT_ALLOWLIST: set[tuple[str, str, str]] = {
-    # graph/edges.py reuses the corner measurements' repeat-group ids
-    ("extcal_graph.graph.edges", "extcal_graph.graph.measurements", "_group_ids"),
-    # graph/moving.py reuses the static initialiser's PnP, single-tag hypotheses and tag errors
-    ("extcal_graph.graph.moving", "extcal_graph.graph.initialise", "_solve_pnp"),
-    ("extcal_graph.graph.moving", "extcal_graph.graph.initialise", "_single_tag_hypotheses"),
-    ("extcal_graph.graph.moving", "extcal_graph.graph.initialise", "_tag_errors"),
-    # graph/moving_ground.py reuses the moving graph's per-view pose
-    ("extcal_graph.graph.moving_ground", "extcal_graph.graph.moving", "_view_pose"),
-}
+PRIVATE_IMPORT_ALLOWLIST: set[tuple[str, str, str]] = set()
 # (importing module, imported module)
-FLOW_ALLOWLIST: set[tuple[str, str]] = {
-    # The fast simulator draws edge and corner observations with the graph's own tag geometry
-    # (graph/edges.tag_edges, edge_scale; graph/measurements.tag_planes): pure geometry that
-    # the graph rewrite moves out of graph/ (then these two entries go).
-    ("extcal_graph.sim.observations", "extcal_graph.graph.edges"),
-    ("extcal_graph.sim.observations", "extcal_graph.graph.measurements"),
-}
+FLOW_ALLOWLIST: set[tuple[str, str]] = set()
 CYCLE_ALLOWLIST: set[frozenset[str]] = set()
 
 

@@ -9,9 +9,8 @@ import pytest
 from scipy.stats import median_abs_deviation
 
 from extcal_graph.gates import GateConfig, evaluate_gates
-from extcal_graph.geometry import invert_pose
+from extcal_graph.geometry import edge_scale, invert_pose
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
-from extcal_graph.graph.edges import edge_scale
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations
 from extcal_graph.sim.rig import default_rig

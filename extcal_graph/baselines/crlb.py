@@ -27,8 +27,7 @@ import numpy as np
 
 from extcal_graph.geometry import invert_pose, pixels_and_pose_jacobians, project_points
 from extcal_graph.graph.marginals import world_axis_sigmas
-from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations
 
 
@@ -239,7 +238,7 @@ def edge_rows_information(design: CameraDesign, model: MeasurementModel) -> np.n
     edge with both corners in the design an offset and an angle row, with one an END row
     (variance of the offset + that of the angle); rows independent, each weighted by its
     group information / scale^2, scale = (L / 100 px)^-exponent with L the true edge length."""
-    from extcal_graph.graph.edges import edge_scale, tag_edges
+    from extcal_graph.geometry import edge_scale, tag_edges
 
     F = np.zeros((6, 6))
     if design.tag_ids is None or not len(design.corner_counts):
@@ -434,7 +433,7 @@ def edge_error_stats(
     = n . (e_a + e_b) / 2, angle = n . (e_b - e_a) / 2, n the true edge normal), in units of the
     row scale (L / 100 px)^-length_exponent, grouped by (tag, edge, kind 0 offset / 1 angle);
     edges with a corner beyond gate_px of the truth are left out."""
-    from extcal_graph.graph.edges import edge_scale, tag_edges
+    from extcal_graph.geometry import edge_scale, tag_edges
 
     keys, vals = [], []
     for tid, err, tp in _detection_errors(cam, world_from_cam, marker_map):

@@ -38,8 +38,7 @@ from extcal_graph.geometry import (
     project_points,
     transform_points,
 )
-from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, FrameObservation
 
 

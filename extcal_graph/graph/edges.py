@@ -17,7 +17,7 @@ r = measured - projected (px):
 (angle_e is the angle error times half the edge length: the displacement it causes at the
 ends). A line fitted to m edge samples of noise sigma has offset and end-displacement sigmas
 proportional to sigma / sqrt(m), and m grows with the edge length L in pixels, so both carry
-the known scale (L / 100 px)^-1/2 (`EDGE_REFERENCE_PX`); their levels are estimated from the
+the known scale (L / 100 px)^-1/2 (`geometry.edge_scale`); their levels are estimated from the
 residuals separately (docs/method.md). Corners independent and isotropic, the two levels come
 out equal and the model reduces to the per-corner one.
 """
@@ -29,11 +29,10 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from extcal_graph.geometry import pixels_and_pose_jacobians
+from extcal_graph.geometry import edge_scale, pixels_and_pose_jacobians, tag_edges
 from extcal_graph.graph.factors import huber_sqrt, object_from_cam, pose_keys
-from extcal_graph.graph.measurements import CornerMeasurements, _group_ids
+from extcal_graph.graph.measurements import CornerMeasurements, group_ids
 
-EDGE_REFERENCE_PX = 100.0
 OFFSET, ANGLE, END = 0, 1, 2
 _EDGE_CORNERS = ((0, 1), (1, 2), (2, 3), (3, 0))  # top, right, bottom, left
 
@@ -51,7 +50,7 @@ class EdgeMeasurements:
     corner_b: np.ndarray  # (R,) ... and of its second (END rows: the same corner twice)
     normal_px: np.ndarray  # (R, 2) unit image normal of the edge (from the initial pose)
     length_px: np.ndarray  # (R,)
-    scale: np.ndarray  # (R,) known error scale (length / EDGE_REFERENCE_PX)^-exponent
+    scale: np.ndarray  # (R,) known error scale (length / 100 px)^-exponent (edge_scale)
     group: np.ndarray  # (R,) repeat group: same camera, tag, edge, kind and corner
     sigma: np.ndarray  # (R,) graph sigma (px), set by the noise model
     covered: np.ndarray  # (K,) bool: corner measurements represented by these rows
@@ -70,19 +69,6 @@ def _coefficient_a(kind: np.ndarray) -> np.ndarray:
     """Weight of the first corner's normal residual (the second's is 1/2): offset = mean,
     angle = half difference, END (a == b) = the corner's own normal residual."""
     return np.where(kind == ANGLE, -0.5, 0.5)
-
-
-def tag_edges(uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """((4, 2) unit image normals, (4,) lengths in px) of a tag's edges, edge e running from
-    corner e to corner e + 1 (TL TR BR BL): n = [-t_y, t_x] / |t|, the convention of every row."""
-    t = np.roll(np.asarray(uv_px, dtype=float), -1, axis=0) - uv_px
-    length = np.hypot(t[:, 0], t[:, 1])
-    return np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length
-
-
-def edge_scale(length_px: np.ndarray | float, exponent: float = 0.5) -> np.ndarray:
-    """The known error scale of an edge row: (L / EDGE_REFERENCE_PX)^-exponent, L >= 1 px."""
-    return (np.maximum(length_px, 1.0) / EDGE_REFERENCE_PX) ** -exponent
 
 
 def tag_rows(at: dict[int, int], predicted_uv_px: np.ndarray, rows: dict[str, list]) -> None:
@@ -120,7 +106,7 @@ def collect_edges(
     Only corners refined by the edge fit enter (the others stay per-corner measurements,
     `covered` False). predicted_uv_px[(cam, tag)]: the tag's 4 corners projected with the
     initial pose, for the edges' normals and lengths (also where a corner is missing).
-    Scale of a row: (L / EDGE_REFERENCE_PX)^-length_exponent."""
+    Scale of a row: `geometry.edge_scale`(L, length_exponent)."""
     key = (corners.cam.astype(np.int64) * 1_000_003 + corners.frame) * 100_003 + corners.tag_id
     usable = corners.refined
     order = np.flatnonzero(usable)[np.lexsort((corners.corner[usable], key[usable]))]
@@ -155,7 +141,7 @@ def collect_edges(
         normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
         length_px=length,
         scale=edge_scale(length, length_exponent),
-        group=(_group_ids(cam, tag, edge, kind, corners.corner[a]) if len(a) else np.zeros(0, int)),
+        group=(group_ids(cam, tag, edge, kind, corners.corner[a]) if len(a) else np.zeros(0, int)),
         sigma=np.ones(len(a)),
         covered=covered,
     )

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.geometry import invert_pose, make_pose, pinhole_pixels, transform_points
+from extcal_graph.geometry import invert_pose, make_pose
+from extcal_graph.graph.pnp import single_tag_hypotheses, solve_pnp, tag_errors
 from extcal_graph.markers import tag_viewing_cos
 from extcal_graph.observations import CameraObservations
 
@@ -42,70 +43,6 @@ class CameraInit:
     @property
     def ok(self) -> bool:
         return self.world_from_cam is not None
-
-
-def _about_centroid(obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 1, 3) points relative to their centroid, for OpenCV, and local_from_world (the shift):
-    a pose solved for them times local_from_world is the pose for the original points."""
-    obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
-    centre = obj.mean(axis=0)
-    return np.ascontiguousarray(obj - centre).reshape(-1, 1, 3), make_pose(np.eye(3), -centre)
-
-
-def _solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> np.ndarray | None:
-    """cam_from_world by SQPnP + LM refinement over all given correspondences; None when the
-    points cannot determine a pose."""
-    # relative to their centroid: OpenCV 5.1's SQPnP misses the pose of one tag on an
-    # axis-aligned plane off the origin (~0.6 % of single box tags, tests/test_properties.py)
-    obj, local_from_world = _about_centroid(obj)
-    img = np.ascontiguousarray(img, dtype=np.float64).reshape(-1, 1, 2)
-    try:
-        ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
-        if not ok:
-            return None
-        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvec, tvec)
-    except cv2.error:  # degenerate input (e.g. 2 distinct points repeated): SQPnP asserts
-        return None
-    R, _ = cv2.Rodrigues(rvec)
-    return make_pose(R, tvec.reshape(3)) @ local_from_world
-
-
-def _single_tag_hypotheses(obj4: np.ndarray, img4: np.ndarray, K: np.ndarray) -> list[np.ndarray]:
-    """Both IPPE solutions for one planar tag (the ambiguity is resolved by the other tags)."""
-    # OpenCV 5.1's IPPE returns wrong poses (errors of ~100 px) for points on an axis-aligned
-    # plane off the origin, e.g. the box's top tag (z = 0.3, normal +z): solve with the corners
-    # relative to the tag centre, then move the poses back (tests/test_properties.py).
-    obj, local_from_world = _about_centroid(obj4)
-    try:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj,
-            np.ascontiguousarray(img4, dtype=np.float64).reshape(-1, 1, 2),
-            K,
-            None,
-            flags=cv2.SOLVEPNP_IPPE,
-        )
-    except cv2.error:
-        return []
-    poses = [make_pose(cv2.Rodrigues(r)[0], t.reshape(3)) @ local_from_world
-             for r, t in zip(rvecs, tvecs, strict=True)]  # fmt: skip
-    poses = [p for p in poses if np.all(np.isfinite(p))]
-    if not poses:  # IPPE gives NaN for an exactly fronto-parallel view
-        p = _solve_pnp(obj4, img4, K)
-        poses = [] if p is None else [p]
-    return poses
-
-
-def _tag_errors(
-    cam_from_world: np.ndarray, K: np.ndarray, obj: np.ndarray, img: np.ndarray
-) -> np.ndarray:
-    """(M, 4) corner reprojection errors in px; inf for corners behind the camera."""
-    pc = transform_points(cam_from_world, obj.reshape(-1, 3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = pinhole_pixels(K, pc)
-    err = np.linalg.norm(uv - img.reshape(-1, 2), axis=1)
-    err[~(pc[:, 2] > 1e-6)] = np.inf
-    err[~np.isfinite(err)] = np.inf
-    return err.reshape(-1, 4)
 
 
 @dataclass
@@ -147,7 +84,7 @@ def _hypotheses(obj: np.ndarray, img: np.ndarray, K: np.ndarray) -> list[np.ndar
     all corners (for tags whose own corners include an outlier)."""
     hyps = []
     for h in range(len(obj)):
-        hyps += _single_tag_hypotheses(obj[h], img[h], K)
+        hyps += single_tag_hypotheses(obj[h], img[h], K)
     if len(obj) >= 2:
         try:
             ok, rvec, tvec, _ = cv2.solvePnPRansac(
@@ -197,7 +134,7 @@ def initialise_camera(
 
     best, best_score = None, (-1, np.inf)
     for cam_from_world in _hypotheses(obj, img, K):
-        err = _tag_errors(cam_from_world, K, obj, img)
+        err = tag_errors(cam_from_world, K, obj, img)
         inl = err < cfg.hypothesis_inlier_px
         score = (int(inl.sum()), float(np.sum(np.minimum(err, cfg.hypothesis_inlier_px))))
         if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
@@ -208,15 +145,15 @@ def initialise_camera(
 
     cam_from_world = best
     for thresh in (cfg.hypothesis_inlier_px, cfg.tag_inlier_px, cfg.corner_outlier_px):
-        inl = _tag_errors(cam_from_world, K, obj, img) < thresh
+        inl = tag_errors(cam_from_world, K, obj, img) < thresh
         if inl.sum() < 4:
             break
-        refined = _solve_pnp(obj[inl], img[inl], K)
+        refined = solve_pnp(obj[inl], img[inl], K)
         if refined is not None:
             cam_from_world = refined
 
     # per track: the physical tag agrees with the map when most of its corners do
-    track_err = _tag_errors(cam_from_world, K, obj, img)
+    track_err = tag_errors(cam_from_world, K, obj, img)
     track_ok = np.median(track_err, axis=1) < cfg.tag_inlier_px
     eye = invert_pose(cam_from_world)[:3, 3]
     min_cos = np.cos(np.radians(cfg.max_view_angle_deg))
@@ -228,7 +165,7 @@ def initialise_camera(
             if not ok:
                 n_tag_rej += 1
                 continue
-            e = _tag_errors(
+            e = tag_errors(
                 cam_from_world, K, corners_by_id[tr.tag_id][None], f.corners_px[i][None]
             )[0]
             keep = e < cfg.corner_outlier_px
@@ -249,7 +186,7 @@ def initialise_camera(
             img_all.append(f.corners_px[i][keep[i]])
     n_kept = int(sum(len(o) for o in obj_all))
     if n_kept >= 4:
-        refined = _solve_pnp(np.concatenate(obj_all), np.concatenate(img_all), K)
+        refined = solve_pnp(np.concatenate(obj_all), np.concatenate(img_all), K)
         if refined is not None:
             cam_from_world = refined
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.graph.initialise import CameraInit
-from extcal_graph.markers import tag_normal, tag_viewing_cos
+from extcal_graph.markers import tag_normal, tag_planes, tag_viewing_cos
 from extcal_graph.observations import CameraObservations
 
 
@@ -83,7 +83,7 @@ class DepthMeasurements:
         return int(self.cam.shape[0])
 
 
-def _group_ids(*keys: np.ndarray) -> np.ndarray:
+def group_ids(*keys: np.ndarray) -> np.ndarray:
     if len(keys[0]) == 0:
         return np.zeros(0, int)
     combined = np.zeros(len(keys[0]), dtype=np.int64)
@@ -93,15 +93,6 @@ def _group_ids(*keys: np.ndarray) -> np.ndarray:
         combined = combined * (int(k.max()) + 1) + k
     _, inv = np.unique(combined, return_inverse=True)
     return inv.reshape(-1)
-
-
-def tag_planes(corners_by_id: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarray, float]]:
-    """Plane (n, d) with n.X + d = 0 of every tag, n pointing out of the face."""
-    planes = {}
-    for tag_id, c in corners_by_id.items():
-        n = tag_normal(c)
-        planes[tag_id] = (n, -float(n @ c.mean(axis=0)))
-    return planes
 
 
 def collect_corners(
@@ -168,7 +159,7 @@ def collect_corners(
         corner=corner_a,
         uv_px=np.asarray(uv_l, float).reshape(k, 2),
         point_m=np.asarray(pt_l, float).reshape(k, 3),
-        group=_group_ids(cam_a, tag_a, corner_a),
+        group=group_ids(cam_a, tag_a, corner_a),
         sigma_px=np.ones(k),
         scale=np.asarray(sc_l, float),
         along_px=np.asarray(dir_l, float).reshape(k, 2),
@@ -236,7 +227,7 @@ def collect_depth(
     pos = np.searchsorted(plane_ids, tag_a)
     normals, offsets = all_n[pos], all_d[pos]
     base = sigma_k_per_m * z**2 * (1.0 + conf / confidence_scale)
-    group = _group_ids(cam_a, tag_a, np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int))
+    group = group_ids(cam_a, tag_a, np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int))
     return DepthMeasurements(
         cam=cam_a,
         frame=np.concatenate(parts["frame"]).astype(int),

@@ -42,10 +42,9 @@ from extcal_graph.graph.factors import (
     make_depth_factor,
     projection_noise,
 )
-from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
-from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.graph.noise import NoiseConfig
+from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.graph.view_noise import (
     CameraViewNoise,
@@ -53,7 +52,7 @@ from extcal_graph.graph.view_noise import (
     estimate_view_noise,
     view_sigma_scale,
 )
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
 
@@ -131,55 +130,6 @@ class MovingReport:
 
     def to_json(self) -> dict:
         return self.__dict__.copy()
-
-
-def _view_pose(ids, corners_px, corners_by_id, K, inlier_px):
-    """target_from_cam of one view and its corner keep mask, or None.
-
-    All corners at once first (IPPE when they are coplanar, as on a board; SQPnP otherwise);
-    per-tag hypotheses only when that fit leaves corners unexplained (a misread tag)."""
-    known = np.array([int(i) in corners_by_id for i in ids], dtype=bool)
-    if not known.any():
-        return None
-    ids, corners_px = ids[known], corners_px[known]
-    obj = np.stack([corners_by_id[int(i)] for i in ids])
-    pts = obj.reshape(-1, 3)
-    centred = pts - pts.mean(axis=0)
-    planar = np.linalg.svd(centred, compute_uv=False)[-1] < 1e-6 * max(1.0, len(pts))
-    best = None
-    try:
-        flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-        ok, rvec, tvec = cv2.solvePnP(
-            np.ascontiguousarray(pts.reshape(-1, 1, 3)),
-            np.ascontiguousarray(corners_px.reshape(-1, 1, 2)),
-            K,
-            None,
-            flags=flag,
-        )
-        if ok:
-            best = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
-    except cv2.error:
-        best = None
-    if best is None or not np.all(_tag_errors(best, K, obj, corners_px) < inlier_px):
-        best_n = -1
-        for h in range(len(ids)):
-            for cfw in _single_tag_hypotheses(obj[h], corners_px[h], K):
-                n = int((_tag_errors(cfw, K, obj, corners_px) < 4 * inlier_px).sum())
-                if n > best_n:
-                    best, best_n = cfw, n
-        if best is None:
-            return None
-        for thr in (4 * inlier_px, inlier_px):
-            keep = _tag_errors(best, K, obj, corners_px) < thr
-            if keep.sum() < 4:
-                return None
-            refined = _solve_pnp(obj[keep], corners_px[keep], K)
-            if refined is not None:
-                best = refined
-    keep = _tag_errors(best, K, obj, corners_px) < inlier_px
-    if keep.sum() < 4:
-        return None
-    return invert_pose(best), ids, corners_px, keep
 
 
 def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
@@ -260,7 +210,7 @@ def calibrate_moving(
                 for i, tid in enumerate(ids_list):
                     if tid not in corners_by_id and ids_list.count(tid) == 1:
                         statics.append(StaticObs(ci, k, tid, f.corners_px[i]))
-            out = _view_pose(
+            out = view_pose(
                 f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K, cfg.view_inlier_px
             )
             if out is None:
@@ -891,12 +841,12 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
         best, best_score = None, (-1, np.inf)
         for ci, uv in med.items():
             K = cams[ci].intrinsics.K
-            for cam_from_tag in _single_tag_hypotheses(local, uv, K):
+            for cam_from_tag in single_tag_hypotheses(local, uv, K):
                 world_from_tag = world_from_cam[ci] @ cam_from_tag
                 rms = []
                 for cj, uvj in med.items():
                     cam_from_world = invert_pose(world_from_cam[cj])
-                    e = _tag_errors(
+                    e = tag_errors(
                         cam_from_world @ world_from_tag,
                         cams[cj].intrinsics.K,
                         local[None],

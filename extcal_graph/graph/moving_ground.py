@@ -31,7 +31,8 @@ from extcal_graph.floor import (
 from extcal_graph.graph import keys
 from extcal_graph.graph.calibrate import CalibrationResult
 from extcal_graph.graph.ground_factor import FloorPlane, floor_noise, floor_residual
-from extcal_graph.graph.moving import MovingConfig, _view_pose
+from extcal_graph.graph.moving import MovingConfig
+from extcal_graph.graph.pnp import view_pose
 from extcal_graph.ground import (
     GroundConfig,
     camera_attitude,
@@ -263,7 +264,7 @@ def plan_moving_ground(
         mask = box = None
         frame = next((f for f in o.frames if f.frame_index == o.verify_frame_index), None)
         if frame is not None and len(frame.ids):
-            pose = _view_pose(frame.ids, frame.corners_px, corners_by_id, o.intrinsics.K,
+            pose = view_pose(frame.ids, frame.corners_px, corners_by_id, o.intrinsics.K,
                               moving_cfg.view_inlier_px)  # fmt: skip
             if pose is not None:
                 target_from_cam = pose[0]

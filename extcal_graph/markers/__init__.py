@@ -19,6 +19,7 @@ from extcal_graph.markers.map import (
     box_marker_map,
     tag_corners_on_face,
     tag_normal,
+    tag_planes,
     tag_viewing_cos,
 )
 from extcal_graph.markers.parquet import (
@@ -52,6 +53,7 @@ __all__ = [
     "save_marker_map",
     "tag_corners_on_face",
     "tag_normal",
+    "tag_planes",
     "tag_viewing_cos",
     "validate_marker_map",
 ]

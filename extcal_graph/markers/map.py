@@ -43,6 +43,15 @@ def tag_viewing_cos(corners_m: np.ndarray, eye_m: np.ndarray) -> float:
     return float(tag_normal(corners_m) @ v / np.linalg.norm(v))
 
 
+def tag_planes(corners_by_id: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarray, float]]:
+    """Plane (n, d) with n.X + d = 0 of every tag, n pointing out of the face."""
+    planes = {}
+    for tag_id, c in corners_by_id.items():
+        n = tag_normal(c)
+        planes[tag_id] = (n, -float(n @ c.mean(axis=0)))
+    return planes
+
+
 @dataclass
 class MarkerFace:
     """One rigid face of the object: tag ids and their corners (N, 4, 3) in metres."""

@@ -21,8 +21,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, project_points
-from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations
 from extcal_graph.report.cloud import box_corners, camera_colour, face_planes, object_extent
 from extcal_graph.undistort import distort_pixels

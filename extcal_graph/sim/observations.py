@@ -11,10 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from extcal_graph.geometry import invert_pose, project_points
-from extcal_graph.graph.edges import edge_scale, tag_edges
-from extcal_graph.graph.measurements import tag_planes
-from extcal_graph.markers import MarkerMap, tag_viewing_cos
+from extcal_graph.geometry import edge_scale, invert_pose, project_points, tag_edges
+from extcal_graph.markers import MarkerMap, tag_planes, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sim.rig import RigSpec
 
