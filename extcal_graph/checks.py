@@ -28,7 +28,7 @@ import numpy as np
 
 from extcal_graph.gates import GateResult
 from extcal_graph.geometry import invert_pose, make_pose, rotation_angle_deg
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
+from extcal_graph.graph.result import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 

@@ -24,7 +24,7 @@ import numpy as np
 from extcal_graph.checks import DepthEffect, UnitCheck
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, pinhole_pixels, rotation_angle_deg, transform_points
-from extcal_graph.graph.calibrate import CalibrationResult, DepthVerify
+from extcal_graph.graph.result import CalibrationResult, DepthVerify
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground

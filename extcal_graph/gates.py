@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from extcal_graph.graph.calibrate import CameraResult
+from extcal_graph.graph.result import CameraResult
 
 
 @dataclass(frozen=True)

@@ -27,11 +27,11 @@ from extcal_graph.floor import (
     record_floor_result,
 )
 from extcal_graph.geometry import make_pose
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
+from extcal_graph.graph.result import CalibrationResult, CameraResult
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
 

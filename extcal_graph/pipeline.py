@@ -14,12 +14,12 @@ from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
 from extcal_graph.graph.calibrate import (
     CalibrationConfig,
-    CalibrationResult,
     calibrate_observations,
 )
 from extcal_graph.graph.folds import ValidateConfig, honest_result, validate_folds
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
+from extcal_graph.graph.result import CalibrationResult
 from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
-from extcal_graph.graph.calibrate import CameraResult, DepthVerify
 from extcal_graph.graph.marginals import CameraMarginal
+from extcal_graph.graph.result import CameraResult, DepthVerify
 
 CFG = GateConfig()
 EPS = 1e-9  # far below every threshold, far above float rounding at these magnitudes

@@ -77,10 +77,20 @@ def test_desynchronised_views_are_dropped():
     for k in range(10, 15):
         late = f2[k + 10]
         f2[k] = FrameObservation(f2[k].frame_index, f2[k].timestamp_ns, late.ids, late.corners_px)
+    # and one corner of a cam1 detection is 25 px off (a misdetection)
+    k1 = next(k for k, f in enumerate(obs[1].frames) if len(f.ids) >= 3)
+    obs[1].frames[k1].corners_px[0, 2] += 25.0
     res, rep = calibrate_moving(obs, BOARD, MovingConfig())
     dropped = {(d["camera"], d["frame"]) for d in rep.views_dropped}
     glitched = {("cam2", k) for k in range(10, 15) if len(f2[k].ids)}
     assert glitched and glitched <= dropped, (glitched, dropped)
+    # the counts are real: a dropped view's detections are rejected, the bad corner too
+    n_glitched = sum(len(f2[k].ids) for _, k in glitched)
+    assert res.cameras[2].n_tags_rejected >= n_glitched
+    assert res.cameras[1].n_corners_rejected >= 1
+    # every cam1 view has a pose: its rejected detections are those of its dropped views
+    in_dropped = [len(f.ids) for f in obs[1].frames if ("cam1", f.frame_index) in dropped]
+    assert res.cameras[1].n_tags_rejected == sum(in_dropped)
     c = res.cameras[2]
     rot, trans = pose_error(c.world_from_cam, truth.world_from_cam["cam2"])
     assert trans < 0.001 and rot < 0.05

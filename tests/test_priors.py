@@ -156,7 +156,7 @@ def test_inlier_rmse_centres_its_window_on_the_median():
     with 5 % outliers: the inlier window is centred on the median (docs/gates.md: outliers are
     beyond 4 robust sigmas), so the RMSE keeps the offset and drops only the outliers; the same
     figures as the independent implementation above."""
-    from extcal_graph.graph.calibrate import inlier_rmse
+    from extcal_graph.graph.result import inlier_rmse
 
     rng = np.random.default_rng(11)
     r = 0.1 + rng.normal(0, 0.01, 4000)

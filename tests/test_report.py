@@ -27,7 +27,7 @@ import pytest
 
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.gates import GateConfig, evaluate_gates
-from extcal_graph.graph.calibrate import inlier_rmse
+from extcal_graph.graph.result import inlier_rmse
 from extcal_graph.ground import GroundConfig
 from extcal_graph.markers import box_marker_map
 from extcal_graph.open3d_loader import open3d

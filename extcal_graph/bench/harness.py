@@ -14,7 +14,7 @@ import numpy as np
 
 from extcal_graph.gates import GateResult
 from extcal_graph.geometry import pose_error
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.result import CalibrationResult, CameraResult
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe

@@ -42,7 +42,8 @@ from extcal_graph.graph.noise import (
     systematic_sigma,
     temporal_sigma,
 )
-from extcal_graph.graph.solve import SolverConfig, SolveReport, solve
+from extcal_graph.graph.result import CalibrationResult, DepthVerify, camera_result
+from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -58,49 +59,6 @@ class CalibrationConfig:
     depth_sampling: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
     min_corners_in_graph: int = 4
     best_k: int | None = None  # keep the best K frames per camera after initialisation
-
-
-@dataclass
-class DepthVerify:
-    """The seed's check: measured depth (5x5 median) at projected map corners vs predicted Z."""
-
-    rmse_m: float | None
-    n_valid: int
-
-    def to_json(self) -> dict:
-        return {"rmse_m": self.rmse_m, "n_valid": self.n_valid}
-
-
-@dataclass
-class CameraResult:
-    name: str
-    serial: str | None
-    world_from_cam: np.ndarray | None
-    marginal: CameraMarginal | None
-    depth_scale: float | None
-    n_frames: int
-    n_tags: int  # distinct map tags used
-    n_corners: int  # corner measurements used (all frames)
-    n_corners_distinct: int
-    n_tags_rejected: int
-    n_corners_rejected: int
-    reprojection_rmse_px: float | None
-    depth_rmse_m: float | None  # RMSE of the depth residuals that are not outliers
-    depth_outlier_fraction: float | None  # residuals beyond 4 robust sigmas
-    n_depth_samples: int
-    depth_verify_before: DepthVerify
-    depth_verify_after: DepthVerify
-    failure: str = ""  # why the camera could not be solved / determined
-    init_world_from_cam: np.ndarray | None = None
-
-
-@dataclass
-class CalibrationResult:
-    cameras: list[CameraResult]
-    solve: SolveReport | None
-    noise: dict
-    timings_s: dict
-    graph_size: dict
 
 
 def _depth_verify(
@@ -311,32 +269,23 @@ def calibrate_observations(
         rd = rd[np.isfinite(rd)]
         init_T = inits[ci].world_from_cam
         results.append(
-            CameraResult(
-                name=cam.name,
-                serial=cam.serial,
-                world_from_cam=T,
+            camera_result(
+                cam,
+                T,
                 marginal=marginals.get(ci),
                 depth_scale=scale.get(ci),
                 n_frames=len(cam.frames),
-                n_tags=len(tags),
-                n_corners=int(sel.sum()),
-                n_corners_distinct=len(
-                    set(zip(corners.tag_id[sel], corners.corner[sel], strict=True))
-                ),
+                tags=tags,
+                corners_distinct=set(zip(corners.tag_id[sel], corners.corner[sel], strict=True)),
+                residuals_px=rc,
                 n_tags_rejected=inits[ci].n_tags_rejected,
                 n_corners_rejected=inits[ci].n_corners_rejected,
-                reprojection_rmse_px=(
-                    float(np.sqrt(np.nanmean(np.sum(rc**2, axis=1))))
-                    if T is not None and len(rc)
-                    else None
-                ),
-                depth_rmse_m=inlier_rmse(rd)[0] if T is not None and len(rd) else None,
-                depth_outlier_fraction=inlier_rmse(rd)[1] if T is not None and len(rd) else None,
+                depth_residuals_m=rd,
                 n_depth_samples=int((depth.cam == ci).sum()),
-                depth_verify_before=_depth_verify(
-                    cam, init_T, tags, corners_by_id, cfg.depth_sampling
+                depth_verify=(
+                    _depth_verify(cam, init_T, tags, corners_by_id, cfg.depth_sampling),
+                    _depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 ),
-                depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
             )
@@ -540,16 +489,6 @@ def _edge_weights(edges: EdgeMeasurements, cfg, sigma_b: np.ndarray, sig_e: np.n
         edges.scale, edges.group, sigma_b, sig_e, cfg.correlated_repeats
     )
     return cfg.huber_k * single / np.maximum(edges.sigma, 1e-12)
-
-
-def inlier_rmse(residuals: np.ndarray, n_sigma: float = 4.0) -> tuple[float, float]:
-    """(RMSE of the residuals within n_sigma robust sigmas, fraction beyond)."""
-    r = residuals[np.isfinite(residuals)]
-    if not len(r):
-        return float("nan"), float("nan")
-    sigma = 1.4826 * np.median(np.abs(r - np.median(r)))
-    inl = np.abs(r - np.median(r)) <= n_sigma * max(sigma, 1e-12)
-    return float(np.sqrt(np.mean(r[inl] ** 2))), float(1.0 - inl.mean())
 
 
 def _regroup(group: np.ndarray) -> np.ndarray:

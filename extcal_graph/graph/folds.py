@@ -26,9 +26,9 @@ import numpy as np
 
 from extcal_graph.errors import ConfigError, InputError
 from extcal_graph.geometry import invert_pose
-from extcal_graph.graph.calibrate import CalibrationResult
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.graph.result import CalibrationResult
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 

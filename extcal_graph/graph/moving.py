@@ -27,7 +27,6 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -45,6 +44,7 @@ from extcal_graph.graph.factors import (
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
+from extcal_graph.graph.result import CalibrationResult, camera_result
 from extcal_graph.graph.solve import SolverConfig, solve
 from extcal_graph.graph.view_noise import (
     CameraViewNoise,
@@ -467,38 +467,30 @@ def calibrate_moving(
         # static landmarks count too: they also pin the camera down
         st = [o for o in statics if o.cam == ci]
         if st and T is not None:
+            K = cam.intrinsics.K
             r = np.concatenate(
-                [
-                    r,
-                    *(
-                        _static_residuals(o, cam.intrinsics.K, T, tag_from_world, static_local)
-                        for o in st
-                    ),
-                ]
+                [r, *(_static_residuals(o, K, T, tag_from_world, static_local) for o in st)]
             )
             tags |= {o.tag_id for o in st}
             distinct |= {(o.tag_id, c) for o in st for c in range(4)}
+        # a detection is rejected when none of its corners entered (unknown id, no view pose,
+        # view dropped); a corner, when its detection entered without it
+        used = [v.corner_keep[v.corner_keep.any(axis=1)] for v in vs]
+        n_used = sum(len(u) for u in used) + len(st)
         results.append(
-            CameraResult(
-                name=cam.name,
-                serial=cam.serial,
-                world_from_cam=T,
+            camera_result(
+                cam,
+                T,
                 marginal=marginals.get(ci),
                 depth_scale=depth_scale.get(ci),
                 n_frames=len(vs),
-                n_tags=len(tags),
-                n_corners=len(r),
-                n_corners_distinct=len(distinct),
-                n_tags_rejected=0,
-                n_corners_rejected=0,
-                reprojection_rmse_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-                if len(r)
-                else None,
-                depth_rmse_m=None,
-                depth_outlier_fraction=None,
+                tags=tags,
+                corners_distinct=distinct,
+                residuals_px=r,
+                n_tags_rejected=sum(len(f.ids) for f in cam.frames) - n_used,
+                n_corners_rejected=sum(int((~u).sum()) for u in used),
+                depth_residuals_m=None,
                 n_depth_samples=sum(len(v.depth) for v in vs if v.depth is not None),
-                depth_verify_before=DepthVerify(None, 0),
-                depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
             )
         )

@@ -29,10 +29,10 @@ from extcal_graph.floor import (
     record_floor_result,
 )
 from extcal_graph.graph import keys
-from extcal_graph.graph.calibrate import CalibrationResult
 from extcal_graph.graph.ground_factor import FloorPlane, floor_noise, floor_residual
 from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.pnp import view_pose
+from extcal_graph.graph.result import CalibrationResult
 from extcal_graph.ground import (
     GroundConfig,
     camera_attitude,

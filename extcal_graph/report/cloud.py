@@ -27,7 +27,7 @@ import numpy as np
 
 from extcal_graph.atomic import atomic_path
 from extcal_graph.geometry import pinhole_pixels
-from extcal_graph.graph.calibrate import CameraResult
+from extcal_graph.graph.result import CameraResult
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.open3d_loader import open3d

@@ -13,7 +13,7 @@ import numpy as np
 from extcal_graph import __version__
 from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.result import CalibrationResult, CameraResult
 from extcal_graph.graph.solve import SolveReport
 
 if TYPE_CHECKING:

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from extcal_graph.gates import GateResult
-from extcal_graph.graph.calibrate import CalibrationResult
+from extcal_graph.graph.result import CalibrationResult
 
 
 def _f(x: float | None, fmt: str) -> str:
