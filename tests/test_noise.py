@@ -144,6 +144,22 @@ def test_core_only_mean_square_is_unbiased_and_ignores_a_heavy_tail():
     assert abs(np.mean(est_tail) - sigma_b**2) < 0.15 * sigma_b**2  # the core, not the tail
 
 
+def test_singleton_groups_are_the_moving_targets_level():
+    """A moving target's residuals are singleton groups (sigma_e = 0): unclipped, the estimate
+    is the plain mean square over the residuals' share of the degrees of freedom; clipped (the
+    static default), one gross outlier barely moves it."""
+    rng = np.random.default_rng(51)
+    r = 0.4 * rng.standard_normal((2000, 2))
+    r[0] = [40.0, -40.0]
+    g = np.arange(len(r))
+    ms, dof = systematic_mean_square(r, g, 0.0, 12.5, clip=False)
+    assert dof == pytest.approx(4000 - 12.5)
+    assert ms == pytest.approx(np.sum(r**2) / (4000 - 12.5), rel=1e-12)
+    assert ms > 0.16 * 1.5  # the outlier's 3200 px^2 / 4000
+    ms_clipped, _ = systematic_mean_square(r, g, 0.0, 12.5)
+    assert abs(np.sqrt(ms_clipped) - 0.4) < 0.03
+
+
 def test_systematic_sigma_is_the_root_with_a_floor():
     rng = np.random.default_rng(50)
     x, g = _groups(rng, [5] * 3000, 0.6, 0.3)

@@ -42,7 +42,7 @@ from extcal_graph.graph.factors import (
     projection_noise,
 )
 from extcal_graph.graph.marginals import camera_marginals
-from extcal_graph.graph.noise import NoiseConfig
+from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result
 from extcal_graph.graph.solve import SolverConfig, solve
@@ -653,9 +653,13 @@ def _target_projection(uv_px, noise, object_key: int, pose_key: int, point_key: 
 
 
 def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
-    """A pixel sigma level re-estimated from residuals: RMS over `dof` (the share of the
-    degrees of freedom per observation), never below floor_px."""
-    return max(float(np.sqrt(np.sum(residuals**2) / (residuals.size * dof))), floor_px)
+    """A pixel sigma level re-estimated from residuals by the static estimator, every residual
+    its own repeat group (the views are independent): the mean square over their share `dof`
+    of the degrees of freedom, never below floor_px."""
+    r = residuals.reshape(len(residuals), -1)
+    share = r.size * (1.0 - dof)  # the parameters these residuals absorbed
+    ms, _ = systematic_mean_square(r, np.arange(len(r)), 0.0, share, clip=False)
+    return max(float(np.sqrt(ms)), floor_px)
 
 
 def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:

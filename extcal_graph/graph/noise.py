@@ -96,22 +96,26 @@ def systematic_mean_square(
     residuals: np.ndarray,
     group: np.ndarray,
     sigma_e: float,
-    n_params: int,
+    n_params: float,
     core_only: bool = False,
-) -> tuple[float, int]:
+    clip: bool = True,
+) -> tuple[float, float]:
     """(mean square of sigma_b, its degrees of freedom) from residuals (already divided by a_k)
-    of the group means after a solve, corrected for the n_params they absorbed.
+    of the group means after a solve, corrected for the n_params they absorbed (a share of
+    the parameters may be fractional: several levels estimated from one solve).
 
     core_only: the scale of the distribution's core (1.4826 MAD), for a redescending loss that
-    takes the heavy tail out of the solve; else the mean square clipped at 4.5 robust sigmas."""
+    takes the heavy tail out of the solve; else the mean square clipped at 4.5 robust sigmas
+    (clip=False: not clipped, the moving target's Huber-weighted views). Independent
+    measurements (a moving target's views) are singleton groups: sigma_e = 0."""
     if len(group) == 0:
         return 0.0, 0
     means = group_means(residuals, group).reshape(int(group.max()) + 1, -1)
     dof = max(means.size - n_params, 1)
-    robust = 1.4826 * np.median(np.abs(means))
     if core_only:
-        ms = robust**2 * means.size / dof
+        ms = (1.4826 * np.median(np.abs(means))) ** 2 * means.size / dof
     else:
+        robust = 1.4826 * np.median(np.abs(means)) if clip else 0.0
         clipped = np.clip(means, -4.5 * robust, 4.5 * robust) if robust > 0 else means
         ms = float(np.sum(clipped**2)) / dof
     sizes = np.bincount(group).astype(float)
