@@ -16,12 +16,9 @@ from extcal_graph.floor import FloorConfig, find_floor_candidate, fit_floor_with
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
 from extcal_graph.graph.build import GraphConfig
+from extcal_graph.graph.ground_factor import floor_plane_residual
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
-from extcal_graph.graph.moving_ground import (
-    finish_moving_ground,
-    floor_plane_residual,
-    plan_moving_ground,
-)
+from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
 from extcal_graph.ground import GroundConfig, camera_attitude, up_vector
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target

@@ -1,5 +1,6 @@
 """The floor as a graph factor: a camera's fitted floor plane (its height and tilt above the floor)
-against the known floor, the ground face's plane of the marker map.
+against the floor, known (the ground face's plane of the marker map) or a variable (the moving
+target's f0 = gtsam.OrientedPlane3 (n_w, d), {x : n_w . x + d = 0}).
 
 Floor (solve frame = marker map frame): {x : up . x = offset_m}, `up` the unit normal pointing
 into the object's side. Camera pose world_from_cam = (R, t) and depth scale s (measured depth =
@@ -72,28 +73,66 @@ def floor_noise(fit: FloorFit, huber_k: float | None) -> gtsam.noiseModel.Base:
     return noise
 
 
+def floor_plane_residual(
+    world_from_cam: gtsam.Pose3,
+    scale: float,
+    plane: gtsam.OrientedPlane3,
+    fit: FloorFit,
+    want_jacobians: bool = False,
+) -> tuple[np.ndarray, list[np.ndarray] | None]:
+    """Unwhitened residual (3,) and Jacobians wrt the pose (3x6), the scale (3x1), the plane
+    (3x3). Plane retract: n -> n + B v[:2] (B = n.basis()), d -> d + v[2]; residual and pose,
+    scale Jacobians: `floor_residual` of the floor {x : n . x = -d}."""
+    n_w = np.asarray(plane.normal().point3(), dtype=float)
+    floor = FloorPlane(up=n_w, offset_m=-float(plane.distance()))
+    res, H_pose, H_scale = floor_residual(world_from_cam, scale, fit, floor, want_jacobians)
+    if not want_jacobians:
+        return res, None
+    R = world_from_cam.rotation().matrix()
+    t = np.asarray(world_from_cam.translation(), dtype=float)
+    e1, e2 = fit.basis_cam
+    B = np.asarray(plane.normal().basis(), dtype=float)  # (3, 2)
+    H_plane = np.zeros((3, 3))
+    H_plane[0, :2] = e1 @ R.T @ B
+    H_plane[1, :2] = e2 @ R.T @ B
+    H_plane[2, :2] = scale * (t @ B)
+    H_plane[2, 2] = scale
+    return res, [H_pose, H_scale, H_plane]
+
+
 def make_floor_factor(
     pose_key: int,
     scale_key: int | None,
     fit: FloorFit,
-    plane: FloorPlane,
+    plane: FloorPlane | None,
     huber_k: float | None = 3.0,
 ) -> gtsam.CustomFactor:
-    """One 3-dimensional factor on a camera pose (and its depth scale, when it has one)."""
+    """One 3-dimensional factor on a camera pose (and its depth scale, when it has one). The
+    floor is `plane` when it is known (the static object's ground face), else the variable
+    keys.FLOOR (a moving target: the floor is solved with the cameras)."""
     noise = floor_noise(fit, huber_k)
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
         pose = values.atPose3(pose_key)
         s = values.atDouble(scale_key) if scale_key is not None else 1.0
-        res, Hp, Hs = floor_residual(pose, s, fit, plane, H is not None)
+        if plane is not None:
+            res, Hp, Hs = floor_residual(pose, s, fit, plane, H is not None)
+            J = [Hp, Hs]
+        else:
+            floor = values.atOrientedPlane3(keys.FLOOR)
+            res, J = floor_plane_residual(pose, s, floor, fit, H is not None)
         if H is not None:
-            H[0] = Hp
+            H[0] = J[0]
             if scale_key is not None:
-                H[1] = Hs
+                H[1] = J[1]
+            if plane is None:
+                H[len(key_list) - 1] = J[2]
         return res
 
-    keys = [pose_key] if scale_key is None else [pose_key, scale_key]
-    return gtsam.CustomFactor(noise, keys, error)
+    key_list = [pose_key] if scale_key is None else [pose_key, scale_key]
+    if plane is None:
+        key_list.append(keys.FLOOR)
+    return gtsam.CustomFactor(noise, key_list, error)
 
 
 def floor_factor_adders(

@@ -8,8 +8,8 @@ plane: the target's pixels and box are masked with the view's PnP) -> calibrate_
 Floor variable f0 = gtsam.OrientedPlane3 (n_w, d) in the solve world (the reference camera, or
 the target at the reference frame): {x : n_w . x + d = 0}, n_w pointing up (towards the
 cameras). Per camera with a fit, a CustomFactor on (x<i>, [s<i>], f0), world_from_cam = (R, t):
-n_c = R^T n_w, h = n_w . t + d, residual [e_1 . n_c, e_2 . n_c, s h - h_fit] (as in
-graph/ground_factor.py, e_k the fit's tilt axes), noise the fit's covariance, Huber-robust.
+n_c = R^T n_w, h = n_w . t + d, residual [e_1 . n_c, e_2 . n_c, s h - h_fit]: the static
+object's floor factor (graph/ground_factor.py, `make_floor_factor` with the plane a variable).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from extcal_graph.floor import (
     record_floor_result,
 )
 from extcal_graph.graph import keys
-from extcal_graph.graph.ground_factor import FloorPlane, floor_noise, floor_residual
+from extcal_graph.graph.ground_factor import make_floor_factor
 from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.pnp import view_pose
 from extcal_graph.graph.result import CalibrationResult
@@ -49,56 +49,6 @@ YAW_RULE_MOVING = (
     "world +X (+Y when up is +-X) is the reference camera's x axis projected onto the floor; its "
     "optical axis (z) is used instead when its x axis is within 45 deg of vertical"
 )
-
-
-def floor_plane_residual(
-    world_from_cam: gtsam.Pose3,
-    scale: float,
-    plane: gtsam.OrientedPlane3,
-    fit: FloorFit,
-    want_jacobians: bool = False,
-) -> tuple[np.ndarray, list[np.ndarray] | None]:
-    """Unwhitened residual (3,) and Jacobians wrt the pose (3x6), the scale (3x1), the plane
-    (3x3). Plane retract: n -> n + B v[:2] (B = n.basis()), d -> d + v[2]; residual and pose,
-    scale Jacobians: ground_factor.floor_residual of the floor {x : n . x = -d}."""
-    n_w = np.asarray(plane.normal().point3(), dtype=float)
-    floor = FloorPlane(up=n_w, offset_m=-float(plane.distance()))
-    res, H_pose, H_scale = floor_residual(world_from_cam, scale, fit, floor, want_jacobians)
-    if not want_jacobians:
-        return res, None
-    R = world_from_cam.rotation().matrix()
-    t = np.asarray(world_from_cam.translation(), dtype=float)
-    e1, e2 = fit.basis_cam
-    B = np.asarray(plane.normal().basis(), dtype=float)  # (3, 2)
-    H_plane = np.zeros((3, 3))
-    H_plane[0, :2] = e1 @ R.T @ B
-    H_plane[1, :2] = e2 @ R.T @ B
-    H_plane[2, :2] = scale * (t @ B)
-    H_plane[2, 2] = scale
-    return res, [H_pose, H_scale, H_plane]
-
-
-def make_floor_plane_factor(
-    pose_key: int, scale_key: int | None, fit: FloorFit, huber_k: float | None = 3.0
-) -> gtsam.CustomFactor:
-    """One 3-dimensional factor on (x<i>, [s<i>], f0)."""
-    noise = floor_noise(fit, huber_k)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        s = values.atDouble(scale_key) if scale_key is not None else 1.0
-        res, J = floor_plane_residual(
-            values.atPose3(pose_key), s, values.atOrientedPlane3(keys.FLOOR), fit, H is not None
-        )
-        if H is not None:
-            H[0] = J[0]
-            if scale_key is not None:
-                H[1], H[2] = J[1], J[2]
-            else:
-                H[1] = J[2]
-        return res
-
-    key_list = [pose_key, keys.FLOOR] if scale_key is None else [pose_key, scale_key, keys.FLOOR]
-    return gtsam.CustomFactor(noise, key_list, error)
 
 
 @dataclass
@@ -161,7 +111,7 @@ class MovingGroundPlan:
         for ci in agree:
             s_key = keys.depth_scale(ci) if values.exists(keys.depth_scale(ci)) else None
             fit = self.floor_fits[ci]
-            graph.add(make_floor_plane_factor(keys.world_from_cam(ci), s_key, fit, self.huber_k))
+            graph.add(make_floor_factor(keys.world_from_cam(ci), s_key, fit, None, self.huber_k))
         self.used = sorted(agree)
 
     def _consensus(self, planes: dict) -> list[int]:
