@@ -43,7 +43,7 @@ from extcal_graph.graph.noise import (
     temporal_sigma,
 )
 from extcal_graph.graph.result import CalibrationResult, DepthVerify, camera_result
-from extcal_graph.graph.solve import SolverConfig, solve
+from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -197,15 +197,13 @@ def calibrate_observations(
                                         sigma_b_e, sig_e)  # fmt: skip
     timings["measurements"] = time.perf_counter() - t0
 
-    report = None
-    values = None
     problem = None
     world_from_cam: dict[int, np.ndarray] = {}
     scale: dict[int, float] = {}
-    timings["build"] = timings["solve"] = 0.0
     poses, initial_scale = solvable, scale0
-    for pass_ in range(2 if solvable else 0):
-        t0 = time.perf_counter()
+
+    def build(pass_: int):
+        nonlocal problem
         problem = build_graph(
             intrinsics,
             poses,
@@ -219,9 +217,11 @@ def calibrate_observations(
             edges=edges,
             edge_robust_k=hk_e,
         )
-        timings["build"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        values, report = solve(problem.graph, problem.initial, cfg.solver)
+        return problem.graph, problem.initial
+
+    def after_solve(pass_: int, values, last: bool) -> bool:
+        nonlocal world_from_cam, scale, sigma_b_c, sigma_b_d, sigma_b_e, hk_c, hk_d, hk_e
+        nonlocal poses, initial_scale
         world_from_cam = {
             ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in problem.cam_indices
         }
@@ -230,12 +230,11 @@ def calibrate_observations(
             for ci in problem.cam_indices
             if values.exists(keys.depth_scale(ci))
         }
-        timings["solve"] += time.perf_counter() - t0
         again = cfg.noise.estimate_from_residuals and (
             problem.tag_key_of or cfg.noise.reestimate_after_solve
         )
-        if pass_ == 1 or not again:
-            break
+        if last or not again:
+            return False
         # the initial poses are least-squares fits, pulled by the heavy tail of the corner
         # errors, and map errors were part of their residuals: re-estimate sigma_b at the
         # robust joint solution (with the refined tags), then solve again
@@ -247,6 +246,9 @@ def calibrate_observations(
         hk_c, hk_d, hk_e = _all_weights(corners, depth, edges, cfg.noise, sigma_b_c, sigma_b_d,
                                         sigma_b_e, sig_e)  # fmt: skip
         poses, initial_scale = world_from_cam, scale
+        return True
+
+    _, values, report = solve_passes(build, after_solve, 2 if solvable else 0, cfg.solver, timings)
 
     t0 = time.perf_counter()
     marginals: dict[int, CameraMarginal] = {}

@@ -45,7 +45,7 @@ from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result
-from extcal_graph.graph.solve import SolverConfig, solve
+from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.graph.view_noise import (
     CameraViewNoise,
     ViewResiduals,
@@ -325,10 +325,13 @@ def calibrate_moving(
     depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
     view_noise: dict[int, CameraViewNoise] = {}
-    values = report = None
+    res: dict[int, np.ndarray] = {}
+    has_depth = False
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
-    for pass_ in range(last_pass + 1):
+
+    def build(pass_: int):
+        nonlocal has_depth
         graph, initial = _build(
             cams,
             views,
@@ -371,8 +374,12 @@ def calibrate_moving(
             and edge_sigma is None
             and not cfg.noise.view_errors
         ):
-            break  # same views, one common sigma: the solution is unchanged, only its weight
-        values, report = solve(graph, initial, cfg.solver)
+            return graph, None  # same views, one common sigma: the solution is unchanged
+        return graph, initial
+
+    def after_solve(pass_: int, values, last: bool) -> bool:
+        nonlocal world_from_cam, target_from_world, tag_from_world, depth_scale, depth_sigma_b
+        nonlocal res, views, sigma, chess_sigma, view_noise
         world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
         target_from_world = _poses(values, keys.moving_target, target_from_world)
         tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
@@ -388,8 +395,8 @@ def calibrate_moving(
         }
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
-        if pass_ == last_pass:
-            break
+        if last:
+            return False
         med = float(np.median([v.rmse_px for v in views]))
         limit = max(cfg.drop_view_rmse_px, cfg.drop_view_factor * med)
         keep_views = []
@@ -439,6 +446,9 @@ def calibrate_moving(
         if cfg.noise.view_errors:
             view_noise = _set_view_scales(views, cams, world_from_cam, target_from_world,
                                           res, chess_by_id, cfg)  # fmt: skip
+        return True
+
+    graph, values, report = solve_passes(build, after_solve, last_pass + 1, cfg.solver)
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()

@@ -1,8 +1,10 @@
-"""Levenberg-Marquardt with the diagnostics GTSAM does not return (termination reason)."""
+"""Levenberg-Marquardt with the diagnostics GTSAM does not return (termination reason), and the
+one build -> solve -> re-weight loop of both targets (`solve_passes`)."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import gtsam
@@ -59,3 +61,34 @@ def solve(
     return values, SolveReport(
         iters, float(initial_error), float(final_error), term, wall, float(lam)
     )
+
+
+def solve_passes(
+    build: Callable[[int], tuple[gtsam.NonlinearFactorGraph, gtsam.Values | None]],
+    after_solve: Callable[[int, gtsam.Values, bool], bool],
+    n_passes: int,
+    cfg: SolverConfig,
+    timings: dict[str, float] | None = None,
+) -> tuple[gtsam.NonlinearFactorGraph | None, gtsam.Values | None, SolveReport | None]:
+    """Build, solve and re-weight, at most n_passes times: pass k builds the graph with the
+    current weights, build(k) -> (graph, initial values); initial None: only the weights
+    changed, not what the solve would find, so the last solution stands with the new graph
+    (its marginals carry the new weights). after_solve(k, values, last) reads the solution,
+    re-estimates the weights unless `last`, and says whether another pass is wanted.
+    (graph, values, report) of the last pass; timings accumulates "build" and "solve" (s)."""
+    graph = values = report = None
+    timings = {} if timings is None else timings
+    timings.setdefault("build", 0.0)
+    timings.setdefault("solve", 0.0)
+    for k in range(n_passes):
+        t0 = time.perf_counter()
+        graph, initial = build(k)
+        timings["build"] += time.perf_counter() - t0
+        if initial is None:
+            break
+        t0 = time.perf_counter()
+        values, report = solve(graph, initial, cfg)
+        timings["solve"] += time.perf_counter() - t0
+        if not after_solve(k, values, k == n_passes - 1) or k == n_passes - 1:
+            break
+    return graph, values, report
