@@ -19,7 +19,7 @@ from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map
 from extcal_graph.output_guard import checked_output_json
-from extcal_graph.pipeline import RunResult, calibrate_with_ground, observe
+from extcal_graph.pipeline import RunResult, calibrate, observe
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
 from extcal_graph.report.json_out import DepthBlocks, result_json, write_json_atomic
 from extcal_graph.report.summary import summary_table
@@ -115,7 +115,7 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
         pcd, extra["cloud"] = fused_cloud(
             run_result.observations,
             run_result.calibration.cameras,
-            marker_map_in_world(run_result.world, marker_map),
+            marker_map_in_world(run_result.blocks()[0], marker_map),
             ccfg,
         )
     if len(pcd.points):
@@ -175,19 +175,16 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
         del streams  # readers (a simulator's per-camera models) are not needed past here
         timings = {"read_detect": time.perf_counter() - t_obs}
     # one path from the observations on: graph -> ground -> gates
-    with stage("solving"):
-        result, gates, world, extra = calibrate_with_ground(observations, marker_map, pcfg)
-    run_result = RunResult(
-        result, gates, observations, {**timings, **result.timings_s}, world, extra
-    )
+    run_result = calibrate(observations, marker_map, pcfg)
+    run_result.timings_s = {**timings, **run_result.timings_s}
     inputs["markers"] = str(cfg.markers.get("path") or "built-in box")
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     checks = run_checks(run_result.observations, marker_map, run_result.calibration,
                         run_result.gates, pcfg.moving_target, pcfg.collect.use_depth)  # fmt: skip
-    extra = dict(run_result.extra)
+    world, extra = run_result.blocks()
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(
-        run_result.calibration, run_result.gates, inputs, world=run_result.world, extra=extra,
+        run_result.calibration, run_result.gates, inputs, world=world, extra=extra,
         depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map), checks=checks,
     )  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}

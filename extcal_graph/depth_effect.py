@@ -25,9 +25,10 @@ from extcal_graph.checks import DepthEffect, UnitCheck
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, pinhole_pixels, rotation_angle_deg, transform_points
 from extcal_graph.graph.result import CalibrationResult, DepthVerify
+from extcal_graph.ground import WorldFrame
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
-from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground
+from extcal_graph.pipeline import PipelineConfig, calibrate
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +66,7 @@ def depth_effects(
         cfg, calibration=dataclasses.replace(cfg.calibration, graph=graph)
     )
     with _quiet():
-        without, _, _, _ = calibrate_with_ground(list(observations), marker_map, no_depth)
+        without = calibrate(list(observations), marker_map, no_depth).calibration
     by_name = {c.name: c for c in without.cameras}
     out = {}
     for cam in result.cameras:
@@ -118,15 +119,15 @@ def unit_checks(
     observations: Sequence[CameraObservations],
     marker_map: MarkerMap,
     result: CalibrationResult,
-    world: dict | None,
+    world: WorldFrame | None,
     moving_target: bool = False,
 ) -> dict[str, UnitCheck]:
-    """Per camera name, the seed's unit diagnostic at the solved pose. `world`: the run's JSON
-    world block (its world_from_map when the ground alignment moved the world)."""
+    """Per camera name, the seed's unit diagnostic at the solved pose. `world`: the run's world
+    frame (its world_from_map when the ground alignment moved the world)."""
     obs = {o.name: o for o in observations}
     world_from_map = np.eye(4)
-    if world is not None and world.get("world_from_map") is not None:
-        world_from_map = np.asarray(world["world_from_map"], dtype=float)
+    if world is not None and world.world_from_map is not None:
+        world_from_map = np.asarray(world.world_from_map, dtype=float)
     corners_by_id = marker_map.corners_by_id()
     out = {}
     for cam in result.cameras:

@@ -26,18 +26,17 @@ from extcal_graph.floor import (
     object_pixel_mask,
     record_floor_result,
 )
-from extcal_graph.geometry import make_pose
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
 from extcal_graph.graph.result import CalibrationResult, CameraResult
+from extcal_graph.ground_frame import camera_attitude, ground_from_frame, parse_up
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
 
 log = logging.getLogger(__name__)
 
-AXES = {"X": 0, "Y": 1, "Z": 2}
 YAW_RULE = (
     "world +X (+Y when up is +-X) is the map's x axis projected onto the floor; the map's y "
     "axis is used instead when its x axis is within 45 deg of vertical"
@@ -74,27 +73,6 @@ class GroundFace:
         """The floor in the map frame: the face plane, normal pointing into the object."""
         up = -self.normal_out_map
         return FloorPlane(up=up, offset_m=float(up @ self.centre_map))
-
-
-def parse_up(up: str) -> tuple[int, float]:
-    """'+Y' -> (axis index 1, sign +1). Accepts X/Y/Z with an optional sign, any case."""
-    s = str(up).strip().upper()
-    sign = -1.0 if s.startswith("-") else 1.0
-    axis = s.lstrip("+-")
-    if axis not in AXES or len(s) - len(axis) > 1:
-        raise ConfigError(
-            None,
-            f"world.up={up!r} is not an axis",
-            "use world.up=+Y (the default, y up) or world.up=+Z (ROS style); -X..+Z are accepted",
-        )
-    return AXES[axis], sign
-
-
-def up_vector(up: str) -> np.ndarray:
-    axis, sign = parse_up(up)
-    v = np.zeros(3)
-    v[axis] = sign
-    return v
 
 
 def face_plane(face: MarkerFace) -> tuple[np.ndarray, np.ndarray]:
@@ -199,43 +177,7 @@ def aligned_world_from_map(marker_map: MarkerMap, face: GroundFace, up: str) -> 
     ref = np.array([1.0, 0.0, 0.0])
     if abs(ref @ u_m) > np.cos(np.radians(45.0)):
         ref = np.array([0.0, 1.0, 0.0])
-    return _ground_from_frame(up, u_m, ref, np.asarray(face.centre_map, dtype=float))
-
-
-def floor_world_from_frame(
-    normal: np.ndarray,
-    offset_m: float,
-    origin: np.ndarray,
-    heading: np.ndarray,
-    up: str,
-    fallback_heading: np.ndarray | None = None,
-) -> np.ndarray:
-    """world_from_frame of a ground frame from a floor {x : normal . x + offset_m = 0} given in
-    some frame (normal pointing up): origin = `origin` projected on the floor, height 0 on the
-    floor, `up` along the normal, world +X (+Y when up is +-X) = `heading` projected on the
-    floor (`fallback_heading` instead when heading is within 45 deg of vertical)."""
-    n = np.asarray(normal, dtype=float)
-    n = n / np.linalg.norm(n)
-    ref = np.asarray(heading, dtype=float)
-    steep = abs(ref @ n) > np.cos(np.radians(45.0)) * np.linalg.norm(ref)
-    if steep and fallback_heading is not None:
-        ref = np.asarray(fallback_heading, dtype=float)
-    o = np.asarray(origin, dtype=float)
-    return _ground_from_frame(up, n, ref, o - (n @ o + float(offset_m)) * n)
-
-
-def _ground_from_frame(up: str, n: np.ndarray, heading: np.ndarray, foot: np.ndarray) -> np.ndarray:
-    """ground_from_frame: the frame's unit floor normal n onto `up`, `heading` projected on the
-    floor onto world +X (+Y when up is +-X), the frame's point `foot` (on the floor) to the
-    origin."""
-    axis, _ = parse_up(up)
-    a_w = np.zeros(3)
-    a_w[1 if axis == 0 else 0] = 1.0
-    u_w = up_vector(up)
-    h = heading - (heading @ n) * n
-    h /= np.linalg.norm(h)
-    R = np.column_stack([a_w, u_w, np.cross(a_w, u_w)]) @ np.vstack([h, n, np.cross(h, n)])
-    return make_pose(R, -R @ foot)
+    return ground_from_frame(up, u_m, ref, np.asarray(face.centre_map, dtype=float))
 
 
 def realign_result(result: CalibrationResult, world_from_map: np.ndarray) -> CalibrationResult:
@@ -252,23 +194,6 @@ def realign_result(result: CalibrationResult, world_from_map: np.ndarray) -> Cal
         return dataclasses.replace(c, world_from_cam=T, init_world_from_cam=T0, marginal=m)
 
     return dataclasses.replace(result, cameras=[move(c) for c in result.cameras])
-
-
-def camera_attitude(world_from_cam: np.ndarray, up: str) -> dict[str, float]:
-    """Height above the floor and attitude of a camera in the aligned world (degrees).
-
-    pitch: elevation of the optical axis (negative = looking down); roll: about the optical
-    axis, positive when the image's right side is higher; tilt: angle between the image's up
-    (-y) and the world up."""
-    u = up_vector(up)
-    R = world_from_cam[:3, :3]
-    x, y, z = R[:, 0], R[:, 1], R[:, 2]
-    return {
-        "height_m": float(u @ world_from_cam[:3, 3]),
-        "pitch_deg": float(np.degrees(np.arcsin(np.clip(u @ z, -1.0, 1.0)))),
-        "roll_deg": float(np.degrees(np.arctan2(u @ x, -(u @ y)))),
-        "tilt_deg": float(np.degrees(np.arccos(np.clip(-(u @ y), -1.0, 1.0)))),
-    }
 
 
 @dataclass
@@ -346,63 +271,103 @@ def plan_ground(
     return plan
 
 
+@dataclass
+class CameraGround:
+    """One camera on the floor: its attitude in the ground frame, the sigma of its height (and
+    tilt), and its floor fit against the solved floor (the JSON's ground.cameras entry)."""
+
+    solved: bool
+    attitude: dict[str, float] | None = None  # camera_attitude, when aligned and solved
+    sigma_height_mm: float | None = None
+    sigma_tilt_deg: float | None = None
+    floor_fit: FloorFit | None = None  # the fit whose factor is in the graph, else None
+    floor_reason: str = ""  # why there is none
+    floor_angle_deg: float | None = None  # fitted floor normal vs the solved floor's
+    floor_height_diff_mm: float | None = None  # fitted camera height - scale x solved height
+
+
+@dataclass
+class GroundReport:
+    """The ground alignment of a run (the JSON `ground` block; report/ground_json.py)."""
+
+    aligned: bool
+    reason: str = ""
+    moving: bool = False  # the moving target's floor plane variable
+    face: GroundFace | None = None  # static object: the ground face
+    floor_factors: int = 0
+    floor_sigma_tilt_deg: float | None = None  # moving: the floor variable's marginal
+    floor_sigma_offset_mm: float | None = None
+    cameras: dict[str, CameraGround] | None = None  # None: nothing was planned
+
+
+@dataclass
+class WorldFrame:
+    """The world frame of a result (the JSON `world` block; report/ground_json.py): `frame` is
+    marker_map, ground, reference_camera or target; the other fields those frames name."""
+
+    frame: str
+    description: str = ""
+    up: str | None = None
+    origin: str | None = None
+    reference_camera: str | None = None
+    reference_frame: int | None = None
+    face: GroundFace | None = None  # static ground: the ground face
+    yaw_rule: str | None = None
+    solve_frame: str | None = None  # moving ground: the frame the graph was solved in
+    world_from_map: np.ndarray | None = None
+    world_from_solve: np.ndarray | None = None
+
+
+def floor_check(
+    fit: FloorFit, world_from_cam: np.ndarray, depth_scale: float | None, up: np.ndarray, h: float
+) -> tuple[float, float]:
+    """(angle deg between the fitted and the solved floor normal in the camera, fitted height -
+    scale x solved height in mm); up: the solved floor normal, h: the solved camera height."""
+    n_c = world_from_cam[:3, :3].T @ up
+    s = depth_scale if depth_scale is not None else 1.0
+    angle = float(np.degrees(np.arccos(np.clip(n_c @ fit.normal_cam, -1.0, 1.0))))
+    return angle, 1e3 * (fit.height_m - s * h)
+
+
 def finish_ground(
     result: CalibrationResult, plan: GroundPlan
-) -> tuple[CalibrationResult, dict | None, dict]:
-    """(result in the aligned world, the JSON `world` block or None, the JSON `ground` block).
+) -> tuple[CalibrationResult, WorldFrame | None, GroundReport]:
+    """(result in the aligned world, its world frame or None, the ground report).
 
-    Without alignment the result is returned unchanged and `world` is None (the default
-    marker-map frame block applies)."""
+    Without alignment the result is returned unchanged and the world is None (the default
+    marker-map frame applies)."""
     if not plan.aligned:
-        return result, None, {"aligned": False, "reason": plan.reason}
+        return result, None, GroundReport(False, plan.reason)
     face = plan.face
     floor = face.floor
     aligned = realign_result(result, plan.world_from_map)
     axis, _ = parse_up(plan.up)
     cams = {}
     for ci, (c_map, c) in enumerate(zip(result.cameras, aligned.cameras, strict=True)):
-        entry: dict = {"solved": c.world_from_cam is not None}
+        entry = CameraGround(c.world_from_cam is not None)
         if c.world_from_cam is not None:
-            entry.update(camera_attitude(c.world_from_cam, plan.up))
+            entry.attitude = camera_attitude(c.world_from_cam, plan.up)
             if c.marginal is not None:
-                entry["sigma_height_mm"] = float(c.marginal.sigma_trans_mm[axis])
-        fit = plan.floor_fits.get(ci)
-        if fit is None:
-            entry["floor"] = {"used": False,
-                              "reason": plan.floor_skipped.get(ci, "no floor fit")}  # fmt: skip
-        else:
-            fl = {"used": True, **fit.to_json()}
-            if c_map.world_from_cam is not None:
-                n_solved = c_map.world_from_cam[:3, :3].T @ floor.up
-                s = c_map.depth_scale if c_map.depth_scale is not None else 1.0
-                h_solved = floor.height_of(c_map.world_from_cam)
-                fl["angle_to_ground_deg"] = float(
-                    np.degrees(np.arccos(np.clip(n_solved @ fit.normal_cam, -1.0, 1.0)))
-                )
-                fl["height_diff_mm"] = 1e3 * (fit.height_m - s * h_solved)
-            entry["floor"] = fl
+                entry.sigma_height_mm = float(c.marginal.sigma_trans_mm[axis])
+        entry.floor_fit = plan.floor_fits.get(ci)
+        entry.floor_reason = plan.floor_skipped.get(ci, "no floor fit")
+        if entry.floor_fit is not None and c_map.world_from_cam is not None:
+            T = c_map.world_from_cam
+            entry.floor_angle_deg, entry.floor_height_diff_mm = floor_check(
+                entry.floor_fit, T, c_map.depth_scale, floor.up, floor.height_of(T)
+            )
         cams[c.name] = entry
-    world = {
-        "frame": "ground",
-        "description": (
+    world = WorldFrame(
+        "ground",
+        description=(
             f"stands on the floor: origin at the centre of ground face '{face.name}', that face "
             f"in the plane height = 0, up axis {plan.up}; metres; cameras x right, y down, "
             "z forward"
         ),
-        "up": plan.up,
-        "ground_face": face.name,
-        "ground_markers": face.marker_ids,
-        "decision": face.decision,
-        "yaw_rule": YAW_RULE,
-        "world_from_map": plan.world_from_map.tolist(),
-    }
-    ground = {
-        "aligned": True,
-        "face": face.name,
-        "markers": face.marker_ids,
-        "decision": face.decision,
-        "heuristic_score": face.score,
-        "floor_factors": len(plan.floor_fits),
-        "cameras": cams,
-    }
+        up=plan.up,
+        face=face,
+        yaw_rule=YAW_RULE,
+        world_from_map=plan.world_from_map,
+    )
+    ground = GroundReport(True, face=face, floor_factors=len(plan.floor_fits), cameras=cams)
     return aligned, world, ground

@@ -16,15 +16,15 @@ from extcal_graph.graph.calibrate import (
     CalibrationConfig,
     calibrate_observations,
 )
-from extcal_graph.graph.folds import ValidateConfig, honest_result, validate_folds
-from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+from extcal_graph.graph.folds import FoldValidation, ValidateConfig, honest_result, validate_folds
+from extcal_graph.graph.moving import MovingConfig, MovingReport, calibrate_moving
 from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
 from extcal_graph.graph.result import CalibrationResult
-from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
+from extcal_graph.ground import GroundConfig, GroundReport, WorldFrame, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 from extcal_graph.progress import stage
-from extcal_graph.report.folds_json import folds_json
+from extcal_graph.report.ground_json import run_blocks
 from extcal_graph.sources.base import CameraStream
 
 log = logging.getLogger(__name__)
@@ -44,16 +44,25 @@ class PipelineConfig:
 
 @dataclass
 class RunResult:
+    """A run's typed result; its JSON blocks: `blocks`."""
+
     calibration: CalibrationResult
     gates: dict[str, GateResult]
     observations: list[CameraObservations]
     timings_s: dict
-    world: dict | None = None  # the JSON "world" block when the frame is not the marker map's
-    extra: dict = field(default_factory=dict)  # more top-level JSON blocks: ground, moving_target
+    world: WorldFrame | None = None  # None: the marker map's frame
+    ground: GroundReport | None = None  # static object: always; moving: with ground.auto_align
+    moving: MovingReport | None = None  # target.moving
+    folds: FoldValidation | None = None  # validate.folds
 
     @property
     def all_passed(self) -> bool:
         return all(g.passed for g in self.gates.values())
+
+    def blocks(self) -> tuple[dict | None, dict]:
+        """(the JSON `world` block or None, the other top-level blocks: moving_target,
+        validate, ground)."""
+        return run_blocks(self.world, self.ground, self.moving, self.folds)
 
 
 def observe(
@@ -86,9 +95,9 @@ def calibrate_from_observations(
     cfg: PipelineConfig,
     extra_factors: Sequence = (),
 ) -> tuple[CalibrationResult, dict[str, GateResult]]:
-    """Graph + ground + gates on observations (see `calibrate_with_ground` for the world block)."""
-    result, gates, _, _ = calibrate_with_ground(observations, marker_map, cfg, extra_factors)
-    return result, gates
+    """Deprecated (one version): `calibrate(observations, ...)`; (result, gates)."""
+    run = calibrate(observations, marker_map, cfg, extra_factors=extra_factors)
+    return run.calibration, run.gates
 
 
 PROBE_DICTIONARIES = (
@@ -120,7 +129,19 @@ def calibrate_with_ground(
     cfg: PipelineConfig,
     extra_factors: Sequence = (),
 ) -> tuple[CalibrationResult, dict[str, GateResult], dict | None, dict]:
-    """(result, gates, JSON world block or None, extra JSON blocks). Static object: with the
+    """Deprecated (one version): `calibrate(observations, ...)`; (result, gates, JSON world
+    block or None, extra JSON blocks)."""
+    run = calibrate(observations, marker_map, cfg, extra_factors=extra_factors)
+    return run.calibration, run.gates, *run.blocks()
+
+
+def _solve(
+    observations: list[CameraObservations],
+    marker_map: MarkerMap,
+    cfg: PipelineConfig,
+    extra_factors: Sequence = (),
+) -> RunResult:
+    """The run on observations (no timings of its own). Static object: with the
     ground plan (docs/ground.md); target.moving: the moving-target graph (docs/moving-target.md).
     Gates are evaluated in the final world frame (they use per-world-axis sigmas)."""
     if not any(o.n_detections for o in observations):
@@ -146,7 +167,7 @@ def calibrate_with_ground(
             "the noise model already counts them (docs/method.md)",
         )
     if cfg.moving_target:
-        result, world, more = _calibrate_moving_target(observations, marker_map, cfg)
+        run = _calibrate_moving_target(observations, marker_map, cfg)
     else:
         plan = plan_ground(observations, marker_map, cfg.ground, cfg.calibration.init)
         result = calibrate_observations(
@@ -157,17 +178,16 @@ def calibrate_with_ground(
             inits=plan.inits,
         )
         result, world, ground = finish_ground(result, plan)
-        more = {"ground": ground}
-    gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}
-    return result, gates, world, more
+        run = RunResult(result, {}, observations, {}, world, ground)
+    run.gates = {c.name: evaluate_gates(c, cfg.gates) for c in run.calibration.cameras}
+    return run
 
 
 def _calibrate_moving_target(
     observations: list[CameraObservations], marker_map: MarkerMap, cfg: PipelineConfig
-) -> tuple[CalibrationResult, dict, dict]:
-    """(result, JSON world block, extra JSON blocks) of the moving-target graph with its floor
-    plan; without a ground alignment the world is the reference camera or the target at
-    moving.reference_frame."""
+) -> RunResult:
+    """The moving-target graph with its floor plan (gates not yet evaluated); without a ground
+    alignment the world is the reference camera or the target at moving.reference_frame."""
     floor = plan_moving_ground(observations, marker_map, cfg.ground, cfg.moving)
     result, moving = calibrate_moving(
         observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
@@ -178,44 +198,50 @@ def _calibrate_moving_target(
             folds = validate_folds(observations, marker_map, cfg.moving, result, cfg.validate.folds)
         result = honest_result(result, folds)
     result, world, ground = finish_moving_ground(result, floor)
-    more = {"moving_target": moving.to_json()}
-    if folds is not None:
-        more["validate"] = folds_json(folds)
+    run = RunResult(result, {}, observations, {}, world, None, moving, folds)
     if cfg.ground.auto_align:
-        more["ground"] = ground
+        run.ground = ground
     if world is not None:
-        return result, world, more
-    if cfg.moving.reference_frame is None:
-        world = {
-            "frame": "reference_camera",
-            "reference_camera": moving.reference_camera,
-            "description": f"the camera frame of {moving.reference_camera} (x right, y down, "
-            "z forward); covariances are relative to it",
-        }
+        return run
+    ref, frame = moving.reference_camera, cfg.moving.reference_frame
+    if frame is None:
+        world = WorldFrame(
+            "reference_camera",
+            description=f"the camera frame of {ref} (x right, y down, z forward); covariances "
+            "are relative to it",
+            reference_camera=ref,
+        )
     else:
-        world = {
-            "frame": "target",
-            "reference_camera": moving.reference_camera,
-            "reference_frame": int(cfg.moving.reference_frame),
-            "description": f"the target's frame (the marker map's) at frame "
-            f"{cfg.moving.reference_frame} of {moving.reference_camera}; covariances are "
-            "relative to it",
-        }
-    return result, world, more
+        world = WorldFrame(
+            "target",
+            description=f"the target's frame (the marker map's) at frame {frame} of {ref}; "
+            "covariances are relative to it",
+            reference_camera=ref,
+            reference_frame=int(frame),
+        )
+    run.world = world
+    return run
 
 
 def calibrate(
-    streams: Sequence[CameraStream],
+    inputs: Sequence[CameraStream] | Sequence[CameraObservations],
     marker_map: MarkerMap,
     cfg: PipelineConfig | None = None,
     progress: Callable[[str, int], None] | None = None,
+    extra_factors: Sequence = (),
 ) -> RunResult:
-    """Detect, build one graph over all cameras and frames, solve, gate."""
+    """The run after `observe`: one graph over all cameras and frames, the ground, the gates.
+    inputs: image streams (detected first, `observe`) or their observations (from `observe`,
+    a detections reader, the simulator). extra_factors: more graph factors (static object)."""
     cfg = PipelineConfig() if cfg is None else cfg
-    t0 = time.perf_counter()
-    observations = observe(streams, cfg, progress, marker_map)
-    t_obs = time.perf_counter() - t0
+    timings: dict = {}
+    if inputs and not isinstance(inputs[0], CameraObservations):
+        t0 = time.perf_counter()
+        observations = observe(inputs, cfg, progress, marker_map)
+        timings["read_detect"] = time.perf_counter() - t0
+    else:
+        observations = list(inputs)
     with stage("solving"):
-        result, gates, world, extra = calibrate_with_ground(observations, marker_map, cfg)
-    timings = {"read_detect": t_obs, **result.timings_s}
-    return RunResult(result, gates, observations, timings, world, extra)
+        run = _solve(observations, marker_map, cfg, extra_factors)
+    run.timings_s = {**timings, **run.calibration.timings_s}
+    return run

@@ -35,10 +35,11 @@ from extcal_graph.ground import (
     plan_ground,
     realign_result,
     select_ground_face,
-    up_vector,
 )
+from extcal_graph.ground_frame import up_vector
 from extcal_graph.markers import BOX_FACE_FRAMES, MarkerFace, MarkerMap, box_marker_map
 from extcal_graph.pipeline import PipelineConfig, observe
+from extcal_graph.report.ground_json import ground_json, world_json
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations
 from extcal_graph.sim.render import Distractor
 from extcal_graph.sim.rig import RigSpec, camera_looking_at
@@ -191,7 +192,7 @@ def test_map_without_face_metadata_skips_alignment_with_warning(caplog):
     assert len(warnings) == 1 and "no face metadata" in warnings[0].getMessage()
     res = calibrate_observations(obs, bare, CalibrationConfig())
     same, world, ground = finish_ground(res, plan)
-    assert same is res and world is None and ground == {"aligned": False,
+    assert same is res and world is None and ground_json(ground) == {"aligned": False,
                                                         "reason": plan.reason}  # fmt: skip
 
 
@@ -371,6 +372,7 @@ def test_world_up_heights_and_floor_factor(case):
     assert len(plan.floor_fits) == len(obs)
     aligned0, _, _ = finish_ground(without, plan)
     aligned1, world, ground = finish_ground(with_floor, plan)
+    world, ground = world_json(world), ground_json(ground)
     assert world["frame"] == "ground" and world["up"] == plan.up and world["ground_face"] == face
     cut, rows = [], []
     for c0, c1, m0, m1 in zip(aligned0.cameras, aligned1.cameras, without.cameras,

@@ -25,6 +25,7 @@ BASE = (
     "extcal_graph.errors",
     "extcal_graph.atomic",
     "extcal_graph.geometry",
+    "extcal_graph.ground_frame",  # the ground frame's pure maths (up axis, floor frame)
     "extcal_graph.camera",
     "extcal_graph.undistort",
     "extcal_graph.progress",

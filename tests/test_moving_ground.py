@@ -19,8 +19,10 @@ from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.ground_factor import floor_plane_residual
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
-from extcal_graph.ground import GroundConfig, camera_attitude, up_vector
+from extcal_graph.ground import GroundConfig
+from extcal_graph.ground_frame import camera_attitude, up_vector
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground
+from extcal_graph.report.ground_json import ground_json, world_json
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
 BOARD = grid_board_map()
@@ -45,6 +47,7 @@ def solved():
     res, _ = calibrate_moving(obs, BOARD, mc, plan.extra_factors, plan.on_solved)
     res0, _ = calibrate_moving(obs, BOARD, mc)
     aligned, world, ground = finish_moving_ground(res, plan)
+    world, ground = world_json(world), ground_json(ground)
     return obs, truth, plan, res, res0, aligned, world, ground
 
 
@@ -184,6 +187,7 @@ def test_camera_without_floor_gets_a_reason_and_calibrates():
     plan = plan_moving_ground(obs, BOARD, GroundConfig(auto_align=True, up="+Z"), mc)
     res, _ = calibrate_moving(obs, BOARD, mc, plan.extra_factors, plan.on_solved)
     aligned, world, ground = finish_moving_ground(res, plan)
+    world, ground = world_json(world), ground_json(ground)
     assert plan.used == [0, 2]
     floor = {n: c["floor"] for n, c in ground["cameras"].items()}
     assert floor["cam0"]["used"] and floor["cam2"]["used"]

@@ -598,7 +598,7 @@ def test_ground_aligned_world(run_out, tmp_path):
         assert rmse == pytest.approx(cam["reprojection_rmse_px"], rel=1e-6)
     page = write_report(
         doc,
-        RunResult(result, gates, run.observations, {}, world, extra),
+        RunResult(result, gates, run.observations, {}),
         MAP,
         tmp_path,
         GateConfig(),

@@ -17,7 +17,7 @@ from extcal_graph.geometry import pose_error
 from extcal_graph.graph.result import CalibrationResult, CameraResult
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
-from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
+from extcal_graph.pipeline import PipelineConfig, calibrate, observe
 from extcal_graph.sim import Distractor, RigSpec, SimConfig, SimSession, simulate_session
 from extcal_graph.sources.base import CameraStream
 
@@ -100,7 +100,8 @@ def calibrate_and_compare(
     cfg: PipelineConfig,
 ) -> tuple[CalibrationResult, dict[str, GateResult], list[CameraComparison]]:
     """Calibrate the observations, gate them and compare every camera with the truth."""
-    result, gates = calibrate_from_observations(obs, marker_map, cfg)
+    run = calibrate(obs, marker_map, cfg)
+    result, gates = run.calibration, run.gates
     rows = []
     for cam in result.cameras:
         solved = cam.world_from_cam is not None and cam.marginal is not None

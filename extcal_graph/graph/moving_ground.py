@@ -34,12 +34,14 @@ from extcal_graph.graph.moving import MovingConfig
 from extcal_graph.graph.pnp import view_pose
 from extcal_graph.graph.result import CalibrationResult
 from extcal_graph.ground import (
+    CameraGround,
     GroundConfig,
-    camera_attitude,
-    floor_world_from_frame,
-    parse_up,
+    GroundReport,
+    WorldFrame,
+    floor_check,
     realign_result,
 )
+from extcal_graph.ground_frame import camera_attitude, floor_world_from_frame, parse_up
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -229,21 +231,21 @@ def plan_moving_ground(
 
 def finish_moving_ground(
     result: CalibrationResult, plan: MovingGroundPlan
-) -> tuple[CalibrationResult, dict | None, dict]:
-    """(result in the ground world, the JSON `world` block or None, the JSON `ground` block).
-    Unchanged result and world None when there is no solved floor."""
+) -> tuple[CalibrationResult, WorldFrame | None, GroundReport]:
+    """(result in the ground world, its world frame or None, the ground report). Unchanged
+    result and world None when there is no solved floor."""
     if not plan.enabled:
-        return result, None, {"aligned": False, "reason": plan.reason}
+        return result, None, GroundReport(False, plan.reason)
     fl = plan.solved
     if fl is None:
         reasons = "; ".join(f"{plan.camera_names[ci]}: {r}" for ci, r in
                             sorted(plan.floor_skipped.items()))  # fmt: skip
         reason = f"no camera saw the floor ({reasons})"
         log.warning("Ground alignment skipped: %s", reason)
-        return result, None, _ground_block(result, result, plan, False, reason)
+        return result, None, _ground_report(result, result, plan, False, reason)
     ref_cam = result.cameras[plan.reference].world_from_cam
     if ref_cam is None:
-        return result, None, _ground_block(result, result, plan, False, "reference camera failed")
+        return result, None, _ground_report(result, result, plan, False, "reference camera failed")
     if plan.reference_frame is None:
         origin, origin_rule = ref_cam[:3, 3], "the reference camera's centre projected on the floor"
     else:
@@ -256,63 +258,48 @@ def finish_moving_ground(
         fl.normal, fl.offset_m, origin, ref_cam[:3, 0], plan.up, fallback_heading=ref_cam[:3, 2]
     )
     aligned = realign_result(result, world_from_solve)
-    name = plan.camera_names[plan.reference]
-    world = {
-        "frame": "ground",
-        "description": (
+    world = WorldFrame(
+        "ground",
+        description=(
             f"stands on the floor seen in depth by {len(plan.used)} camera(s): origin at "
             f"{origin_rule}, the floor in the plane height = 0, up axis {plan.up}; metres; "
             "cameras x right, y down, z forward"
         ),
-        "up": plan.up,
-        "origin": origin_rule,
-        "reference_camera": name,
-        "yaw_rule": YAW_RULE_MOVING,
-        "solve_frame": "reference_camera" if plan.reference_frame is None else "target",
-        "world_from_solve": world_from_solve.tolist(),
-    }
-    if plan.reference_frame is not None:
-        world["reference_frame"] = int(plan.reference_frame)
-    return aligned, world, _ground_block(result, aligned, plan, True, "")
+        up=plan.up,
+        origin=origin_rule,
+        reference_camera=plan.camera_names[plan.reference],
+        reference_frame=plan.reference_frame,
+        yaw_rule=YAW_RULE_MOVING,
+        solve_frame="reference_camera" if plan.reference_frame is None else "target",
+        world_from_solve=world_from_solve,
+    )
+    return aligned, world, _ground_report(result, aligned, plan, True, "")
 
 
-def _ground_block(result, aligned, plan: MovingGroundPlan, ok: bool, reason: str) -> dict:
+def _ground_report(result, aligned, plan: MovingGroundPlan, ok: bool, reason: str) -> GroundReport:
     axis, _ = parse_up(plan.up)
     fl = plan.solved
     cams = {}
     for ci, (c_s, c) in enumerate(zip(result.cameras, aligned.cameras, strict=True)):
-        entry: dict = {"solved": c.world_from_cam is not None}
+        entry = CameraGround(c.world_from_cam is not None)
         if ok and c.world_from_cam is not None:
-            entry.update(camera_attitude(c.world_from_cam, plan.up))
+            entry.attitude = camera_attitude(c.world_from_cam, plan.up)
             if ci in fl.sigma_height_m:
-                entry["sigma_height_mm"] = 1e3 * fl.sigma_height_m[ci]
-                entry["sigma_tilt_deg"] = float(np.degrees(fl.sigma_tilt_rad[ci]))
+                entry.sigma_height_mm = 1e3 * fl.sigma_height_m[ci]
+                entry.sigma_tilt_deg = float(np.degrees(fl.sigma_tilt_rad[ci]))
             elif c.marginal is not None:
-                entry["sigma_height_mm"] = float(c.marginal.sigma_trans_mm[axis])
-        fit = plan.floor_fits.get(ci) if ci in plan.used else None
-        if fit is None:
-            entry["floor"] = {"used": False,
-                              "reason": plan.floor_skipped.get(ci, "no floor fit")}  # fmt: skip
-        else:
-            f = {"used": True, **fit.to_json()}
-            if fl is not None and c_s.world_from_cam is not None:
-                T = c_s.world_from_cam
-                n_c = T[:3, :3].T @ fl.normal
-                s = c_s.depth_scale if c_s.depth_scale is not None else 1.0
-                f["angle_to_floor_deg"] = float(
-                    np.degrees(np.arccos(np.clip(n_c @ fit.normal_cam, -1.0, 1.0)))
-                )
-                h_solved = fl.normal @ T[:3, 3] + fl.offset_m
-                f["height_diff_mm"] = 1e3 * (fit.height_m - s * h_solved)
-            entry["floor"] = f
+                entry.sigma_height_mm = float(c.marginal.sigma_trans_mm[axis])
+        entry.floor_fit = plan.floor_fits.get(ci) if ci in plan.used else None
+        entry.floor_reason = plan.floor_skipped.get(ci, "no floor fit")
+        if entry.floor_fit is not None and fl is not None and c_s.world_from_cam is not None:
+            T = c_s.world_from_cam
+            entry.floor_angle_deg, entry.floor_height_diff_mm = floor_check(
+                entry.floor_fit, T, c_s.depth_scale, fl.normal, fl.normal @ T[:3, 3] + fl.offset_m
+            )
         cams[c.name] = entry
-    out: dict = {"aligned": ok, "mode": "moving target: floor plane variable"}
-    if reason:
-        out["reason"] = reason
-    out["floor_factors"] = len(plan.used)
+    out = GroundReport(ok, reason, moving=True, floor_factors=len(plan.used), cameras=cams)
     if ok and fl is not None and fl.covariance is not None:
         tilt_var = 0.5 * np.trace(fl.covariance[:2, :2])
-        out["floor_sigma_tilt_deg"] = float(np.degrees(np.sqrt(tilt_var)))
-        out["floor_sigma_offset_mm"] = 1e3 * float(np.sqrt(fl.covariance[2, 2]))
-    out["cameras"] = cams
+        out.floor_sigma_tilt_deg = float(np.degrees(np.sqrt(tilt_var)))
+        out.floor_sigma_offset_mm = 1e3 * float(np.sqrt(fl.covariance[2, 2]))
     return out

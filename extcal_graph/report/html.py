@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.ground import up_vector
+from extcal_graph.ground_frame import up_vector
 from extcal_graph.markers import MarkerMap
 from extcal_graph.report import plots
 from extcal_graph.report.cloud import marker_map_in_world

@@ -6,7 +6,7 @@ Per recording: read it through its source (caliscope_charuco_calibration: source
 camera_array.toml and timestamps.csv, the inverted ChArUco board, target.moving=true;
 tagslam_test4: source=detections from its bag, the wand plus the wall tags as static landmarks of
 0.12 m), detect once (pipeline.observe), cut every camera's frames at the median frame time,
-calibrate each half with the normal engine (pipeline.calibrate_with_ground, the configuration of
+calibrate each half with the normal engine (pipeline.calibrate, the configuration of
 conf/config.yaml plus the recording's overrides), write each half's result JSON (report.json_out)
 and compare the two with extcal-graph-compare's code (relative to a camera both halves determine).
 
@@ -34,7 +34,7 @@ from extcal_graph.compare import compare_files
 from extcal_graph.config import pipeline_config
 from extcal_graph.markers import board_marker_map, opencv_board
 from extcal_graph.observations import CameraObservations
-from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground, observe
+from extcal_graph.pipeline import PipelineConfig, calibrate, observe
 from extcal_graph.report.compare import comparison_table
 from extcal_graph.report.json_out import result_json, write_json_atomic
 
@@ -119,8 +119,9 @@ def target_views(observations: list[CameraObservations], target_ids: set[int]) -
 def calibrate_half(obs, marker_map, cfg, inputs: dict, out: Path) -> tuple[Path, float]:
     """Solve one half with the normal engine and write its result JSON: (path, seconds)."""
     t0 = time.perf_counter()
-    result, gates, world, extra = calibrate_with_ground(obs, marker_map, cfg)
-    doc = result_json(result, gates, inputs, world=world, extra=extra)
+    run = calibrate(obs, marker_map, cfg)
+    world, extra = run.blocks()
+    doc = result_json(run.calibration, run.gates, inputs, world=world, extra=extra)
     return write_json_atomic(doc, out), time.perf_counter() - t0
 
 
@@ -181,8 +182,8 @@ def residual_structure(obs, marker_map, cfg) -> str:
 
     from extcal_graph.sync import sync_streams
 
-    result, _, _, extra = calibrate_with_ground(obs, marker_map, cfg)
-    mt = extra["moving_target"]
+    run = calibrate(obs, marker_map, cfg)
+    result, mt = run.calibration, run.moving.to_json()
     ids = set(marker_map.ids.tolist())
     ts = {o.name: np.array([f.timestamp_ns for f in o.frames], dtype=np.int64) for o in obs}
     sync = sync_streams(ts, cfg.moving.sync_tolerance_ns, min_cameras=1)
