@@ -9,9 +9,8 @@ import pytest
 from scipy.stats import median_abs_deviation
 
 from extcal_graph.gates import GateConfig, evaluate_gates
-from extcal_graph.geometry import invert_pose
+from extcal_graph.geometry import edge_scale, invert_pose
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
-from extcal_graph.graph.edges import edge_scale
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations
 from extcal_graph.sim.rig import default_rig
@@ -157,7 +156,7 @@ def test_inlier_rmse_centres_its_window_on_the_median():
     with 5 % outliers: the inlier window is centred on the median (docs/gates.md: outliers are
     beyond 4 robust sigmas), so the RMSE keeps the offset and drops only the outliers; the same
     figures as the independent implementation above."""
-    from extcal_graph.graph.calibrate import inlier_rmse
+    from extcal_graph.graph.result import inlier_rmse
 
     rng = np.random.default_rng(11)
     r = 0.1 + rng.normal(0, 0.01, 4000)

@@ -27,7 +27,7 @@ import pytest
 
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.gates import GateConfig, evaluate_gates
-from extcal_graph.graph.calibrate import inlier_rmse
+from extcal_graph.graph.result import inlier_rmse
 from extcal_graph.ground import GroundConfig
 from extcal_graph.markers import box_marker_map
 from extcal_graph.open3d_loader import open3d
@@ -598,7 +598,7 @@ def test_ground_aligned_world(run_out, tmp_path):
         assert rmse == pytest.approx(cam["reprojection_rmse_px"], rel=1e-6)
     page = write_report(
         doc,
-        RunResult(result, gates, run.observations, {}, world, extra),
+        RunResult(result, gates, run.observations, {}),
         MAP,
         tmp_path,
         GateConfig(),

@@ -42,7 +42,8 @@ from extcal_graph.graph.noise import (
     systematic_sigma,
     temporal_sigma,
 )
-from extcal_graph.graph.solve import SolverConfig, SolveReport, solve
+from extcal_graph.graph.result import CalibrationResult, DepthVerify, camera_result
+from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -58,49 +59,6 @@ class CalibrationConfig:
     depth_sampling: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
     min_corners_in_graph: int = 4
     best_k: int | None = None  # keep the best K frames per camera after initialisation
-
-
-@dataclass
-class DepthVerify:
-    """The seed's check: measured depth (5x5 median) at projected map corners vs predicted Z."""
-
-    rmse_m: float | None
-    n_valid: int
-
-    def to_json(self) -> dict:
-        return {"rmse_m": self.rmse_m, "n_valid": self.n_valid}
-
-
-@dataclass
-class CameraResult:
-    name: str
-    serial: str | None
-    world_from_cam: np.ndarray | None
-    marginal: CameraMarginal | None
-    depth_scale: float | None
-    n_frames: int
-    n_tags: int  # distinct map tags used
-    n_corners: int  # corner measurements used (all frames)
-    n_corners_distinct: int
-    n_tags_rejected: int
-    n_corners_rejected: int
-    reprojection_rmse_px: float | None
-    depth_rmse_m: float | None  # RMSE of the depth residuals that are not outliers
-    depth_outlier_fraction: float | None  # residuals beyond 4 robust sigmas
-    n_depth_samples: int
-    depth_verify_before: DepthVerify
-    depth_verify_after: DepthVerify
-    failure: str = ""  # why the camera could not be solved / determined
-    init_world_from_cam: np.ndarray | None = None
-
-
-@dataclass
-class CalibrationResult:
-    cameras: list[CameraResult]
-    solve: SolveReport | None
-    noise: dict
-    timings_s: dict
-    graph_size: dict
 
 
 def _depth_verify(
@@ -239,15 +197,13 @@ def calibrate_observations(
                                         sigma_b_e, sig_e)  # fmt: skip
     timings["measurements"] = time.perf_counter() - t0
 
-    report = None
-    values = None
     problem = None
     world_from_cam: dict[int, np.ndarray] = {}
     scale: dict[int, float] = {}
-    timings["build"] = timings["solve"] = 0.0
     poses, initial_scale = solvable, scale0
-    for pass_ in range(2 if solvable else 0):
-        t0 = time.perf_counter()
+
+    def build(pass_: int):
+        nonlocal problem
         problem = build_graph(
             intrinsics,
             poses,
@@ -261,9 +217,11 @@ def calibrate_observations(
             edges=edges,
             edge_robust_k=hk_e,
         )
-        timings["build"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        values, report = solve(problem.graph, problem.initial, cfg.solver)
+        return problem.graph, problem.initial
+
+    def after_solve(pass_: int, values, last: bool) -> bool:
+        nonlocal world_from_cam, scale, sigma_b_c, sigma_b_d, sigma_b_e, hk_c, hk_d, hk_e
+        nonlocal poses, initial_scale
         world_from_cam = {
             ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in problem.cam_indices
         }
@@ -272,12 +230,11 @@ def calibrate_observations(
             for ci in problem.cam_indices
             if values.exists(keys.depth_scale(ci))
         }
-        timings["solve"] += time.perf_counter() - t0
         again = cfg.noise.estimate_from_residuals and (
             problem.tag_key_of or cfg.noise.reestimate_after_solve
         )
-        if pass_ == 1 or not again:
-            break
+        if last or not again:
+            return False
         # the initial poses are least-squares fits, pulled by the heavy tail of the corner
         # errors, and map errors were part of their residuals: re-estimate sigma_b at the
         # robust joint solution (with the refined tags), then solve again
@@ -289,6 +246,9 @@ def calibrate_observations(
         hk_c, hk_d, hk_e = _all_weights(corners, depth, edges, cfg.noise, sigma_b_c, sigma_b_d,
                                         sigma_b_e, sig_e)  # fmt: skip
         poses, initial_scale = world_from_cam, scale
+        return True
+
+    _, values, report = solve_passes(build, after_solve, 2 if solvable else 0, cfg.solver, timings)
 
     t0 = time.perf_counter()
     marginals: dict[int, CameraMarginal] = {}
@@ -311,32 +271,23 @@ def calibrate_observations(
         rd = rd[np.isfinite(rd)]
         init_T = inits[ci].world_from_cam
         results.append(
-            CameraResult(
-                name=cam.name,
-                serial=cam.serial,
-                world_from_cam=T,
+            camera_result(
+                cam,
+                T,
                 marginal=marginals.get(ci),
                 depth_scale=scale.get(ci),
                 n_frames=len(cam.frames),
-                n_tags=len(tags),
-                n_corners=int(sel.sum()),
-                n_corners_distinct=len(
-                    set(zip(corners.tag_id[sel], corners.corner[sel], strict=True))
-                ),
+                tags=tags,
+                corners_distinct=set(zip(corners.tag_id[sel], corners.corner[sel], strict=True)),
+                residuals_px=rc,
                 n_tags_rejected=inits[ci].n_tags_rejected,
                 n_corners_rejected=inits[ci].n_corners_rejected,
-                reprojection_rmse_px=(
-                    float(np.sqrt(np.nanmean(np.sum(rc**2, axis=1))))
-                    if T is not None and len(rc)
-                    else None
-                ),
-                depth_rmse_m=inlier_rmse(rd)[0] if T is not None and len(rd) else None,
-                depth_outlier_fraction=inlier_rmse(rd)[1] if T is not None and len(rd) else None,
+                depth_residuals_m=rd,
                 n_depth_samples=int((depth.cam == ci).sum()),
-                depth_verify_before=_depth_verify(
-                    cam, init_T, tags, corners_by_id, cfg.depth_sampling
+                depth_verify=(
+                    _depth_verify(cam, init_T, tags, corners_by_id, cfg.depth_sampling),
+                    _depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 ),
-                depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
             )
@@ -540,16 +491,6 @@ def _edge_weights(edges: EdgeMeasurements, cfg, sigma_b: np.ndarray, sig_e: np.n
         edges.scale, edges.group, sigma_b, sig_e, cfg.correlated_repeats
     )
     return cfg.huber_k * single / np.maximum(edges.sigma, 1e-12)
-
-
-def inlier_rmse(residuals: np.ndarray, n_sigma: float = 4.0) -> tuple[float, float]:
-    """(RMSE of the residuals within n_sigma robust sigmas, fraction beyond)."""
-    r = residuals[np.isfinite(residuals)]
-    if not len(r):
-        return float("nan"), float("nan")
-    sigma = 1.4826 * np.median(np.abs(r - np.median(r)))
-    inl = np.abs(r - np.median(r)) <= n_sigma * max(sigma, 1e-12)
-    return float(np.sqrt(np.mean(r[inl] ** 2))), float(1.0 - inl.mean())
 
 
 def _regroup(group: np.ndarray) -> np.ndarray:

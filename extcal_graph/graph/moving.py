@@ -27,7 +27,6 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, motion
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -42,19 +41,19 @@ from extcal_graph.graph.factors import (
     make_depth_factor,
     projection_noise,
 )
-from extcal_graph.graph.initialise import _single_tag_hypotheses, _solve_pnp, _tag_errors
 from extcal_graph.graph.marginals import camera_marginals
-from extcal_graph.graph.measurements import tag_planes
 from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
-from extcal_graph.graph.noise import NoiseConfig
-from extcal_graph.graph.solve import SolverConfig, solve
+from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
+from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
+from extcal_graph.graph.result import CalibrationResult, camera_result
+from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.graph.view_noise import (
     CameraViewNoise,
     ViewResiduals,
     estimate_view_noise,
     view_sigma_scale,
 )
-from extcal_graph.markers import MarkerMap
+from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
 
@@ -141,55 +140,6 @@ class MovingReport:
         return out
 
 
-def _view_pose(ids, corners_px, corners_by_id, K, inlier_px):
-    """target_from_cam of one view and its corner keep mask, or None.
-
-    All corners at once first (IPPE when they are coplanar, as on a board; SQPnP otherwise);
-    per-tag hypotheses only when that fit leaves corners unexplained (a misread tag)."""
-    known = np.array([int(i) in corners_by_id for i in ids], dtype=bool)
-    if not known.any():
-        return None
-    ids, corners_px = ids[known], corners_px[known]
-    obj = np.stack([corners_by_id[int(i)] for i in ids])
-    pts = obj.reshape(-1, 3)
-    centred = pts - pts.mean(axis=0)
-    planar = np.linalg.svd(centred, compute_uv=False)[-1] < 1e-6 * max(1.0, len(pts))
-    best = None
-    try:
-        flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-        ok, rvec, tvec = cv2.solvePnP(
-            np.ascontiguousarray(pts.reshape(-1, 1, 3)),
-            np.ascontiguousarray(corners_px.reshape(-1, 1, 2)),
-            K,
-            None,
-            flags=flag,
-        )
-        if ok:
-            best = make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
-    except cv2.error:
-        best = None
-    if best is None or not np.all(_tag_errors(best, K, obj, corners_px) < inlier_px):
-        best_n = -1
-        for h in range(len(ids)):
-            for cfw in _single_tag_hypotheses(obj[h], corners_px[h], K):
-                n = int((_tag_errors(cfw, K, obj, corners_px) < 4 * inlier_px).sum())
-                if n > best_n:
-                    best, best_n = cfw, n
-        if best is None:
-            return None
-        for thr in (4 * inlier_px, inlier_px):
-            keep = _tag_errors(best, K, obj, corners_px) < thr
-            if keep.sum() < 4:
-                return None
-            refined = _solve_pnp(obj[keep], corners_px[keep], K)
-            if refined is not None:
-                best = refined
-    keep = _tag_errors(best, K, obj, corners_px) < inlier_px
-    if keep.sum() < 4:
-        return None
-    return invert_pose(best), ids, corners_px, keep
-
-
 def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
     """Robust mean of rigid transforms: drop those > 3 robust sigmas from the median, then the
     chordal mean rotation (SVD projection) and the mean translation of the rest."""
@@ -268,7 +218,7 @@ def calibrate_moving(
                 for i, tid in enumerate(ids_list):
                     if tid not in corners_by_id and ids_list.count(tid) == 1:
                         statics.append(StaticObs(ci, k, tid, f.corners_px[i]))
-            out = _view_pose(
+            out = view_pose(
                 f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K, cfg.view_inlier_px
             )
             if out is None:
@@ -402,10 +352,13 @@ def calibrate_moving(
     depth_scale: dict[int, float] = {}
     dropped: list[dict] = []
     view_noise: dict[int, CameraViewNoise] = {}
-    values = report = None
+    res: dict[int, np.ndarray] = {}
+    has_depth = False
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
-    for pass_ in range(last_pass + 1):
+
+    def build(pass_: int):
+        nonlocal has_depth
         graph, initial = _build(
             cams,
             views,
@@ -449,8 +402,12 @@ def calibrate_moving(
             and edge_sigma is None
             and not cfg.noise.view_errors
         ):
-            break  # same views, one common sigma: the solution is unchanged, only its weight
-        values, report = solve(graph, initial, cfg.solver)
+            return graph, None  # same views, one common sigma: the solution is unchanged
+        return graph, initial
+
+    def after_solve(pass_: int, values, last: bool) -> bool:
+        nonlocal world_from_cam, target_from_world, tag_from_world, depth_scale, depth_sigma_b
+        nonlocal res, views, sigma, chess_sigma, view_noise
         world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
         target_from_world = _poses(values, keys.moving_target, target_from_world)
         tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
@@ -470,8 +427,8 @@ def calibrate_moving(
         }
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
-        if pass_ == last_pass:
-            break
+        if last:
+            return False
         med = float(np.median([v.rmse_px for v in views]))
         limit = max(cfg.drop_view_rmse_px, cfg.drop_view_factor * med)
         keep_views = []
@@ -522,6 +479,9 @@ def calibrate_moving(
         if cfg.noise.view_errors:
             view_noise = _set_view_scales(views, cams, world_from_cam, target_from_world,
                                           res, chess_by_id, cfg)  # fmt: skip
+        return True
+
+    graph, values, report = solve_passes(build, after_solve, last_pass + 1, cfg.solver)
     timings["solve"] = time.perf_counter() - t_start - sum(timings.values())
 
     t0 = time.perf_counter()
@@ -558,38 +518,30 @@ def calibrate_moving(
         # static landmarks count too: they also pin the camera down
         st = [o for o in statics if o.cam == ci]
         if st and T is not None:
+            K = cam.intrinsics.K
             r = np.concatenate(
-                [
-                    r,
-                    *(
-                        _static_residuals(o, cam.intrinsics.K, T, tag_from_world, static_local)
-                        for o in st
-                    ),
-                ]
+                [r, *(_static_residuals(o, K, T, tag_from_world, static_local) for o in st)]
             )
             tags |= {o.tag_id for o in st}
             distinct |= {(o.tag_id, c) for o in st for c in range(4)}
+        # a detection is rejected when none of its corners entered (unknown id, no view pose,
+        # view dropped); a corner, when its detection entered without it
+        used = [v.corner_keep[v.corner_keep.any(axis=1)] for v in vs]
+        n_used = sum(len(u) for u in used) + len(st)
         results.append(
-            CameraResult(
-                name=cam.name,
-                serial=cam.serial,
-                world_from_cam=T,
+            camera_result(
+                cam,
+                T,
                 marginal=marginals.get(ci),
                 depth_scale=depth_scale.get(ci),
                 n_frames=len(vs),
-                n_tags=len(tags),
-                n_corners=len(r),
-                n_corners_distinct=len(distinct),
-                n_tags_rejected=0,
-                n_corners_rejected=0,
-                reprojection_rmse_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-                if len(r)
-                else None,
-                depth_rmse_m=None,
-                depth_outlier_fraction=None,
+                tags=tags,
+                corners_distinct=distinct,
+                residuals_px=r,
+                n_tags_rejected=sum(len(f.ids) for f in cam.frames) - n_used,
+                n_corners_rejected=sum(int((~u).sum()) for u in used),
+                depth_residuals_m=None,
                 n_depth_samples=sum(len(v.depth) for v in vs if v.depth is not None),
-                depth_verify_before=DepthVerify(None, 0),
-                depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
             )
         )
@@ -787,9 +739,13 @@ def _target_projection(uv_px, noise, object_key: int, pose_key: int, point_key: 
 
 
 def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
-    """A pixel sigma level re-estimated from residuals: RMS over `dof` (the share of the
-    degrees of freedom per observation), never below floor_px."""
-    return max(float(np.sqrt(np.sum(residuals**2) / (residuals.size * dof))), floor_px)
+    """A pixel sigma level re-estimated from residuals by the static estimator, every residual
+    its own repeat group (the views are independent): the mean square over their share `dof`
+    of the degrees of freedom, never below floor_px."""
+    r = residuals.reshape(len(residuals), -1)
+    share = r.size * (1.0 - dof)  # the parameters these residuals absorbed
+    ms, _ = systematic_mean_square(r, np.arange(len(r)), 0.0, share, clip=False)
+    return max(float(np.sqrt(ms)), floor_px)
 
 
 def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
@@ -976,12 +932,12 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
         best, best_score = None, (-1, np.inf)
         for ci, uv in med.items():
             K = cams[ci].intrinsics.K
-            for cam_from_tag in _single_tag_hypotheses(local, uv, K):
+            for cam_from_tag in single_tag_hypotheses(local, uv, K):
                 world_from_tag = world_from_cam[ci] @ cam_from_tag
                 rms = []
                 for cj, uvj in med.items():
                     cam_from_world = invert_pose(world_from_cam[cj])
-                    e = _tag_errors(
+                    e = tag_errors(
                         cam_from_world @ world_from_tag,
                         cams[cj].intrinsics.K,
                         local[None],
