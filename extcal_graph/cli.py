@@ -17,7 +17,7 @@ from extcal_graph.config import pipeline_config
 from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
 from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
-from extcal_graph.markers import MarkerMap, box_marker_map
+from extcal_graph.markers import MarkerMap, box_marker_map, check_ids_in_dictionary
 from extcal_graph.output_guard import checked_output_json
 from extcal_graph.pipeline import RunResult, calibrate_with_ground, observe
 from extcal_graph.progress import Progress, expand_flags, stage, stream_totals
@@ -155,6 +155,9 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
     use_map_dictionary(cfg, marker_map)
+    if cfg.source.kind != "detections":  # the tags are detected with detect.dictionary
+        check_ids_in_dictionary(marker_map.faces, str(cfg.detect.dictionary), marker_map.source,
+                                f"detect.dictionary={cfg.detect.dictionary}")  # fmt: skip
     pcfg = pipeline_config(cfg)
     if cfg.source.kind == "detections":  # the observations layer, read from a file
         stages.begin("reading the detections", "detections read")

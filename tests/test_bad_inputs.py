@@ -122,6 +122,48 @@ def test_marker_map_in_millimetres(tmp_path, capsys, run_cli, box_map):
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "millimetres", "divide by 1000")
 
 
+def test_marker_map_face_name_not_utf8(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: a face name with invalid UTF-8 was a UnicodeDecodeError traceback."""
+    table = pq.read_table(_good_map(tmp_path, box_map))
+    names = [n.encode() for n in table.column("name").to_pylist()]
+    names[1] = b"\xfeback"
+    offsets = np.cumsum([0] + [len(n) for n in names]).astype(np.int32)
+    bufs = [None, pa.py_buffer(offsets.tobytes()), pa.py_buffer(b"".join(names))]
+    table = table.set_column(0, "name", pa.Array.from_buffers(pa.string(), len(names), bufs))
+    bad = tmp_path / "utf8.parquet"
+    pq.write_table(table.replace_schema_metadata({}), bad)
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "row 1: the `name` value", "UTF-8")
+
+
+def test_marker_map_bit_flip_is_refused(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: a flipped bit in the ids' page (main loaded id 3 as another id)."""
+    good = _good_map(tmp_path, box_map)
+    chunk = pq.ParquetFile(good).metadata.row_group(0).column(1)  # ids
+    data = bytearray(good.read_bytes())
+    data[
+        (chunk.dictionary_page_offset or chunk.data_page_offset) + chunk.total_compressed_size - 1
+    ] ^= 1
+    bad = tmp_path / "flipped.parquet"
+    bad.write_bytes(bytes(data))
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "CRC checksum", "damaged")
+
+
+def test_marker_map_id_outside_the_dictionary(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: id 134217752 was accepted for 36h11 (587 ids); checked against
+    detect.dictionary before any frame is read."""
+    table = pq.read_table(_good_map(tmp_path, box_map)).replace_schema_metadata({})
+    ids = table.column("ids").to_pylist()
+    ids[0] = [134217752]
+    table = table.set_column(1, "ids", pa.array(ids, pa.list_(pa.int64())))
+    bad = tmp_path / "ids.parquet"
+    pq.write_table(table, bad)
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "tag id 134217752",
+                      "does not exist in DICT_APRILTAG_36h11 (detect.dictionary=")  # fmt: skip
+
+
 # ----------------------------------------------------------------------------- missing files
 
 

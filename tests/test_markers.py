@@ -18,10 +18,12 @@ from extcal_graph.errors import ConfigError, ExitCode, InputError
 from extcal_graph.markers import (
     BOX_FACE_FRAMES,
     DEFAULT_BOX_IDS,
+    FORMAT_METADATA_KEY,
     NO_FACE_METADATA_WARNING,
     MarkerFace,
     MarkerMap,
     box_marker_map,
+    check_ids_in_dictionary,
     load_marker_map,
     marker_map_summary,
     save_marker_map,
@@ -462,6 +464,141 @@ def test_round_trip_and_atomic_overwrite(tmp_path):
     again = load_marker_map(tmp_path / "nometa.parquet")
     assert not again.has_face_metadata and again.warnings == [NO_FACE_METADATA_WARNING]
     np.testing.assert_array_equal(again.ids, box.ids)
+
+
+def _same_map(a: MarkerMap, b: MarkerMap) -> bool:
+    return (
+        [f.name for f in a.faces] == [f.name for f in b.faces]
+        and a.has_face_metadata == b.has_face_metadata
+        and a.dictionary == b.dictionary
+        and all(
+            np.array_equal(f.ids, g.ids) and np.array_equal(f.corners_m, g.corners_m)
+            for f, g in zip(a.faces, b.faces, strict=True)
+        )
+    )
+
+
+def test_single_bit_flips_of_a_saved_map_never_load_changed_values(tmp_path, caplog):
+    """Issue 17 item 9: of 400 single-bit flips of a saved map, main loaded 12 with changed
+    values and crashed on 1 (UnicodeDecodeError). Maps are now written with parquet page CRCs
+    (verified on read) and a sha256 of their content in the metadata: every flip either loads
+    the identical map or is an InputError."""
+    box = box_marker_map()
+    box.dictionary = "DICT_APRILTAG_36h11"
+    good = tmp_path / "map.parquet"
+    save_marker_map(box, good)
+    raw = good.read_bytes()
+    reference = load_marker_map(good)
+    bits = np.random.default_rng(0).choice(len(raw) * 8, 400, replace=False)
+    flipped = tmp_path / "flipped.parquet"
+    outcome = {"error": 0, "same": 0}
+    problems = set()
+    with caplog.at_level(logging.ERROR):  # the flips' geometry warnings are not the point
+        for bit in bits:
+            data = bytearray(raw)
+            data[bit // 8] ^= 1 << (bit % 8)
+            flipped.write_bytes(bytes(data))
+            try:
+                loaded = load_marker_map(flipped)
+            except InputError as e:
+                outcome["error"] += 1
+                problems.add(e.problem.split(" (")[0][:40])
+                continue
+            assert _same_map(loaded, reference), f"bit {bit}: loaded changed values silently"
+            outcome["same"] += 1
+    print(outcome, sorted(problems))
+    assert outcome["error"] > 150 and outcome["same"] > 50, outcome  # both kinds of byte flipped
+    assert "corrupt parquet, it cannot be decoded" in problems  # page CRC among them
+    assert any(p.startswith("the map's content does not match") for p in problems)
+
+
+def test_page_checksum_catches_a_flip_in_the_corner_values(tmp_path):
+    """A flipped bit in the last byte of each column chunk (page data, past its header): the
+    parquet page CRC refuses it."""
+    box = box_marker_map()
+    good = tmp_path / "map.parquet"
+    save_marker_map(box, good)
+    meta = pq.ParquetFile(good).metadata.row_group(0)
+    for k in range(meta.num_columns):
+        chunk = meta.column(k)
+        start = chunk.dictionary_page_offset or chunk.data_page_offset
+        _assert_flip_refused(tmp_path, good, start + chunk.total_compressed_size - 1)
+
+
+def _assert_flip_refused(tmp_path: Path, good: Path, at: int) -> None:
+    data = bytearray(good.read_bytes())
+    data[at] ^= 0x10
+    bad = tmp_path / "bad.parquet"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="CRC checksum verification failed") as e:
+        load_marker_map(bad)
+    assert e.value.path == bad and "damaged" in e.value.fix
+
+
+def _table_with_names(box: MarkerMap, names: list[bytes]) -> pa.Table:
+    """A face table whose `name` string column holds the given raw bytes (pyarrow writes them
+    as they are, as any writer that does not validate UTF-8 would)."""
+    offsets = np.cumsum([0] + [len(n) for n in names]).astype(np.int32)
+    buffers = [None, pa.py_buffer(offsets.tobytes()), pa.py_buffer(b"".join(names))]
+    return pa.table(
+        {
+            "name": pa.Array.from_buffers(pa.string(), len(names), buffers),
+            "ids": pa.array([f.ids.tolist() for f in box.faces], pa.list_(pa.int32())),
+            "corners": pa.array([f.corners_m.tolist() for f in box.faces], CORNERS_T),
+        }
+    )
+
+
+def test_face_name_with_invalid_utf8_is_a_clear_error(tmp_path):
+    """Issue 17 item 9: on main a UnicodeDecodeError traceback."""
+    box = box_marker_map()
+    names = [f.name.encode() for f in box.faces]
+    names[2] = b"fr\xffnt"
+    path = tmp_path / "utf.parquet"
+    pq.write_table(_table_with_names(box, names), path)
+    with pytest.raises(InputError) as e:
+        load_marker_map(path)
+    assert e.value.path == path
+    assert (
+        e.value.problem == "row 2: the `name` value b'fr\\xffnt' is not valid UTF-8 text (byte 2)"
+    )
+    assert "plain text" in e.value.fix
+    faces = _table_with_names(box, [b"top", b"\xc3(", b"a", b"b", b"c", b"d"]).column("name")
+    corners = [box.faces[0].corners_m[0].tolist()] * 2
+    tag_rows = pa.table({"id": [3, 4], "face": faces.slice(0, 2), "corners": corners})
+    path2 = tmp_path / "rows.parquet"
+    pq.write_table(tag_rows, path2)
+    with pytest.raises(InputError, match=r"row 1: the `face` value b'\\xc3\(' is not valid"):
+        load_marker_map(path2)
+
+
+def test_tag_ids_are_checked_against_the_dictionary(tmp_path):
+    """Issue 17 item 9: id 134217752 was accepted for 36h11 (587 ids)."""
+    box = box_marker_map()
+    path = tmp_path / "map.parquet"
+    table = pq.read_table(_saved(box, tmp_path / "good.parquet"))
+    ids = [[134217752] if f.name == "top" else f.ids.tolist() for f in box.faces]
+    table = table.set_column(1, "ids", pa.array(ids, pa.list_(pa.int64())))
+    meta = {FORMAT_METADATA_KEY: b'{"dictionary": "DICT_APRILTAG_36h11"}'}
+    pq.write_table(table.replace_schema_metadata(meta), path)
+    with pytest.raises(InputError) as e:
+        load_marker_map(path)
+    assert "tag id 134217752 on face 'top' does not exist in DICT_APRILTAG_36h11" in e.value.problem
+    assert "its ids are 0..586" in e.value.problem
+    unknown = {FORMAT_METADATA_KEY: b'{"dictionary": "DICT_9X9"}'}
+    pq.write_table(table.replace_schema_metadata(unknown), path)
+    with pytest.raises(InputError, match="'DICT_9X9', which OpenCV does not know"):
+        load_marker_map(path)
+    pq.write_table(table.replace_schema_metadata({}), path)  # no dictionary: checked at use
+    loaded = load_marker_map(path)
+    with pytest.raises(InputError, match=r"in DICT_4X4_50 \(x; its ids are 0..49\)"):
+        check_ids_in_dictionary(loaded.faces, "DICT_4X4_50", path, "x")
+    check_ids_in_dictionary(box_marker_map().faces, "DICT_APRILTAG_36h11", path, "x")  # fine
+
+
+def _saved(m: MarkerMap, path: Path) -> Path:
+    save_marker_map(m, path)
+    return path
 
 
 def test_save_refuses_a_map_the_loader_would_reject(tmp_path):

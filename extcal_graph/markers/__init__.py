@@ -9,7 +9,13 @@ from extcal_graph.markers.boards import (
     charuco_spec,
     opencv_board,
 )
-from extcal_graph.markers.dictionary import aruco_dictionary, cells_across, dictionary_names
+from extcal_graph.markers.dictionary import (
+    aruco_dictionary,
+    cells_across,
+    check_ids_in_dictionary,
+    dictionary_names,
+    dictionary_size,
+)
 from extcal_graph.markers.map import (
     BOX_FACE_FRAMES,
     DEFAULT_BOX_IDS,
@@ -43,9 +49,11 @@ __all__ = [
     "board_marker_map",
     "box_marker_map",
     "cells_across",
+    "check_ids_in_dictionary",
     "charuco_board_from_spec",
     "charuco_spec",
     "dictionary_names",
+    "dictionary_size",
     "load_marker_map",
     "marker_map_summary",
     "opencv_board",

@@ -8,6 +8,7 @@ docs/marker-map.md lists the accepted encodings and every validation rule.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ import pyarrow.parquet as pq
 from extcal_graph.atomic import atomic_path
 from extcal_graph.errors import InputError
 from extcal_graph.geometry import transform_points
+from extcal_graph.markers.dictionary import check_ids_in_dictionary, dictionary_size
 from extcal_graph.markers.map import CharucoSpec, MarkerFace, MarkerMap, tag_normal
 
 logger = logging.getLogger(__name__)
@@ -33,6 +35,8 @@ MIN_TAG_SIDE_M = 1e-3  # below this a tag is degenerate
 INWARD_TOLERANCE_M = 0.01  # a tag centre this far on the inner side of its own plane: warning
 
 FORMAT_METADATA_KEY = b"extcal_graph.marker_map"
+CONTENT_HASH_KEY = "content_sha256"  # in our metadata entry: written by save_marker_map
+DAMAGED_FIX = "the file is damaged: export or copy the marker map again from its source"
 DOC = "docs/marker-map.md"
 LAYOUT_FIX = (
     "a marker map has one row per face: `name` (string), `ids` (list<int>, N) and `corners` "
@@ -63,9 +67,11 @@ def load_marker_map(path: str | Path) -> MarkerMap:
     """
     path = Path(path)
     table = _read_parquet(path)
+    info = _format_info(table.schema.metadata, path)
     faces, has_face_metadata, warnings = _faces_from_table(table, path)
+    dictionary = _check_dictionary(info, faces, path)
     warnings += _check_geometry(faces, path, has_face_metadata)
-    info = _format_info(table.schema.metadata)
+    _check_content_hash(info, faces, has_face_metadata, path)  # last: the specific errors first
     charuco = _charuco_from_info(info, path)
     _check_charuco(charuco, faces, path)
     for w in warnings:
@@ -75,7 +81,7 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         has_face_metadata=has_face_metadata,
         source=path,
         warnings=warnings,
-        dictionary=str(info["dictionary"]) if info.get("dictionary") else None,
+        dictionary=dictionary,
         charuco=charuco,
     )
 
@@ -124,9 +130,10 @@ def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
         info["dictionary"] = marker_map.dictionary
     if marker_map.charuco:
         info["charuco_boards"] = [b.to_json() for b in marker_map.charuco]
+    info[CONTENT_HASH_KEY] = _content_hash(info, faces, marker_map.has_face_metadata)
     table = pa.table(columns, metadata={FORMAT_METADATA_KEY: json.dumps(info).encode()})
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp)
+        pq.write_table(table, tmp, write_page_checksum=True)  # verified on read
 
 
 def validate_marker_map(marker_map: MarkerMap) -> list[str]:
@@ -211,14 +218,12 @@ def _read_parquet(path: Path) -> pa.Table:
             f"truncated parquet: the file ({size} bytes) ends without the parquet footer",
             "the file was cut short (interrupted copy, download or write): copy or export it again",
         )
-    try:
-        return pq.ParquetFile(path).read()
+    try:  # pages written with a CRC (save_marker_map does) are verified
+        return pq.ParquetFile(path, page_checksum_verification=True).read()
     except (pa.ArrowException, OSError, ValueError, EOFError) as e:
         detail = str(e).replace(f"'{path}': ", "").strip()
         raise InputError(
-            path,
-            f"corrupt parquet, it cannot be decoded ({detail})",
-            "the file is damaged: export or copy the marker map again from its source",
+            path, f"corrupt parquet, it cannot be decoded ({detail})", DAMAGED_FIX
         ) from None
 
 
@@ -277,13 +282,78 @@ def _type_error(path: Path, column: str, t: pa.DataType, expected: str, fix: str
     )
 
 
-def _format_info(metadata: dict[bytes, bytes] | None) -> dict:
-    """Our entry of the parquet metadata ({} when it is absent or unreadable)."""
-    try:
-        info = json.loads((metadata or {})[FORMAT_METADATA_KEY])
-    except (KeyError, ValueError, TypeError):
+def _format_info(metadata: dict[bytes, bytes] | None, path: Path | None = None) -> dict:
+    """Our entry of the parquet metadata ({} when the file has none). With `path`, an entry that
+    is there but damaged (not JSON, or its key one byte off ours) is an InputError."""
+    metadata = metadata or {}
+    raw = metadata.get(FORMAT_METADATA_KEY)
+    if raw is None:
+        near = [k for k in metadata if _one_byte_off(k, FORMAT_METADATA_KEY)]
+        if near and path is not None:
+            raise InputError(
+                path, f"damaged metadata: the key {near[0]!r} is one byte off ours", DAMAGED_FIX
+            )
         return {}
-    return info if isinstance(info, dict) else {}
+    try:
+        info = json.loads(raw)
+    except (ValueError, TypeError):
+        info = None
+    if not isinstance(info, dict):
+        if path is None:
+            return {}
+        raise InputError(
+            path, f"damaged metadata: {FORMAT_METADATA_KEY.decode()} is not a JSON object",
+            DAMAGED_FIX,
+        )  # fmt: skip
+    return info
+
+
+def _one_byte_off(a: bytes, b: bytes) -> bool:
+    return len(a) == len(b) and sum(x != y for x, y in zip(a, b, strict=True)) == 1
+
+
+def _content_hash(info: dict, faces: list[_Face], has_meta: bool) -> str:
+    """sha256 of everything a load returns: the metadata entry (without this hash), the face
+    names (when written), ids and corners as int64 / float64 bytes."""
+    h = hashlib.sha256()
+    rest = {k: v for k, v in info.items() if k != CONTENT_HASH_KEY}
+    h.update(json.dumps(rest, sort_keys=True).encode())
+    h.update(b"names" if has_meta else b"no names")
+    for f in (f for f in faces if len(f.ids)):  # the loader drops faces without tags
+        h.update(f.name.encode() if has_meta else b"")
+        h.update(np.asarray(f.ids, "<i8").tobytes())
+        h.update(np.asarray(f.corners_m, "<f8").tobytes())
+    return h.hexdigest()
+
+
+def _check_content_hash(info: dict, faces: list[_Face], has_meta: bool, path: Path) -> None:
+    """A map saved by save_marker_map must read back to the content it hashed."""
+    want = info.get(CONTENT_HASH_KEY)
+    if want is None:
+        return
+    if _content_hash(info, faces, has_meta) != want:
+        raise InputError(
+            path,
+            "the map's content does not match the checksum written with it (a damaged file: "
+            "names, ids, corners or metadata changed after it was written)",
+            DAMAGED_FIX + "; a map changed on purpose: save it again with save_marker_map, or "
+            f"drop `{CONTENT_HASH_KEY}` from its `{FORMAT_METADATA_KEY.decode()}` metadata",
+        )
+
+
+def _check_dictionary(info: dict, faces: list[_Face], path: Path) -> str | None:
+    """The recorded dictionary (None if none): a known OpenCV name, every id inside it."""
+    name = info.get("dictionary")
+    if not name:
+        return None
+    if dictionary_size(str(name)) is None:
+        raise InputError(
+            path,
+            f"the metadata names the tag dictionary {name!r}, which OpenCV does not know",
+            "write a predefined OpenCV dictionary name (e.g. DICT_APRILTAG_36h11)",
+        )
+    check_ids_in_dictionary(faces, str(name), path, "the dictionary the map records")
+    return str(name)
 
 
 CHARUCO_FIX = (
@@ -415,6 +485,34 @@ def _faces_from_table(table: pa.Table, path: Path) -> tuple[list[_Face], bool, l
     return faces, has_meta, warnings
 
 
+def _text_values(path: Path, table: pa.Table, column: str) -> list[str | None]:
+    """A string column's values; bytes that are not valid UTF-8 are an InputError naming the
+    row (pyarrow does not check them on read)."""
+    col = table.column(column)
+    if pa.types.is_dictionary(col.type):
+        col = col.cast(col.type.value_type)
+    try:
+        raw = col.cast(pa.large_binary()).to_pylist()
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        raw = [None if v is None else str(v).encode() for v in col.to_pylist()]
+    out: list[str | None] = []
+    for row, value in enumerate(raw):
+        if value is None:
+            out.append(None)
+            continue
+        try:
+            out.append(value.decode("utf-8"))
+        except UnicodeDecodeError as e:
+            raise InputError(
+                path,
+                f"row {row}: the `{column}` value {value!r} is not valid UTF-8 text "
+                f"(byte {e.start})",
+                f"rewrite the {column} as plain text (e.g. 'top'); if the file was not edited, "
+                "it is damaged: export or copy it again",
+            ) from None
+    return out
+
+
 def _check_corners_type(path: Path, table: pa.Table, depths: tuple[int, ...], expected: str):
     t = table.schema.field("corners").type
     depth, leaf = _list_depth(t)
@@ -453,7 +551,7 @@ def _faces_from_face_rows(table: pa.Table, path: Path) -> tuple[list[_Face], boo
     corners_depth = _check_corners_type(
         path, table, (1, 2, 3), "list<list<list<double>>> (N x 4 x 3 per face)"
     )
-    face_names = table.column("name").to_pylist() if has_meta else None
+    face_names = _text_values(path, table, "name") if has_meta else None
     ids_rows = table.column("ids").to_pylist()
     corner_rows = table.column("corners").to_pylist()
     faces = []
@@ -555,7 +653,7 @@ def _faces_from_tag_rows(table: pa.Table, path: Path, id_col: str) -> tuple[list
             "string (the face each tag is on)",
             "write face names as strings",
         )
-    face_of_row = table.column(face_col).to_pylist() if face_col else None
+    face_of_row = _text_values(path, table, face_col) if face_col else None
     groups: dict[str, list[tuple[int, int, np.ndarray]]] = {}
     for row, (marker_id, corners) in enumerate(
         zip(table.column(id_col).to_pylist(), table.column("corners").to_pylist(), strict=True)
