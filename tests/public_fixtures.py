@@ -254,16 +254,21 @@ def wrapper_bag(
     frames: Sequence[WrapperFrame],
     info: CameraInfoSpec,
     *,
-    prefix: str = "/zed/zed_node/",
+    prefix: str | Sequence[str] = "/zed/zed_node/",
     image_suffix: str = "rgb/color/rect/image",
     info_suffix: str = "rgb/color/rect/camera_info",
     depth_suffix: str = "depth/depth_registered",
     openni_depth_mode: bool = False,
     ros1: bool = False,
+    skip_topics: Sequence[str] = (),
+    grey_data_labelled: str | None = None,
 ) -> Path:
     """A bag as zed-ros2-wrapper (ros1=False: rosbag2 MCAP) or zed-ros-wrapper (ros1=True: a ROS 1
     .bag) records it. Depth: 32FC1 metres, or with openni_depth_mode MONO16 millimetres converted
-    like the wrapper's `depth.convertTo(CV_16UC1, 1000.0)` (rounded, saturated; NaN -> 0)."""
+    like the wrapper's `depth.convertTo(CV_16UC1, 1000.0)` (rounded, saturated; NaN -> 0).
+    Several prefixes: one camera each (the same frames). Faults: `skip_topics` are not recorded;
+    `grey_data_labelled` writes the grey image (1 byte a pixel, step = width) under that
+    encoding label (e.g. "rgb8": a publisher that mislabels mono8 data)."""
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     T = ts.types
     if ros1:
@@ -276,27 +281,43 @@ def wrapper_bag(
 
         writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
     serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    prefixes = [prefix] if isinstance(prefix, str) else list(prefix)
     with writer as w:
-        c_img = w.add_connection(prefix + image_suffix, "sensor_msgs/msg/Image", typestore=ts)
-        c_info = w.add_connection(prefix + info_suffix, "sensor_msgs/msg/CameraInfo", typestore=ts)
-        c_depth = w.add_connection(prefix + depth_suffix, "sensor_msgs/msg/Image", typestore=ts)
+
+        def connection(topic: str, msgtype: str):
+            if topic in skip_topics:
+                return None
+            return w.add_connection(topic, msgtype, typestore=ts)
+
+        cams = [
+            (
+                connection(pre + image_suffix, "sensor_msgs/msg/Image"),
+                connection(pre + info_suffix, "sensor_msgs/msg/CameraInfo"),
+                connection(pre + depth_suffix, "sensor_msgs/msg/Image"),
+            )
+            for pre in prefixes
+        ]
         for seq, f in enumerate(frames):
             h = _header(T, f.stamp_ns, "zed_left_camera_optical_frame", ros1, seq)
-            bgra = cv2.cvtColor(f.bgr, cv2.COLOR_BGR2BGRA)
+            if grey_data_labelled is None:
+                img = _image(T, h, cv2.cvtColor(f.bgr, cv2.COLOR_BGR2BGRA), "bgra8")
+            else:
+                img = _image(T, h, cv2.cvtColor(f.bgr, cv2.COLOR_BGR2GRAY), grey_data_labelled)
             log_ns = f.stamp_ns + 3_000_000  # recorded a little after the grab
-            for conn, msg in (
-                (c_img, _image(T, h, bgra, "bgra8")),
-                (c_info, _camera_info(T, h, info, ros1)),
-            ):
-                w.write(conn, log_ns, serialize(msg, msg.__msgtype__))
-            if f.depth_m is not None:
-                if openni_depth_mode:
-                    z = np.nan_to_num(f.depth_m.astype(np.float64) * 1000.0, nan=0.0)
-                    mm = np.clip(np.rint(z), 0, 65535).astype(np.uint16)
-                    d = _image(T, h, mm, "mono16")
-                else:
-                    d = _image(T, h, f.depth_m.astype(np.float32), "32FC1")
-                w.write(c_depth, log_ns + 1_000_000, serialize(d, d.__msgtype__))
+            if f.depth_m is None:
+                d = None
+            elif openni_depth_mode:
+                z = np.nan_to_num(f.depth_m.astype(np.float64) * 1000.0, nan=0.0)
+                mm = np.clip(np.rint(z), 0, 65535).astype(np.uint16)
+                d = _image(T, h, mm, "mono16")
+            else:
+                d = _image(T, h, f.depth_m.astype(np.float32), "32FC1")
+            for c_img, c_info, c_depth in cams:
+                for conn, msg in ((c_img, img), (c_info, _camera_info(T, h, info, ros1))):
+                    if conn is not None:
+                        w.write(conn, log_ns, serialize(msg, msg.__msgtype__))
+                if d is not None and c_depth is not None:
+                    w.write(c_depth, log_ns + 1_000_000, serialize(d, d.__msgtype__))
     return path
 
 

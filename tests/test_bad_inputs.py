@@ -755,6 +755,41 @@ def test_the_maps_dictionary_is_used_unless_the_user_sets_one(tmp_path, capsys, 
     assert code == ExitCode.NO_DATA and "differs from the marker map's DICT_4X4_50" in out + err
 
 
+# ----------------------------------------------------------------------------- ROS 2 bags
+
+
+def _small_wrapper_bag(path: Path, **faults) -> Path:
+    """A zed-ros2-wrapper MCAP bag built with rosbags' typestore (tests/public_fixtures.py)."""
+    from public_fixtures import CameraInfoSpec, WrapperFrame, wrapper_bag
+
+    rng = np.random.default_rng(5)
+    frames = [WrapperFrame(1_734_000_000_000_000_000 + k * 33_366_700,
+                           rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
+                           np.full((48, 64), 2.0, np.float32)) for k in range(2)]  # fmt: skip
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    info = CameraInfoSpec(64, 48, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    return wrapper_bag(path, frames, info, **faults)
+
+
+def test_ros2_bag_camera_without_its_image_topic(tmp_path, capsys, run_cli):
+    """Issue 17 item 2: cam1's image not recorded (its camera_info and depth are): on main cam1
+    vanished and cam0 was renamed after the bag, exit 0."""
+    bag = _small_wrapper_bag(tmp_path / "rig_bag", prefix=["/cam0/zed_node/", "/cam1/zed_node/"],
+                             skip_topics=["/cam1/zed_node/rgb/color/rect/image"])  # fmt: skip
+    code, _, err, out = run_cli(tmp_path, "source=rosbag2", f"source.path={bag}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bag, "camera cam1 (/cam1/zed_node/)",
+                      "but no image topic", "source.topics.image=/cam0/zed_node/")  # fmt: skip
+
+
+def test_ros2_image_labelled_rgb8_holding_mono8_data(tmp_path, capsys, run_cli):
+    """Issue 17 item 10: on main a ValueError "cannot reshape" traceback."""
+    bag = _small_wrapper_bag(tmp_path / "bag", grey_data_labelled="rgb8")
+    code, _, err, out = run_cli(tmp_path, "source=rosbag2", f"source.path={bag}", capsys=capsys)
+    where = "/zed/zed_node/rgb/color/rect/image, message 0 (stamp 1734000000000000000 ns)"
+    assert_user_error(code, err, out, ExitCode.INPUT, bag, where,
+                      "encoding 'rgb8' needs 192 bytes a row", "fix the publisher's")  # fmt: skip
+
+
 @pytest.mark.parametrize("fault", ["moved_object", "identical_cameras"])
 def test_false_accept_sweep_flags_the_new_faults(fault):
     """scripts/false_accept.py's new faults on 3 rigs (fast simulator): every camera with the

@@ -276,3 +276,54 @@ def test_ros1_zed_wrapper_bag(tmp_path):
     bad.write_bytes(b"#ROSBAG V2.0\n" + bytes(64))
     with pytest.raises(InputError, match="not a readable ROS bag"):
         open_rosbag2(bad)
+
+
+def test_camera_without_its_image_topic_is_named_not_renamed(tmp_path):
+    """Issue 17 item 2: two wrapper namespaces, cam1's image topic not recorded (its
+    camera_info and depth are): on main cam1 vanished and cam0 was renamed after the bag, no
+    warning. Now an InputError names cam1, what it has and what is missing."""
+    frames = _wrapper_frames(2, 64, 48)
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    info = CameraInfoSpec(64, 48, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    prefixes = ["/cam0/zed_node/", "/cam1/zed_node/"]
+    bag = wrapper_bag(tmp_path / "rig_bag", frames, info, prefix=prefixes,
+                      skip_topics=["/cam1/zed_node/rgb/color/rect/image"])  # fmt: skip
+    with pytest.raises(InputError) as e:
+        open_rosbag2(bag)
+    problem = e.value.problem
+    assert problem.startswith(
+        "camera cam1 (/cam1/zed_node/) has /cam1/zed_node/depth/depth_registered, "
+        "/cam1/zed_node/rgb/color/rect/camera_info but no image topic"
+    ), problem
+    assert "complete cameras: /cam0/zed_node/" in problem
+    assert "source.topics.image=/cam0/zed_node/rgb/color/rect/image" in e.value.fix
+    # the escape the message names works: one camera by its image topic
+    (s,) = open_source("rosbag2", bag, topics={"image": "/cam0/zed_node/rgb/color/rect/image"})
+    assert s.topics.depth == "/cam0/zed_node/depth/depth_registered"
+    # with both images the two cameras keep their names
+    full = wrapper_bag(tmp_path / "full", frames, info, prefix=prefixes)
+    assert [s.name for s in open_rosbag2(full)] == ["cam0", "cam1"]
+
+
+@pytest.mark.parametrize("label", ["rgb8", "bgra8", "mono16"])
+def test_image_encoding_label_that_does_not_match_the_data(tmp_path, label):
+    """Issue 17 item 10: an image labelled rgb8 whose data is mono8 (1 byte a pixel, step =
+    width): on main a ValueError "cannot reshape"; now an InputError naming topic and message."""
+    frames = _wrapper_frames(2, 64, 48)
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    info = CameraInfoSpec(64, 48, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    bag = wrapper_bag(tmp_path / "bag", frames, info, grey_data_labelled=label)
+    (s,) = open_rosbag2(bag)
+    if label == "mono16":  # not an image encoding we read: refused by name, with the topic
+        with pytest.raises(InputError, match=r"rect/image, message 0 .*encoding 'mono16' is not"):
+            next(s.frames())
+        return
+    with pytest.raises(InputError) as e:
+        next(s.frames())
+    channels = {"rgb8": 3, "bgra8": 4}[label]
+    assert e.value.problem == (
+        f"/zed/zed_node/rgb/color/rect/image, message 0 (stamp {frames[0].stamp_ns} ns): "
+        f"encoding '{label}' needs {64 * channels} bytes a row (64 px x {channels} bytes), but "
+        "step is 64 and the data holds 3072 bytes for 64x48 (1 bytes a pixel)"
+    )
+    assert "mono8 for 1 byte a pixel" in e.value.fix

@@ -138,6 +138,27 @@ def discover_cameras(topics: dict[str, str]) -> dict[str, ZedRosTopics]:
     return out
 
 
+def _side_prefixes(topics: dict[str, str]) -> dict[str, list[str]]:
+    """Camera prefix -> the wrapper topics found under it other than the image (depth,
+    confidence, the camera_info of any wrapper image name), by the wrapper's default names."""
+    tails = [*DEPTH_SUFFIXES, CONFIDENCE_SUFFIX]
+    tails += sorted({camera_info_topic("/" + s).lstrip("/") for s in IMAGE_SUFFIXES})
+    out: dict[str, list[str]] = {}
+    for topic in sorted(topics):
+        for tail in tails:
+            if topic.endswith("/" + tail):
+                out.setdefault(topic[: len(topic) - len(tail)], []).append(topic)
+                break
+    return out
+
+
+def incomplete_cameras(topics: dict[str, str]) -> dict[str, list[str]]:
+    """Camera prefixes with wrapper topics (camera_info, depth, confidence) but no image topic
+    of a name the wrapper uses: prefix -> the topics found."""
+    with_image = set(discover_cameras(topics))
+    return {k: v for k, v in _side_prefixes(topics).items() if k not in with_image}
+
+
 def _camera_name(prefix: str, bag: Path, n_cameras: int) -> str:
     if n_cameras == 1:
         return bag.stem if bag.suffix in (".mcap", ".db3", ".bag") else bag.name
@@ -191,6 +212,9 @@ def open_rosbag2(
         }
     else:
         chosen = discover_cameras(available)
+        partial = incomplete_cameras(available)
+        if partial and chosen:  # naming the others by the bag alone would hide the gap
+            raise _incomplete_camera_error(p, partial, chosen)
         if topics is not None:  # only depth/confidence/camera_info overridden
             chosen = {
                 k: ZedRosTopics(
@@ -224,6 +248,24 @@ def open_rosbag2(
         )
         streams.append(RosbagCameraStream(p, t, nm, depth))
     return streams
+
+
+def _incomplete_camera_error(
+    path: Path, partial: dict[str, list[str]], chosen: dict[str, ZedRosTopics]
+) -> InputError:
+    n = len(partial) + len(chosen)
+    parts = [
+        f"camera {_camera_name(prefix, path, n)} ({prefix}) has {', '.join(found)} but no image "
+        f"topic (looked for {prefix}{IMAGE_SUFFIXES[1]} and the wrapper's other names)"
+        for prefix, found in sorted(partial.items())
+    ]
+    example = next(iter(chosen.values())).image
+    return InputError(
+        path,
+        "; ".join(parts) + f"; the bag's complete cameras: {', '.join(sorted(chosen))}",
+        "record the camera's rectified image topic too; to calibrate one complete camera alone "
+        f"name its image: source.topics.image={example}",
+    )
 
 
 class RosbagCameraStream:
@@ -338,7 +380,8 @@ class RosbagCameraStream:
 
     def _frame(self, reader: AnyReader, item, got: dict[str, OrderedDict]) -> Frame:
         index, stamp, conn, raw = item
-        image = decode_image(reader.deserialize(raw, conn.msgtype), self.path)
+        where = f"{conn.topic}, message {index} (stamp {stamp} ns)"
+        image = decode_image(reader.deserialize(raw, conn.msgtype), self.path, where)
         extra = {}
         for kind, store in got.items():
             hit = store.pop(stamp, None)
@@ -346,7 +389,8 @@ class RosbagCameraStream:
                 log.debug("%s: frame %d (%d ns) has no %s", self.name, index, stamp, kind)
                 continue
             c, r = hit
-            arr = decode_float_image(reader.deserialize(r, c.msgtype), kind, self.path)
+            at = f"{c.topic} (stamp {stamp} ns)"
+            arr = decode_float_image(reader.deserialize(r, c.msgtype), kind, self.path, at)
             extra[kind] = arr
         return Frame(
             index=index,
@@ -357,11 +401,27 @@ class RosbagCameraStream:
         )
 
 
-def _array(msg, dtype: np.dtype, channels: int) -> np.ndarray:
+def _array(
+    msg, dtype: np.dtype, channels: int, path: Path | None = None, where: str = "an image"
+) -> np.ndarray:
+    """The pixels of a sensor_msgs/Image; data, step and size that disagree with the encoding
+    are an InputError naming `where` (topic and message)."""
     dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    n = width * channels * dt.itemsize
+    size = int(np.asarray(msg.data).size)
+    if width <= 0 or height <= 0 or step < n or size < height * step:
+        per_pixel = size / (width * height) if width > 0 and height > 0 else float("nan")
+        raise InputError(
+            path,
+            f"{where}: encoding {msg.encoding!r} needs {n} bytes a row ({width} px x "
+            f"{channels * dt.itemsize} bytes), but step is {step} and the data holds {size} "
+            f"bytes for {width}x{height} ({per_pixel:.3g} bytes a pixel)",
+            "the image's encoding label does not match its data: fix the publisher's encoding "
+            "(e.g. mono8 for 1 byte a pixel, bgra8 for 4) or re-record the topic",
+        )
     row = np.frombuffer(np.asarray(msg.data, dtype=np.uint8).tobytes(), dtype=np.uint8)
-    row = row.reshape(int(msg.height), int(msg.step))
-    n = int(msg.width) * channels * dt.itemsize
+    row = row[: height * step].reshape(height, step)
     arr = np.ascontiguousarray(row[:, :n]).view(dt)
     arr = arr.reshape(int(msg.height), int(msg.width), channels)
     return arr.astype(dt.newbyteorder("="), copy=False)
@@ -379,14 +439,15 @@ _IMAGE_ENCODINGS = {
 }
 
 
-def decode_image(msg, path: Path | None = None) -> np.ndarray:
-    """sensor_msgs Image / CompressedImage -> (H, W, 3) BGR or (H, W) grey uint8."""
+def decode_image(msg, path: Path | None = None, where: str = "an image") -> np.ndarray:
+    """sensor_msgs Image / CompressedImage -> (H, W, 3) BGR or (H, W) grey uint8; `where`
+    (topic, message) is named in errors."""
     if hasattr(msg, "format"):
         buf = np.asarray(msg.data, dtype=np.uint8)
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
         if img is None:
             raise InputError(
-                path, f"a CompressedImage ({msg.format!r}) does not decode", "re-record it"
+                path, f"{where}: a CompressedImage ({msg.format!r}) does not decode", "re-record it"
             )
         if img.ndim == 3 and img.shape[2] == 4:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
@@ -395,36 +456,39 @@ def decode_image(msg, path: Path | None = None) -> np.ndarray:
     if enc not in _IMAGE_ENCODINGS:
         raise InputError(
             path,
-            f"image encoding {msg.encoding!r} is not supported",
+            f"{where}: image encoding {msg.encoding!r} is not supported",
             f"record the left image as one of {', '.join(sorted(_IMAGE_ENCODINGS))}",
         )
     channels, code = _IMAGE_ENCODINGS[enc]
-    arr = _array(msg, np.uint8, channels)
+    arr = _array(msg, np.uint8, channels, path, where)
     if channels == 1:
         return arr[:, :, 0].copy()
     return cv2.cvtColor(arr, code) if code is not None else arr.copy()
 
 
-def decode_float_image(msg, kind: str, path: Path | None = None) -> np.ndarray:
+def decode_float_image(
+    msg, kind: str, path: Path | None = None, where: str = "an image"
+) -> np.ndarray:
     """Depth (32FC1 metres, or 16UC1 / mono16 millimetres -> float32 metres) or 32FC1 confidence.
 
     mono16 is what zed-ros2-wrapper publishes with depth.openni_depth_mode (REP 118: 0 = none)."""
     if hasattr(msg, "format"):
         raise InputError(
             path,
-            f"{kind} is a CompressedImage ({msg.format!r}); only raw sensor_msgs/Image is read",
+            f"{where}: {kind} is a CompressedImage ({msg.format!r}); only raw sensor_msgs/Image "
+            "is read",
             f"record the raw {kind} topic (not its compressedDepth transport)",
         )
     enc = str(msg.encoding).upper()
     if enc == "32FC1":
-        return _array(msg, np.float32, 1)[:, :, 0].astype(np.float32)
+        return _array(msg, np.float32, 1, path, where)[:, :, 0].astype(np.float32)
     if enc in ("16UC1", "MONO16") and kind == "depth":
-        mm = _array(msg, np.uint16, 1)[:, :, 0]
+        mm = _array(msg, np.uint16, 1, path, where)[:, :, 0]
         out = mm.astype(np.float32) * np.float32(MM_TO_M)
         out[mm == 0] = np.nan
         return out
     raise InputError(
         path,
-        f"{kind} encoding {msg.encoding!r} is not supported",
+        f"{where}: {kind} encoding {msg.encoding!r} is not supported",
         "depth must be 32FC1 (metres) or 16UC1 / mono16 (millimetres); confidence 32FC1",
     )
