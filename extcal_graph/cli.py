@@ -55,7 +55,11 @@ def load_detections(cfg: DictConfig) -> list:
     """source=detections: the observations layer read from another tool's detections."""
     from extcal_graph.observations.detections import read_detection_observations
 
-    return read_detection_observations(_source_path(cfg), cfg.source.get("intrinsics"))
+    return read_detection_observations(
+        _source_path(cfg),
+        cfg.source.get("intrinsics"),
+        str(cfg.source.get("corners_image") or "auto"),
+    )
 
 
 def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:

@@ -489,3 +489,129 @@ ZED_2K_CONF = (
     + "\n[STEREO]\nBaseline=120.042\nTY=-0.252054\nTZ=0.432304\n"
     + "CV_2K=0.00391325\nRX_2K=0.00305798\nRZ_2K=0.00347634\n"
 )
+
+
+# --- AprilTag detection bags through rosbags' typestore with the detectors' own .msg files -----
+
+# berndpfrommer/apriltag_detector_msgs, commit 1fc3039 (msg/Apriltag.msg,
+# msg/ApriltagArrayStamped.msg; license header left out): what TagSLAM's ROS 2 detector
+# (ros-misc-utilities/apriltag_detector, src/apriltag_detector_ros2.cpp at 9cea553) publishes on
+# `~/tags`: corners[j] = the AprilTag library's p[j], center = c, family "tf36h11", border 1,
+# bits = family->nbits.
+APRILTAG_DETECTOR_MSGS = {
+    "apriltag_detector_msgs/msg/Apriltag": """# Apriltag
+# This message contains an Apriltag Detection
+int32 id                       # Id of the apriltag in its tag family, eg. 0
+string family                  # Tag family, eg. tf36h11
+int32 hamming                  # Hamming distance
+int32 border                   # Black border width
+int32 bits                     # Bits, tf36h11 has 6 bits
+float32 decision_margin        # higher means better decode (for small tags)
+geometry_msgs/Point center     # Center of this apriltag
+geometry_msgs/Point[4] corners # Corners of this apriltag
+""",
+    "apriltag_detector_msgs/msg/ApriltagArrayStamped": """# ApriltagArrayStamped
+std_msgs/Header header
+Apriltag[] apriltags
+""",
+}
+# christianrauch/apriltag_msgs, commit 84bd66c (msg/*.msg): what christianrauch/apriltag_ros
+# (src/AprilTagNode.cpp at beffb4c) publishes on `detections` from `image_rect`: corners =
+# memcpy of det->p, centre = det->c, family = det->family->name ("36h11").
+APRILTAG_MSGS_CHRISTIANRAUCH = {
+    "apriltag_msgs/msg/Point": "float64 x\nfloat64 y\n",
+    "apriltag_msgs/msg/AprilTagDetection": """string family
+int32 id
+int32 hamming
+float32 goodness
+float32 decision_margin
+Point centre                    # centre in (x,y) pixel coordinates
+Point[4] corners                # corners of tag ((x1,y1),(x2,y2),...)
+float64[9] homography           # 3x3 row-major homography matrix
+""",
+    "apriltag_msgs/msg/AprilTagDetectionArray": """std_msgs/Header header
+AprilTagDetection[] detections
+""",
+}
+
+
+def detector_typestore(definitions: dict[str, str]):
+    """Stores.ROS2_HUMBLE plus the given .msg texts, registered by rosbags itself."""
+    from rosbags.typesys import get_types_from_msg
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict = {}
+    for name, text in definitions.items():
+        types.update(get_types_from_msg(text, name))
+    ts.register(types)
+    return ts
+
+
+@dataclass
+class DetectorCamera:
+    """One camera of a detection bag: its tag topic, camera_info topic and what it says, and per
+    frame (stamp ns, [(tag id, (4, 2) corners in the AprilTag library's order p[0..3])])."""
+
+    tag_topic: str
+    info_topic: str
+    info: CameraInfoSpec
+    frames: list[tuple[int, list[tuple[int, np.ndarray]]]]
+
+
+def detection_bag(
+    path: Path, cameras: Sequence[DetectorCamera], detector: str, mcap: bool = True
+) -> Path:
+    """A rosbag2 MCAP bag (message definitions stored in it, as `ros2 bag record` does) of the
+    detector's messages and each camera's camera_info. detector: "apriltag_detector" (TagSLAM's
+    ROS 2 detector, apriltag_detector_msgs/ApriltagArrayStamped) or "apriltag_ros"
+    (christianrauch, apriltag_msgs/AprilTagDetectionArray). mcap=False: an sqlite3 bag with its
+    message_definitions table emptied, as bags recorded before rosbag2 stored definitions
+    (Humble and older) have none: the reader must bring its own."""
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    defs = (
+        APRILTAG_DETECTOR_MSGS if detector == "apriltag_detector" else APRILTAG_MSGS_CHRISTIANRAUCH
+    )
+    ts = detector_typestore(defs)
+    T = ts.types
+    msgtype = (
+        "apriltag_detector_msgs/msg/ApriltagArrayStamped"
+        if detector == "apriltag_detector"
+        else "apriltag_msgs/msg/AprilTagDetectionArray"
+    )
+
+    def tag(i: int, c: np.ndarray):
+        if detector == "apriltag_detector":
+            Pt = T["geometry_msgs/msg/Point"]
+            return T["apriltag_detector_msgs/msg/Apriltag"](
+                id=i, family="tf36h11", hamming=0, border=1, bits=36, decision_margin=80.0,
+                center=Pt(x=float(c[:, 0].mean()), y=float(c[:, 1].mean()), z=0.0),
+                corners=[Pt(x=float(u), y=float(v), z=0.0) for u, v in c],
+            )  # fmt: skip
+        Pt = T["apriltag_msgs/msg/Point"]
+        return T["apriltag_msgs/msg/AprilTagDetection"](
+            family="36h11", id=i, hamming=0, goodness=0.0, decision_margin=80.0,
+            centre=Pt(x=float(c[:, 0].mean()), y=float(c[:, 1].mean())),
+            corners=[Pt(x=float(u), y=float(v)) for u, v in c], homography=np.zeros(9),
+        )  # fmt: skip
+
+    storage = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
+    with Writer2(path, version=9 if mcap else 8, storage_plugin=storage) as w:
+        for cam in cameras:
+            c_tags = w.add_connection(cam.tag_topic, msgtype, typestore=ts)
+            c_info = w.add_connection(cam.info_topic, "sensor_msgs/msg/CameraInfo", typestore=ts)
+            for stamp, tags in cam.frames:
+                h = _header(T, stamp, "camera_optical_frame", False)
+                info = _camera_info(T, h, cam.info, False)
+                w.write(c_info, stamp + 1_000_000, ts.serialize_cdr(info, info.__msgtype__))
+                field = "apriltags" if detector == "apriltag_detector" else "detections"
+                msg = T[msgtype](header=h, **{field: [tag(i, c) for i, c in tags]})
+                w.write(c_tags, stamp + 9_000_000, ts.serialize_cdr(msg, msg.__msgtype__))
+    if not mcap:
+        import sqlite3
+
+        for db in path.glob("*.db3"):
+            with sqlite3.connect(db) as con:
+                con.execute("DELETE FROM message_definitions")
+    return path

@@ -408,10 +408,16 @@ def test_read_ros1_bag_with_camera_info(tmp_path):
 
 
 def test_read_ros2_bag_apriltag_detection_array(tmp_path):
+    """This bag's corners are distorted raw-image pixels, so `corners_image="raw"` (K + D); the
+    default for AprilTagDetectionArray is the rectified image (P, christianrauch/apriltag_ros
+    subscribes image_rect)."""
     bag = _write_ros2_bag(tmp_path / "det_ros2")
-    cams = read_apriltag_bag(bag)
+    cams = read_apriltag_bag(bag, corners_image="raw")
     _check_against_scene(cams)
     np.testing.assert_allclose(cams[1].intrinsics.distortion, CAM1.distortion)
+    default = read_apriltag_bag(bag)
+    assert all(c.intrinsics.is_rectified for c in default)
+    np.testing.assert_array_equal(default[1].intrinsics.K, CAM1.K)  # P = [K | 0] here
 
 
 def test_read_bag_with_cameras_yaml_and_topic_mapping(tmp_path):
@@ -623,3 +629,150 @@ def test_detections_to_observations_drops_tags_outside_the_invertible_lens_model
     (ob,) = detections_to_observations([CameraDetections("c", folding, [rec])])
     assert ob.frames[0].ids.tolist() == [7]
     assert np.isfinite(ob.frames[0].corners_px).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# Bags built with the detectors' own message definitions (tests/public_fixtures.py)
+
+
+def _detector_scene(intr: PinholeIntrinsics, project) -> list[tuple[int, list]]:
+    """Three frames of two tags; corners in the AprilTag library's order, through `project`."""
+    h = TAG_SIZE_M / 2
+    pts = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], dtype=float)
+    poses = [(_tag_pose(0.3, 0.4, 2.0, 0.2), _tag_pose(0.7, 0.6, 2.6, -0.3)),
+             (_tag_pose(0.2, 0.3, 1.8, 0.1), _tag_pose(0.8, 0.7, 2.4, 0.2)),
+             (_tag_pose(0.45, 0.5, 2.2, -0.1), _tag_pose(0.15, 0.85, 3.0, 0.3))]  # fmt: skip
+    t0 = 1_734_000_000_000_000_000
+    return [
+        (t0 + k * 100_000_000, [(3, project(intr, a, pts)), (17, project(intr, b, pts))])
+        for k, (a, b) in enumerate(poses)
+    ]
+
+
+def _spec(intr: PinholeIntrinsics, P: np.ndarray | None = None, model: str = "plumb_bob"):
+    from public_fixtures import CameraInfoSpec
+
+    P = np.hstack([intr.K, np.zeros((3, 1))]) if P is None else P
+    return CameraInfoSpec(intr.width, intr.height, intr.K, intr.distortion, np.eye(3), P, model)
+
+
+@pytest.mark.parametrize("mcap", [True, False], ids=["mcap", "sqlite3-no-definitions"])
+def test_tagslam_ros2_detector_bag_apriltag_detector_msgs(tmp_path, mcap):
+    """Issue 16 item 4: apriltag_detector_msgs/msg/ApriltagArrayStamped (TagSLAM's ROS 2
+    detector; main: NoDataError). Corners p[0..3] of the raw image, camera_info K + D: read,
+    relabelled TL TR BR BL, undistorted onto the exact ideal projection."""
+    from public_fixtures import DetectorCamera, detection_bag
+
+    scene = _detector_scene(AVIARY_CAM0, _project_distorted)
+    cams = [DetectorCamera(f"/cam_sync/{c}/tags", f"/cam_sync/{c}/camera_info",
+                           _spec(AVIARY_CAM0), scene) for c in ("cam0", "cam1")]  # fmt: skip
+    bag = detection_bag(tmp_path / "tags", cams, "apriltag_detector", mcap=mcap)
+    got = read_apriltag_bag(bag)
+    assert [c.name for c in got] == ["cam0", "cam1"]
+    for cam in got:
+        assert cam.topic == f"/cam_sync/{cam.name}/tags"
+        np.testing.assert_array_equal(cam.intrinsics.K, AVIARY_CAM0.K)  # raw image: K + D
+        np.testing.assert_array_equal(cam.intrinsics.distortion, AVIARY_CAM0.distortion)
+        assert "raw image: K + D of /cam_sync/" in cam.source
+        assert [f.timestamp_ns for f in cam.frames] == [s for s, _ in scene]
+        for rec, (_, tags) in zip(cam.frames, scene, strict=True):
+            assert rec.ids.tolist() == [3, 17]
+            for k, (_, p) in enumerate(tags):
+                np.testing.assert_array_equal(rec.corners_px[k], p[[1, 0, 3, 2]])
+    obs = detections_to_observations(got)
+    ideal = ideal_pinhole(AVIARY_CAM0)
+    cam_from_tag = _tag_pose(0.3, 0.4, 2.0, 0.2)
+    want = project_points(ideal.K, cam_from_tag, tagslam_tag_corners_m(TAG_SIZE_M))
+    np.testing.assert_allclose(obs[0].frames[0].corners_px[0], want, atol=1e-6)
+
+
+def _project_pinhole(intr: PinholeIntrinsics, cam_from_tag: np.ndarray, pts: np.ndarray):
+    return project_points(intr.K, cam_from_tag, pts)
+
+
+# A ZED 2i HD720 left camera as the wrapper publishes it (tests/test_source_rosbag2_camera_info):
+# K, D of the raw sensor (plumb_bob); P of the rectified image.
+RAW_HD = PinholeIntrinsics(1280, 720, 528.9, 529.4, 641.3, 361.8,
+                           np.array([-0.0406, 0.0093, -0.0049, 0.0002, 0.0001]))  # fmt: skip
+P_HD = np.array([[522.1, 0, 646.7, 0], [0, 522.1, 357.2, 0], [0, 0, 1, 0]])
+RECT_HD = PinholeIntrinsics(1280, 720, 522.1, 522.1, 646.7, 357.2)
+
+
+def test_apriltag_ros_detections_on_image_rect_use_p_not_k_and_d(tmp_path):
+    """Issue 16 item 7: christianrauch/apriltag_ros finds corners in `image_rect` (and reads P);
+    with the raw camera's K + D main undistorted them a second time (measured below). Now P,
+    no distortion, by the message type; `corners_image="raw"` overrides. The camera_info is
+    paired with the detections by namespace (/cam0/detections, /cam0/zed_node/left/...)."""
+    from public_fixtures import DetectorCamera, detection_bag
+
+    scene = _detector_scene(RECT_HD, _project_pinhole)
+    cam = DetectorCamera("/cam0/detections", "/cam0/zed_node/left/camera_info",
+                         _spec(RAW_HD, P_HD), scene)  # fmt: skip
+    bag = detection_bag(tmp_path / "rect", [cam], "apriltag_ros")
+    (got,) = read_apriltag_bag(bag)
+    assert got.name == "cam0"
+    intr = got.intrinsics
+    assert (intr.fx, intr.fy, intr.cx, intr.cy) == (522.1, 522.1, 646.7, 357.2)
+    assert intr.is_rectified and (intr.width, intr.height) == (1280, 720)
+    assert "rectified image: P, no distortion of /cam0/zed_node/left/camera_info" in got.source
+    (obs,) = detections_to_observations([got])
+    for rec, (_, tags) in zip(obs.frames, scene, strict=True):
+        for k, (_, p) in enumerate(tags):
+            np.testing.assert_array_equal(rec.corners_px[k], p[[1, 0, 3, 2]])  # untouched
+    # what main did: K + D of the raw camera applied to rectified corners
+    (raw,) = read_apriltag_bag(bag, corners_image="raw")
+    np.testing.assert_array_equal(raw.intrinsics.K, RAW_HD.K)
+    np.testing.assert_array_equal(raw.intrinsics.distortion, RAW_HD.distortion)
+    (twice,) = detections_to_observations([raw])
+
+    def rays(o):  # normalised image coordinates of every corner
+        c = np.concatenate([f.corners_px for f in o.frames]).reshape(-1, 2)
+        K = o.intrinsics.K
+        return (c - [K[0, 2], K[1, 2]]) / [K[0, 0], K[1, 1]]
+
+    err_px = np.linalg.norm(rays(twice) - rays(obs), axis=1) * RECT_HD.fx
+    print(f"K + D on rectified corners: ray errors {err_px.min():.1f}-{err_px.max():.1f} px")
+    assert err_px.min() > 1.0 and err_px.max() > 5.0
+
+
+def test_rectified_detections_with_the_real_zed2i_camera_info(tmp_path):
+    """The real ZED 2i's camera_info (8-term rational D, which K + D reading refuses): P is the
+    SDK's rectified camera, so christianrauch detections on image_rect read fine."""
+    from public_fixtures import (
+        ZED2I_SDK_RECT_HD,
+        DetectorCamera,
+        detection_bag,
+        zed2i_rectified_camera_info,
+    )
+
+    info = zed2i_rectified_camera_info()
+    rect = PinholeIntrinsics(1280, 720, info.P[0, 0], info.P[1, 1], info.P[0, 2], info.P[1, 2])
+    cam = DetectorCamera("/zed/detections", "/zed/zed_node/left/camera_info", info,
+                         _detector_scene(rect, _project_pinhole))  # fmt: skip
+    bag = detection_bag(tmp_path / "zed", [cam], "apriltag_ros")
+    (got,) = read_apriltag_bag(bag)
+    fx, cx, cy = ZED2I_SDK_RECT_HD
+    assert abs(got.intrinsics.fx - fx) < 0.01 and abs(got.intrinsics.cx - cx) < 0.001
+    assert abs(got.intrinsics.cy - cy) < 0.001 and got.intrinsics.is_rectified
+    with pytest.raises(InputError, match="rational_polynomial' with 8 coefficients") as e:
+        read_apriltag_bag(bag, corners_image="raw")
+    assert "source.corners_image=rectified" in e.value.fix
+
+
+def test_corners_image_override_errors(tmp_path):
+    from public_fixtures import DetectorCamera, detection_bag
+
+    from extcal_graph.errors import ConfigError
+
+    uncalibrated = _spec(RAW_HD, np.zeros((3, 4)))
+    cam = DetectorCamera("/cam0/detections", "/cam0/camera_info", uncalibrated,
+                         _detector_scene(RECT_HD, _project_pinhole))  # fmt: skip
+    bag = detection_bag(tmp_path / "b", [cam], "apriltag_ros")
+    with pytest.raises(InputError, match="CameraInfo P is not a valid projection") as e:
+        read_apriltag_bag(bag)
+    assert "source.corners_image=raw" in e.value.fix
+    assert read_apriltag_bag(bag, corners_image="raw")[0].intrinsics.fx == RAW_HD.fx
+    with pytest.raises(ConfigError, match="not one of auto, raw, rectified"):
+        read_apriltag_bag(bag, corners_image="rect")
+    with pytest.raises(ConfigError, match="intrinsics come from intrinsics given by the caller"):
+        read_apriltag_bag(bag, {"cam0": RECT_HD}, corners_image="rectified")

@@ -13,6 +13,7 @@ import bz2
 import gzip
 import hashlib
 import json
+import logging
 import lzma
 import os
 import shutil
@@ -29,10 +30,12 @@ import pyarrow.parquet as pq
 
 from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import PinholeIntrinsics
-from extcal_graph.errors import InputError, NoDataError
+from extcal_graph.errors import ConfigError, InputError, NoDataError
 from extcal_graph.observations.data import CameraObservations, FrameObservation
 from extcal_graph.sources.kalibr_yaml import read_cameras_yaml_entries
 from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
+
+log = logging.getLogger(__name__)
 
 # AprilTag detectors (UMich apriltag 3; MIT/Kaess as in TagSLAM) report the corners
 # counter-clockwise in the image, corner k at tag-frame point (-s/2,-s/2), (s/2,-s/2), (s/2,s/2),
@@ -44,8 +47,24 @@ APRILTAG_TO_OPENCV_CORNERS = (1, 0, 3, 2)
 
 ROS1_APRILTAG_ARRAY = "apriltag_msgs/msg/ApriltagArrayStamped"  # TagSLAM / versavis layout
 ROS2_APRILTAG_ARRAY = "apriltag_msgs/msg/AprilTagDetectionArray"  # christianrauch/apriltag_ros
-APRILTAG_ARRAY_TYPES = {ROS1_APRILTAG_ARRAY: "apriltags", ROS2_APRILTAG_ARRAY: "detections"}
+# TagSLAM's ROS 2 detector (ros-misc-utilities/apriltag_detector before it moved to apriltag_msgs)
+DETECTOR_APRILTAG_ARRAY = "apriltag_detector_msgs/msg/ApriltagArrayStamped"
+APRILTAG_ARRAY_TYPES = {
+    ROS1_APRILTAG_ARRAY: "apriltags",
+    ROS2_APRILTAG_ARRAY: "detections",
+    DETECTOR_APRILTAG_ARRAY: "apriltags",
+}
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+# Which image a detector publishing this type finds corners in by default, i.e. which model of
+# the camera_info applies (source.corners_image=auto): christianrauch/apriltag_ros subscribes
+# `image_rect` and reads P; TagSLAM's detectors (MIT / UMich, both message types) subscribe
+# `image`, fed with the raw image (K + D).
+RECTIFIED_BY_DEFAULT = {
+    ROS2_APRILTAG_ARRAY: True,
+    ROS1_APRILTAG_ARRAY: False,
+    DETECTOR_APRILTAG_ARRAY: False,
+}
+CORNERS_IMAGES = ("auto", "raw", "rectified")
 
 # Message definitions used when a bag carries none (older ROS 2 bags).
 APRILTAG_MSG_DEFINITIONS = {
@@ -60,6 +79,13 @@ APRILTAG_MSG_DEFINITIONS = {
         "apriltag_msgs/Point centre\napriltag_msgs/Point[4] corners\nfloat64[9] homography\n"
     ),
     ROS2_APRILTAG_ARRAY: ("std_msgs/Header header\napriltag_msgs/AprilTagDetection[] detections\n"),
+    # berndpfrommer/apriltag_detector_msgs msg/Apriltag.msg, msg/ApriltagArrayStamped.msg
+    # (commit 1fc3039; comments left out)
+    "apriltag_detector_msgs/msg/Apriltag": (
+        "int32 id\nstring family\nint32 hamming\nint32 border\nint32 bits\n"
+        "float32 decision_margin\ngeometry_msgs/Point center\ngeometry_msgs/Point[4] corners\n"
+    ),
+    DETECTOR_APRILTAG_ARRAY: "std_msgs/Header header\nApriltag[] apriltags\n",
 }
 
 PARQUET_COLUMNS = ("camera", "frame", "timestamp_ns", "tag_id", "corners")
@@ -234,9 +260,31 @@ def _stamp_ns(msg: object, bag_time_ns: int) -> int:
     return ns if ns > 0 else int(bag_time_ns)
 
 
-def _intrinsics_from_camera_info(topic: str, msg: object, path: Path) -> PinholeIntrinsics:
-    K = np.asarray(getattr(msg, "K", getattr(msg, "k", None)), dtype=float).reshape(-1)
-    D = np.asarray(getattr(msg, "D", getattr(msg, "d", [])), dtype=float).reshape(-1)
+def _intrinsics_from_camera_info(
+    topic: str, msg: object, path: Path, image: str = "raw"
+) -> PinholeIntrinsics:
+    """The camera of a sensor_msgs/CameraInfo: image="raw", K and D (the raw image's model);
+    image="rectified", P's fx fy cx cy and no distortion (the rectified image's camera)."""
+
+    def field(name: str, default=None):
+        return getattr(msg, name, getattr(msg, name.upper(), default))
+
+    size = {"width": int(msg.width), "height": int(msg.height)}
+    if image == "rectified":
+        P = np.asarray(field("p", []), dtype=float).reshape(-1)
+        if P.size != 12 or P[0] <= 0 or P[5] <= 0:
+            raise InputError(
+                path,
+                f"{topic}: CameraInfo P is not a valid projection matrix (an uncalibrated "
+                "camera?), so the rectified camera of these detections is unknown",
+                "publish a calibrated camera_info, or if the corners were found in the raw "
+                "image set source.corners_image=raw (K + D)",
+            )
+        return PinholeIntrinsics(
+            fx=float(P[0]), fy=float(P[5]), cx=float(P[2]), cy=float(P[6]), **size
+        )
+    K = np.asarray(field("k"), dtype=float).reshape(-1)
+    D = np.asarray(field("d", []), dtype=float).reshape(-1)
     model = str(msg.distortion_model or "").lower()
     if K.size != 9 or K[0] <= 0 or K[4] <= 0:
         raise InputError(
@@ -250,49 +298,84 @@ def _intrinsics_from_camera_info(topic: str, msg: object, path: Path) -> Pinhole
         raise InputError(
             path,
             f"{topic}: CameraInfo distortion_model '{model}' with {D.size} coefficients "
-            f"is not supported (supported: plumb_bob with 4 or 5 coefficients)",
-            "calibrate with the plumb_bob model, or pass the intrinsics as a cameras.yaml",
+            "is not supported for raw-image corners (supported: plumb_bob with 4 or 5 "
+            "coefficients)",
+            "calibrate with the plumb_bob model, pass the intrinsics as a cameras.yaml, or if "
+            "the corners were found in the rectified image set source.corners_image=rectified",
         )
     distortion = np.zeros(5)
     distortion[: dist.size] = dist
     return PinholeIntrinsics(
-        width=int(msg.width),
-        height=int(msg.height),
-        fx=float(K[0]),
-        fy=float(K[4]),
-        cx=float(K[2]),
-        cy=float(K[5]),
-        distortion=distortion,
-    )
+        fx=float(K[0]), fy=float(K[4]), cx=float(K[2]), cy=float(K[5]), distortion=distortion,
+        **size,
+    )  # fmt: skip
+
+
+def _first_camera_infos(path: Path, topics: Mapping[str, str] | None = None) -> dict[str, object]:
+    """Topic -> its first deserialized sensor_msgs/CameraInfo (only `topics` when given)."""
+    out: dict[str, object] = {}
+    with open_bag_reader(path) as reader:
+        conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE]
+        if topics is not None:
+            conns = [c for c in conns if c.topic in topics]
+        wanted = {c.topic for c in conns}
+        for conn, _t_ns, raw in reader.messages(connections=conns):
+            if conn.topic not in out:
+                out[conn.topic] = reader.deserialize(raw, conn.msgtype)
+            if len(out) == len(wanted):
+                break
+    return out
 
 
 def read_camera_info_bag(
     bag_path: str | Path,
     topic_to_camera: Mapping[str, str] | None = None,
     cache_dir: str | Path | None = None,
+    image: str = "raw",
 ) -> dict[str, PinholeIntrinsics]:
-    """Intrinsics per camera from the first sensor_msgs/CameraInfo message of each topic.
-
-    Uses K and D (the raw image's model), so the detections must come from raw images.
-    """
+    """Intrinsics per camera (named by the topic's parent namespace, or topic_to_camera) from
+    the first sensor_msgs/CameraInfo message of each topic: image="raw" K and D (corners found in
+    the raw image), "rectified" P without distortion (corners found in the rectified image)."""
     path = decompressed_path(bag_path, cache_dir)
-    out: dict[str, PinholeIntrinsics] = {}
-    with open_bag_reader(path) as reader:
-        conns = [c for c in reader.connections if c.msgtype == CAMERA_INFO_TYPE]
-        if topic_to_camera is not None:
-            conns = [c for c in conns if c.topic in topic_to_camera]
-        seen: set[str] = set()
-        for conn, _t_ns, raw in reader.messages(connections=conns):
-            if conn.topic in seen:
-                continue
-            seen.add(conn.topic)
-            name = (topic_to_camera or {}).get(conn.topic, camera_name_from_topic(conn.topic))
-            out[name] = _intrinsics_from_camera_info(
-                conn.topic, reader.deserialize(raw, conn.msgtype), Path(bag_path)
-            )
-            if len(seen) == len(conns):
-                break
-    return out
+    infos = _first_camera_infos(path, topic_to_camera)
+    return {
+        (topic_to_camera or {}).get(t, camera_name_from_topic(t)): _intrinsics_from_camera_info(
+            t, msg, Path(bag_path), image
+        )
+        for t, msg in infos.items()
+    }
+
+
+def _shared_namespace(a: str, b: str) -> int:
+    """Number of leading namespace segments two topics share (/cam0/tags, /cam0/x/info: 1)."""
+    na, nb = [p for p in a.split("/") if p][:-1], [p for p in b.split("/") if p][:-1]
+    n = 0
+    for x, y in zip(na, nb, strict=False):
+        if x != y:
+            break
+        n += 1
+    return n
+
+
+def _camera_info_for(name: str, det_topic: str, infos: Mapping[str, object]) -> str | None:
+    """The CameraInfo topic of a detection camera: the one named like it (its parent
+    namespace), else the unique one sharing the longest namespace with the detection topic."""
+    named = [t for t in infos if camera_name_from_topic(t) == name]
+    if len(named) == 1:
+        return named[0]
+    scores = {t: _shared_namespace(det_topic, t) for t in infos}
+    best = max(scores.values(), default=0)
+    winners = [t for t, v in scores.items() if v == best]
+    return winners[0] if best > 0 and len(winners) == 1 else None
+
+
+def _camera_info_bag(source: IntrinsicsSource, bag_path: Path) -> Path | None:
+    """The bag whose CameraInfo gives the intrinsics (None: a cameras.yaml or a mapping)."""
+    if source is None:
+        return bag_path
+    if isinstance(source, Mapping) or Path(source).suffix.lower() in (".yaml", ".yml"):
+        return None
+    return Path(source)
 
 
 def _resolve_intrinsics(
@@ -336,8 +419,10 @@ def read_apriltag_bag(
     max_hamming: int | None = None,
     cache_dir: str | Path | None = None,
     corner_map: tuple[int, int, int, int] = APRILTAG_TO_OPENCV_CORNERS,
+    corners_image: str = "auto",
 ) -> list[CameraDetections]:
-    """Detections per camera from a ROS 1/2 bag of apriltag_msgs detection arrays.
+    """Detections per camera from a ROS 1/2 bag of AprilTag detection arrays (apriltag_msgs,
+    apriltag_detector_msgs).
 
     intrinsics_source: None (sensor_msgs/CameraInfo in the same bag), a cameras.yaml (kalibr /
     TagSLAM layout; its `tagtopic` entries name the topics), another bag with CameraInfo, or a
@@ -347,21 +432,46 @@ def read_apriltag_bag(
     all distinct stamps in the bag, so equal stamps across cameras share a frame index.
     Messages with no tags are kept as empty frames. max_hamming drops tags decoded with more
     corrected bits. corner_map: message corner index of our TL, TR, BR, BL.
+    corners_image (intrinsics from a CameraInfo only): which image the corners were found in,
+    "raw" (K + D) or "rectified" (P, no distortion); "auto" = by the message type
+    (RECTIFIED_BY_DEFAULT: AprilTagDetectionArray, christianrauch/apriltag_ros on image_rect,
+    rectified; the ApriltagArrayStamped types raw).
     """
     if sorted(corner_map) != [0, 1, 2, 3]:
         raise ValueError(f"corner_map must be a permutation of 0..3, got {corner_map}")
+    if corners_image not in CORNERS_IMAGES:
+        raise ConfigError(
+            None,
+            f"source.corners_image={corners_image} is not one of {', '.join(CORNERS_IMAGES)}",
+            "use auto (by the detection message type), raw (K + D) or rectified (P)",
+        )
     shown = Path(bag_path)
     path = decompressed_path(bag_path, cache_dir)
-    intrinsics, yaml_topics, intr_desc = _resolve_intrinsics(intrinsics_source, shown, cache_dir)
+    info_bag = _camera_info_bag(intrinsics_source, shown)
+    if info_bag is None:
+        intrinsics, yaml_topics, intr_desc = _resolve_intrinsics(intrinsics_source, shown, None)
+        if corners_image != "auto":
+            raise ConfigError(
+                None,
+                f"source.corners_image={corners_image} chooses between a CameraInfo's K + D and "
+                f"its P, but the intrinsics come from {intr_desc}",
+                "drop source.corners_image: a cameras.yaml describes the image the corners are "
+                "in (for a rectified image: its K and distortion_model: none)",
+            )
+    else:
+        infos = _first_camera_infos(decompressed_path(info_bag, cache_dir))
+        intrinsics, yaml_topics, intr_desc = {}, {}, f"CameraInfo in {info_bag}"
     collected: dict[str, _Collected] = {}
     topic_of: dict[str, str] = {}
+    type_of: dict[str, str] = {}
     with open_bag_reader(path) as reader:
         conns = [c for c in reader.connections if c.msgtype in APRILTAG_ARRAY_TYPES]
         if not conns:
             found = sorted({f"{c.topic} ({c.msgtype})" for c in reader.connections}) or ["nothing"]
             raise NoDataError(
                 shown,
-                "no apriltag_msgs/ApriltagArrayStamped or AprilTagDetectionArray topic; "
+                "no apriltag_msgs/ApriltagArrayStamped, apriltag_msgs/AprilTagDetectionArray or "
+                "apriltag_detector_msgs/ApriltagArrayStamped topic; "
                 f"found: {', '.join(found)}",
                 "record the detector's output topics (e.g. /camN/tags) into the bag",
             )
@@ -397,16 +507,35 @@ def read_apriltag_bag(
             ids, corners = _array_from_tags(tags, shown, conn.topic, corner_map)
             name = names[conn.topic]
             topic_of[name] = conn.topic
+            type_of[name] = conn.msgtype
             col = collected.setdefault(name, _Collected())
             col.stamps.append(_stamp_ns(msg, t_ns))
             col.ids.append(ids)
             col.corners.append(corners)
+    how: dict[str, str] = {}
+    if info_bag is not None:
+        for name in sorted(collected):
+            info_topic = _camera_info_for(name, topic_of[name], infos)
+            if info_topic is None:
+                continue
+            image = corners_image
+            if image == "auto":
+                image = "rectified" if RECTIFIED_BY_DEFAULT[type_of[name]] else "raw"
+            intrinsics[name] = _intrinsics_from_camera_info(
+                info_topic, infos[info_topic], info_bag, image
+            )
+            model = "P, no distortion" if image == "rectified" else "K + D"
+            how[name] = f"{image} image: {model} of {info_topic}"
+            log.info("%s: corners of %s (%s) taken as found in the %s image: %s of %s "
+                     "(source.corners_image=%s to change)", name, topic_of[name],
+                     type_of[name].split("/")[0], image, model, info_topic,
+                     "raw" if image == "rectified" else "rectified")  # fmt: skip
     missing_intr = sorted(set(collected) - set(intrinsics))
     if missing_intr:
+        known = sorted(intrinsics) if info_bag is None else sorted(infos)
         raise InputError(
             shown,
-            f"no intrinsics for camera(s) {missing_intr} (intrinsics from {intr_desc}: "
-            f"{sorted(intrinsics)})",
+            f"no intrinsics for camera(s) {missing_intr} (intrinsics from {intr_desc}: {known})",
             "name the cameras as in the intrinsics (topic_to_camera) or add them to cameras.yaml",
         )
     all_stamps = sorted({s for col in collected.values() for s in col.stamps})
@@ -420,7 +549,8 @@ def read_apriltag_bag(
                 intrinsics=intrinsics[name],
                 frames=_merge_frames(col.stamps, col.ids, col.corners, rank),
                 topic=topic_of[name],
-                source=f"{shown} (intrinsics: {intr_desc})",
+                source=f"{shown} (intrinsics: {intr_desc}"
+                + (f", {how[name]})" if name in how else ")"),
             )
         )
     return cameras
@@ -653,11 +783,20 @@ def detections_to_observations(cameras: list[CameraDetections]) -> list[CameraOb
 
 
 def read_detection_observations(
-    path: str | Path, intrinsics_path: str | Path | None = None
+    path: str | Path, intrinsics_path: str | Path | None = None, corners_image: str = "auto"
 ) -> list[CameraObservations]:
     """source=detections: the observations of a detections parquet (`.parquet`) or of a ROS 1/2
-    bag of AprilTag detections (anything else), intrinsics from the file or `intrinsics_path`."""
+    bag of AprilTag detections (anything else), intrinsics from the file or `intrinsics_path`;
+    corners_image: see read_apriltag_bag (bags only)."""
     path = Path(path)
     intr = Path(intrinsics_path) if intrinsics_path else None
-    reader = read_detections_parquet if str(path).endswith(".parquet") else read_apriltag_bag
-    return detections_to_observations(reader(path, intr))
+    if str(path).endswith(".parquet"):
+        if corners_image != "auto":
+            raise ConfigError(
+                None,
+                f"source.corners_image={corners_image} applies to ROS bags; a detections parquet "
+                "carries the intrinsics of the image its corners are in",
+                "drop source.corners_image",
+            )
+        return detections_to_observations(read_detections_parquet(path, intr))
+    return detections_to_observations(read_apriltag_bag(path, intr, corners_image=corners_image))
