@@ -6,6 +6,7 @@ tests/test_source_folder.py); docs/reliability.md lists every case and where it 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -14,6 +15,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from omegaconf import OmegaConf
 
 from extcal_graph import cli
 from extcal_graph.camera import zed2i_1080p
@@ -814,3 +816,82 @@ def test_false_accept_sweep_flags_the_new_faults(fault):
     else:
         assert all(r["flagged"] and r["exceeds_gates"] for r in faulty)
         assert not any(r["flagged"] for r in rows if r["camera"] not in ("cam0", "cam1"))
+
+
+# ----------------------------------------------------------------------------- messages
+
+
+_MESSAGE_KEY = re.compile(
+    r"(?<![\w./-])(\+{0,2})(source|(?:source|detect|gates|depth|collect|noise|init|solver|output"
+    r"|markers|target|ground|graph|validate)(?:\.[a-z_][a-z0-9_]*)+)=([^\s,;:)'\"`]*)"
+)
+
+
+def _keys_named_in_messages() -> dict[tuple[str, str, str], str]:
+    """(prefix, key, value) -> where, for every `key=value` in a string literal (f-string parts
+    included) of extcal_graph/."""
+    import ast
+
+    found: dict[tuple[str, str, str], str] = {}
+    root = Path(cli.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                for m in _MESSAGE_KEY.finditer(node.value):
+                    found.setdefault(m.groups(), f"{f.relative_to(root.parent)}:{node.lineno}")
+    return found
+
+
+def _strings_naming(text: str) -> list[str]:
+    """String literals of extcal_graph/ (not docstrings) that contain `text` but are not it."""
+    import ast
+
+    out = []
+    root = Path(cli.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        tree = ast.parse(f.read_text())
+        docs = {id(n.body[0].value) for n in ast.walk(tree)
+                if isinstance(n, ast.Module | ast.FunctionDef | ast.ClassDef) and n.body
+                and isinstance(n.body[0], ast.Expr)}  # fmt: skip
+        out += [f"{f.name}:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
+                if isinstance(n, ast.Constant) and isinstance(n.value, str) and text in n.value
+                and n.value != text and id(n) not in docs]  # fmt: skip
+    return out
+
+
+def test_every_key_a_message_names_is_accepted_by_the_cli():
+    """Issue 17 item 13: fixes said `source.kind=zed_sdk` while the CLI takes `source=zed_sdk`,
+    and `source.topics.image=...` was refused by Hydra (topics was null). Every `key=value` our
+    messages and docstrings name exists in the composed configuration of some source group
+    (`+key` / `++key`: its parent does), a literal value composes (bar deliberate bad examples
+    of config_checks), and `source=X` names a group. No message says `source.kind=`."""
+    from hydra import compose, initialize_config_dir
+
+    found = _keys_named_in_messages()
+    assert len(found) > 40, len(found)  # the scan sees the messages
+    assert not [w for (_, k, _), w in found.items() if k == "source.kind"]
+    assert _strings_naming("source.kind") == []  # in messages (not docstrings, not the lookup)
+    groups = sorted(p.stem for p in (Path(cli.conf_dir()) / "source").glob("*.yaml"))
+    bad = []
+    with initialize_config_dir(config_dir=cli.conf_dir(), version_base="1.3"):
+        cfgs = {g: compose(config_name="config", overrides=[f"source={g}"]) for g in groups}
+        for (plus, key, value), where in sorted(found.items()):
+            if key == "source":
+                if value and value not in groups:
+                    bad.append(f"{where}: source={value} is not a source group ({groups})")
+                continue
+            probe = key.rsplit(".", 1)[0] if plus else key
+            owners = [
+                g for g, c in cfgs.items() if OmegaConf.select(c, probe, default=bad) is not bad
+            ]
+            if not owners:
+                bad.append(f"{where}: {plus}{key}={value or '<value>'} (no such key)")
+                continue
+            literal = value and not re.search(r"[.<>%{}]|^[A-Z_]+$", value) or value == "0"
+            if literal and "config_checks.py" not in where:
+                try:
+                    compose(config_name="config", overrides=[f"source={owners[0]}",
+                                                             f"{plus}{key}={value}"])  # fmt: skip
+                except Exception as e:  # Hydra's, OmegaConf's and validation errors alike
+                    bad.append(f"{where}: {plus}{key}={value} does not compose ({e})")
+    assert bad == [], "\n".join(bad)

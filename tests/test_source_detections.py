@@ -776,3 +776,33 @@ def test_corners_image_override_errors(tmp_path):
         read_apriltag_bag(bag, corners_image="rect")
     with pytest.raises(ConfigError, match="intrinsics come from intrinsics given by the caller"):
         read_apriltag_bag(bag, {"cam0": RECT_HD}, corners_image="rectified")
+
+
+def test_detections_without_any_tag_say_so_not_focus_advice(tmp_path):
+    """Issue 17 item 13: a detections parquet with 0 rows got the focus/darkness advice of
+    image sources; a bag whose detector found nothing likewise."""
+    from public_fixtures import DetectorCamera, detection_bag
+
+    empty = tmp_path / "empty.parquet"
+    write_detections_parquet(empty, [])
+    with pytest.raises(NoDataError) as e:
+        read_detections_parquet(empty)
+    assert e.value.path == empty and "0 rows" in e.value.problem
+    assert "focus" not in e.value.fix and "tag family" in e.value.fix
+    frames = [(1_734_000_000_000_000_000 + k, []) for k in range(3)]
+    cam = DetectorCamera("/cam0/tags", "/cam0/camera_info", _spec(AVIARY_CAM0), frames)
+    bag = detection_bag(tmp_path / "none", [cam], "apriltag_detector")
+    with pytest.raises(NoDataError, match=r"\(/cam0/tags\) hold 3 messages but not one tag"):
+        read_apriltag_bag(bag)
+
+
+def test_parquet_without_intrinsics_names_the_cli_key(tmp_path):
+    """Issue 17 item 13: the fix named the Python argument only (intrinsics_source=)."""
+    path = tmp_path / "det.parquet"
+    rec = DetectionRecord(0, 1, np.array([3]), np.zeros((1, 4, 2)) + 10)
+    write_detections_parquet(path, [CameraDetections("cam0", AVIARY_CAM0, [rec])])
+    table = pq.read_table(path).replace_schema_metadata({})
+    pq.write_table(table, path)
+    with pytest.raises(InputError) as e:
+        read_detections_parquet(path)
+    assert "source.intrinsics=cameras.yaml" in e.value.fix

@@ -39,7 +39,7 @@ def test_missing_sdk_points_to_the_sdk_free_path(tmp_path):
     with pytest.raises(InputError) as e:
         import_pyzed(rec)
     assert "pyzed.sl" in e.value.problem
-    assert "source.kind=svo2" in e.value.fix and "SN<serial>.conf" in e.value.fix
+    assert "source=svo2" in e.value.fix and "SN<serial>.conf" in e.value.fix
     assert "pip install pyzed" in e.value.fix  # warns off the unrelated PyPI package
     with pytest.raises(InputError, match="pyzed.sl"):
         open_source("zed_sdk", tmp_path)

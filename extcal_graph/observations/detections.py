@@ -512,6 +512,16 @@ def read_apriltag_bag(
             col.stamps.append(_stamp_ns(msg, t_ns))
             col.ids.append(ids)
             col.corners.append(corners)
+    if not any(len(i) for col in collected.values() for i in col.ids):
+        n_msgs = sum(len(col.ids) for col in collected.values())
+        raise NoDataError(
+            shown,
+            f"the detection topics ({', '.join(sorted(topic_of.values()))}) hold {n_msgs} "
+            "messages but not one tag"
+            + (f" with hamming <= {max_hamming}" if max_hamming is not None else ""),
+            "the detector found nothing: check its tag family against the printed tags, that "
+            "it was fed the camera's images while the object was in view",
+        )
     how: dict[str, str] = {}
     if info_bag is not None:
         for name in sorted(collected):
@@ -668,6 +678,13 @@ def read_detections_parquet(
             f"missing column(s) {missing}; has {table.column_names}",
             f"write the columns {list(PARQUET_COLUMNS)} (see docs/detections-input.md)",
         )
+    if table.num_rows == 0:
+        raise NoDataError(
+            path,
+            "the detections parquet has 0 rows: no camera, no frame, no tag",
+            "write one row per detected tag (a frame without tags: one row with a null tag_id); "
+            "if your detector wrote nothing, check its tag family and its input images",
+        )
     if intrinsics_source is not None:
         intrinsics, _, desc = _resolve_intrinsics(intrinsics_source, path, None)
     else:
@@ -712,7 +729,8 @@ def read_detections_parquet(
         raise InputError(
             path,
             f"no intrinsics for camera(s) {missing_intr} (from {desc})",
-            "pass intrinsics_source=cameras.yaml naming these cameras",
+            "give a cameras.yaml naming these cameras: source.intrinsics=cameras.yaml on the "
+            "command line (intrinsics_source= in Python)",
         )
     out = []
     for name in names:

@@ -52,7 +52,7 @@ def resolve_recordings(kind: str, path: str | Path | Sequence[str | Path]) -> li
                 raise InputError(
                     p,
                     "holds only legacy .svo recordings, which need the ZED SDK",
-                    "use source.kind=zed_sdk (needs the ZED SDK), or re-record as .svo2",
+                    "use source=zed_sdk (needs the ZED SDK), or re-record as .svo2",
                 )
         if not found:
             what = {
@@ -60,7 +60,9 @@ def resolve_recordings(kind: str, path: str | Path | Sequence[str | Path]) -> li
                 "svo2": ".svo2 recording",
                 "zed_sdk": ".svo / .svo2 recording",
             }[kind]
-            raise InputError(p, f"no {what} in this folder", "check source.path and source.kind")
+            raise InputError(
+                p, f"no {what} in this folder", "check source.path and source= (the recording type)"
+            )
         out.extend(found)
     return out
 
@@ -96,14 +98,16 @@ def open_source(
     Options set to None count as not given.
     """
     if kind not in KINDS:
-        raise ConfigError(None, f"unknown source.kind {kind!r}", f"use one of {', '.join(KINDS)}")
+        raise ConfigError(
+            None, f"unknown source {kind!r}", f"use source= one of {', '.join(KINDS)}"
+        )
     options = {k: v for k, v in options.items() if v is not None}  # null in a config = unset
     if kind == "folder":
         from extcal_graph.sources.folder import open_session
 
         paths = _paths(path)
         if len(paths) != 1:
-            raise ConfigError(None, "source.kind=folder takes one session folder", "fix path")
+            raise ConfigError(None, "source=folder takes one session folder", "fix path")
         return list(open_session(paths[0], **options))
     if kind == "video":
         from extcal_graph.sources.video import open_videos
@@ -140,7 +144,9 @@ def open_source(
         _check_options(kind, options, {"topics", "depth"})
         topics = options.get("topics")
         if isinstance(topics, dict):
-            topics = ZedRosTopics(**topics)
+            _check_options(f"{kind} source.topics:", topics, set(ZedRosTopics.__dataclass_fields__))
+            given = {k: v for k, v in topics.items() if v is not None}
+            topics = ZedRosTopics(**given) if given else None  # all null: the wrapper's names
         for rec in recordings:
             streams.extend(open_rosbag2(rec, topics=topics, depth=options.get("depth", True)))
     return _unique(streams)
@@ -151,6 +157,6 @@ def _check_options(kind: str, options: dict, allowed: set[str]) -> None:
     if bad:
         raise ConfigError(
             None,
-            f"source.kind={kind} has no option {', '.join(bad)}",
+            f"source={kind} has no option {', '.join(bad)}",
             f"its options are {', '.join(sorted(allowed))}",
         )

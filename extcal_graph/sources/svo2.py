@@ -53,7 +53,7 @@ FRAME_FOOTER = struct.Struct("<IIIiiiQIiiIi4x")
 FOOTER_MAGIC = 0x5C002C00
 SVO_HEADER = struct.Struct("<9I12f11I")  # 128 bytes: width, height, serial, fps, ...
 SDK_FIX = (
-    "open it with the ZED SDK instead (source.kind=zed_sdk, needs the SDK's pyzed.sl and CUDA), "
+    "open it with the ZED SDK instead (source=zed_sdk, needs the SDK's pyzed.sl and CUDA), "
     "or re-export it from ZED Explorer / ZED_SVO_Editor as an H.264/H.265 .svo2"
 )
 

@@ -227,7 +227,7 @@ def _eye(sections: dict, side: str, res: str, path: Path) -> CameraCalib:
         raise InputError(
             path,
             f"[{side}_DISTO] holds a fisheye model, which this reader does not support",
-            "open the recording with the ZED SDK (source.kind=zed_sdk)",
+            "open the recording with the ZED SDK (source=zed_sdk)",
         )
     if disto is not None:
         keys = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")

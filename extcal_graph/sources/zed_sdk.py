@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 NO_SDK_FIX = (
     "install the ZED SDK and its Python API (the SDK's get_python_api.py; NOT `pip install "
-    "pyzed`, an unrelated package), or read .svo2 files without the SDK: source.kind=svo2 with "
+    "pyzed`, an unrelated package), or read .svo2 files without the SDK: source=svo2 with "
     "the camera's factory calibration file (source.conf=SN<serial>.conf)"
 )
 
