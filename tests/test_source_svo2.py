@@ -619,3 +619,18 @@ def test_longer_svo_header_struct_gives_fps_when_its_serial_matches(tmp_path, ca
     with caplog.at_level("WARNING"):
         assert probe_svo2(path).fps is None
     assert "392-byte struct" in caplog.text
+
+
+def test_conf_missing_one_eye_of_the_mode_names_that_section(tmp_path):
+    """Issue 17 item 13: the real ZED 2i file with [LEFT_CAM_HD] deleted and an FHD pair added
+    (same aspect): main scaled [LEFT_CAM_FHD] and then named [RIGHT_CAM_FHD]; now the missing
+    section itself is named."""
+    fhd = ZED2I_CONF.split("[LEFT_DISTO]")[0].replace("_HD]", "_FHD]")
+    text = ZED2I_CONF.replace("[LEFT_CAM_HD]", "[UNUSED]", 1) + "\n" + fhd.split("[RIGHT_CAM")[0]
+    (tmp_path / f"SN{ZED2I_SERIAL}.conf").write_text(text)
+    with pytest.raises(InputError) as e:
+        read_zed_conf(tmp_path, 1280, 720, serial=ZED2I_SERIAL)
+    assert e.value.problem == (
+        "no [LEFT_CAM_HD] section for 1280x720 images (the file has [RIGHT_CAM_HD] only)"
+    )
+    assert "unmodified factory" in e.value.fix

@@ -188,6 +188,15 @@ def _resolution_for(
         w0, h0 = _MODE_SIZE.get(res, (width, height))
         return res, width / w0
     res = ZED_MODES.get((width, height))
+    if res is not None and (f"LEFT_CAM_{res}" in sections) != (f"RIGHT_CAM_{res}" in sections):
+        have, lack = ("LEFT", "RIGHT") if f"LEFT_CAM_{res}" in sections else ("RIGHT", "LEFT")
+        raise InputError(
+            path,
+            f"no [{lack}_CAM_{res}] section for {width}x{height} images (the file has "
+            f"[{have}_CAM_{res}] only)",
+            "use the camera's unmodified factory SN<serial>.conf: Stereolabs writes both eyes "
+            "of every mode",
+        )
     if res is not None and f"LEFT_CAM_{res}" in sections:
         return res, 1.0
     for cand in _SCALE_FROM:
