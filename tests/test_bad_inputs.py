@@ -818,6 +818,42 @@ def test_false_accept_sweep_flags_the_new_faults(fault):
         assert not any(r["flagged"] for r in rows if r["camera"] not in ("cam0", "cam1"))
 
 
+# ----------------------------------------------------------------------------- detections
+
+
+def test_detections_parquet_with_zero_rows(tmp_path, capsys, run_cli):
+    """Issue 17 item 13: got the focus/darkness advice of image sources."""
+    from extcal_graph.observations.detections import write_detections_parquet
+
+    empty = write_detections_parquet(tmp_path / "in" / "det.parquet", [])
+    code, _, err, out = run_cli(tmp_path, "source=detections", f"source.path={empty}",
+                                capsys=capsys)  # fmt: skip
+    assert_user_error(code, err, out, ExitCode.NO_DATA, empty, "0 rows", "tag family")
+    assert "focus" not in err and "dark" not in err
+
+
+def test_detections_bag_corners_image_values(tmp_path, capsys, run_cli):
+    """source.corners_image: a value other than auto/raw/rectified, or a forced model with a
+    cameras.yaml, is a usage error (exit 2) naming the key."""
+    from public_fixtures import CameraInfoSpec, DetectorCamera, detection_bag
+
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    info = CameraInfoSpec(640, 480, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    tags = [(3, np.array([[300.0, 200], [340, 200], [340, 240], [300, 240]]))]
+    cam = DetectorCamera("/cam0/tags", "/cam0/camera_info", info, [(10**18, tags)])
+    bag = detection_bag(tmp_path / "in" / "tags", [cam], "apriltag_detector")
+    base = ("source=detections", f"source.path={bag}")
+    code, _, err, out = run_cli(tmp_path, *base, "source.corners_image=rect", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.USAGE, None, "source.corners_image=rect is not "
+                      "one of auto, raw, rectified")  # fmt: skip
+    yml = tmp_path / "in" / "cameras.yaml"
+    yml.write_text("cam0:\n  camera_model: pinhole\n  intrinsics: [500, 500, 319.5, 239.5]\n"
+                   "  distortion_model: none\n  resolution: [640, 480]\n")  # fmt: skip
+    code, _, err, out = run_cli(tmp_path, *base, f"source.intrinsics={yml}",
+                                "source.corners_image=rectified", capsys=capsys)  # fmt: skip
+    assert_user_error(code, err, out, ExitCode.USAGE, None, "but the intrinsics come from")
+
+
 # ----------------------------------------------------------------------------- messages
 
 
