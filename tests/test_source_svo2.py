@@ -634,3 +634,24 @@ def test_conf_missing_one_eye_of_the_mode_names_that_section(tmp_path):
         "no [LEFT_CAM_HD] section for 1280x720 images (the file has [RIGHT_CAM_HD] only)"
     )
     assert "unmodified factory" in e.value.fix
+
+
+def test_a_damaged_frame_is_named_in_a_warning(tmp_path, caplog):
+    """Issue 17 item 13: 2 kB of random bytes in one frame's H.264 data decoded half green
+    without a word. FFmpeg marks that picture corrupt; the reader names the frame."""
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (96, 320, 3), dtype=np.uint8) for _ in range(8)]  # big packets
+    packets = encode_h264(images, gop=30)
+    assert len(packets[5]) > 8192
+    bad = bytearray(packets[5])
+    mid = len(bad) // 4
+    bad[mid : mid + 2048] = rng.integers(0, 256, len(bad[mid : mid + 2048]), np.uint8).tobytes()
+    packets[5] = bytes(bad)
+    stamps = [1_734_000_000_000_000_000 + k * 33_366_700 for k in range(len(packets))]
+    path = write_open_svo2_layout(tmp_path / "dmg.svo2", 32, packets, stamps, (320, 96))
+    with caplog.at_level("WARNING"):
+        got = list(decode_side_by_side(probe_svo2(path)))
+    assert [i for i, _t, _img in got] == list(range(8))
+    damaged = [r.getMessage() for r in caplog.records if "decoded with errors" in r.getMessage()]
+    assert len(damaged) == 1 and "frame 5 decoded with errors" in damaged[0], caplog.text
+    assert "intra refresh" not in caplog.text

@@ -283,8 +283,9 @@ def iter_frame_records(info: Svo2Info) -> Iterator[FrameRecord]:
 
 # Intra-refresh H.264 (no IDR frame; a recovery-point SEI instead) is decoded by FFmpeg only with
 # this flag: by default it withholds every picture before the first recovery point (0 or a few
-# frames of a short recording come out). Pictures it marks corrupt (decoded before the first full
-# refresh) are yielded and counted in a warning.
+# frames of a short recording come out). Pictures it marks corrupt are yielded: before the first
+# clean picture (an intra-refresh stream's start) they are counted in one warning; after it (a
+# damaged packet: FFmpeg conceals the broken macroblocks, e.g. green) each gets its own warning.
 DECODER_OPTIONS = {"flags": "+output_corrupt"}
 
 
@@ -292,7 +293,7 @@ def decode_side_by_side(info: Svo2Info) -> Iterator[tuple[int, int, np.ndarray]]
     """(index, timestamp_ns, side-by-side BGR image) for every frame, decoded with PyAV."""
     ctx = None
     pending: dict[int, int] = {}  # pts -> timestamp, bounded by the decoder's reorder depth
-    corrupt = [0]  # frames FFmpeg marks as decoded before the first full refresh
+    corrupt = [0, 0]  # [corrupt before the first clean picture, clean pictures seen]
     index = 0
     for rec in iter_frame_records(info):
         if ctx is None:
@@ -326,7 +327,19 @@ def decode_side_by_side(info: Svo2Info) -> Iterator[tuple[int, int, np.ndarray]]
 
 def _emit(fr: av.VideoFrame, pending: dict[int, int], info: Svo2Info, corrupt: list[int]):
     pts = fr.pts if fr.pts is not None else min(pending)
-    corrupt[0] += bool(fr.is_corrupt)
+    if not fr.is_corrupt:
+        corrupt[1] += 1
+    elif corrupt[1] == 0:
+        corrupt[0] += 1
+    else:
+        log.warning(
+            "%s: frame %s decoded with errors (FFmpeg marks the picture corrupt: a damaged packet "
+            "in the recording; the broken blocks are filled in, often green): tags in that part "
+            "are missed or misplaced; drop the frame (collect.frame_stride / a shorter range) or "
+            "re-copy the file",
+            info.path,
+            pts,
+        )
     ts = pending.pop(pts, None)
     if ts is None:
         log.warning("%s: decoder returned an unknown frame (pts %s)", info.path, fr.pts)
