@@ -664,16 +664,19 @@ def test_tagslam_ros2_detector_bag_apriltag_detector_msgs(tmp_path, mcap):
     from public_fixtures import DetectorCamera, detection_bag
 
     scene = _detector_scene(AVIARY_CAM0, _project_distorted)
-    cams = [DetectorCamera(f"/cam_sync/{c}/tags", f"/cam_sync/{c}/camera_info",
-                           _spec(AVIARY_CAM0), scene) for c in ("cam0", "cam1")]  # fmt: skip
+    # cam0 as the detector's launch file lays it out (namespace = camera, node apriltag_detector,
+    # `~/tags`, image remapped to image_raw); cam1 remapped as TagSLAM's examples do
+    topics = {"cam0": ("/cam0/apriltag_detector/tags", "/cam0/camera_info"),
+              "cam1": ("/cam_sync/cam1/tags", "/cam_sync/cam1/camera_info")}  # fmt: skip
+    cams = [DetectorCamera(t, i, _spec(AVIARY_CAM0), scene) for t, i in topics.values()]
     bag = detection_bag(tmp_path / "tags", cams, "apriltag_detector", mcap=mcap)
     got = read_apriltag_bag(bag)
     assert [c.name for c in got] == ["cam0", "cam1"]
     for cam in got:
-        assert cam.topic == f"/cam_sync/{cam.name}/tags"
+        assert cam.topic == topics[cam.name][0]
         np.testing.assert_array_equal(cam.intrinsics.K, AVIARY_CAM0.K)  # raw image: K + D
         np.testing.assert_array_equal(cam.intrinsics.distortion, AVIARY_CAM0.distortion)
-        assert "raw image: K + D of /cam_sync/" in cam.source
+        assert f"raw image: K + D of {topics[cam.name][1]}" in cam.source
         assert [f.timestamp_ns for f in cam.frames] == [s for s, _ in scene]
         for rec, (_, tags) in zip(cam.frames, scene, strict=True):
             assert rec.ids.tolist() == [3, 17]

@@ -209,11 +209,20 @@ def decompressed_path(path: str | Path, cache_dir: str | Path | None = None) -> 
 # ROS bags
 
 
+# Node names that publish a camera's tags under their own name (`~/tags`): the camera is the
+# namespace above (ros-misc-utilities/apriltag_detector's launch: namespace = the camera, node
+# apriltag_detector, so /cam0/apriltag_detector/tags).
+DETECTOR_NODE_NAMES = ("apriltag_detector",)
+
+
 def camera_name_from_topic(topic: str) -> str:
-    """Default camera name of a topic: its parent namespace (/cam_sync/cam0/tags -> cam0)."""
+    """Default camera name of a topic: its parent namespace (/cam_sync/cam0/tags -> cam0), the one
+    above a detector node's own name (/cam0/apriltag_detector/tags -> cam0)."""
     parts = [p for p in topic.split("/") if p]
     if not parts:
         return topic
+    if len(parts) >= 3 and parts[-2] in DETECTOR_NODE_NAMES:
+        return parts[-3]
     return parts[-2] if len(parts) >= 2 else parts[-1]
 
 
