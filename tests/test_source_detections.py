@@ -809,3 +809,15 @@ def test_parquet_without_intrinsics_names_the_cli_key(tmp_path):
     with pytest.raises(InputError) as e:
         read_detections_parquet(path)
     assert "source.intrinsics=cameras.yaml" in e.value.fix
+
+
+def test_camera_info_is_never_borrowed_from_another_camera(tmp_path):
+    """/rig/cam0/tags with only /rig/cam1/camera_info in the bag: they share /rig, but that is
+    not cam0's namespace, so cam0 has no intrinsics (an error), not cam1's."""
+    from public_fixtures import DetectorCamera, detection_bag
+
+    scene = _detector_scene(AVIARY_CAM0, _project_distorted)
+    cams = [DetectorCamera("/rig/cam0/tags", "/rig/cam1/camera_info", _spec(AVIARY_CAM0), scene)]
+    bag = detection_bag(tmp_path / "b", cams, "apriltag_detector")
+    with pytest.raises(InputError, match=r"no intrinsics for camera\(s\) \['cam0'\]"):
+        read_apriltag_bag(bag)

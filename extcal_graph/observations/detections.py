@@ -355,24 +355,26 @@ def read_camera_info_bag(
     }
 
 
-def _shared_namespace(a: str, b: str) -> int:
-    """Number of leading namespace segments two topics share (/cam0/tags, /cam0/x/info: 1)."""
+def _shared_namespace(a: str, b: str) -> list[str]:
+    """The leading namespace segments two topics share (/cam0/tags, /cam0/x/info: [cam0])."""
     na, nb = [p for p in a.split("/") if p][:-1], [p for p in b.split("/") if p][:-1]
-    n = 0
+    out = []
     for x, y in zip(na, nb, strict=False):
         if x != y:
             break
-        n += 1
-    return n
+        out.append(x)
+    return out
 
 
 def _camera_info_for(name: str, det_topic: str, infos: Mapping[str, object]) -> str | None:
     """The CameraInfo topic of a detection camera: the one named like it (its parent
-    namespace), else the unique one sharing the longest namespace with the detection topic."""
+    namespace), else the unique one whose namespace shared with the detection topic holds the
+    camera's name (/cam0/detections and /cam0/zed_node/left/camera_info), else None."""
     named = [t for t in infos if camera_name_from_topic(t) == name]
     if len(named) == 1:
         return named[0]
-    scores = {t: _shared_namespace(det_topic, t) for t in infos}
+    shared = {t: _shared_namespace(det_topic, t) for t in infos}
+    scores = {t: len(v) for t, v in shared.items() if name in v}
     best = max(scores.values(), default=0)
     winners = [t for t, v in scores.items() if v == best]
     return winners[0] if best > 0 and len(winners) == 1 else None
