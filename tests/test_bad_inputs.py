@@ -5,6 +5,7 @@ tests/test_source_folder.py); docs/reliability.md lists every case and where it 
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 import shutil
@@ -15,6 +16,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import yaml
 from omegaconf import OmegaConf
 
 from extcal_graph import cli
@@ -925,9 +927,9 @@ def test_every_key_a_message_names_is_accepted_by_the_cli():
                 continue
             literal = value and not re.search(r"[.<>%{}]|^[A-Z_]+$", value) or value == "0"
             if literal and "config_checks.py" not in where:
+                cfg = copy.deepcopy(cfgs[owners[0]])  # struct, typed: as an override would be
                 try:
-                    compose(config_name="config", overrides=[f"source={owners[0]}",
-                                                             f"{plus}{key}={value}"])  # fmt: skip
-                except Exception as e:  # Hydra's, OmegaConf's and validation errors alike
-                    bad.append(f"{where}: {plus}{key}={value} does not compose ({e})")
+                    OmegaConf.update(cfg, key, yaml.safe_load(value), force_add=bool(plus))
+                except Exception as e:  # OmegaConf's key and validation errors alike
+                    bad.append(f"{where}: {plus}{key}={value} is refused ({e})")
     assert bad == [], "\n".join(bad)
