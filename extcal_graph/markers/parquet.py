@@ -71,9 +71,9 @@ def load_marker_map(path: str | Path) -> MarkerMap:
     faces, has_face_metadata, warnings = _faces_from_table(table, path)
     dictionary = _check_dictionary(info, faces, path)
     warnings += _check_geometry(faces, path, has_face_metadata)
-    _check_content_hash(info, faces, has_face_metadata, path)  # last: the specific errors first
     charuco = _charuco_from_info(info, path)
     _check_charuco(charuco, faces, path)
+    _check_content_hash(info, faces, has_face_metadata, path)  # last: the specific errors first
     for w in warnings:
         logger.warning("%s: %s", path, w)
     return MarkerMap(
