@@ -5,7 +5,9 @@ tests/test_source_folder.py); docs/reliability.md lists every case and where it 
 
 from __future__ import annotations
 
+import copy
 import json
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -14,6 +16,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import yaml
+from omegaconf import OmegaConf
 
 from extcal_graph import cli
 from extcal_graph.camera import zed2i_1080p
@@ -120,6 +124,48 @@ def test_marker_map_in_millimetres(tmp_path, capsys, run_cli, box_map):
     pq.write_table(table, bad)
     code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
     assert_user_error(code, err, out, ExitCode.INPUT, bad, "millimetres", "divide by 1000")
+
+
+def test_marker_map_face_name_not_utf8(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: a face name with invalid UTF-8 was a UnicodeDecodeError traceback."""
+    table = pq.read_table(_good_map(tmp_path, box_map))
+    names = [n.encode() for n in table.column("name").to_pylist()]
+    names[1] = b"\xfeback"
+    offsets = np.cumsum([0] + [len(n) for n in names]).astype(np.int32)
+    bufs = [None, pa.py_buffer(offsets.tobytes()), pa.py_buffer(b"".join(names))]
+    table = table.set_column(0, "name", pa.Array.from_buffers(pa.string(), len(names), bufs))
+    bad = tmp_path / "utf8.parquet"
+    pq.write_table(table.replace_schema_metadata({}), bad)
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "row 1: the `name` value", "UTF-8")
+
+
+def test_marker_map_bit_flip_is_refused(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: a flipped bit in the ids' page (main loaded id 3 as another id)."""
+    good = _good_map(tmp_path, box_map)
+    chunk = pq.ParquetFile(good).metadata.row_group(0).column(1)  # ids
+    data = bytearray(good.read_bytes())
+    data[
+        (chunk.dictionary_page_offset or chunk.data_page_offset) + chunk.total_compressed_size - 1
+    ] ^= 1
+    bad = tmp_path / "flipped.parquet"
+    bad.write_bytes(bytes(data))
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "CRC checksum", "damaged")
+
+
+def test_marker_map_id_outside_the_dictionary(tmp_path, capsys, run_cli, box_map):
+    """Issue 17 item 9: id 134217752 was accepted for 36h11 (587 ids); checked against
+    detect.dictionary before any frame is read."""
+    table = pq.read_table(_good_map(tmp_path, box_map)).replace_schema_metadata({})
+    ids = table.column("ids").to_pylist()
+    ids[0] = [134217752]
+    table = table.set_column(1, "ids", pa.array(ids, pa.list_(pa.int64())))
+    bad = tmp_path / "ids.parquet"
+    pq.write_table(table, bad)
+    code, _, err, out = run_cli(tmp_path, f"markers.path={bad}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bad, "tag id 134217752",
+                      "does not exist in DICT_APRILTAG_36h11 (detect.dictionary=")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- missing files
@@ -713,6 +759,41 @@ def test_the_maps_dictionary_is_used_unless_the_user_sets_one(tmp_path, capsys, 
     assert code == ExitCode.NO_DATA and "differs from the marker map's DICT_4X4_50" in out + err
 
 
+# ----------------------------------------------------------------------------- ROS 2 bags
+
+
+def _small_wrapper_bag(path: Path, **faults) -> Path:
+    """A zed-ros2-wrapper MCAP bag built with rosbags' typestore (tests/public_fixtures.py)."""
+    from public_fixtures import CameraInfoSpec, WrapperFrame, wrapper_bag
+
+    rng = np.random.default_rng(5)
+    frames = [WrapperFrame(1_734_000_000_000_000_000 + k * 33_366_700,
+                           rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
+                           np.full((48, 64), 2.0, np.float32)) for k in range(2)]  # fmt: skip
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    info = CameraInfoSpec(64, 48, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    return wrapper_bag(path, frames, info, **faults)
+
+
+def test_ros2_bag_camera_without_its_image_topic(tmp_path, capsys, run_cli):
+    """Issue 17 item 2: cam1's image not recorded (its camera_info and depth are): on main cam1
+    vanished and cam0 was renamed after the bag, exit 0."""
+    bag = _small_wrapper_bag(tmp_path / "rig_bag", prefix=["/cam0/zed_node/", "/cam1/zed_node/"],
+                             skip_topics=["/cam1/zed_node/rgb/color/rect/image"])  # fmt: skip
+    code, _, err, out = run_cli(tmp_path, "source=rosbag2", f"source.path={bag}", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.INPUT, bag, "camera cam1 (/cam1/zed_node/)",
+                      "but no image topic", "source.topics.image=/cam0/zed_node/")  # fmt: skip
+
+
+def test_ros2_image_labelled_rgb8_holding_mono8_data(tmp_path, capsys, run_cli):
+    """Issue 17 item 10: on main a ValueError "cannot reshape" traceback."""
+    bag = _small_wrapper_bag(tmp_path / "bag", grey_data_labelled="rgb8")
+    code, _, err, out = run_cli(tmp_path, "source=rosbag2", f"source.path={bag}", capsys=capsys)
+    where = "/zed/zed_node/rgb/color/rect/image, message 0 (stamp 1734000000000000000 ns)"
+    assert_user_error(code, err, out, ExitCode.INPUT, bag, where,
+                      "encoding 'rgb8' needs 192 bytes a row", "fix the publisher's")  # fmt: skip
+
+
 @pytest.mark.parametrize("fault", ["moved_object", "identical_cameras"])
 def test_false_accept_sweep_flags_the_new_faults(fault):
     """scripts/false_accept.py's new faults on 3 rigs (fast simulator): every camera with the
@@ -737,3 +818,118 @@ def test_false_accept_sweep_flags_the_new_faults(fault):
     else:
         assert all(r["flagged"] and r["exceeds_gates"] for r in faulty)
         assert not any(r["flagged"] for r in rows if r["camera"] not in ("cam0", "cam1"))
+
+
+# ----------------------------------------------------------------------------- detections
+
+
+def test_detections_parquet_with_zero_rows(tmp_path, capsys, run_cli):
+    """Issue 17 item 13: got the focus/darkness advice of image sources."""
+    from extcal_graph.observations.detections import write_detections_parquet
+
+    empty = write_detections_parquet(tmp_path / "in" / "det.parquet", [])
+    code, _, err, out = run_cli(tmp_path, "source=detections", f"source.path={empty}",
+                                capsys=capsys)  # fmt: skip
+    assert_user_error(code, err, out, ExitCode.NO_DATA, empty, "0 rows", "tag family")
+    assert "focus" not in err and "dark" not in err
+
+
+def test_detections_bag_corners_image_values(tmp_path, capsys, run_cli):
+    """source.corners_image: a value other than auto/raw/rectified, or a forced model with a
+    cameras.yaml, is a usage error (exit 2) naming the key."""
+    from public_fixtures import CameraInfoSpec, DetectorCamera, detection_bag
+
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    info = CameraInfoSpec(640, 480, K, np.zeros(5), np.eye(3), np.hstack([K, np.zeros((3, 1))]))
+    tags = [(3, np.array([[300.0, 200], [340, 200], [340, 240], [300, 240]]))]
+    cam = DetectorCamera("/cam0/tags", "/cam0/camera_info", info, [(10**18, tags)])
+    bag = detection_bag(tmp_path / "in" / "tags", [cam], "apriltag_detector")
+    base = ("source=detections", f"source.path={bag}")
+    code, _, err, out = run_cli(tmp_path, *base, "source.corners_image=rect", capsys=capsys)
+    assert_user_error(code, err, out, ExitCode.USAGE, None, "source.corners_image=rect is not "
+                      "one of auto, raw, rectified")  # fmt: skip
+    yml = tmp_path / "in" / "cameras.yaml"
+    yml.write_text("cam0:\n  camera_model: pinhole\n  intrinsics: [500, 500, 319.5, 239.5]\n"
+                   "  distortion_model: none\n  resolution: [640, 480]\n")  # fmt: skip
+    code, _, err, out = run_cli(tmp_path, *base, f"source.intrinsics={yml}",
+                                "source.corners_image=rectified", capsys=capsys)  # fmt: skip
+    assert_user_error(code, err, out, ExitCode.USAGE, None, "but the intrinsics come from")
+
+
+# ----------------------------------------------------------------------------- messages
+
+
+_MESSAGE_KEY = re.compile(
+    r"(?<![\w./-])(\+{0,2})(source|(?:source|detect|gates|depth|collect|noise|init|solver|output"
+    r"|markers|target|ground|graph|validate)(?:\.[a-z_][a-z0-9_]*)+)=([^\s,;:)'\"`]*)"
+)
+
+
+def _keys_named_in_messages() -> dict[tuple[str, str, str], str]:
+    """(prefix, key, value) -> where, for every `key=value` in a string literal (f-string parts
+    included) of extcal_graph/."""
+    import ast
+
+    found: dict[tuple[str, str, str], str] = {}
+    root = Path(cli.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                for m in _MESSAGE_KEY.finditer(node.value):
+                    found.setdefault(m.groups(), f"{f.relative_to(root.parent)}:{node.lineno}")
+    return found
+
+
+def _strings_naming(text: str) -> list[str]:
+    """String literals of extcal_graph/ (not docstrings) that contain `text` but are not it."""
+    import ast
+
+    out = []
+    root = Path(cli.__file__).resolve().parent
+    for f in sorted(root.rglob("*.py")):
+        tree = ast.parse(f.read_text())
+        docs = {id(n.body[0].value) for n in ast.walk(tree)
+                if isinstance(n, ast.Module | ast.FunctionDef | ast.ClassDef) and n.body
+                and isinstance(n.body[0], ast.Expr)}  # fmt: skip
+        out += [f"{f.name}:{n.lineno}: {n.value!r}" for n in ast.walk(tree)
+                if isinstance(n, ast.Constant) and isinstance(n.value, str) and text in n.value
+                and n.value != text and id(n) not in docs]  # fmt: skip
+    return out
+
+
+def test_every_key_a_message_names_is_accepted_by_the_cli():
+    """Issue 17 item 13: fixes said `source.kind=zed_sdk` while the CLI takes `source=zed_sdk`,
+    and `source.topics.image=...` was refused by Hydra (topics was null). Every `key=value` our
+    messages and docstrings name exists in the composed configuration of some source group
+    (`+key` / `++key`: its parent does), a literal value composes (bar deliberate bad examples
+    of config_checks), and `source=X` names a group. No message says `source.kind=`."""
+    from hydra import compose, initialize_config_dir
+
+    found = _keys_named_in_messages()
+    assert len(found) > 40, len(found)  # the scan sees the messages
+    assert not [w for (_, k, _), w in found.items() if k == "source.kind"]
+    assert _strings_naming("source.kind") == []  # in messages (not docstrings, not the lookup)
+    groups = sorted(p.stem for p in (Path(cli.conf_dir()) / "source").glob("*.yaml"))
+    bad = []
+    with initialize_config_dir(config_dir=cli.conf_dir(), version_base="1.3"):
+        cfgs = {g: compose(config_name="config", overrides=[f"source={g}"]) for g in groups}
+        for (plus, key, value), where in sorted(found.items()):
+            if key == "source":
+                if value and value not in groups:
+                    bad.append(f"{where}: source={value} is not a source group ({groups})")
+                continue
+            probe = key.rsplit(".", 1)[0] if plus else key
+            owners = [
+                g for g, c in cfgs.items() if OmegaConf.select(c, probe, default=bad) is not bad
+            ]
+            if not owners:
+                bad.append(f"{where}: {plus}{key}={value or '<value>'} (no such key)")
+                continue
+            literal = value and not re.search(r"[.<>%{}]|^[A-Z_]+$", value) or value == "0"
+            if literal and "config_checks.py" not in where:
+                cfg = copy.deepcopy(cfgs[owners[0]])  # struct, typed: as an override would be
+                try:
+                    OmegaConf.update(cfg, key, yaml.safe_load(value), force_add=bool(plus))
+                except Exception as e:  # OmegaConf's key and validation errors alike
+                    bad.append(f"{where}: {plus}{key}={value} is refused ({e})")
+    assert bad == [], "\n".join(bad)

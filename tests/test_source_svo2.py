@@ -619,3 +619,39 @@ def test_longer_svo_header_struct_gives_fps_when_its_serial_matches(tmp_path, ca
     with caplog.at_level("WARNING"):
         assert probe_svo2(path).fps is None
     assert "392-byte struct" in caplog.text
+
+
+def test_conf_missing_one_eye_of_the_mode_names_that_section(tmp_path):
+    """Issue 17 item 13: the real ZED 2i file with [LEFT_CAM_HD] deleted and an FHD pair added
+    (same aspect): main scaled [LEFT_CAM_FHD] and then named [RIGHT_CAM_FHD]; now the missing
+    section itself is named."""
+    fhd = ZED2I_CONF.split("[LEFT_DISTO]")[0].replace("_HD]", "_FHD]")
+    text = ZED2I_CONF.replace("[LEFT_CAM_HD]", "[UNUSED]", 1) + "\n" + fhd.split("[RIGHT_CAM")[0]
+    (tmp_path / f"SN{ZED2I_SERIAL}.conf").write_text(text)
+    with pytest.raises(InputError) as e:
+        read_zed_conf(tmp_path, 1280, 720, serial=ZED2I_SERIAL)
+    assert e.value.problem == (
+        "no [LEFT_CAM_HD] section for 1280x720 images (the file has [RIGHT_CAM_HD] only)"
+    )
+    assert "unmodified factory" in e.value.fix
+
+
+def test_a_damaged_frame_is_named_in_a_warning(tmp_path, caplog):
+    """Issue 17 item 13: 2 kB of random bytes in one frame's H.264 data decoded half green
+    without a word. FFmpeg marks that picture corrupt; the reader names the frame."""
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (96, 320, 3), dtype=np.uint8) for _ in range(8)]  # big packets
+    packets = encode_h264(images, gop=30)
+    assert len(packets[5]) > 8192
+    bad = bytearray(packets[5])
+    mid = len(bad) // 4
+    bad[mid : mid + 2048] = rng.integers(0, 256, len(bad[mid : mid + 2048]), np.uint8).tobytes()
+    packets[5] = bytes(bad)
+    stamps = [1_734_000_000_000_000_000 + k * 33_366_700 for k in range(len(packets))]
+    path = write_open_svo2_layout(tmp_path / "dmg.svo2", 32, packets, stamps, (320, 96))
+    with caplog.at_level("WARNING"):
+        got = list(decode_side_by_side(probe_svo2(path)))
+    assert [i for i, _t, _img in got] == list(range(8))
+    damaged = [r.getMessage() for r in caplog.records if "decoded with errors" in r.getMessage()]
+    assert len(damaged) == 1 and "frame 5 decoded with errors" in damaged[0], caplog.text
+    assert "intra refresh" not in caplog.text
