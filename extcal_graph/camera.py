@@ -69,6 +69,44 @@ class PinholeIntrinsics:
         )
 
 
+# Stated intrinsics uncertainty per source: (sigma of fx, fy relative to f, sigma of cx, cy in px).
+# Where each figure comes from: docs/method.md, "Error budget". A source that states nothing
+# (camera.json without `intrinsics_sigma`, a stream in memory) leaves the intrinsics exact.
+DEFAULT_INTRINSICS_SIGMA: dict[str, tuple[float, float]] = {
+    "zed_factory": (0.001, 5.0),  # SN<serial>.conf (zed-sdk issue 182: a re-calibration differs)
+    "zed_sdk": (0.001, 5.0),  # the SDK's (self-calibrated) factory values
+    "camera_info": (0.002, 2.0),  # ROS sensor_msgs/CameraInfo: a checkerboard calibration
+    "kalibr": (0.002, 2.0),  # kalibr / TagSLAM cameras.yaml
+    "caliscope": (0.002, 2.0),  # caliscope camera_array.toml / config.toml
+    "opencv_yaml": (0.002, 2.0),  # an OpenCV / ROS camera_calibration yaml
+}
+
+
+@dataclass(frozen=True)
+class IntrinsicsSigma:
+    """Stated 1-sigma uncertainty of a camera's fx, fy, cx, cy (px) and where it comes from."""
+
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    origin: str  # a DEFAULT_INTRINSICS_SIGMA key, "camera.json", "config" or "none"
+
+    @staticmethod
+    def default(intr: PinholeIntrinsics, origin: str) -> IntrinsicsSigma:
+        """The documented default of a source kind (zero for a kind without one)."""
+        f_rel, c_px = DEFAULT_INTRINSICS_SIGMA.get(origin, (0.0, 0.0))
+        return IntrinsicsSigma(f_rel * intr.fx, f_rel * intr.fy, c_px, c_px, origin)
+
+    @property
+    def is_zero(self) -> bool:
+        return not any((self.fx_px, self.fy_px, self.cx_px, self.cy_px))
+
+    def to_json(self) -> dict:
+        return {"fx": self.fx_px, "fy": self.fy_px, "cx": self.cx_px, "cy": self.cy_px,
+                "origin": self.origin}  # fmt: skip
+
+
 def zed2i_1080p() -> PinholeIntrinsics:
     """Typical rectified left-camera intrinsics of a ZED 2i at 1920x1080 (HD1080)."""
     return PinholeIntrinsics(width=1920, height=1080, fx=1066.0, fy=1066.0, cx=959.5, cy=539.5)

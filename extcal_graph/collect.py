@@ -132,7 +132,7 @@ def collect_camera(
         intrinsics=intr if distorted else None,
     )
     kept: list[tuple[float, int, FrameObservation]] = []  # min-heap on quality
-    n_read = n_with_tags = 0
+    n_read = n_with_tags = n_with_depth = 0
     best_n = -1
     verify: dict = {"index": -1, "image": None, "depth": None, "conf": None}
     for k, frame in selected_frames(stream, cfg.max_frames, cfg.frame_stride):
@@ -153,6 +153,7 @@ def collect_camera(
             _ = frame.depth_m  # matched whole once; depth_near then reuses it
         depth_m, conf = _frame_depth(frame, det.corners_px) if cfg.use_depth else (None, None)
         depth = DepthSamples.empty()
+        n_with_depth += depth_m is not None and len(det.ids) > 0
         if depth_m is not None and len(det.ids):
             depth = sample_tag_depth(det.ids, det.corners_px, depth_m, conf, depth_cfg)
             if distorted and len(depth):
@@ -216,4 +217,6 @@ def collect_camera(
         verify_depth_m=verify["depth"],
         verify_confidence=verify["conf"],
         raw_intrinsics=intr if distorted else None,
+        intrinsics_sigma=getattr(stream, "intrinsics_sigma", None),
+        n_frames_with_depth=n_with_depth if cfg.use_depth else None,
     )

@@ -145,8 +145,17 @@ def load_result(path: str | Path) -> CalibrationPoses:
         if not isinstance(c, dict) or c.get("world_from_cam") is None:
             continue  # a camera the run could not place
         T = _matrix(path, name, "world_from_cam", c["world_from_cam"], (4, 4))  # noqa: N806
+        # the covariance without the intrinsics' and the map's consider parts: results of one
+        # rig share those errors, they do not show in a difference (docs/compare.md)
+        budget = c.get("error_budget")
+        key = "covariance"
         cov = c.get("covariance")
-        cov = None if cov is None else _matrix(path, name, "covariance", cov, (6, 6))
+        if isinstance(budget, dict) and budget.get("covariance_without_consider") is not None:
+            key, cov = (
+                "error_budget.covariance_without_consider",
+                budget["covariance_without_consider"],
+            )
+        cov = None if cov is None else _matrix(path, name, key, cov, (6, 6))
         out[str(name)] = CameraPose(T, cov)
     world = doc.get("world") or {}
     ref = world.get("reference_camera") if world.get("frame") == "reference_camera" else None

@@ -21,6 +21,13 @@ from extcal_graph.graph.build import (
     depth_residuals_m,
     refined_corner_points,
 )
+from extcal_graph.graph.consider import (
+    ConsiderConfig,
+    ConsiderInfo,
+    at_solution,
+    consider_marginals,
+    map_sigma,
+)
 from extcal_graph.graph.edges import (
     ANGLE,
     END,
@@ -58,6 +65,7 @@ class CalibrationConfig:
     depth_sampling: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
     min_corners_in_graph: int = 4
     best_k: int | None = None  # keep the best K frames per camera after initialisation
+    consider: ConsiderConfig = field(default_factory=ConsiderConfig)
 
 
 @dataclass
@@ -92,6 +100,7 @@ class CameraResult:
     depth_verify_after: DepthVerify
     failure: str = ""  # why the camera could not be solved / determined
     init_world_from_cam: np.ndarray | None = None
+    consider: ConsiderInfo | None = None  # the intrinsics' and map's part of `marginal`
 
 
 @dataclass
@@ -296,6 +305,22 @@ def calibrate_observations(
         marginals, marg_fail = camera_marginals(problem.graph, values, problem.cam_indices)
         failures.update(marg_fail)
     timings["marginals"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    consider: dict = {}
+    if problem is not None and marginals:
+
+        def measurement_factors(who, intr, c, d, poses=world_from_cam, hk=(hk_c, hk_d, hk_e)):
+            sub = build_graph(intr, {ci: poses[ci] for ci in who}, c, d, hk[0], hk[1], cfg.graph,
+                              edges=edges, edge_robust_k=hk[2])  # fmt: skip
+            return sub.graph, at_solution(sub.initial, values)
+
+        # refined tags carry their own prior: no map consider on top
+        tags = None if cfg.graph.refine_tag_poses else map_sigma(marker_map, cfg.consider)
+        marginals, consider = consider_marginals(
+            problem.graph, values, marginals, intrinsics, [c.intrinsics_sigma for c in cams],
+            corners, depth, tags, cfg.consider, measurement_factors,
+        )  # fmt: skip
+    timings["consider"] = time.perf_counter() - t0
 
     if problem is not None and problem.tag_key_of:
         corners = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
@@ -339,6 +364,7 @@ def calibrate_observations(
                 depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
+                consider=consider.get(ci),
             )
         )
     noise = {

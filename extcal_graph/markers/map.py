@@ -134,6 +134,10 @@ class MarkerMap:
     # ChArUco boards of the map (their chessboard corners are extra points); first_point_id is
     # renumbered in list order, so point ids are unique across the map.
     charuco: list[CharucoSpec] = field(default_factory=list)
+    # stated placement error of each tag (per axis; None: the default of the map's kind,
+    # docs/method.md "Error budget"); the parquet metadata entries tag_sigma_mm / tag_sigma_deg
+    tag_sigma_mm: float | None = None
+    tag_sigma_deg: float | None = None
 
     def __post_init__(self) -> None:
         first, boards = 0, []

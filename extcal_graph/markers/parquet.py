@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,7 +78,24 @@ def load_marker_map(path: str | Path) -> MarkerMap:
         warnings=warnings,
         dictionary=str(info["dictionary"]) if info.get("dictionary") else None,
         charuco=charuco,
+        tag_sigma_mm=_sigma_from_info(info, "tag_sigma_mm", path),
+        tag_sigma_deg=_sigma_from_info(info, "tag_sigma_deg", path),
     )
+
+
+def _sigma_from_info(info: dict, key: str, path: Path) -> float | None:
+    """A stated tag placement sigma of the metadata entry (None when absent)."""
+    v = info.get(key)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        raise InputError(
+            path,
+            f"metadata `{key}` is {v!r}, not a sigma",
+            f"set {key} to a number >= 0 in the `{FORMAT_METADATA_KEY}` entry, or leave it out "
+            "for the default of the map's kind (docs/marker-map.md)",
+        )
+    return float(v)
 
 
 def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
@@ -124,6 +142,9 @@ def save_marker_map(marker_map: MarkerMap, path: str | Path) -> None:
         info["dictionary"] = marker_map.dictionary
     if marker_map.charuco:
         info["charuco_boards"] = [b.to_json() for b in marker_map.charuco]
+    for key in ("tag_sigma_mm", "tag_sigma_deg"):
+        if getattr(marker_map, key) is not None:
+            info[key] = float(getattr(marker_map, key))
     table = pa.table(columns, metadata={FORMAT_METADATA_KEY: json.dumps(info).encode()})
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp)

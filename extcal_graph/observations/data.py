@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 
 
 @dataclass
@@ -92,6 +92,8 @@ class CameraObservations:
     verify_depth_m: np.ndarray | None = None
     verify_confidence: np.ndarray | None = None
     raw_intrinsics: PinholeIntrinsics | None = None  # the lens model of the (distorted) images
+    intrinsics_sigma: IntrinsicsSigma | None = None  # as the source states it (None: exact)
+    n_frames_with_depth: int | None = None  # frames with tags that had a depth map (None: unknown)
 
     @property
     def n_detections(self) -> int:

@@ -14,6 +14,7 @@ from extcal_graph import __version__
 from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
+from extcal_graph.graph.marginals import world_axis_sigmas
 from extcal_graph.graph.solve import SolveReport
 
 if TYPE_CHECKING:
@@ -145,12 +146,48 @@ def camera_json(
         "initial_world_from_cam": _num(cam.init_world_from_cam),
         "gates": gate.to_json(),
     }
+    doc["error_budget"] = error_budget_json(cam)
     effect = blocks.effects.get(cam.name)
     if effect is not None:
         doc["depth_effect"] = depth_effect_json(effect)
     if blocks.legacy_keys and blocks.depth_used:
         doc["refine_depth"] = refine_depth_json(effect, solve)
     return doc
+
+
+def error_budget_json(cam: CameraResult) -> dict:
+    """What the covariance holds besides the measurement noise (graph/consider.py): the
+    intrinsics' and the map's treatment and sigma, and the covariance without them (what two
+    results sharing these intrinsics and map should be compared with, docs/compare.md)."""
+    info = cam.consider
+    if info is None:
+        return {"intrinsics": {"treatment": "fixed", "sigma_px": None},
+                "map": {"treatment": "fixed"}, "covariance_without_consider": None}  # fmt: skip
+    T = cam.world_from_cam
+    out: dict = {
+        "intrinsics": {
+            "treatment": info.intrinsics_treatment,
+            "sigma_px": info.intrinsics_sigma.to_json() if info.intrinsics_sigma else None,
+        },
+        "map": {"treatment": info.map_treatment},
+    }
+    if info.map_sigma is not None:
+        out["map"].update(
+            tag_sigma_mm=info.map_sigma.tag_sigma_mm,
+            tag_sigma_deg=info.map_sigma.tag_sigma_deg,
+            origin=info.map_sigma.origin,
+        )
+    out["covariance_without_consider"] = _num(info.covariance_without)
+    if info.covariance_without is not None and T is not None:
+        r, t = world_axis_sigmas(T, info.covariance_without)
+        out["sigma_rot_deg_without_consider"] = _num(r)
+        out["sigma_trans_mm_without_consider"] = _num(t)
+    for label, part in (("intrinsics", info.covariance_intrinsics), ("map", info.covariance_map)):
+        if part is not None and T is not None:
+            r, t = world_axis_sigmas(T, part)
+            out[label]["sigma_rot_deg_part"] = _num(r)
+            out[label]["sigma_trans_mm_part"] = _num(t)
+    return out
 
 
 def result_json(

@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 
 
 @dataclass
@@ -47,6 +47,7 @@ class InMemoryStream:
     intrinsics: PinholeIntrinsics
     frame_list: list[Frame]
     serial: str | None = None
+    intrinsics_sigma: IntrinsicsSigma | None = None  # stated uncertainty (None: exact)
 
     def frames(self) -> Iterator[Frame]:
         yield from self.frame_list

@@ -1,0 +1,380 @@
+"""Consider covariances: what errors of quantities the graph holds fixed (intrinsics, tag
+placement on the object) do to the camera poses (the Schmidt / consider covariance).
+
+For a fixed parameter p with stated sigma s_p the pose estimate moves by S_p dp, S_p =
+d(estimate)/dp at the optimum. With H the graph's information (Gauss-Newton, at the solution)
+and g(p) the gradient of the factors p enters, one Gauss-Newton step gives
+
+    S_p s_p = -H^-1 (g(p + s_p) - g(p))
+
+and the pose covariance grows by sum_p S_p s_p^2 S_p^T (independent parameters). The map
+points are held by tight priors: they stay fixed (conditioned on), as the graph holds them.
+docs/method.md ("Error budget") and docs/accuracy.md give the figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
+from extcal_graph.errors import ConfigError
+from extcal_graph.graph import keys
+from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
+from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurements
+from extcal_graph.markers import MarkerMap
+
+TREATMENTS = ("considered", "fixed")
+
+
+@dataclass(frozen=True)
+class ConsiderConfig:
+    """consider.*: which fixed inputs enter the covariance, and their stated sigmas."""
+
+    intrinsics: str = "considered"  # considered | fixed (taken as exact)
+    sigma_f_rel: float | None = None  # all cameras: relative sigma of fx, fy (None: per source)
+    sigma_c_px: float | None = None  # all cameras: sigma of cx, cy in px (None: per source)
+    map: str = "fixed"  # considered | fixed: tag placement on the object
+    tag_sigma_mm: float | None = None  # per tag and axis (None: the map's entry or its default)
+    tag_sigma_deg: float | None = None  # per tag and axis (None: the map's entry or default)
+
+    def __post_init__(self) -> None:
+        for key in ("intrinsics", "map"):
+            if getattr(self, key) not in TREATMENTS:
+                raise ConfigError(
+                    None,
+                    f"consider.{key}={getattr(self, key)!r} is unknown",
+                    "use considered or fixed (docs/configuration.md)",
+                )
+        for key in ("sigma_f_rel", "sigma_c_px", "tag_sigma_mm", "tag_sigma_deg"):
+            v = getattr(self, key)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ConfigError(
+                    None, f"consider.{key}={v} is not a sigma", "give a number >= 0 or null"
+                )
+
+
+@dataclass(frozen=True)
+class MapSigma:
+    """Stated placement error of every tag of the map (per axis, about the tag's centre)."""
+
+    tag_sigma_mm: float
+    tag_sigma_deg: float
+    origin: str  # where the figure comes from: config | map metadata | default for the kind
+
+
+@dataclass
+class ConsiderInfo:
+    """What one camera's covariance holds besides the measurement noise (for the JSON)."""
+
+    intrinsics_treatment: str
+    intrinsics_sigma: IntrinsicsSigma | None
+    map_treatment: str
+    map_sigma: MapSigma | None
+    covariance_without: np.ndarray | None = None  # 6x6 body frame, measurement noise only
+    covariance_intrinsics: np.ndarray | None = None  # 6x6, the intrinsics' part
+    covariance_map: np.ndarray | None = None  # 6x6, the tag placement's part
+
+
+@dataclass(frozen=True)
+class ConsiderParameter:
+    """One fixed scalar: `factors(delta)` are the factors it enters with it moved by delta,
+    and the values to linearise them at (the solution's, with the subgraph's own point keys)."""
+
+    name: str
+    sigma: float
+    group: str  # "intrinsics" | "map"
+    factors: Callable[[float], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]]
+    step: float  # the finite-difference step (units of the parameter)
+
+
+@dataclass
+class ConsiderResult:
+    """Per parameter the joint pose shift of one sigma; per camera the summed covariances."""
+
+    shift: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)  # name -> cam -> (6,)
+    covariance: dict[str, dict[int, np.ndarray]] = field(default_factory=dict)  # group -> cam
+
+
+# Tag placement defaults (per tag and axis): a box glued by hand, a printed board (one sheet).
+BOX_TAG_SIGMA = (0.5, 0.1)  # mm, deg
+BOARD_TAG_SIGMA = (0.1, 0.02)  # mm, deg
+
+
+def map_sigma(marker_map: MarkerMap, cfg: ConsiderConfig) -> MapSigma:
+    """The tag placement sigma: the config's, else the map's metadata entry, else the default
+    of its kind (one face or a ChArUco board: printed; several faces: a hand-built box)."""
+    printed = len(marker_map.faces) <= 1 or bool(marker_map.charuco)
+    mm, deg = BOARD_TAG_SIGMA if printed else BOX_TAG_SIGMA
+    origin = "default for a printed board" if printed else "default for a hand-built box"
+    if marker_map.tag_sigma_mm is not None or marker_map.tag_sigma_deg is not None:
+        origin = "marker map metadata"
+        mm = marker_map.tag_sigma_mm if marker_map.tag_sigma_mm is not None else mm
+        deg = marker_map.tag_sigma_deg if marker_map.tag_sigma_deg is not None else deg
+    if cfg.tag_sigma_mm is not None or cfg.tag_sigma_deg is not None:
+        origin = "config"
+        mm = cfg.tag_sigma_mm if cfg.tag_sigma_mm is not None else mm
+        deg = cfg.tag_sigma_deg if cfg.tag_sigma_deg is not None else deg
+    return MapSigma(float(mm), float(deg), origin)
+
+
+def camera_intrinsics_sigma(
+    intr: PinholeIntrinsics, stated: IntrinsicsSigma | None, cfg: ConsiderConfig
+) -> IntrinsicsSigma:
+    """The sigma a camera's intrinsics get: the config's override, else what the source
+    stated, else the default for an unknown source (camera.DEFAULT_INTRINSICS_SIGMA)."""
+    base = stated if stated is not None else IntrinsicsSigma.default(intr, "none")
+    f_rel = cfg.sigma_f_rel
+    return IntrinsicsSigma(
+        fx_px=base.fx_px if f_rel is None else f_rel * intr.fx,
+        fy_px=base.fy_px if f_rel is None else f_rel * intr.fy,
+        cx_px=base.cx_px if cfg.sigma_c_px is None else cfg.sigma_c_px,
+        cy_px=base.cy_px if cfg.sigma_c_px is None else cfg.sigma_c_px,
+        origin=base.origin if f_rel is None and cfg.sigma_c_px is None else "config",
+    )
+
+
+def perturbed_intrinsics(intr: PinholeIntrinsics, which: str, delta: float) -> PinholeIntrinsics:
+    """`intr` with one of fx, fy, cx, cy moved by delta px."""
+    values = {k: getattr(intr, k) for k in ("fx", "fy", "cx", "cy")}
+    values[which] += delta
+    return PinholeIntrinsics(intr.width, intr.height, distortion=intr.distortion, **values)
+
+
+_DIMS = {"x": 6, "o": 6, "s": 1, "f": 3, "l": 3, "p": 3, "q": 3}
+
+
+def _key_dim(key: int) -> int:
+    return _DIMS[chr(gtsam.Symbol(key).chr())]
+
+
+def _layout(values: gtsam.Values, skip: Callable[[int], bool]) -> tuple[gtsam.Ordering, dict]:
+    """Ordering of the variables not skipped, then the skipped ones; key -> (offset, dim) of
+    the variables not skipped (they come first)."""
+    ordering = gtsam.Ordering()
+    where, off = {}, 0
+    keys = list(values.keys())
+    for key in keys:
+        if not skip(key):
+            ordering.push_back(key)
+            where[key] = (off, _key_dim(key))
+            off += _key_dim(key)
+    for key in keys:
+        if skip(key):
+            ordering.push_back(key)
+    return ordering, where
+
+
+def _is_point(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) in "lpq"
+
+
+def _gradient(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, where: dict, n: int):
+    """Dense gradient (at zero step) of `graph` linearised at `values`, in `where`'s layout."""
+    g = np.zeros(n)
+    vv = graph.linearize(values).gradientAtZero()
+    for key, (off, dim) in where.items():
+        if vv.exists(key):
+            g[off : off + dim] = vv.at(key)
+    return g
+
+
+def consider_shifts(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    cam_keys: dict[int, int],
+    params: Sequence[ConsiderParameter],
+) -> ConsiderResult:
+    """Each parameter's one-sigma joint shift of the camera poses (tangent, body frame) and
+    the summed covariance per group and camera (module docstring)."""
+    out = ConsiderResult()
+    params = [p for p in params if p.sigma > 0]
+    if not params:
+        return out
+    ordering, where = _layout(values, _is_point)
+    n = sum(d for _, d in where.values())
+    # the points held fixed: the leading block (their priors make them constants)
+    info = np.asarray(graph.linearize(values).hessian(ordering)[0])[:n, :n]
+    chol = np.linalg.cholesky(info + 1e-12 * np.trace(info) / n * np.eye(n))
+    for p in params:
+        # the derivative at the solution (central difference of a small step: the robust
+        # losses are not linear over a whole sigma), scaled to one sigma
+        h = min(p.sigma, p.step)
+        dg = _gradient(*p.factors(h), where, n) - _gradient(*p.factors(-h), where, n)
+        step = -np.linalg.solve(chol.T, np.linalg.solve(chol, dg)) * (p.sigma / (2 * h))
+        shift = {}
+        for ci, key in cam_keys.items():
+            off, dim = where[key]
+            shift[ci] = step[off : off + dim]
+        out.shift[p.name] = shift
+        cov = out.covariance.setdefault(p.group, {})
+        for ci, s in shift.items():
+            cov[ci] = cov.get(ci, np.zeros((6, 6))) + np.outer(s, s)
+    return out
+
+
+def intrinsics_parameters(
+    cam_index: int,
+    sigma: IntrinsicsSigma,
+    factors: Callable[[PinholeIntrinsics], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
+    intr: PinholeIntrinsics,
+) -> list[ConsiderParameter]:
+    """fx, fy, cx, cy of one camera as consider parameters; `factors(intrinsics)` builds that
+    camera's measurement factors with the given intrinsics."""
+    out = []
+    for which, s in (("fx", sigma.fx_px), ("fy", sigma.fy_px), ("cx", sigma.cx_px),
+                     ("cy", sigma.cy_px)):  # fmt: skip
+        out.append(
+            ConsiderParameter(
+                f"cam{cam_index}.{which}",
+                float(s),
+                "intrinsics",
+                lambda d, w=which: factors(perturbed_intrinsics(intr, w, d)),
+                step=1e-3,
+            )
+        )
+    return out
+
+
+def moved_points(points_m: np.ndarray, centre_m: np.ndarray, axis: int, delta: float):
+    """Points of a tag moved rigidly about its centre: axis 0-2 rotation (rad) about world
+    x, y, z; 3-5 translation (m) along them."""
+    if axis >= 3:
+        out = points_m.copy()
+        out[:, axis - 3] += delta
+        return out
+    w = np.zeros(3)
+    w[axis] = delta
+    R = gtsam.Rot3.Expmap(w).matrix()
+    return centre_m + (points_m - centre_m) @ R.T
+
+
+def moved_plane(normal: np.ndarray, offset: np.ndarray, centre_m, axis: int, delta: float):
+    """(normal, offset) of planes n.X + d = 0 after the rigid move of `moved_points`."""
+    if axis >= 3:
+        t = np.zeros(3)
+        t[axis - 3] = delta
+        return normal, offset - normal @ t
+    w = np.zeros(3)
+    w[axis] = delta
+    R = gtsam.Rot3.Expmap(w).matrix()
+    n2 = normal @ R.T
+    return n2, offset + normal @ centre_m - n2 @ centre_m
+
+
+def tag_axis_sigmas(ms: MapSigma) -> list[float]:
+    """Per rigid-move axis (rotation x y z in rad, translation x y z in m)."""
+    return [math.radians(ms.tag_sigma_deg)] * 3 + [ms.tag_sigma_mm * 1e-3] * 3
+
+
+def add_consider(cov: np.ndarray, result: ConsiderResult, ci: int, groups: Sequence[str]):
+    """cov plus the groups' consider parts of camera ci."""
+    out = np.array(cov, dtype=float)
+    for g in groups:
+        part = result.covariance.get(g, {}).get(ci)
+        if part is not None:
+            out = out + part
+    return out
+
+
+Rebuild = Callable[
+    [Sequence[int], Sequence[PinholeIntrinsics], CornerMeasurements, DepthMeasurements],
+    tuple[gtsam.NonlinearFactorGraph, gtsam.Values],
+]
+
+
+def at_solution(initial: gtsam.Values, solution: gtsam.Values) -> gtsam.Values:
+    """A subgraph's own values (its point keys) with every pose and scale of the solution."""
+    out = gtsam.Values(initial)
+    for key in initial.keys():
+        if _is_point(key) or not solution.exists(key):
+            continue
+        kind = chr(gtsam.Symbol(key).chr())
+        if kind in "xo":
+            out.update(key, solution.atPose3(key))
+        elif kind == "s":
+            out.update(key, solution.atDouble(key))
+    return out
+
+
+def _map_parameters(corners, depth, cams: set[int], intrinsics, ms: MapSigma, rebuild):
+    """6 rigid-move parameters per tag the solved cameras see."""
+    out = []
+    seen = corners.tag_id[np.isin(corners.cam, list(cams))]
+    for tid in np.unique(seen):
+        tid = int(tid)
+        rows = corners.tag_id == tid
+        drows = depth.tag_id == tid
+        centre = corners.point_m[rows].mean(axis=0)
+        who = sorted({int(c) for c in corners.cam[rows]} & cams)
+
+        def factors(d, axis, rows=rows, drows=drows, centre=centre, who=who):
+            pts = corners.point_m.copy()
+            pts[rows] = moved_points(pts[rows], centre, axis, d)
+            n, off = depth.plane_normal.copy(), depth.plane_offset.copy()
+            n[drows], off[drows] = moved_plane(n[drows], off[drows], centre, axis, d)
+            moved_c = dataclasses.replace(corners, point_m=pts)
+            moved_d = dataclasses.replace(depth, plane_normal=n, plane_offset=off)
+            return rebuild(who, intrinsics, moved_c, moved_d)
+
+        for axis, sig in enumerate(tag_axis_sigmas(ms)):
+            move = lambda d, a=axis, f=factors: f(d, a)  # noqa: E731
+            out.append(ConsiderParameter(f"tag{tid}.{AXES[axis]}", sig, "map", move, step=1e-7))
+    return out
+
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+def consider_marginals(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    marginals: dict[int, CameraMarginal],
+    intrinsics: Sequence[PinholeIntrinsics],
+    stated: Sequence[IntrinsicsSigma | None],
+    corners: CornerMeasurements,
+    depth: DepthMeasurements,
+    map_sigma: MapSigma | None,
+    cfg: ConsiderConfig,
+    rebuild: Rebuild,
+) -> tuple[dict[int, CameraMarginal], dict[int, ConsiderInfo]]:
+    """The marginals with the consider parts added, and per camera what was added.
+    `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras."""
+    cams = set(marginals)
+    sig = {ci: camera_intrinsics_sigma(intrinsics[ci], stated[ci], cfg) for ci in cams}
+    params: list[ConsiderParameter] = []
+    if cfg.intrinsics == "considered":
+        for ci in sorted(cams):
+
+            def cam_factors(intr, ci=ci):
+                changed = list(intrinsics)
+                changed[ci] = intr
+                return rebuild([ci], changed, corners, depth)
+
+            params += intrinsics_parameters(ci, sig[ci], cam_factors, intrinsics[ci])
+    use_map = cfg.map == "considered" and map_sigma is not None
+    if use_map:
+        params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
+    result = consider_shifts(graph, values, {ci: keys.world_from_cam(ci) for ci in cams}, params)
+    out, info = {}, {}
+    for ci, m in marginals.items():
+        parts = {g: result.covariance.get(g, {}).get(ci) for g in ("intrinsics", "map")}
+        cov = add_consider(m.covariance, result, ci, ("intrinsics", "map"))
+        T = values.atPose3(keys.world_from_cam(ci)).matrix()
+        r, t = world_axis_sigmas(T, cov)
+        out[ci] = CameraMarginal(cov, r, t)
+        info[ci] = ConsiderInfo(
+            intrinsics_treatment=cfg.intrinsics if not sig[ci].is_zero else "fixed",
+            intrinsics_sigma=sig[ci],
+            map_treatment="considered" if use_map else "fixed",
+            map_sigma=map_sigma,
+            covariance_without=m.covariance,
+            covariance_intrinsics=parts["intrinsics"],
+            covariance_map=parts["map"],
+        )
+    return out, info
