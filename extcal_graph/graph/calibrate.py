@@ -317,7 +317,7 @@ def calibrate_observations(
         # refined tags carry their own prior: no map consider on top
         tags = None if cfg.graph.refine_tag_poses else map_sigma(marker_map, cfg.consider)
         marginals, consider = consider_marginals(
-            problem.graph, values, marginals, intrinsics, [c.intrinsics_sigma for c in cams],
+            values, marginals, intrinsics, [c.intrinsics_sigma for c in cams],
             corners, depth, tags, cfg.consider, measurement_factors,
         )  # fmt: skip
     timings["consider"] = time.perf_counter() - t0

@@ -2,13 +2,16 @@
 placement on the object) do to the camera poses (the Schmidt / consider covariance).
 
 For a fixed parameter p with stated sigma s_p the pose estimate moves by S_p dp, S_p =
-d(estimate)/dp at the optimum. With H the graph's information (Gauss-Newton, at the solution)
-and g(p) the gradient of the factors p enters, one Gauss-Newton step gives
+d(estimate)/dp at the optimum. The graph's measurement factors are rebuilt with p moved by
++- h (h = min(s_p, 0.5 px or 0.1 mm / 0.1 mrad)) and re-solved from the solution
+(Levenberg-Marquardt, a few iterations):
 
-    S_p s_p = -H^-1 (g(p + s_p) - g(p))
+    S_p s_p = (x(p + h) - x(p - h)) s_p / 2h      (tangent of each camera pose, body frame)
 
-and the pose covariance grows by sum_p S_p s_p^2 S_p^T (independent parameters). The map
-points are held by tight priors: they stay fixed (conditioned on), as the graph holds them.
+and the pose covariance grows by sum_p (S_p s_p)(S_p s_p)^T (independent parameters). A
+single Gauss-Newton step was tried first: on the simulator it disagreed with the re-solve by
+10 % (fx) to several times (cx), so the re-solve it is. Extra factors (ground) are not in the
+rebuilt graph.
 docs/method.md ("Error budget") and docs/accuracy.md give the figures.
 """
 
@@ -83,14 +86,14 @@ class ConsiderInfo:
 
 @dataclass(frozen=True)
 class ConsiderParameter:
-    """One fixed scalar: `factors(delta)` are the factors it enters with it moved by delta,
-    and the values to linearise them at (the solution's, with the subgraph's own point keys)."""
+    """One fixed scalar: `factors(delta)` is the measurement graph with it moved by delta, and
+    the values to start its re-solve from (the solution's, with the graph's own point keys)."""
 
     name: str
     sigma: float
     group: str  # "intrinsics" | "map"
     factors: Callable[[float], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]]
-    step: float  # the finite-difference step (units of the parameter)
+    step: float  # largest finite-difference step (units of the parameter)
 
 
 @dataclass
@@ -146,71 +149,41 @@ def perturbed_intrinsics(intr: PinholeIntrinsics, which: str, delta: float) -> P
     return PinholeIntrinsics(intr.width, intr.height, distortion=intr.distortion, **values)
 
 
-_DIMS = {"x": 6, "o": 6, "s": 1, "f": 3, "l": 3, "p": 3, "q": 3}
-
-
-def _key_dim(key: int) -> int:
-    return _DIMS[chr(gtsam.Symbol(key).chr())]
-
-
-def _layout(values: gtsam.Values, skip: Callable[[int], bool]) -> tuple[gtsam.Ordering, dict]:
-    """Ordering of the variables not skipped, then the skipped ones; key -> (offset, dim) of
-    the variables not skipped (they come first)."""
-    ordering = gtsam.Ordering()
-    where, off = {}, 0
-    keys = list(values.keys())
-    for key in keys:
-        if not skip(key):
-            ordering.push_back(key)
-            where[key] = (off, _key_dim(key))
-            off += _key_dim(key)
-    for key in keys:
-        if skip(key):
-            ordering.push_back(key)
-    return ordering, where
-
-
-def _is_point(key: int) -> bool:
-    return chr(gtsam.Symbol(key).chr()) in "lpq"
-
-
-def _gradient(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, where: dict, n: int):
-    """Dense gradient (at zero step) of `graph` linearised at `values`, in `where`'s layout."""
-    g = np.zeros(n)
-    vv = graph.linearize(values).gradientAtZero()
-    for key, (off, dim) in where.items():
-        if vv.exists(key):
-            g[off : off + dim] = vv.at(key)
-    return g
+def _resolve(graph: gtsam.NonlinearFactorGraph, start: gtsam.Values) -> gtsam.Values:
+    """Levenberg-Marquardt from `start` (the solution: a few iterations), tight tolerances."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(30)
+    params.setRelativeErrorTol(1e-12)
+    params.setAbsoluteErrorTol(1e-15)
+    return gtsam.LevenbergMarquardtOptimizer(graph, start, params).optimize()
 
 
 def consider_shifts(
-    graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
     cam_keys: dict[int, int],
     params: Sequence[ConsiderParameter],
 ) -> ConsiderResult:
     """Each parameter's one-sigma joint shift of the camera poses (tangent, body frame) and
-    the summed covariance per group and camera (module docstring)."""
+    the summed covariance per group and camera: the central difference of two re-solves with
+    the parameter moved by +- one sigma (module docstring)."""
     out = ConsiderResult()
-    params = [p for p in params if p.sigma > 0]
-    if not params:
-        return out
-    ordering, where = _layout(values, _is_point)
-    n = sum(d for _, d in where.values())
-    # the points held fixed: the leading block (their priors make them constants)
-    info = np.asarray(graph.linearize(values).hessian(ordering)[0])[:n, :n]
-    chol = np.linalg.cholesky(info + 1e-12 * np.trace(info) / n * np.eye(n))
     for p in params:
-        # the derivative at the solution (central difference of a small step: the robust
-        # losses are not linear over a whole sigma), scaled to one sigma
+        if p.sigma <= 0:
+            continue
+        # the derivative at the solution: a step of at most p.step (the robust losses are not
+        # linear over a large sigma), scaled to one sigma
         h = min(p.sigma, p.step)
-        dg = _gradient(*p.factors(h), where, n) - _gradient(*p.factors(-h), where, n)
-        step = -np.linalg.solve(chol.T, np.linalg.solve(chol, dg)) * (p.sigma / (2 * h))
+        ends = []
+        for sign in (1.0, -1.0):
+            graph, start = p.factors(sign * h)
+            ends.append(_resolve(graph, start))
         shift = {}
         for ci, key in cam_keys.items():
-            off, dim = where[key]
-            shift[ci] = step[off : off + dim]
+            if not ends[0].exists(key):
+                continue  # a camera this parameter's graph does not hold: unmoved
+            T0 = values.atPose3(key)
+            xi = [gtsam.Pose3.Logmap(T0.between(v.atPose3(key))) for v in ends]
+            shift[ci] = (xi[0] - xi[1]) * (p.sigma / (2 * h))
         out.shift[p.name] = shift
         cov = out.covariance.setdefault(p.group, {})
         for ci, s in shift.items():
@@ -235,7 +208,7 @@ def intrinsics_parameters(
                 float(s),
                 "intrinsics",
                 lambda d, w=which: factors(perturbed_intrinsics(intr, w, d)),
-                step=1e-3,
+                step=0.5,
             )
         )
     return out
@@ -288,6 +261,10 @@ Rebuild = Callable[
 ]
 
 
+def _is_point(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) in "lpq"
+
+
 def at_solution(initial: gtsam.Values, solution: gtsam.Values) -> gtsam.Values:
     """A subgraph's own values (its point keys) with every pose and scale of the solution."""
     out = gtsam.Values(initial)
@@ -324,7 +301,7 @@ def _map_parameters(corners, depth, cams: set[int], intrinsics, ms: MapSigma, re
 
         for axis, sig in enumerate(tag_axis_sigmas(ms)):
             move = lambda d, a=axis, f=factors: f(d, a)  # noqa: E731
-            out.append(ConsiderParameter(f"tag{tid}.{AXES[axis]}", sig, "map", move, step=1e-7))
+            out.append(ConsiderParameter(f"tag{tid}.{AXES[axis]}", sig, "map", move, step=1e-4))
     return out
 
 
@@ -332,7 +309,6 @@ AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
 
 def consider_marginals(
-    graph: gtsam.NonlinearFactorGraph,
     values: gtsam.Values,
     marginals: dict[int, CameraMarginal],
     intrinsics: Sequence[PinholeIntrinsics],
@@ -354,13 +330,14 @@ def consider_marginals(
             def cam_factors(intr, ci=ci):
                 changed = list(intrinsics)
                 changed[ci] = intr
+                # static object: cameras are coupled only through the map, held fixed
                 return rebuild([ci], changed, corners, depth)
 
             params += intrinsics_parameters(ci, sig[ci], cam_factors, intrinsics[ci])
     use_map = cfg.map == "considered" and map_sigma is not None
     if use_map:
         params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
-    result = consider_shifts(graph, values, {ci: keys.world_from_cam(ci) for ci in cams}, params)
+    result = consider_shifts(values, {ci: keys.world_from_cam(ci) for ci in cams}, params)
     out, info = {}, {}
     for ci, m in marginals.items():
         parts = {g: result.covariance.get(g, {}).get(ci) for g in ("intrinsics", "map")}

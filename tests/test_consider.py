@@ -1,0 +1,147 @@
+"""Consider covariances (graph/consider.py) on the fast simulator: intrinsics errors of the stated
+size are covered by the reported sigma, a focal error with depth is no longer a 70-sigma error,
+and the consider term equals the finite difference of a re-solve."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
+from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+from extcal_graph.graph.consider import ConsiderConfig
+from extcal_graph.graph.marginals import world_axis_sigmas
+from extcal_graph.graph.noise import NoiseConfig
+from extcal_graph.markers import box_marker_map
+from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+from extcal_graph.sim.rig import default_rig
+
+MAP = box_marker_map()
+F_REL, C_PX = 0.003, 2.0  # the stated sigma of the coverage test
+
+
+def _with_intrinsics(obs, ci, fx=0.0, fy=0.0, cx=0.0, cy=0.0, sigma=None):
+    """Camera ci's observations with its intrinsics moved by (fx, fy, cx, cy) px: the graph
+    then believes wrong intrinsics, the corners stay where the true camera saw them."""
+    o = obs[ci]
+    i = o.intrinsics
+    wrong = PinholeIntrinsics(i.width, i.height, i.fx + fx, i.fy + fy, i.cx + cx, i.cy + cy)
+    obs[ci] = dataclasses.replace(o, intrinsics=wrong, intrinsics_sigma=sigma)
+
+
+def _world_errors(cam, truth):
+    """(rotation error deg, translation error mm) per world axis."""
+    T = cam.world_from_cam
+    dR = T[:3, :3] @ truth[:3, :3].T
+    rot = np.degrees(gtsam.Rot3(dR).ypr()[::-1])  # small angles: about x, y, z
+    return rot, 1e3 * (T[:3, 3] - truth[:3, 3])
+
+
+def _run(seed: int, perturb: bool, cfg=CalibrationConfig(), n_cams: int = 4):
+    rig = default_rig(MAP, n_cams, seed)
+    obs = simulate_observations(MAP, rig, 5, ObservationNoise(), seed)
+    rng = np.random.default_rng(500 + seed)
+    for ci, o in enumerate(obs):
+        i = o.intrinsics
+        sig = IntrinsicsSigma(F_REL * i.fx, F_REL * i.fy, C_PX, C_PX, "test")
+        d = rng.normal(0, 1, 4) * [sig.fx_px, sig.fy_px, C_PX, C_PX] if perturb else np.zeros(4)
+        _with_intrinsics(obs, ci, *d, sigma=sig)
+    return rig, calibrate_observations(obs, MAP, cfg)
+
+
+def test_intrinsics_errors_of_the_stated_size_are_covered():
+    """>= 60 cameras with intrinsics drawn from the stated sigma: 3-sigma coverage of the world
+    axes >= 97 % with the consider part; without it (the covariance before) far below."""
+    z_with, z_without = [], []
+    for seed in range(15):
+        rig, res = _run(seed, perturb=True)
+        for c in res.cameras:
+            assert c.consider is not None and c.consider.intrinsics_treatment == "considered"
+            rot, trans = _world_errors(c, rig.camera(c.name).world_from_cam)
+            r0, t0 = world_axis_sigmas(c.world_from_cam, c.consider.covariance_without)
+            z_with.append(np.r_[rot / c.marginal.sigma_rot_deg, trans / c.marginal.sigma_trans_mm])
+            z_without.append(np.r_[rot / r0, trans / t0])
+    z_with, z_without = np.abs(np.array(z_with)), np.abs(np.array(z_without))
+    assert len(z_with) >= 60
+    cover_with = float(np.mean(z_with <= 3.0))
+    cover_without = float(np.mean(z_without <= 3.0))
+    print(f"3-sigma coverage: {cover_with:.3f} with, {cover_without:.3f} without the consider part")
+    assert cover_with >= 0.97
+    assert cover_without < 0.8
+    # not inflated beyond use: the normalised errors' RMS is not tiny
+    assert np.sqrt(np.mean(z_with**2)) > 0.3
+
+
+def test_focal_one_percent_with_depth_is_inside_its_sigma():
+    """fx, fy 1 % too large with depth (the depth scale absorbs it): the error was tens of
+    sigmas; with a stated focal sigma of 0.5 % it is about 2 sigma along the worst axis."""
+    rig = default_rig(MAP, 4, 3)
+    obs = simulate_observations(MAP, rig, 5, ObservationNoise(), 3)
+    i = obs[0].intrinsics
+    sig = IntrinsicsSigma(0.005 * i.fx, 0.005 * i.fy, 2.0, 2.0, "test")
+    _with_intrinsics(obs, 0, 0.01 * i.fx, 0.01 * i.fy, sigma=sig)
+    res = calibrate_observations(obs, MAP, CalibrationConfig())
+    cam = res.cameras[0]
+    assert cam.n_depth_samples > 0 and cam.depth_scale is not None
+    _, trans = _world_errors(cam, rig.camera(cam.name).world_from_cam)
+    _, t0 = world_axis_sigmas(cam.world_from_cam, cam.consider.covariance_without)
+    before = float(np.max(np.abs(trans) / t0))
+    after = float(np.max(np.abs(trans) / cam.marginal.sigma_trans_mm))
+    print(f"error {np.linalg.norm(trans):.1f} mm: {before:.1f} sigma before, {after:.2f} after")
+    assert np.linalg.norm(trans) > 10.0  # the error is real
+    assert before > 15.0
+    assert after < 3.0
+
+
+@pytest.mark.parametrize("which", ["fx", "cx"])
+def test_consider_term_matches_the_finite_difference_of_a_re_solve(which):
+    """One stated sigma on one intrinsic: the consider part's sigmas equal the pose change of
+    re-solving with that intrinsic moved by the sigma (fixed noise weights: the derivative)."""
+    cfg = CalibrationConfig(noise=NoiseConfig(estimate_from_residuals=False))
+    rig = default_rig(MAP, 3, 7)
+    base = simulate_observations(MAP, rig, 5, ObservationNoise(), 7)
+    i = base[1].intrinsics
+    step = 0.0005 * i.fx if which == "fx" else 0.5
+    sig = IntrinsicsSigma(step if which == "fx" else 0, 0, step if which == "cx" else 0, 0, "t")
+    obs = list(base)
+    _with_intrinsics(obs, 1, sigma=sig)
+    res = calibrate_observations(obs, MAP, cfg)
+    moved = list(base)
+    _with_intrinsics(moved, 1, **{which: step})
+    res2 = calibrate_observations(moved, MAP, cfg)
+    T0, T1 = res.cameras[1].world_from_cam, res2.cameras[1].world_from_cam
+    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))  # body frame [w, v]
+    part = res.cameras[1].consider.covariance_intrinsics
+    predicted = np.sqrt(np.diag(part))
+    # a single parameter: the part is s s^T, so its diagonal's roots are |shift|
+    big = np.argsort(np.abs(xi))[-3:]
+    assert np.linalg.norm(xi[3:]) > 1e-4  # the move is measurable (> 0.1 mm)
+    np.testing.assert_allclose(predicted[big], np.abs(xi[big]), rtol=0.1)
+    # the other cameras hold no intrinsics sigma of their own: nothing added there
+    assert res.cameras[0].consider.covariance_intrinsics is None
+
+
+def test_fixed_treatment_and_unstated_sigma_add_nothing():
+    rig = default_rig(MAP, 3, 2)
+    obs = simulate_observations(MAP, rig, 5, ObservationNoise(), 2)
+    i = obs[0].intrinsics
+    _with_intrinsics(obs, 0, sigma=IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 5, 5, "test"))
+    fixed = calibrate_observations(obs, MAP, CalibrationConfig(consider=ConsiderConfig("fixed")))
+    cam = fixed.cameras[0]
+    assert cam.consider.intrinsics_treatment == "fixed"
+    np.testing.assert_array_equal(cam.marginal.covariance, cam.consider.covariance_without)
+    # no stated sigma (a stream in memory): exact, and said so
+    res = calibrate_observations(obs, MAP, CalibrationConfig())
+    other = res.cameras[1]
+    assert other.consider.intrinsics_treatment == "fixed"
+    assert other.consider.intrinsics_sigma.origin == "none"
+    # a global override reaches every camera
+    over = CalibrationConfig(consider=ConsiderConfig(sigma_f_rel=0.002, sigma_c_px=1.0))
+    res = calibrate_observations(obs, MAP, over)
+    s = res.cameras[1].consider.intrinsics_sigma
+    assert s.origin == "config" and s.cx_px == 1.0
+    assert s.fx_px == pytest.approx(0.002 * obs[1].intrinsics.fx)
+    assert res.cameras[1].consider.intrinsics_treatment == "considered"
