@@ -25,6 +25,7 @@ from extcal_graph.floor import FloorConfig
 from extcal_graph.gates import GateConfig
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
+from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.folds import ValidateConfig
 from extcal_graph.graph.initialise import InitConfig
 from extcal_graph.graph.moving import MovingConfig
@@ -84,6 +85,7 @@ DetectSection = _section("DetectSection", DetectConfig)
 InitSection = _section("InitSection", InitConfig)
 SolverSection = _section("SolverSection", SolverConfig)
 GateSection = _section("GateSection", GateConfig)
+ConsiderSection = _section("ConsiderSection", ConsiderConfig)
 ValidateSection = _section("ValidateSection", ValidateConfig)
 _DEPTH = ("use_depth", "depth_sigma_k_per_m", "depth_confidence_scale", "depth_scale_sigma")
 CollectSection = _section("CollectSection", CollectConfig, ("use_depth",))
@@ -121,6 +123,7 @@ class Config:
     solver: SolverSection = field(default_factory=SolverSection)
     gates: GateSection = field(default_factory=GateSection)
     validate: ValidateSection = field(default_factory=ValidateSection)
+    consider: ConsiderSection = field(default_factory=ConsiderSection)
     debug: bool = False
 
 
@@ -210,6 +213,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             depth_sampling=DepthSamplingConfig(
                 grid_n=depth["grid_n"], confidence_threshold=depth["confidence_threshold"]
             ),
+            consider=_build(ConsiderConfig, _values(cfg, "consider"), "consider"),
         ),
         gates=_build(GateConfig, _values(cfg, "gates"), "gates"),
         validate=_build(ValidateConfig, _values(cfg, "validate"), "validate"),

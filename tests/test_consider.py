@@ -145,3 +145,82 @@ def test_fixed_treatment_and_unstated_sigma_add_nothing():
     assert s.origin == "config" and s.cx_px == 1.0
     assert s.fx_px == pytest.approx(0.002 * obs[1].intrinsics.fx)
     assert res.cameras[1].consider.intrinsics_treatment == "considered"
+
+
+def test_camera_json_intrinsics_sigma_is_read_and_checked(tmp_path):
+    from extcal_graph.errors import InputError
+    from extcal_graph.sources.folder import read_intrinsics_sigma
+
+    path = tmp_path / "camera.json"
+    path.write_text('{"model": "pinhole"}')
+    assert read_intrinsics_sigma(path) is None  # not stated: exact
+    path.write_text('{"intrinsics_sigma": {"fx": 1.5, "fy": 1.5, "cx": 2, "cy": 3}}')
+    s = read_intrinsics_sigma(path)
+    assert (s.fx_px, s.cy_px, s.origin) == (1.5, 3.0, "camera.json")
+    path.write_text('{"intrinsics_sigma": {"fx": -1, "fy": 1, "cx": 2, "cy": 3}}')
+    with pytest.raises(InputError) as e:
+        read_intrinsics_sigma(path)
+    assert "intrinsics_sigma.fx" in str(e.value) and "camera.json" in str(e.value)
+
+
+def test_map_placement_sigma_from_metadata_default_and_config(tmp_path):
+    from extcal_graph.errors import InputError
+    from extcal_graph.graph.consider import map_sigma
+    from extcal_graph.markers import load_marker_map, save_marker_map
+
+    box = map_sigma(MAP, ConsiderConfig())
+    assert (box.tag_sigma_mm, box.tag_sigma_deg) == (0.5, 0.1) and "box" in box.origin
+    stated = dataclasses.replace(MAP, tag_sigma_mm=1.0, tag_sigma_deg=None)
+    save_marker_map(stated, tmp_path / "m.parquet")
+    back = load_marker_map(tmp_path / "m.parquet")
+    assert back.tag_sigma_mm == 1.0 and back.tag_sigma_deg is None
+    ms = map_sigma(back, ConsiderConfig())
+    assert (ms.tag_sigma_mm, ms.tag_sigma_deg, ms.origin) == (1.0, 0.1, "marker map metadata")
+    assert map_sigma(back, ConsiderConfig(tag_sigma_mm=0.2)).tag_sigma_mm == 0.2
+    # a malformed entry names the file
+    import json
+
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "m.parquet")
+    meta = dict(table.schema.metadata)
+    key = next(iter(meta))
+    info = json.loads(meta[key])
+    info["tag_sigma_mm"] = "x"
+    pq.write_table(table.replace_schema_metadata({key: json.dumps(info)}), tmp_path / "bad.parquet")
+    with pytest.raises(InputError) as e:
+        load_marker_map(tmp_path / "bad.parquet")
+    assert "tag_sigma_mm" in str(e.value) and "bad.parquet" in str(e.value)
+
+
+def test_tag_placement_errors_are_covered_by_the_map_consider():
+    """Tags displaced by the stated placement sigma (the truth), the nominal map in the graph:
+    with consider.map=considered the 3-sigma coverage holds; without, it does not."""
+    rng = np.random.default_rng(11)
+    mm, deg = 0.5, 0.1
+    faces = []
+    for f in MAP.faces:
+        moved = []
+        for c in f.corners_m:
+            R = gtsam.Rot3.Expmap(np.radians(rng.normal(0, deg, 3))).matrix()
+            centre = c.mean(axis=0)
+            moved.append(centre + (c - centre) @ R.T + rng.normal(0, mm * 1e-3, 3))
+        faces.append(dataclasses.replace(f, corners_m=np.array(moved)))
+    truth_map = dataclasses.replace(MAP, faces=faces)
+    cfg = CalibrationConfig(consider=ConsiderConfig(map="considered"))
+    z_with, z_without = [], []
+    for seed in range(6):
+        rig = default_rig(MAP, 4, seed)
+        obs = simulate_observations(truth_map, rig, 5, ObservationNoise(), seed)
+        res = calibrate_observations(obs, MAP, cfg)
+        for c in res.cameras:
+            assert c.consider.map_treatment == "considered"
+            rot, trans = _world_errors(c, rig.camera(c.name).world_from_cam)
+            r0, t0 = world_axis_sigmas(c.world_from_cam, c.consider.covariance_without)
+            z_with.append(np.r_[rot / c.marginal.sigma_rot_deg, trans / c.marginal.sigma_trans_mm])
+            z_without.append(np.r_[rot / r0, trans / t0])
+    z_with, z_without = np.abs(np.array(z_with)), np.abs(np.array(z_without))
+    cover_with, cover_without = float(np.mean(z_with <= 3)), float(np.mean(z_without <= 3))
+    print(f"map: 3-sigma coverage {cover_with:.3f} with, {cover_without:.3f} without")
+    assert cover_with >= 0.97
+    assert cover_without < 0.97

@@ -18,8 +18,10 @@ from rosbags.typesys import Stores, get_typestore
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.geometry import pose_error
+from extcal_graph.graph.calibrate import CalibrationConfig
+from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.markers import box_marker_map
-from extcal_graph.pipeline import calibrate
+from extcal_graph.pipeline import PipelineConfig, calibrate
 from extcal_graph.sim.rig import default_rig
 from extcal_graph.sim.rosbag2_writer import BagCamera, write_zed_bag
 from extcal_graph.sim.session import SimConfig, simulate_session
@@ -28,6 +30,9 @@ from extcal_graph.sources.discover import open_source
 from extcal_graph.sources.rosbag2 import ZedRosTopics, discover_cameras, open_rosbag2
 
 MAP = box_marker_map()
+EXACT_INTRINSICS = PipelineConfig(
+    calibration=CalibrationConfig(consider=ConsiderConfig(intrinsics="fixed"))
+)
 HD720 = PinholeIntrinsics(width=1280, height=720, fx=711.0, fy=711.0, cx=639.5, cy=359.5)
 
 
@@ -64,7 +69,8 @@ def test_multi_camera_mcap_bag_round_trip_calibrates(session, tmp_path):
         assert s.topics.camera_info == f"/{s.name}/zed_node/rgb/color/rect/camera_info"
         np.testing.assert_array_equal(s.intrinsics.K, HD720.K)
         _assert_same_frames(s, session.stream(s.name))
-    from_bag = calibrate(streams, MAP)
+    # the simulator's CameraInfo is exact: consider nothing, so the gates judge the data
+    from_bag = calibrate(streams, MAP, EXACT_INTRINSICS)
     direct = calibrate(session.streams, MAP)
     for c, d in zip(from_bag.calibration.cameras, direct.calibration.cameras, strict=True):
         np.testing.assert_allclose(c.world_from_cam, d.world_from_cam, atol=1e-9)

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import CameraStream, Frame
 
@@ -175,6 +175,32 @@ def parse_camera_json(
         distortion=distortion,
     )
     return intrinsics, serial
+
+
+SIGMA_FIX = (
+    'write "intrinsics_sigma": {"fx": 1.0, "fy": 1.0, "cx": 2.0, "cy": 2.0} (1-sigma, px, each '
+    ">= 0), or leave it out: the intrinsics are then taken as exact (docs/recording-format.md)"
+)
+
+
+def read_intrinsics_sigma(path: Path) -> IntrinsicsSigma | None:
+    """camera.json's optional `intrinsics_sigma` (px); None when absent; InputError naming the
+    file when malformed. The file itself was already read by `read_camera_json`."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # read_camera_json reported it
+    v = data.get("intrinsics_sigma") if isinstance(data, dict) else None
+    if v is None:
+        return None
+    keys = ("fx", "fy", "cx", "cy")
+    if not isinstance(v, dict) or set(v) != set(keys):
+        raise InputError(path, f"intrinsics_sigma {v!r} is not an object with {keys}", SIGMA_FIX)
+    for k in keys:
+        x = v[k]
+        if isinstance(x, bool) or not _is_number(x) or not math.isfinite(x) or x < 0:
+            raise InputError(path, f"intrinsics_sigma.{k} = {x!r} is not a sigma", SIGMA_FIX)
+    return IntrinsicsSigma(*(float(v[k]) for k in keys), origin="camera.json")
 
 
 def read_camera_json(
@@ -643,6 +669,7 @@ class FolderCameraStream:
         if not self.folder.is_dir():
             raise InputError(self.folder, "not a folder", LAYOUT_FIX)
         self.intrinsics, self.serial = read_camera_json(self.folder / "camera.json", self._warn)
+        self.intrinsics_sigma = read_intrinsics_sigma(self.folder / "camera.json")
         self.indices, self.timestamps_ns = read_frames_csv(self.folder / "frames.csv", self._warn)
         self._check_images()
         self.depth_format, self._has_depth = self._scan_optional("depth", DEPTH_FORMATS)

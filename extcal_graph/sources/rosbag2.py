@@ -31,7 +31,7 @@ from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag2 import ReaderError
 from rosbags.typesys import Stores, get_typestore
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import Frame
 
@@ -240,6 +240,7 @@ class RosbagCameraStream:
             conns = {c.topic: c for c in reader.connections}
             self._n = sum(c.msgcount for c in reader.connections if c.topic == topics.image)
             self.intrinsics = self._read_intrinsics(reader, conns)
+            self.intrinsics_sigma = IntrinsicsSigma.default(self.intrinsics, "camera_info")
         finally:
             reader.close()
         if self.use_depth and topics.depth is None:

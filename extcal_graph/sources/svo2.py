@@ -27,7 +27,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import Frame
 from extcal_graph.sources.stereo_depth import StereoDepth, StereoDepthConfig, StereoFrame
@@ -367,6 +367,7 @@ class Svo2Stream:
         self.calib: StereoCalib = read_zed_conf(conf_path, w, h, self.serial, resolution)
         self.rectification: Rectification = stereo_rectification(self.calib)
         self.intrinsics: PinholeIntrinsics = self.rectification.intrinsics
+        self.intrinsics_sigma = IntrinsicsSigma.default(self.intrinsics, "zed_factory")
         self.compute_depth = depth
         cfg = stereo if stereo is not None else StereoDepthConfig()
         if depth_confidence_threshold is not None:

@@ -18,7 +18,7 @@ from types import ModuleType
 
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import Frame
 from extcal_graph.sources.svo2 import log_depth_sanity
@@ -167,6 +167,7 @@ class ZedSdkStream:
                 cx=float(left.cx),
                 cy=float(left.cy),
             )
+            self.intrinsics_sigma = IntrinsicsSigma.default(self.intrinsics, "zed_sdk")
             self._n = int(cam.get_svo_number_of_frames())
         finally:
             cam.close()
