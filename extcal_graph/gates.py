@@ -22,8 +22,12 @@ class GateConfig:
 
 @dataclass
 class GateResult:
+    """passed: no gate failed; not_run: the gates that could not be checked, with why (they
+    are neither passed nor failed, docs/gates.md)."""
+
     passed: bool
     failed: list[str] = field(default_factory=list)
+    not_run: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -75,4 +79,24 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
             f"{cfg.max_depth_scale_dev}): check the intrinsics (focal length, resolution) and the "
             "depth units"
         )
-    return GateResult(passed=not reasons, failed=reasons)
+    return GateResult(passed=not reasons, failed=reasons, not_run=gates_not_run(cam))
+
+
+def gates_not_run(cam: CameraResult) -> list[str]:
+    """The gates this camera's result cannot check, each with the reason."""
+    out = []
+    if cam.marginal is None:
+        why = "no covariance"
+        out += [f"max_sigma_rot_deg: {why}", f"max_sigma_trans_mm: {why}"]
+    if cam.reprojection_rmse_px is None:
+        out.append("max_reprojection_rmse_px: the camera was not solved")
+    if cam.depth_rmse_m is None or cam.depth_scale is None:
+        solved = cam.world_from_cam is not None
+        why = cam.depth_status or (
+            "no depth residuals computed (target.moving)" if solved else "the camera was not solved"
+        )
+        if cam.depth_rmse_m is None:
+            out.append(f"max_depth_rmse_m: {why}")
+        if cam.depth_scale is None:
+            out.append(f"max_depth_scale_dev: {why}")
+    return out

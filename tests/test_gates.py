@@ -53,7 +53,7 @@ def _camera(**kw) -> CameraResult:
 def test_healthy_camera_passes_with_no_reason():
     g = evaluate_gates(_camera(), CFG)
     assert g == GateResult(passed=True, failed=[])
-    assert g.to_json() == {"passed": True, "failed": []}
+    assert g.to_json() == {"passed": True, "failed": [], "not_run": []}
 
 
 def test_defaults_match_docs_and_conf():

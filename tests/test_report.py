@@ -572,6 +572,7 @@ def test_report_of_a_degenerate_run_without_depth(tmp_path):
     assert 'data-camera="away" data-field="reprojection_rmse_px" data-value="null">-<' in text
     assert "no depth samples" not in text  # that text is inside the PNG, not the page
     assert "No depth map for this camera." in text
+    assert "gates not run (neither passed nor failed)" in text  # the depth gates
 
 
 def test_ground_aligned_world(run_out, tmp_path):

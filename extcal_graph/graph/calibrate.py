@@ -101,6 +101,7 @@ class CameraResult:
     failure: str = ""  # why the camera could not be solved / determined
     init_world_from_cam: np.ndarray | None = None
     consider: ConsiderInfo | None = None  # the intrinsics' and map's part of `marginal`
+    depth_status: str = ""  # why the depth was not used ("" : it was)
 
 
 @dataclass
@@ -365,6 +366,7 @@ def calibrate_observations(
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
                 consider=consider.get(ci),
+                depth_status=depth_status(cam, cfg.graph.use_depth, int((depth.cam == ci).sum())),
             )
         )
     noise = {
@@ -400,6 +402,28 @@ def calibrate_observations(
         "cameras": len(problem.cam_indices) if problem else 0,
     }
     return CalibrationResult(results, report, noise, timings, size)
+
+
+def depth_status(cam: CameraObservations, use_depth: bool, n_samples: int) -> str:
+    """Why a camera's depth did not enter the graph ("" when it did); logged as a warning."""
+    if not use_depth:
+        return "not used: depth.use=false"
+    if n_samples:
+        return ""
+    d = cam.verify_depth_m
+    if cam.n_frames_with_depth == 0 or (cam.n_frames_with_depth is None and d is None):
+        why = "not used: the recording holds no depth for this camera"
+    else:
+        why = "not used: no valid depth at the tags"
+        if d is not None and d.size:
+            nan, inf = 100 * float(np.mean(np.isnan(d))), 100 * float(np.mean(np.isinf(d)))
+            low = 100 * float(np.mean(np.isfinite(d) & (d <= 0)))
+            why += (
+                f" (frame {cam.verify_frame_index}: {nan:.0f} % NaN, {inf:.0f} % inf, "
+                f"{low:.0f} % <= 0; or all above depth.confidence_threshold)"
+            )
+    log.warning("%s: depth %s; the depth gates are not run", cam.name, why)
+    return why
 
 
 def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:

@@ -27,7 +27,12 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
-from extcal_graph.graph.calibrate import CalibrationResult, CameraResult, DepthVerify
+from extcal_graph.graph.calibrate import (
+    CalibrationResult,
+    CameraResult,
+    DepthVerify,
+    depth_status,
+)
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -550,6 +555,9 @@ def calibrate_moving(
                 depth_verify_before=DepthVerify(None, 0),
                 depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
+                depth_status=depth_status(
+                    cam, cfg.graph.use_depth, sum(len(v.depth) for v in vs if v.depth is not None)
+                ),
             )
         )
     edge_json = [

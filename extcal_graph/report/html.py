@@ -388,7 +388,15 @@ def _gate_table(cams: Mapping[str, dict], gates: Mapping[str, float]) -> str:
                 f'<p><b>{html.escape(n)}</b> failed because:</p><ul class="reasons">{items}</ul>'
             )
     if not reasons:
-        reasons.append("<p>Every camera passed every gate.</p>")
+        reasons.append("<p>Every camera passed every gate that could run.</p>")
+    for n in names:
+        not_run = cams[n]["gates"].get("not_run") or []
+        if not_run:
+            items = "".join(f'<li class="not-run">{html.escape(r)}</li>' for r in not_run)
+            reasons.append(
+                f"<p><b>{html.escape(n)}</b>: gates not run (neither passed nor failed):</p>"
+                f'<ul class="reasons">{items}</ul>'
+            )
     return (
         f'<h2>Gates</h2><table id="gates"><tr><th>gate</th><th>threshold</th>{head}</tr>'
         f"{''.join(rows)}<tr><th>verdict</th><td></td>{verdict}</tr></table>" + "".join(reasons)

@@ -134,6 +134,8 @@ def camera_json(
         "depth_outlier_fraction": _num(cam.depth_outlier_fraction),
         "depth_verify": _depth_verify_json(cam, blocks),
         "depth_scale": _num(cam.depth_scale),
+        "depth_used": not cam.depth_status,
+        "depth_status": cam.depth_status or "used",
         "counts": {
             "frames": cam.n_frames,
             "tags": cam.n_tags,

@@ -48,5 +48,7 @@ def summary_table(
     for c in calibration.cameras:
         for reason in gates[c.name].failed:
             out.append(f"  {c.name}: {reason}")
+        for gate in gates[c.name].not_run:
+            out.append(f"  {c.name}: not run: {gate}")
     out += [f"warning: {w}" for w in warnings]
     return "\n".join(out)
