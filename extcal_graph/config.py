@@ -95,7 +95,7 @@ GroundSection = _section("GroundSection", GroundConfig, ("up",))
 TargetSection = _section(
     "TargetSection",
     MovingConfig,
-    ("reference_camera", "reference_frame", "noise", "graph", "solver"),
+    ("reference_camera", "reference_frame", "noise", "graph", "solver", "consider"),
     (
         ("moving", bool, field(default=PipelineConfig.moving_target)),
         # alias (one version) of noise.corner_model, which the moving target now shares
@@ -181,6 +181,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
         "graph",
     )
     solver = _build(SolverConfig, _values(cfg, "solver"), "solver")
+    consider = _build(ConsiderConfig, _values(cfg, "consider"), "consider")
     collect = _values(cfg, "collect")
     best_k = collect.pop("best_k")
     g = _values(cfg, "ground")
@@ -195,6 +196,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             "noise": noise,
             "graph": graph,
             "solver": solver,
+            "consider": consider,
         },
         "target",
     )
@@ -213,7 +215,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             depth_sampling=DepthSamplingConfig(
                 grid_n=depth["grid_n"], confidence_threshold=depth["confidence_threshold"]
             ),
-            consider=_build(ConsiderConfig, _values(cfg, "consider"), "consider"),
+            consider=consider,
         ),
         gates=_build(GateConfig, _values(cfg, "gates"), "gates"),
         validate=_build(ValidateConfig, _values(cfg, "validate"), "validate"),

@@ -224,3 +224,29 @@ def test_tag_placement_errors_are_covered_by_the_map_consider():
     print(f"map: 3-sigma coverage {cover_with:.3f} with, {cover_without:.3f} without")
     assert cover_with >= 0.97
     assert cover_without < 0.97
+
+
+def test_moving_target_consider_matches_a_re_solve_and_reaches_the_other_cameras():
+    """Moving board: the cameras share the target poses, so one camera's focal error moves the
+    others too; the consider part of both equals the re-solve with fx moved by its sigma."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    obs, _ = simulate_moving_target(board, ring_rig(4, 3), 40, 3)
+    step = 0.002 * obs[1].intrinsics.fx
+    stated = list(obs)
+    _with_intrinsics(stated, 1, sigma=IntrinsicsSigma(step, 0, 0, 0, "test"))
+    res, _ = calibrate_moving(stated, board, MovingConfig())
+    moved = list(obs)
+    _with_intrinsics(moved, 1, fx=step)
+    res2, _ = calibrate_moving(moved, board, MovingConfig())
+    for ci in (1, 2):
+        T0, T1 = res.cameras[ci].world_from_cam, res2.cameras[ci].world_from_cam
+        xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))
+        predicted = np.sqrt(np.diag(res.cameras[ci].consider.covariance_intrinsics))
+        big = np.argsort(np.abs(xi))[-3:]
+        assert np.linalg.norm(xi[3:]) > 1e-3  # millimetres: measurable
+        np.testing.assert_allclose(predicted[big], np.abs(xi[big]), rtol=0.05)
+    assert res.cameras[1].consider.intrinsics_treatment == "considered"
+    assert res.cameras[2].consider.intrinsics_treatment == "fixed"  # its own: none stated

@@ -152,8 +152,8 @@ def perturbed_intrinsics(intr: PinholeIntrinsics, which: str, delta: float) -> P
 def _resolve(graph: gtsam.NonlinearFactorGraph, start: gtsam.Values) -> gtsam.Values:
     """Levenberg-Marquardt from `start` (the solution: a few iterations), tight tolerances."""
     params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(30)
-    params.setRelativeErrorTol(1e-12)
+    params.setMaxIterations(10)
+    params.setRelativeErrorTol(1e-10)
     params.setAbsoluteErrorTol(1e-15)
     return gtsam.LevenbergMarquardtOptimizer(graph, start, params).optimize()
 
@@ -276,6 +276,8 @@ def at_solution(initial: gtsam.Values, solution: gtsam.Values) -> gtsam.Values:
             out.update(key, solution.atPose3(key))
         elif kind == "s":
             out.update(key, solution.atDouble(key))
+        elif kind == "f":
+            out.update(key, solution.atOrientedPlane3(key))
     return out
 
 
@@ -313,14 +315,17 @@ def consider_marginals(
     marginals: dict[int, CameraMarginal],
     intrinsics: Sequence[PinholeIntrinsics],
     stated: Sequence[IntrinsicsSigma | None],
-    corners: CornerMeasurements,
-    depth: DepthMeasurements,
+    corners: CornerMeasurements | None,
+    depth: DepthMeasurements | None,
     map_sigma: MapSigma | None,
     cfg: ConsiderConfig,
     rebuild: Rebuild,
+    coupled: bool = False,
 ) -> tuple[dict[int, CameraMarginal], dict[int, ConsiderInfo]]:
     """The marginals with the consider parts added, and per camera what was added.
-    `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras."""
+    `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras.
+    coupled: the cameras share variables (a moving target): every parameter re-solves all of
+    them (static object: its own camera only)."""
     cams = set(marginals)
     sig = {ci: camera_intrinsics_sigma(intrinsics[ci], stated[ci], cfg) for ci in cams}
     params: list[ConsiderParameter] = []
@@ -331,10 +336,10 @@ def consider_marginals(
                 changed = list(intrinsics)
                 changed[ci] = intr
                 # static object: cameras are coupled only through the map, held fixed
-                return rebuild([ci], changed, corners, depth)
+                return rebuild(sorted(cams) if coupled else [ci], changed, corners, depth)
 
             params += intrinsics_parameters(ci, sig[ci], cam_factors, intrinsics[ci])
-    use_map = cfg.map == "considered" and map_sigma is not None
+    use_map = cfg.map == "considered" and map_sigma is not None and corners is not None
     if use_map:
         params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
     result = consider_shifts(values, {ci: keys.world_from_cam(ci) for ci in cams}, params)

@@ -14,6 +14,7 @@ connected component are reported with what is missing, never solved into nonsens
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from extcal_graph.graph.calibrate import (
     DepthVerify,
     depth_status,
 )
+from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -87,6 +89,7 @@ class MovingConfig:
     #   floor, huber_k, corner_model, edge_length_exponent, the depth sigma model
     graph: GraphConfig = field(default_factory=GraphConfig)  # use_depth, depth_scale_sigma
     solver: SolverConfig = field(default_factory=SolverConfig)
+    consider: ConsiderConfig = field(default_factory=ConsiderConfig)  # the static graph's
 
 
 @dataclass
@@ -503,6 +506,29 @@ def calibrate_moving(
         on_solved(graph, values)
     timings["marginals"] = time.perf_counter() - t0
 
+    def measurement_graph(who, intr, c, d):
+        """The final pass's graph with other intrinsics (the cameras share the target poses)."""
+        moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
+        g, init = _build(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
+                         sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
+                         edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
+        _add_static_tags(g, init, moved, statics, tag_from_world, static_local, sigma,
+                         cfg.noise.huber_k, world_from_cam, edge_sigma,
+                         cfg.noise.edge_length_exponent)  # fmt: skip
+        _add_depth(g, init, moved, views, target_from_world, planes, depth_sigma_b, cfg)
+        for add in extra_factors:
+            add(g, init)
+        return g, at_solution(init, values)
+
+    t0 = time.perf_counter()
+    consider: dict = {}
+    if marginals:
+        marginals, consider = consider_marginals(
+            values, marginals, [c.intrinsics for c in cams], [c.intrinsics_sigma for c in cams],
+            None, None, None, cfg.consider, measurement_graph, coupled=True,
+        )  # fmt: skip
+    timings["consider"] = time.perf_counter() - t0
+
     results = []
     per_view: dict[str, list[float]] = {n: [] for n in names}
     for v in views:
@@ -555,6 +581,7 @@ def calibrate_moving(
                 depth_verify_before=DepthVerify(None, 0),
                 depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
+                consider=consider.get(ci),
                 depth_status=depth_status(
                     cam, cfg.graph.use_depth, sum(len(v.depth) for v in vs if v.depth is not None)
                 ),
