@@ -42,7 +42,7 @@ def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
         assert trans < 0.002 and rot < 0.05, (name, trans, rot)
         assert len(cam["sigma_trans_mm"]) == 3 and len(cam["sigma_rot_deg"]) == 3
         assert np.array(cam["covariance"]).shape == (6, 6)
-        assert cam["gates"] == {"passed": True, "failed": []}
+        assert cam["gates"] == {"passed": True, "failed": [], "not_run": []}
         assert cam["depth_verify"]["after"]["n_valid"] > 0
     assert doc["solver"]["termination"] == "converged"
     assert doc["inputs"]["frames"] == {n: 3 for n in truth.world_from_cam}
