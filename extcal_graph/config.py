@@ -25,6 +25,7 @@ from extcal_graph.floor import FloorConfig
 from extcal_graph.gates import GateConfig
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig
+from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.folds import ValidateConfig
 from extcal_graph.graph.initialise import InitConfig
 from extcal_graph.graph.motion import MotionConfig
@@ -92,6 +93,7 @@ DetectSection = _section("DetectSection", DetectConfig)
 InitSection = _section("InitSection", InitConfig)
 SolverSection = _section("SolverSection", SolverConfig)
 GateSection = _section("GateSection", GateConfig)
+ConsiderSection = _section("ConsiderSection", ConsiderConfig)
 ValidateSection = _section("ValidateSection", ValidateConfig)
 _DEPTH = ("use_depth", "depth_sigma_k_per_m", "depth_confidence_scale", "depth_scale_sigma")
 CollectSection = _section("CollectSection", CollectConfig, ("use_depth",))
@@ -101,7 +103,7 @@ GroundSection = _section("GroundSection", GroundConfig, ("up",))
 TargetSection = _section(
     "TargetSection",
     MovingConfig,
-    ("reference_camera", "reference_frame", "noise", "graph", "solver"),
+    ("reference_camera", "reference_frame", "noise", "graph", "solver", "consider"),
     (
         ("moving", bool, field(default=PipelineConfig.moving_target)),
         # alias (one version) of noise.corner_model, which the moving target now shares
@@ -130,6 +132,7 @@ class Config:
     solver: SolverSection = field(default_factory=SolverSection)
     gates: GateSection = field(default_factory=GateSection)
     validate: ValidateSection = field(default_factory=ValidateSection)
+    consider: ConsiderSection = field(default_factory=ConsiderSection)
     debug: bool = False
 
 
@@ -187,6 +190,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
         "graph",
     )
     solver = _build(SolverConfig, _values(cfg, "solver"), "solver")
+    consider = _build(ConsiderConfig, _values(cfg, "consider"), "consider")
     collect = _values(cfg, "collect")
     best_k = collect.pop("best_k")
     g = _values(cfg, "ground")
@@ -202,6 +206,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             "noise": noise,
             "graph": graph,
             "solver": solver,
+            "consider": consider,
         },
         "target",
     )
@@ -220,6 +225,7 @@ def pipeline_config(cfg: DictConfig) -> PipelineConfig:
             depth_sampling=DepthSamplingConfig(
                 grid_n=depth["grid_n"], confidence_threshold=depth["confidence_threshold"]
             ),
+            consider=consider,
         ),
         gates=_build(GateConfig, _values(cfg, "gates"), "gates"),
         validate=_build(ValidateConfig, _values(cfg, "validate"), "validate"),

@@ -14,6 +14,7 @@ connected component are reported with what is missing, never solved into nonsens
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, motion
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
+from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -45,7 +47,7 @@ from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
 from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
-from extcal_graph.graph.result import CalibrationResult, camera_result
+from extcal_graph.graph.result import CalibrationResult, camera_result, depth_status
 from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.graph.view_noise import (
     CameraViewNoise,
@@ -83,6 +85,7 @@ class MovingConfig:
     #   floor, huber_k, corner_model, edge_length_exponent, the depth sigma model
     graph: GraphConfig = field(default_factory=GraphConfig)  # use_depth, depth_scale_sigma
     solver: SolverConfig = field(default_factory=SolverConfig)
+    consider: ConsiderConfig = field(default_factory=ConsiderConfig)  # the static graph's
 
 
 @dataclass
@@ -499,6 +502,29 @@ def calibrate_moving(
         on_solved(graph, values)
     timings["marginals"] = time.perf_counter() - t0
 
+    def measurement_graph(who, intr, c, d):
+        """The final pass's graph with other intrinsics (the cameras share the target poses)."""
+        moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
+        g, init = _build(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
+                         sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
+                         edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
+        _add_static_tags(g, init, moved, statics, tag_from_world, static_local, sigma,
+                         cfg.noise.huber_k, world_from_cam, edge_sigma,
+                         cfg.noise.edge_length_exponent)  # fmt: skip
+        _add_depth(g, init, moved, views, target_from_world, planes, depth_sigma_b, cfg)
+        for add in extra_factors:
+            add(g, init)
+        return g, at_solution(init, values)
+
+    t0 = time.perf_counter()
+    consider: dict = {}
+    if marginals:
+        marginals, consider = consider_marginals(
+            values, marginals, [c.intrinsics for c in cams], [c.intrinsics_sigma for c in cams],
+            None, None, None, cfg.consider, measurement_graph, coupled=True,
+        )  # fmt: skip
+    timings["consider"] = time.perf_counter() - t0
+
     results = []
     per_view: dict[str, list[float]] = {n: [] for n in names}
     for v in views:
@@ -543,6 +569,10 @@ def calibrate_moving(
                 depth_residuals_m=None,
                 n_depth_samples=sum(len(v.depth) for v in vs if v.depth is not None),
                 failure=failures.get(ci, ""),
+                consider=consider.get(ci),
+                depth_status=depth_status(
+                    cam, cfg.graph.use_depth, sum(len(v.depth) for v in vs if v.depth is not None)
+                ),
             )
         )
     edge_json = [

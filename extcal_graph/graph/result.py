@@ -4,13 +4,17 @@ residual figures; `camera_result` assembles one camera's entry from its residual
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
+from extcal_graph.graph.consider import ConsiderInfo
 from extcal_graph.graph.marginals import CameraMarginal
 from extcal_graph.graph.solve import SolveReport
 from extcal_graph.observations import CameraObservations
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -45,6 +49,8 @@ class CameraResult:
     depth_verify_after: DepthVerify
     failure: str = ""  # why the camera could not be solved / determined
     init_world_from_cam: np.ndarray | None = None
+    consider: ConsiderInfo | None = None  # the intrinsics' and map's part of `marginal`
+    depth_status: str = ""  # why the depth was not used ("" : it was)
 
 
 @dataclass
@@ -83,6 +89,8 @@ def camera_result(
     depth_verify: tuple[DepthVerify, DepthVerify] | None = None,
     failure: str = "",
     init_world_from_cam: np.ndarray | None = None,
+    consider: ConsiderInfo | None = None,
+    depth_status: str = "",
 ) -> CameraResult:
     """One camera's result from its final residuals: residuals_px (K, 2) of the corners used
     (their count is n_corners), depth_residuals_m of its depth samples (None: not reported);
@@ -118,4 +126,28 @@ def camera_result(
         depth_verify_after=after,
         failure=failure,
         init_world_from_cam=init_world_from_cam,
+        consider=consider,
+        depth_status=depth_status,
     )
+
+
+def depth_status(cam: CameraObservations, use_depth: bool, n_samples: int) -> str:
+    """Why a camera's depth did not enter the graph ("" when it did); logged as a warning."""
+    if not use_depth:
+        return "not used: depth.use=false"
+    if n_samples:
+        return ""
+    d = cam.verify_depth_m
+    if cam.n_frames_with_depth == 0 or (cam.n_frames_with_depth is None and d is None):
+        why = "not used: the recording holds no depth for this camera"
+    else:
+        why = "not used: no valid depth at the tags"
+        if d is not None and d.size:
+            nan, inf = 100 * float(np.mean(np.isnan(d))), 100 * float(np.mean(np.isinf(d)))
+            low = 100 * float(np.mean(np.isfinite(d) & (d <= 0)))
+            why += (
+                f" (frame {cam.verify_frame_index}: {nan:.0f} % NaN, {inf:.0f} % inf, "
+                f"{low:.0f} % <= 0; or all above depth.confidence_threshold)"
+            )
+    log.warning("%s: depth %s; the depth gates are not run", cam.name, why)
+    return why
