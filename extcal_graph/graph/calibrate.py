@@ -48,7 +48,7 @@ from extcal_graph.graph.noise import (
     systematic_sigma,
     temporal_sigma,
 )
-from extcal_graph.graph.result import CalibrationResult, DepthVerify, camera_result
+from extcal_graph.graph.result import CalibrationResult, DepthVerify, camera_result, depth_status
 from extcal_graph.graph.solve import SolverConfig, solve_passes
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
