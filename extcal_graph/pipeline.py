@@ -12,6 +12,7 @@ from extcal_graph.collect import CollectConfig, collect_camera
 from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
+from extcal_graph.graph.ambiguity import attach_ambiguities
 from extcal_graph.graph.calibrate import (
     CalibrationConfig,
     CalibrationResult,
@@ -156,6 +157,13 @@ def calibrate_with_ground(
             [*extra_factors, *plan.extra_factors],
             inits=plan.inits,
         )
+        noise = cfg.calibration.noise
+        attach_ambiguities(  # in the map frame, before the ground alignment
+            result.cameras, observations, marker_map, result.noise,
+            (noise.depth_sigma_k_per_m, noise.depth_confidence_scale)
+            if cfg.calibration.graph.use_depth else None,
+            plan.floor_fits, plan.face.floor if plan.face is not None else None,
+        )  # fmt: skip
         result, world, ground = finish_ground(result, plan)
         more = {"ground": ground}
     gates = {c.name: evaluate_gates(c, cfg.gates) for c in result.cameras}

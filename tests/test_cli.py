@@ -42,7 +42,8 @@ def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
         assert trans < 0.002 and rot < 0.05, (name, trans, rot)
         assert len(cam["sigma_trans_mm"]) == 3 and len(cam["sigma_rot_deg"]) == 3
         assert np.array(cam["covariance"]).shape == (6, 6)
-        assert cam["gates"] == {"passed": True, "failed": []}
+        assert cam["gates"]["passed"] is True and cam["gates"]["failed"] == []
+        assert cam["gates"]["verdict"].startswith("passes with") and cam["gates"]["margin"] > 1
         assert cam["depth_verify"]["after"]["n_valid"] > 0
     assert doc["solver"]["termination"] == "converged"
     assert doc["inputs"]["frames"] == {n: 3 for n in truth.world_from_cam}
@@ -63,7 +64,8 @@ def test_gate_failure_exits_3_with_reasons(tmp_path, run_cli):
     doc = json.loads(out.read_text())
     for cam in doc["cameras"].values():
         assert not cam["gates"]["passed"]
-        assert any("max_sigma_trans_mm" in r for r in cam["gates"]["failed"])
+        # the old key is an alias: max_sigma_trans_mm=0.001 requires 3-sigma within 0.003 mm
+        assert any("mm > 0.003 mm required" in r for r in cam["gates"]["failed"])
     assert "FAIL" in proc.out
 
 

@@ -12,6 +12,7 @@ from honesty_bands import check_honest, normalised_errors
 
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import pose_error
+from extcal_graph.graph.ambiguity import attach_ambiguities
 from extcal_graph.graph.build import pose3
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
 from extcal_graph.graph.factors import DepthPlaneSamples, depth_plane_residuals
@@ -161,11 +162,28 @@ def test_camera_without_tags_and_single_tag_camera():
             f.ids = f.ids[:1]
             f.corners_px = f.corners_px[:1]
 
-    _, res = _run(6, mutate=mutate)
+    rig = default_rig(MAP, 4, 6)
+    obs = simulate_observations(MAP, rig, 10, ObservationNoise(), 6)
+    mutate(obs, None)
+    res = calibrate_observations(obs, MAP, CalibrationConfig())
+    noise = NoiseConfig()
+    attach_ambiguities(res.cameras, obs, MAP, res.noise,
+                       (noise.depth_sigma_k_per_m, noise.depth_confidence_scale))  # fmt: skip
     g0 = evaluate_gates(res.cameras[0], GateConfig())
     g1 = evaluate_gates(res.cameras[1], GateConfig())
     assert not g0.passed and any("no tag of the marker map" in r for r in g0.failed)
-    assert not g1.passed and any("min_tags" in r for r in g1.failed)
+    # one tag (with depth): no count veto; the flip is ruled out and the covariance decides
+    # (3 sigma 5.1 mm of the 9 mm required), and the camera is inside what it claims
+    c1 = res.cameras[1]
+    assert c1.n_tags == 1 and c1.ambiguity.planar
+    assert any("ruled out by" in e for e in g1.evidence), g1.evidence
+    assert g1.passed and 1.0 < g1.margin < 3.0, g1
+    rot, trans = pose_error(c1.world_from_cam, rig.camera(c1.name).world_from_cam)
+    assert trans * 1e3 < 3 * np.max(c1.marginal.sigma_trans_mm) < 9.0, trans
+    assert rot < 3 * np.max(c1.marginal.sigma_rot_deg) < 0.3, rot
+    # a stricter requirement fails it, saying by how much
+    strict = evaluate_gates(c1, GateConfig(required_trans_mm=2.0))
+    assert not strict.passed and "mm > 2 mm required" in strict.failed[0]
     assert evaluate_gates(res.cameras[2], GateConfig()).passed
 
 

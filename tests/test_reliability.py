@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from extcal_graph.camera import zed2i_1080p
-from extcal_graph.gates import GateConfig
+from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.geometry import make_pose, pose_error
 from extcal_graph.markers import box_marker_map
 from extcal_graph.pipeline import PipelineConfig, calibrate_from_observations, observe
@@ -95,16 +95,28 @@ def test_good_cameras_are_calibrated_despite_the_degenerate_ones(degenerate_rig)
 
 @pytest.mark.parametrize(
     ("camera", "reason"),
-    [("one_tag", "saw 1 tag(s) of the marker map (min_tags 2)"),
-     ("grazing", "saw 1 tag(s) of the marker map (min_tags 2)"),
+    [("one_tag", "one tag plane seen nearly head-on"),
+     ("grazing", "one tag plane seen nearly head-on"),
      ("away", "no tag of the marker map was detected in any frame"),
-     ("foreign", "no tag of the marker map was detected in any frame"),
-     ("spare_only", "saw 1 tag(s) of the marker map (min_tags 2)")],
+     ("foreign", "no tag of the marker map was detected in any frame")],
 )  # fmt: skip
 def test_each_degenerate_camera_fails_its_gate_with_the_reason(degenerate_rig, camera, reason):
     _, obs, _, gates = degenerate_rig
     assert not gates[camera].passed
     assert any(reason in r for r in gates[camera].failed), gates[camera].failed
+
+
+def test_a_spare_print_seen_alone_is_refused_only_by_min_tags(degenerate_rig):
+    """A single tag cannot prove its identity: the spare print of tag 23 on the floor gives a
+    self-consistent pose 3 m from the truth that no covariance, flip or residual check can
+    see (docs/gates.md, "What the gates cannot see"). gates.min_tags=2 refuses it."""
+    session, _, cams, gates = degenerate_rig
+    cam = cams["spare_only"]
+    _, trans = pose_error(cam.world_from_cam, session.truth.world_from_cam["spare_only"])
+    assert trans > 2.0
+    assert cam.n_tags == 1 and cam.ambiguity.planar
+    g = evaluate_gates(cam, GateConfig(min_tags=2))
+    assert not g.passed and any("min_tags 2" in r for r in g.failed), g.failed
 
 
 def test_a_tag_seen_at_75_deg_is_used_with_an_honest_sigma(degenerate_rig):
@@ -123,7 +135,7 @@ def test_what_the_degenerate_cameras_actually_saw(degenerate_rig):
     _, obs, _, _ = degenerate_rig
     seen = {o.name: sorted({int(i) for f in o.frames for i in f.ids}) for o in obs}
     assert seen["one_tag"] == [24]
-    assert seen["grazing"] == [24]  # the right and top tags at >= 80 deg are not usable
+    assert seen["grazing"] == [24]  # the right and top tags at >= 80 deg: not detected at 960x540
     assert seen["away"] == []
     assert seen["foreign"] == [40]
     assert seen["spare_only"] == [23]
@@ -172,3 +184,76 @@ def test_wrong_intrinsics_show_as_a_depth_scale_the_proposed_check_refuses(sweep
 
 def test_current_gates_refuse_wrong_intrinsics(sweep_rows):
     assert _summary(sweep_rows, "intrinsics")["false_accepts"] == 0
+
+
+# ------------------------------------------------------------- gates that judge the camera
+
+
+def test_the_issue_rig_with_grazing_faces_passes():
+    """Issue 20's rig: 4 cameras 2.4-2.6 m away, 1080p, 6 frames; `grazer` sees the front tag at
+    24 deg and the top and right tags at 82 deg (rendered and detected). Before, the grazing tags
+    were dropped (init.max_view_angle_deg 80) and min_tags 2 failed the camera."""
+    intr = zed2i_1080p()
+    d = np.array([0.27, -1.0, 0.27])
+    eye = 2.5 * d / np.linalg.norm(d)
+    others = default_rig(MAP, 3, seed=5, intrinsics=intr, distance_range_m=(2.4, 2.6)).cameras
+    rig = RigSpec([camera_looking_at("grazer", eye, np.zeros(3), intr), *others],
+                  floor_offset_m=FLOOR_Z)  # fmt: skip
+    session = simulate_session(MAP, rig, SimConfig(n_frames=6, seed=3))
+    obs = observe(session.streams, PipelineConfig())
+    seen = sorted({int(i) for o in obs if o.name == "grazer" for f in o.frames for i in f.ids})
+    assert seen == [23, 24, 26]
+    result, gates = calibrate_from_observations(obs, MAP, PipelineConfig())
+    cams = {c.name: c for c in result.cameras}
+    g = gates["grazer"]
+    assert g.passed, g.failed
+    assert cams["grazer"].n_tags == 3  # the grazing tags are kept
+    assert g.verdict.startswith("passes with") and g.margin > 3
+    assert "ambiguity: tags on 3 planes, no planar flip" in g.evidence
+    rot, trans = pose_error(cams["grazer"].world_from_cam, session.truth.world_from_cam["grazer"])
+    sig = cams["grazer"].marginal
+    assert trans * 1e3 < 3 * np.max(sig.sigma_trans_mm) and rot < 3 * np.max(sig.sigma_rot_deg)
+    assert all(gates[n].passed for n in gates), {n: gates[n].failed for n in gates}
+
+
+def _one_tag_at_40_deg(depth: bool):
+    """One 150 mm tag (a one-face map), one 1080p camera 3 m away seeing it at 40 deg."""
+    from extcal_graph.markers import MarkerMap, tag_normal
+    from extcal_graph.observations import DepthSamples
+    from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+
+    full = box_marker_map(tag_size_m=0.15)
+    front = full.face_named("front")
+    one = MarkerMap([front], full.has_face_metadata, dictionary=full.dictionary)
+    c = front.corners_m[0].mean(axis=0)
+    n = tag_normal(front.corners_m[0])
+    side = np.cross(n, [0.0, 0.0, 1.0])
+    a = np.radians(40.0)
+    eye = c + 3.0 * (np.cos(a) * n + np.sin(a) * side / np.linalg.norm(side))
+    rig = RigSpec([camera_looking_at("cam", eye, c, zed2i_1080p())], floor_offset_m=FLOOR_Z)
+    obs = simulate_observations(one, rig, 6, ObservationNoise(), 1)
+    if not depth:
+        for o in obs:
+            for f in o.frames:
+                f.depth = DepthSamples.empty()
+    result, gates = calibrate_from_observations(obs, one, PipelineConfig())
+    return result.cameras[0], gates["cam"]
+
+
+def test_one_tag_at_40_deg_without_depth_fails_naming_the_ambiguity():
+    cam, g = _one_tag_at_40_deg(depth=False)
+    assert not g.passed
+    amb = [r for r in g.failed if r.startswith("two poses fit (planar ambiguity)")]
+    assert amb and "neither depth nor the floor rules it out" in amb[0], g.failed
+    assert cam.ambiguity.flip_rmse_px < 1.0 and cam.ambiguity.flip_rot_deg > 60
+    # with a loose requirement the ambiguity alone still fails it
+    loose = evaluate_gates(cam, GateConfig(required_trans_mm=100, required_rot_deg=2))
+    assert [r.split(":")[0] for r in loose.failed] == ["two poses fit (planar ambiguity)"]
+
+
+def test_one_tag_at_40_deg_with_depth_has_the_flip_ruled_out_by_depth():
+    cam, g = _one_tag_at_40_deg(depth=True)
+    assert any("ruled out by depth" in e for e in g.evidence), g.evidence
+    assert not any("planar ambiguity" in r for r in g.failed)
+    # the corners alone are too weak for 9 mm at 3 m: the covariance still fails it, saying so
+    assert any("3-sigma" in r and "required" in r for r in g.failed), g.failed

@@ -14,6 +14,7 @@ import numpy as np
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
 from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
 from extcal_graph.graph import keys
+from extcal_graph.graph.ambiguity import PoseAmbiguity
 from extcal_graph.graph.build import (
     GraphConfig,
     build_graph,
@@ -92,6 +93,9 @@ class CameraResult:
     depth_verify_after: DepthVerify
     failure: str = ""  # why the camera could not be solved / determined
     init_world_from_cam: np.ndarray | None = None
+    # the reprojection RMSE the camera's own noise model expects (gates: max_residual_ratio)
+    expected_rmse_px: float | None = None
+    ambiguity: PoseAmbiguity | None = None  # planar two-fold ambiguity evidence (static object)
 
 
 @dataclass
@@ -170,7 +174,9 @@ def calibrate_observations(
         list(cams),
         inits,
         corners_by_id,
-        min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0,
+        min_cos=float(np.cos(np.radians(cfg.init.max_view_angle_deg)))
+        if cfg.noise.view_angle_weighting
+        else 1.0,
         exponent=cfg.noise.view_angle_exponent,
         exponent_along=cfg.noise.view_angle_exponent_along,
     )
@@ -339,6 +345,11 @@ def calibrate_observations(
                 depth_verify_after=_depth_verify(cam, T, tags, corners_by_id, cfg.depth_sampling),
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
+                expected_rmse_px=(
+                    _expected_rmse_px(corners, sel, sigma_b_c, sig_e_c)
+                    if T is not None and sel.any()
+                    else None
+                ),
             )
         )
     noise = {
@@ -374,6 +385,17 @@ def calibrate_observations(
         "cameras": len(problem.cam_indices) if problem else 0,
     }
     return CalibrationResult(results, report, noise, timings, size)
+
+
+def _expected_rmse_px(corners, sel: np.ndarray, sigma_b: np.ndarray, sigma_e: float) -> float:
+    """The reprojection RMSE (2-D, px) the noise model expects of the selected corners: each
+    corner's level sqrt(sigma_b^2 (1 - 6 / 2G) + sigma_e^2) (the fit absorbs 6 pose parameters
+    of the 2G coordinates of G distinct corners) times its known scales across and along."""
+    n_distinct = len(set(zip(corners.tag_id[sel], corners.corner[sel], strict=True)))
+    absorbed = max(1.0 - 6.0 / max(2 * n_distinct, 7), 1.0 / 7.0)
+    level2 = sigma_b[sel] ** 2 * absorbed + sigma_e**2
+    scale2 = corners.scale[sel] ** 2 + corners.scale_along[sel] ** 2
+    return float(np.sqrt(np.mean(scale2 * level2)))
 
 
 def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:

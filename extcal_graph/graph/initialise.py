@@ -23,7 +23,8 @@ class InitConfig:
     corner_outlier_px: float = 2.0  # a single corner further than this from the pose is dropped
     temporal_outlier_px: float = 1.0  # static scene: corner further than this from its median
     min_corners: int = 4
-    max_view_angle_deg: float = 80.0  # tags seen more obliquely are rejected
+    max_view_angle_deg: float = 88.0  # tags seen more obliquely are rejected (grazing tags up
+    # to here are kept with their edge-model noise, dropped only when they do not fit)
 
 
 @dataclass

@@ -362,6 +362,7 @@ def calibrate_moving(
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
     sigma = cfg.noise.corner_sigma_px
+    dof = 1.0  # the residuals' share of the degrees of freedom (set by each pass)
     chess_sigma = cfg.chessboard_sigma_px
     # edge model: one level per kind, the corner prior spread over the two line parameters
     edge_sigma = (
@@ -550,6 +551,8 @@ def calibrate_moving(
                 depth_verify_before=DepthVerify(None, 0),
                 depth_verify_after=DepthVerify(None, 0),
                 failure=failures.get(ci, ""),
+                # the pooled level's RMSE (2 axes, dof share), as the noise model expects it
+                expected_rmse_px=float(sigma * np.sqrt(2.0 * dof)) if len(r) else None,
             )
         )
     edge_json = [

@@ -42,28 +42,22 @@ SUMMARY_COLUMNS = (
     ("sigma rot [deg]", "sigma_rot_deg.max", 1.0, ".4f", None, None),
     ("sigma t [mm]", "sigma_trans_mm.max", 1.0, ".2f", None, None),
 )
+# (label, JSON field, value scale, format, GateConfig key, max | min, threshold scale): a cell
+# shows value x value scale against threshold x threshold scale (the sigma rows: the largest
+# sigma against the requirement / 3, i.e. 3 sigma within the requirement)
 GATE_ROWS = (
-    ("largest rotation sigma [deg]", "sigma_rot_deg.max", 1.0, ".4f", "max_sigma_rot_deg", "max"),
-    (
-        "largest translation sigma [mm]",
-        "sigma_trans_mm.max",
-        1.0,
-        ".2f",
-        "max_sigma_trans_mm",
-        "max",
-    ),
-    (
-        "reprojection RMSE [px]",
-        "reprojection_rmse_px",
-        1.0,
-        ".3f",
-        "max_reprojection_rmse_px",
-        "max",
-    ),
-    ("depth RMSE [mm]", "depth_rmse_m", 1e3, ".2f", "max_depth_rmse_m", "max"),
-    ("map tags seen", "counts.tags", 1.0, "d", "min_tags", "min"),
-    ("distinct corners seen", "counts.corners_distinct", 1.0, "d", "min_corners", "min"),
-)
+    ("largest rotation sigma [deg] (3 sigma within the requirement)", "sigma_rot_deg.max", 1.0,
+     ".4f", "required_rot_deg", "max", 1 / 3),
+    ("largest translation sigma [mm] (3 sigma within the requirement)", "sigma_trans_mm.max",
+     1.0, ".2f", "required_trans_mm", "max", 1 / 3),
+    ("reprojection RMSE / expected", "residual_ratio", 1.0, ".2f", "max_residual_ratio", "max",
+     1.0),
+    ("reprojection RMSE [px]", "reprojection_rmse_px", 1.0, ".3f", "max_reprojection_rmse_px",
+     "max", 1.0),
+    ("depth RMSE [mm]", "depth_rmse_m", 1e3, ".2f", "max_depth_rmse_m", "max", 1e3),
+    ("map tags seen", "counts.tags", 1.0, "d", "min_tags", "min", 1.0),
+    ("distinct corners seen", "counts.corners_distinct", 1.0, "d", "min_corners", "min", 1.0),
+)  # fmt: skip
 
 
 def field_value(camera_doc: Mapping[str, Any], field: str) -> Any:
@@ -256,10 +250,11 @@ def write_report(
         plots.sigma_png(
             {n: c for n, c in cams.items() if c.get("sigma_rot_deg")},
             colours,
-            gates["max_sigma_rot_deg"],
-            gates["max_sigma_trans_mm"],
+            gates["required_rot_deg"] / 3.0,
+            gates["required_trans_mm"] / 3.0,
         ),
-        "Per-camera 1-sigma (marginal covariance) per world axis; red dashed line: the gate",
+        "Per-camera 1-sigma (marginal covariance) per world axis; red dashed line: the "
+        "requirement / 3 (3 sigma within gates.required_rot_deg / gates.required_trans_mm)",
         element_id="sigma-plot",
     )
 
@@ -357,12 +352,15 @@ def _gate_table(cams: Mapping[str, dict], gates: Mapping[str, float]) -> str:
     names = list(cams)
     head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
     rows = []
-    for label, field, scale, fmt, key, kind in GATE_ROWS:
-        limit = gates[key]
-        shown = _fmt(limit, scale, fmt)
+    for label, field, scale, fmt, key, kind, limit_scale in GATE_ROWS:
+        limit = gates.get(key)
+        if limit is None:  # a gate that is off (e.g. the absolute RMSE limit)
+            continue
+        shown = _fmt(limit, limit_scale, fmt)
         cells = []
         for n in names:
-            ok = _within(field_value(cams[n], field), limit, kind)
+            value = field_value(cams[n], field)
+            ok = _within(None if value is None else value * scale, limit * limit_scale, kind)
             cls = "" if ok is None else ("good" if ok else "bad")
             cells.append(_num_cell(n, cams[n], field, scale, fmt, cls))
         sign = "&le;" if kind == "max" else "&ge;"
@@ -389,6 +387,17 @@ def _gate_table(cams: Mapping[str, dict], gates: Mapping[str, float]) -> str:
             )
     if not reasons:
         reasons.append("<p>Every camera passed every gate.</p>")
+    for n in names:
+        g = cams[n]["gates"]
+        lines = "".join(
+            f'<li data-gate-camera="{html.escape(n)}">{html.escape(e)}</li>'
+            for e in g.get("evidence") or []
+        )
+        reasons.append(
+            f'<p><b>{html.escape(n)}</b> <span data-gate-camera="{html.escape(n)}">'
+            f"{html.escape(g.get('verdict') or '')}</span></p>"
+            f'<ul class="evidence">{lines}</ul>'
+        )
     return (
         f'<h2>Gates</h2><table id="gates"><tr><th>gate</th><th>threshold</th>{head}</tr>'
         f"{''.join(rows)}<tr><th>verdict</th><td></td>{verdict}</tr></table>" + "".join(reasons)

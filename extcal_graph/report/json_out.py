@@ -13,6 +13,7 @@ import numpy as np
 from extcal_graph import __version__
 from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
+from extcal_graph.graph.ambiguity import PoseAmbiguity
 from extcal_graph.graph.calibrate import CalibrationResult, CameraResult
 from extcal_graph.graph.solve import SolveReport
 
@@ -113,6 +114,23 @@ def _depth_verify_json(cam: CameraResult, blocks: DepthBlocks) -> dict:
     return out
 
 
+def _ambiguity_json(amb: PoseAmbiguity | None) -> dict | None:
+    """The planar-ambiguity evidence (graph/ambiguity.py): null for a camera not checked."""
+    if amb is None:
+        return None
+    return {
+        "planar": amb.planar,
+        "n_planes": amb.n_planes,
+        "planar_split_deg": _num(amb.planar_split_deg),
+        "flip_rot_deg": _num(amb.flip_rot_deg),
+        "flip_trans_mm": _num(amb.flip_trans_mm),
+        "flip_rmse_px": _num(amb.flip_rmse_px),
+        "flip_extra_chi2": {k: _num(v) for k, v in amb.delta_chi2.items()},
+        "corners_only_sigma_rot_deg": _num(amb.corners_sigma_rot_deg),
+        "corners_only_sigma_trans_mm": _num(amb.corners_sigma_trans_mm),
+    }
+
+
 def camera_json(
     cam: CameraResult,
     gate: GateResult,
@@ -129,6 +147,13 @@ def camera_json(
         "sigma_rot_deg": _num(m.sigma_rot_deg) if m else None,
         "sigma_trans_mm": _num(m.sigma_trans_mm) if m else None,
         "reprojection_rmse_px": _num(cam.reprojection_rmse_px),
+        "expected_rmse_px": _num(cam.expected_rmse_px),
+        "residual_ratio": _num(
+            cam.reprojection_rmse_px / cam.expected_rmse_px
+            if cam.reprojection_rmse_px is not None and cam.expected_rmse_px
+            else None
+        ),
+        "ambiguity": _ambiguity_json(cam.ambiguity),
         "depth_rmse_m": _num(cam.depth_rmse_m),
         "depth_outlier_fraction": _num(cam.depth_outlier_fraction),
         "depth_verify": _depth_verify_json(cam, blocks),

@@ -21,7 +21,8 @@ def summary_table(
 ) -> str:
     """The per-camera table, each failed gate's reason, then the run's warnings (e.g. the
     checks of extcal_graph/checks.py that do not fail a gate)."""
-    head = ("camera", "tags", "corners", "reproj px", "depth mm", "sig_rot deg", "sig_t mm", "gate")
+    head = ("camera", "tags", "corners", "reproj px", "depth mm", "sig_rot deg", "sig_t mm",
+            "margin", "gate")  # fmt: skip
     rows = []
     for c in calibration.cameras:
         g = gates[c.name]
@@ -35,6 +36,7 @@ def summary_table(
                 _f(None if c.depth_rmse_m is None else c.depth_rmse_m * 1e3, ".1f"),
                 _f(None if m is None else float(np.max(m.sigma_rot_deg)), ".4f"),
                 _f(None if m is None else float(np.max(m.sigma_trans_mm)), ".2f"),
+                "-" if g.margin is None else f"{g.margin:.1f}x",
                 "PASS" if g.passed else "FAIL",
             )
         )
@@ -46,7 +48,10 @@ def summary_table(
 
     out = [line(head), line(tuple("-" * w for w in widths)), *map(line, rows)]
     for c in calibration.cameras:
-        for reason in gates[c.name].failed:
+        g = gates[c.name]
+        if g.passed and g.verdict:
+            out.append(f"  {c.name}: {g.verdict}")
+        for reason in g.failed:
             out.append(f"  {c.name}: {reason}")
     out += [f"warning: {w}" for w in warnings]
     return "\n".join(out)
