@@ -21,9 +21,9 @@ fail is not passed; a camera a warning names (identical_cameras) counts as flagg
 silent accept.
 
 A camera's true error "exceeds the gates" when on some world axis its translation error is
-beyond 3 x gates.max_sigma_trans_mm or its rotation error beyond 3 x gates.max_sigma_rot_deg:
-the gates bound the sigma, so a passing camera may be off by up to ~3 allowed sigmas; passing
-beyond that is a false accept. The stricter count is "passing while some axis is beyond 3 x the
+beyond gates.required_trans_mm or its rotation error beyond gates.required_rot_deg (the user's
+requirement; a camera passes when 3 sigma is within it): passing beyond that is a false
+accept. The stricter count is "passing while some axis is beyond 3 x the
 camera's own reported sigma" (for honest Gaussian sigmas ~1.6 % of cameras are, by chance:
 6 axes x 0.27 %; the control row gives the measured base rate).
 
@@ -207,8 +207,8 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
         if cmp.errors is not None:
             et, er = cmp.errors.trans_err_axes_mm, cmp.errors.rot_err_axes_deg
             st, sr = cam.marginal.sigma_trans_mm, cam.marginal.sigma_rot_deg
-            exceeds = bool(np.max(np.abs(et)) > 3 * g.max_sigma_trans_mm
-                           or np.max(np.abs(er)) > 3 * g.max_sigma_rot_deg)  # fmt: skip
+            exceeds = bool(np.max(np.abs(et)) > g.required_trans_mm
+                           or np.max(np.abs(er)) > g.required_rot_deg)  # fmt: skip
             beyond_own = bool(np.any(np.abs(et) > 3 * st) or np.any(np.abs(er) > 3 * sr))
             scale = cam.depth_scale
             row.update(

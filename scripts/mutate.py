@@ -87,10 +87,10 @@ MUTATIONS = [
     Mutation(
         "T04",
         "extcal_graph/gates.py",
-        "        if _over(t, cfg.max_sigma_trans_mm):",
-        "        if not np.isfinite(t) or t >= cfg.max_sigma_trans_mm:",
+        "    if _over(t3, cfg.required_trans_mm):",
+        "    if not np.isfinite(t3) or t3 >= cfg.required_trans_mm:",
         GATES,
-        "gate sigma_trans > max written >=",
+        "gate 3-sigma trans > required written >=",
     ),
     Mutation(
         "T05",
@@ -330,26 +330,26 @@ MUTATIONS = [
     Mutation(
         "M13",
         "extcal_graph/gates.py",
-        "        r = float(np.max(cam.marginal.sigma_rot_deg))",
-        "        r = float(np.min(cam.marginal.sigma_rot_deg))",
+        "    t3, r3 = 3 * float(np.max(st)), 3 * float(np.max(sr))",
+        "    t3, r3 = 3 * float(np.max(st)), 3 * float(np.min(sr))",
         GATES,
         "rotation gate reads the smallest axis",
     ),
     Mutation(
         "M14",
         "extcal_graph/gates.py",
-        "        if _over(r, cfg.max_sigma_rot_deg):",
-        "        if _over(r, cfg.max_sigma_trans_mm):",
+        "    if _over(r3, cfg.required_rot_deg):",
+        "    if _over(r3, cfg.required_trans_mm):",
         GATES,
         "rotation gate compared with the translation threshold",
     ),
     Mutation(
         "M15",
         "extcal_graph/gates.py",
-        "    if cam.reprojection_rmse_px is not None and _over(",
-        "    if False and _over(",
+        "            if _over(ratio, cfg.max_residual_ratio):",
+        "            if False:",
         GATES,
-        "reprojection gate disabled",
+        "residual-ratio gate disabled",
     ),
     # --- more: marginals, factors, edges ---------------------------------------------------
     Mutation(
