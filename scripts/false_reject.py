@@ -1,0 +1,199 @@
+#!/usr/bin/env python3
+"""False rejects: how often a good camera (true error well inside the requirement) fails its gates.
+
+The other side of scripts/false_accept.py. Fast simulator (sim/observations.py, tags visible up
+to 88 deg so grazing faces are seen), default pipeline and gates (3 sigma within
+gates.required_trans_mm / gates.required_rot_deg), varied good rigs, one kind per seed
+(seed % 5):
+
+- default:   default_rig, 4 cameras 2-3 m from the 600 mm box, 10 frames.
+- grazing:   cam0 sees one face at 15-30 deg and two faces at 78-86 deg (issue 20's rig).
+- one_face:  cam0 sees only a 4-tag board face (one plane) at 20-45 deg, 1.5-2.5 m, with depth.
+- far:       every camera 3.5-4.5 m away.
+- few:       2 frames, collect as the seed's fast debug run would.
+
+A camera counts as *good* when its true error is within half the requirement on every world
+axis; a false reject is a good camera that fails. The table also lists the cameras within the
+requirement, and which gate failed them.
+
+    python3 -m uv run python scripts/false_reject.py --rigs 200 --json /tmp/fr.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import time
+
+import numpy as np
+
+from extcal_graph.bench.harness import calibrate_and_compare
+from extcal_graph.camera import zed2i_1080p
+from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map, tag_viewing_cos
+from extcal_graph.pipeline import PipelineConfig
+from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+from extcal_graph.sim.rig import RigSpec, camera_looking_at, default_rig
+
+KINDS = ("default", "grazing", "one_face", "far", "few")
+NOISE = ObservationNoise(min_facing_cos=float(np.cos(np.radians(88.0))))
+FLOOR_Z = -0.3
+
+
+def board_face_map(tag_size_m: float = 0.2, gap_m: float = 0.05) -> MarkerMap:
+    """One plane (the box's front face, y = -0.3, normal -y) holding a 2 x 2 grid of tags."""
+    box = box_marker_map()
+    front = box.face_named("front")
+    ref = front.corners_m[0]  # TL TR BR BL of the single box tag: its in-plane axes
+    right = (ref[1] - ref[0]) / np.linalg.norm(ref[1] - ref[0])
+    down = (ref[3] - ref[0]) / np.linalg.norm(ref[3] - ref[0])
+    centre = ref.mean(axis=0)
+    corners = []
+    step = tag_size_m + gap_m
+    for r in (-0.5, 0.5):
+        for c in (-0.5, 0.5):
+            mid = centre + c * step * right + r * step * down
+            h = tag_size_m / 2
+            corners.append([mid + (-h) * right + (-h) * down, mid + h * right + (-h) * down,
+                            mid + h * right + h * down, mid + (-h) * right + h * down])  # fmt: skip
+    face = MarkerFace("front", np.array([30, 31, 32, 33]), np.array(corners))
+    return MarkerMap([face], True, dictionary=box.dictionary)
+
+
+def _eye_at(centre, normal, side, angle_deg, dist_m, up=0.0):
+    a = np.radians(angle_deg)
+    d = np.cos(a) * normal + np.sin(a) * side + up * np.array([0.0, 0.0, 1.0])
+    return centre + dist_m * d / np.linalg.norm(d)
+
+
+def make_rig(kind: str, seed: int, box: MarkerMap) -> tuple[RigSpec, MarkerMap, int]:
+    """(rig, marker map, frames) of one good rig (deterministic by seed)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xF12]))
+    intr = zed2i_1080p()
+    if kind == "far":
+        return default_rig(box, 4, seed, distance_range_m=(3.5, 4.5)), box, 10
+    if kind == "few":
+        return default_rig(box, 4, seed), box, 2
+    rig = default_rig(box, 4, seed)
+    if kind == "default":
+        return rig, box, 10
+    if kind == "grazing":
+        # front (normal -y) at 15-30 deg, top and right at 78-86 deg: search the eye direction
+        for _ in range(200):
+            a = rng.uniform(0.1, 0.35)
+            eye = 2.5 * np.array([a, -1.0, a * rng.uniform(0.8, 1.2)])
+            eye = rng.uniform(2.0, 3.0) * eye / np.linalg.norm(eye)
+            ang = {t: np.degrees(np.arccos(tag_viewing_cos(c, eye)))
+                   for t, c in box.corners_by_id().items()}  # fmt: skip
+            if 15 <= ang[24] <= 30 and all(78 <= ang[t] <= 86 for t in (23, 26)):
+                break
+        cam0 = camera_looking_at("cam0", eye, np.zeros(3), intr)
+        return (
+            RigSpec([cam0, *rig.cameras[1:]], rig.floor_normal_world, rig.floor_offset_m),
+            box,
+            10,
+        )
+    if kind == "one_face":
+        board = board_face_map()
+        face = board.faces[0]
+        centre = face.corners_m.reshape(-1, 3).mean(axis=0)
+        normal, side = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+        cams = []
+        for i in range(4):
+            ang = rng.uniform(20.0, 45.0) * (1 if i % 2 else -1)
+            eye = _eye_at(centre, normal, side, ang, rng.uniform(1.5, 2.5), rng.uniform(0, 0.4))
+            cams.append(camera_looking_at(f"cam{i}", eye, centre, intr))
+        return RigSpec(cams, floor_offset_m=FLOOR_Z), board, 10
+    raise ValueError(f"kind {kind!r}: expected one of {KINDS}")
+
+
+def run_rig(kind: str, seed: int, cfg: PipelineConfig, box: MarkerMap) -> list[dict]:
+    rig, marker_map, frames = make_rig(kind, seed, box)
+    obs = simulate_observations(marker_map, rig, frames, NOISE, seed)
+    truth = {c.name: c.world_from_cam for c in rig.cameras}
+    _, _, cams = calibrate_and_compare(obs, marker_map, truth, cfg)
+    g = cfg.gates
+    rows = []
+    for cmp in cams:
+        cam, gate = cmp.camera, cmp.gate
+        row = {"kind": kind, "seed": seed, "camera": cam.name, "passed": gate.passed,
+               "reasons": gate.failed, "margin": gate.margin, "n_tags": cam.n_tags}  # fmt: skip
+        if cmp.errors is None:
+            row.update(solved=False, good=False, within=False)
+        else:
+            et = float(np.max(np.abs(cmp.errors.trans_err_axes_mm)))
+            er = float(np.max(np.abs(cmp.errors.rot_err_axes_deg)))
+            row.update(
+                solved=True, max_err_trans_mm=et, max_err_rot_deg=er,
+                good=et <= g.required_trans_mm / 2 and er <= g.required_rot_deg / 2,
+                within=et <= g.required_trans_mm and er <= g.required_rot_deg,
+            )  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def _gate_of(reason: str) -> str:
+    for key, name in (("two poses fit", "ambiguity"), ("corners alone", "one plane, corners"),
+                      ("3-sigma", "requirement"), ("residuals", "residual ratio"),
+                      ("depth_scale", "depth scale"), ("depth_rmse", "depth RMSE")):  # fmt: skip
+        if key in reason:
+            return name
+    return reason[:40]
+
+
+def summarise(rows: list[dict]) -> dict:
+    out = {}
+    for kind in [*dict.fromkeys(r["kind"] for r in rows), "all"]:
+        rs = [r for r in rows if kind in ("all", r["kind"])]
+        good = [r for r in rs if r["good"]]
+        within = [r for r in rs if r["within"]]
+        rejected = [r for r in good if not r["passed"]]
+        out[kind] = {
+            "rigs": len({r["seed"] for r in rs}),
+            "cameras": len(rs),
+            "good_cameras": len(good),
+            "false_rejects": len(rejected),
+            "false_reject_rate": len(rejected) / max(1, len(good)),
+            "within_requirement": len(within),
+            "within_but_failed": sum(not r["passed"] for r in within),
+            "passed": sum(r["passed"] for r in rs),
+            "passed_beyond_requirement": sum(
+                r["passed"] and not r["within"] for r in rs if r["solved"]
+            ),
+            "rejected_by": dict(collections.Counter(_gate_of(r["reasons"][0]) for r in rejected)),
+        }
+    return out
+
+
+def sweep(rigs: int, first_seed: int = 0, verbose: bool = False) -> list[dict]:
+    box = box_marker_map()
+    cfg = PipelineConfig()
+    rows = []
+    for seed in range(first_seed, first_seed + rigs):
+        kind = KINDS[seed % len(KINDS)]
+        new = run_rig(kind, seed, cfg, box)
+        rows += new
+        if verbose:
+            flags = "".join(("p" if r["passed"] else ("R" if r["good"] else "x")) for r in new)
+            print(f"{kind:9s} seed {seed:4d} {flags}", flush=True)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--rigs", type=int, default=200)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--json", help="write the summary and every row here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    rows = sweep(args.rigs, args.first_seed, args.verbose)
+    summary = {"summary": summarise(rows), "wall_s": time.perf_counter() - t0, "args": vars(args)}
+    print(json.dumps(summary, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({**summary, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
