@@ -189,20 +189,10 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
         evidence.append(f"covariance: {verdict}")
     amb = cam.ambiguity
     if amb is not None and amb.planar and amb.corners_sigma_trans_mm is not None:
+        # evidence only: what the corners of the one plane give without depth
         t3 = 3 * float(np.max(amb.corners_sigma_trans_mm))
         r3 = 3 * float(np.max(amb.corners_sigma_rot_deg))
-        line = (
-            f"one tag plane: its corners alone give 3-sigma {t3:.2f} mm, {r3:.3f} deg (the depth's"
-            " tilt of a single plane is not trusted: its errors are spatially correlated)"
-        )
-        evidence.append(line)
-        if _over(t3, cfg.required_trans_mm) or _over(r3, cfg.required_rot_deg):
-            reasons.append(
-                f"fails: {line}; required {cfg.required_trans_mm:g} mm, {cfg.required_rot_deg:g}"
-                " deg; what would help: add a face (a second tag plane in view) or record closer"
-            )
-        if margin is not None:
-            margin = min(margin, cfg.required_trans_mm / t3, cfg.required_rot_deg / r3)
+        evidence.append(f"one tag plane: its corners alone give 3-sigma {t3:.2f} mm, {r3:.3f} deg")
     if amb is not None and cam.marginal is not None:
         ok, line = _ambiguity(amb, cam, cfg)
         evidence.append(line)

@@ -257,3 +257,23 @@ def test_one_tag_at_40_deg_with_depth_has_the_flip_ruled_out_by_depth():
     assert not any("planar ambiguity" in r for r in g.failed)
     # the corners alone are too weak for 9 mm at 3 m: the covariance still fails it, saying so
     assert any("3-sigma" in r and "required" in r for r in g.failed), g.failed
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO / f"scripts/{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_good_rigs_of_varied_geometry_pass():
+    """scripts/false_reject.py on its first three rigs (default, grazing faces, one 4-tag face
+    with depth): every camera is within half the requirement and passes (docs/reliability.md)."""
+    fr = _load("false_reject")
+    rows = fr.sweep(3)
+    assert [r["kind"] for r in rows[::4]] == ["default", "grazing", "one_face"]
+    assert all(r["good"] for r in rows), [r for r in rows if not r["good"]]
+    assert all(r["passed"] for r in rows), [(r["kind"], r["reasons"]) for r in rows]
+    s = fr.summarise(rows)["all"]
+    assert s["good_cameras"] == 12 and s["false_rejects"] == 0
