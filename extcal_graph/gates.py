@@ -27,6 +27,7 @@ class GateConfig:
     required_rot_deg: float = REQUIRED_ROT_DEG
     max_residual_ratio: float = 3.0  # reprojection RMSE / the camera's own expected RMSE
     residual_floor_px: float = 0.1  # the expected RMSE is never taken below this
+    max_tag_ratio: float = 3.0  # the worst tag's residual RMS / the median of the camera's others
     max_reprojection_rmse_px: float | None = None  # an absolute RMSE limit (off by default)
     min_tags: int = 1  # distinct map tags seen (the planar ambiguity is checked directly)
     min_corners: int = 4  # distinct map corners seen: 4 determine a pose
@@ -230,6 +231,22 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
             reasons.append(
                 f"reprojection_rmse_px {rmse:.3f} > max_reprojection_rmse_px "
                 f"{cfg.max_reprojection_rmse_px}"
+            )
+    tags = cam.tag_rmse_px or {}
+    if len(tags) >= 2:
+        worst = max(tags, key=lambda t: tags[t])
+        ref = float(np.median([v for t, v in tags.items() if t != worst]))
+        ratio = tags[worst] / max(ref, 1e-9)
+        line = (
+            f"tags: tag {worst}'s corners are {ratio:.2f}x the camera's other tags "
+            f"({tags[worst]:.3f} vs {ref:.3f}, residual RMS over the known scale)"
+        )
+        evidence.append(line)
+        if _over(ratio, cfg.max_tag_ratio):
+            reasons.append(
+                f"{line} (max_tag_ratio {cfg.max_tag_ratio:g}): tag {worst} does not sit where the"
+                " marker map says (a tag moved on the object, or a map error): re-measure the"
+                " object or refine the tags (graph.refine_tag_poses)"
             )
     if cam.depth_rmse_m is not None and _over(cam.depth_rmse_m, cfg.max_depth_rmse_m):
         reasons.append(

@@ -79,6 +79,7 @@ def test_defaults_match_docs_and_conf():
         "required_rot_deg": 0.3,
         "max_residual_ratio": 3.0,
         "residual_floor_px": 0.1,
+        "max_tag_ratio": 3.0,
         "max_reprojection_rmse_px": None,
         "min_tags": 1,
         "min_corners": 4,
@@ -383,3 +384,18 @@ def test_configured_thresholds_are_the_ones_applied():
         " (max_depth_scale_dev 0.0001): check the intrinsics (focal length, resolution) and the"
         " depth units",
     ]
+
+
+def test_a_tag_far_off_the_camera_s_other_tags_fails_naming_it():
+    tags = {23: 0.2, 24: 0.25, 26: 0.75}  # 26: 3.33x the median 0.225 of the others
+    g = evaluate_gates(_camera(tag_rmse_px=tags), CFG)
+    assert not g.passed and g.failed == [
+        "tags: tag 26's corners are 3.33x the camera's other tags (0.750 vs 0.225, residual RMS"
+        " over the known scale) (max_tag_ratio 3): tag 26 does not sit where the marker map says"
+        " (a tag moved on the object, or a map error): re-measure the object or refine the tags"
+        " (graph.refine_tag_poses)"
+    ]
+    assert evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.675}), CFG).passed
+    assert not evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.676}), CFG).passed
+    # one tag: nothing to compare with
+    assert evaluate_gates(_camera(tag_rmse_px={23: 5.0}), CFG).passed

@@ -96,6 +96,8 @@ class CameraResult:
     # the reprojection RMSE the camera's own noise model expects (gates: max_residual_ratio)
     expected_rmse_px: float | None = None
     ambiguity: PoseAmbiguity | None = None  # planar two-fold ambiguity evidence (static object)
+    # per map tag: the RMS of its corners' residuals in units of their known scale (static)
+    tag_rmse_px: dict[int, float] | None = None
 
 
 @dataclass
@@ -350,6 +352,7 @@ def calibrate_observations(
                     if T is not None and sel.any()
                     else None
                 ),
+                tag_rmse_px=_tag_rmse_px(corners, sel, res_c) if T is not None else None,
             )
         )
     noise = {
@@ -385,6 +388,20 @@ def calibrate_observations(
         "cameras": len(problem.cam_indices) if problem else 0,
     }
     return CalibrationResult(results, report, noise, timings, size)
+
+
+def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray) -> dict[int, float]:
+    """Per tag of the selected corners: the RMS (2-D) of the residuals divided by their known
+    scales across / along the foreshortening (a grazing tag's larger errors taken out)."""
+    unit = corners.unit_residuals(res_px)[sel]
+    tags = corners.tag_id[sel]
+    out = {}
+    for t in np.unique(tags):
+        u = unit[tags == t]
+        u = u[np.all(np.isfinite(u), axis=1)]
+        if len(u):
+            out[int(t)] = float(np.sqrt(np.mean(np.sum(u**2, axis=1))))
+    return out
 
 
 def _expected_rmse_px(corners, sel: np.ndarray, sigma_b: np.ndarray, sigma_e: float) -> float:
