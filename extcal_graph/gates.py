@@ -236,7 +236,8 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
     if len(tags) >= 2:
         worst = max(tags, key=lambda t: tags[t])
         ref = float(np.median([v for t, v in tags.items() if t != worst]))
-        ratio = tags[worst] / max(ref, 1e-9)
+        ref = max(ref, cfg.residual_floor_px)  # the floor of the residual ratio, likewise
+        ratio = tags[worst] / ref
         line = (
             f"tags: tag {worst}'s corners are {ratio:.2f}x the camera's other tags "
             f"({tags[worst]:.3f} vs {ref:.3f}, residual RMS over the known scale)"

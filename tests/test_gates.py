@@ -399,3 +399,6 @@ def test_a_tag_far_off_the_camera_s_other_tags_fails_naming_it():
     assert not evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.676}), CFG).passed
     # one tag: nothing to compare with
     assert evaluate_gates(_camera(tag_rmse_px={23: 5.0}), CFG).passed
+    # the other tags below residual_floor_px: compared with the floor (0.104 / 0.1)
+    g = evaluate_gates(_camera(tag_rmse_px={23: 0.007, 24: 0.007, 25: 0.104}), CFG)
+    assert g.passed and "1.04x the camera's other tags (0.104 vs 0.100" in g.evidence[-1]
