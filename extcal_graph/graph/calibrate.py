@@ -135,7 +135,9 @@ def calibrate_observations(
         list(cams),
         inits,
         corners_by_id,
-        min_cos=0.2 if cfg.noise.view_angle_weighting else 1.0,
+        min_cos=float(np.cos(np.radians(cfg.init.max_view_angle_deg)))
+        if cfg.noise.view_angle_weighting
+        else 1.0,
         exponent=cfg.noise.view_angle_exponent,
         exponent_along=cfg.noise.view_angle_exponent_along,
     )
@@ -315,6 +317,12 @@ def calibrate_observations(
                 init_world_from_cam=init_T,
                 consider=consider.get(ci),
                 depth_status=depth_status(cam, cfg.graph.use_depth, int((depth.cam == ci).sum())),
+                expected_rmse_px=(
+                    _expected_rmse_px(corners, sel, sigma_b_c, sig_e_c)
+                    if T is not None and sel.any()
+                    else None
+                ),
+                tag_rmse_px=_tag_rmse_px(corners, sel, res_c) if T is not None else None,
             )
         )
     noise = {
@@ -350,6 +358,31 @@ def calibrate_observations(
         "cameras": len(problem.cam_indices) if problem else 0,
     }
     return CalibrationResult(results, report, noise, timings, size)
+
+
+def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray) -> dict[int, float]:
+    """Per tag of the selected corners: the RMS (2-D) of the residuals divided by their known
+    scales across / along the foreshortening (a grazing tag's larger errors taken out)."""
+    unit = corners.unit_residuals(res_px)[sel]
+    tags = corners.tag_id[sel]
+    out = {}
+    for t in np.unique(tags):
+        u = unit[tags == t]
+        u = u[np.all(np.isfinite(u), axis=1)]
+        if len(u):
+            out[int(t)] = float(np.sqrt(np.mean(np.sum(u**2, axis=1))))
+    return out
+
+
+def _expected_rmse_px(corners, sel: np.ndarray, sigma_b: np.ndarray, sigma_e: float) -> float:
+    """The reprojection RMSE (2-D, px) the noise model expects of the selected corners: each
+    corner's level sqrt(sigma_b^2 (1 - 6 / 2G) + sigma_e^2) (the fit absorbs 6 pose parameters
+    of the 2G coordinates of G distinct corners) times its known scales across and along."""
+    n_distinct = len(set(zip(corners.tag_id[sel], corners.corner[sel], strict=True)))
+    absorbed = max(1.0 - 6.0 / max(2 * n_distinct, 7), 1.0 / 7.0)
+    level2 = sigma_b[sel] ** 2 * absorbed + sigma_e**2
+    scale2 = corners.scale[sel] ** 2 + corners.scale_along[sel] ** 2
+    return float(np.sqrt(np.mean(scale2 * level2)))
 
 
 def _initial_depth_scales(depth, poses: dict, intrinsics) -> dict[int, float]:

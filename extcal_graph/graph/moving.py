@@ -342,6 +342,7 @@ def calibrate_moving(
         else None
     )
     sigma = cfg.noise.corner_sigma_px
+    dof = 1.0  # the residuals' share of the degrees of freedom (set by each pass)
     chess_sigma = cfg.chessboard_sigma_px
     # edge model: one level per kind, the corner prior spread over the two line parameters
     edge_sigma = (
@@ -573,6 +574,8 @@ def calibrate_moving(
                 depth_status=depth_status(
                     cam, cfg.graph.use_depth, sum(len(v.depth) for v in vs if v.depth is not None)
                 ),
+                # the pooled level's RMSE (2 axes, dof share), as the noise model expects it
+                expected_rmse_px=float(sigma * np.sqrt(2.0 * dof)) if len(r) else None,
             )
         )
     edge_json = [

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from extcal_graph.graph.ambiguity import PoseAmbiguity
 from extcal_graph.graph.consider import ConsiderInfo
 from extcal_graph.graph.marginals import CameraMarginal
 from extcal_graph.graph.solve import SolveReport
@@ -51,6 +52,11 @@ class CameraResult:
     init_world_from_cam: np.ndarray | None = None
     consider: ConsiderInfo | None = None  # the intrinsics' and map's part of `marginal`
     depth_status: str = ""  # why the depth was not used ("" : it was)
+    # the reprojection RMSE the camera's own noise model expects (gates: max_residual_ratio)
+    expected_rmse_px: float | None = None
+    ambiguity: PoseAmbiguity | None = None  # planar two-fold ambiguity evidence (static object)
+    # per map tag: the RMS of its corners' residuals in units of their known scale (static)
+    tag_rmse_px: dict[int, float] | None = None
 
 
 @dataclass
@@ -91,6 +97,8 @@ def camera_result(
     init_world_from_cam: np.ndarray | None = None,
     consider: ConsiderInfo | None = None,
     depth_status: str = "",
+    expected_rmse_px: float | None = None,
+    tag_rmse_px: dict[int, float] | None = None,
 ) -> CameraResult:
     """One camera's result from its final residuals: residuals_px (K, 2) of the corners used
     (their count is n_corners), depth_residuals_m of its depth samples (None: not reported);
@@ -128,6 +136,8 @@ def camera_result(
         init_world_from_cam=init_world_from_cam,
         consider=consider,
         depth_status=depth_status,
+        expected_rmse_px=expected_rmse_px,
+        tag_rmse_px=tag_rmse_px,
     )
 
 
