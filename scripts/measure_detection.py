@@ -91,12 +91,17 @@ def encode_gamma(views: list[View], gamma: float) -> None:
 
 
 def measure(
-    views: list[View], methods: list[str], edge_gamma: float | str = 1.0
+    views: list[View],
+    methods: list[str],
+    edge_gamma: float | str = 1.0,
+    border_correction: bool | None = None,
 ) -> dict[str, MethodStats]:
+    """Corner errors per method; border_correction None: DetectConfig's default."""
     stats = {m: MethodStats() for m in methods}
+    extra = {} if border_correction is None else {"edge_border_correction": border_correction}
     for v in views:
         for m in methods:
-            cfg = DetectConfig(refinement=m, edge_gamma=edge_gamma)
+            cfg = DetectConfig(refinement=m, edge_gamma=edge_gamma, **extra)
             per_frame = []
             for img in v.images:
                 t0 = time.process_time()
@@ -327,6 +332,12 @@ def main(argv: list[str] | None = None) -> int:
         default=1.0,
         help="DetectConfig.edge_gamma (a number or auto)",
     )
+    ap.add_argument(
+        "--border-correction",
+        choices=("on", "off"),
+        default=None,
+        help="DetectConfig.edge_border_correction (default: its default)",
+    )
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
     ap.add_argument("--speed", action="store_true", help="also time full vs ROI detection")
@@ -337,7 +348,8 @@ def main(argv: list[str] | None = None) -> int:
     views = simulate_views(args.seeds, args.cameras, args.frames, args.scale, args.supersample)
     if args.encode_gamma is not None:
         encode_gamma(views, args.encode_gamma)
-    stats = measure(views, args.methods, args.edge_gamma)
+    border = None if args.border_correction is None else args.border_correction == "on"
+    stats = measure(views, args.methods, args.edge_gamma, border)
     print(table(stats))
     print()
     print(angle_table(stats))

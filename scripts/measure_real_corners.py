@@ -61,15 +61,20 @@ class Variant:
 
 def variants_for(dictionary: str) -> dict[str, Variant]:
     """The detector variants this script can compare, by name."""
-    base = DetectConfig(dictionary=dictionary, refinement="edges", inverted="auto")
+    default = DetectConfig(dictionary=dictionary, refinement="edges", inverted="auto")
+    base = replace(default, edge_border_correction=False)  # the edge fit before the border bias
     return {
         v.name: v
         for v in (
-            Variant("edges", base),
+            Variant("edges", default),
             Variant("edges-dec2026", replace(base, edge_gamma=1.0, edge_fallback="subpix")),
             Variant("edges-g1", replace(base, edge_gamma=1.0)),
             Variant("edges-g2.2", replace(base, edge_gamma=2.2)),
             Variant("edges-auto", replace(base, edge_gamma="auto")),
+            Variant("edges-border", replace(base, edge_gamma=1.0, edge_border_correction=True)),
+            Variant(
+                "edges-auto-border", replace(base, edge_gamma="auto", edge_border_correction=True)
+            ),
             Variant("subpix", replace(base, refinement="subpix")),
             Variant("apriltag", replace(base, refinement="apriltag")),
             Variant("apriltag-0.5", replace(base, refinement="apriltag"), -0.5),
@@ -79,7 +84,8 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
 
 
 def variant(name: str, dictionary: str) -> Variant | None:
-    """A named variant, or "edges-g<gamma>" (the default edge fit at a fixed edge_gamma)."""
+    """A named variant, or "edges-g<gamma>" (the edge fit without the border correction at a
+    fixed edge_gamma)."""
     known = variants_for(dictionary)
     if name in known:
         return known[name]
@@ -88,7 +94,7 @@ def variant(name: str, dictionary: str) -> Variant | None:
             g = float(name[len("edges-g") :])
         except ValueError:
             return None
-        return Variant(name, replace(known["edges"].config, edge_gamma=g))
+        return Variant(name, replace(known["edges-g1"].config, edge_gamma=g))
     return None
 
 

@@ -311,6 +311,35 @@ def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
     assert abs(tracker.gamma - 2.2) < 0.35
 
 
+def test_border_correction_removes_the_tone_curve_bias(full_res_views):
+    """Gamma-encoded (1/2.2) images fitted as if linear (edge_gamma=1): every black square is
+    seen too small by a fraction of the blur. The tag's one-cell border measures that bias
+    (edge_bias_px < 0) and removing it takes most of the error away on the face-on tags (the
+    largest of each view; on steep views only part of it: docs/detection.md); on the linear
+    images the measured bias is near 0 and the accuracy stays."""
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
+    no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
+    off = DetectConfig(edge_gamma=1.0, edge_border_correction=False)
+    on = DetectConfig(edge_gamma=1.0, edge_border_correction=True)
+    e_off, e_on, b_enc, b_lin, e_lin = [], [], [], [], []
+    for image, truth in full_res_views[:4]:
+        linear = no_pedestal[image].astype(np.uint8)
+        enc = lut[linear].astype(np.uint8)
+        det = detect_tags(enc, off)
+        e_off.append(_errors(det, truth).reshape(-1, 4)[np.argmax(det.area_px)])
+        det = detect_tags(enc, on)
+        e_on.append(_errors(det, truth).reshape(-1, 4)[np.argmax(det.area_px)])
+        b_enc.append(det.edge_bias_px[det.refined])
+        det = detect_tags(linear, on)
+        e_lin.append(_errors(det, truth))
+        b_lin.append(det.edge_bias_px[det.refined])
+    assert np.nanmedian(np.concatenate(b_enc)) < -0.2
+    assert abs(np.nanmedian(np.concatenate(b_lin))) < 0.03
+    assert _rms(np.concatenate(e_off)) > 0.3
+    assert _rms(np.concatenate(e_on)) < 0.25 * _rms(np.concatenate(e_off))
+    assert _rms(np.concatenate(e_lin)) <= GOAL_RMS_PX
+
+
 def test_corner_sigmas_follow_method_cell_angle_and_blur(full_res_views):
     edges = corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.45)
     assert 0.1 < edges < 0.2  # per axis, from ~0.2 px radial on real webcams

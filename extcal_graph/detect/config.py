@@ -69,6 +69,9 @@ class DetectConfig:
     # gamma-encoded image; 1.0 = the image is linear in light), or "auto": estimated per camera
     # (TagTracker) or per image (detect_tags) from the tags' black and white levels (tone.py).
     edge_gamma: float | str = 1.0
+    # Measure each tag's edge bias from its one-cell border (edges.border_bias_px: tone curve,
+    # sharpening and ink spread shift every edge of that kind alike) and remove it.
+    edge_border_correction: bool = False
     # ROI search around `previous` detections: margin as a fraction of the tag size, plus pixels.
     roi_margin_frac: float = 0.35
     roi_margin_px: float = 16.0

@@ -37,6 +37,9 @@ class EdgeRefinement:
     contrast: float
     polarity: float  # +1 dark square on light surround, -1 inverted, NaN unknown
     edge_points_px: list = field(default_factory=list)  # per edge (K, 2) inlier points
+    # Outward shift of the fitted edges measured from the tag's own border width (px; removed
+    # from the corners when DetectConfig.edge_border_correction is on), NaN if not measured.
+    edge_bias_px: float = float("nan")
 
 
 def quad_area(c: np.ndarray) -> float:
@@ -286,6 +289,115 @@ def _edge_points(
     return points, usable, contrast, sigma
 
 
+# Border profiles: at most this many per border-adjacent bit cell, over its central part.
+_BORDER_PROFILES_PER_CELL = 3
+_BORDER_CELL_SPAN = 0.4  # profiles cover the middle 40 % of the bit cell along the edge
+# Fewer usable border profiles than this give no bias estimate.
+MIN_BORDER_PROFILES = 6
+# Border profiles need the border at least this wide across (px, and blur sigmas).
+BORDER_MIN_PX = 4.0
+BORDER_MIN_BLURS = 6.0
+
+
+def _crossing(
+    f: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray, rising: bool
+) -> np.ndarray:
+    """Per row of f (N, S): the first zero crossing of f along d within that row's [lo, hi]
+    (N,) (linear interpolation), rising (from < 0 to >= 0 with increasing d) or falling; NaN
+    if none."""
+    rows = np.arange(len(f))
+    inside = (d[None, :-1] >= lo[:, None]) & (d[None, 1:] <= hi[:, None])
+    a, b = f[:, :-1], f[:, 1:]
+    hit = ((a < 0) & (b >= 0)) if rising else ((a >= 0) & (b < 0))
+    hit &= inside
+    j = np.argmax(hit, axis=1)
+    fa, fb = a[rows, j], b[rows, j]
+    x = d[j] + (d[1] - d[0]) * fa / np.where(fb != fa, fa - fb, 1.0)
+    return np.where(hit[rows, j], x, np.nan)
+
+
+def border_bias_px(
+    img: np.ndarray,
+    lut: np.ndarray | None,
+    corners: np.ndarray,
+    n: int,
+    cfg: DetectConfig,
+    intrinsics: PinholeIntrinsics | None = None,
+    blur_px: float = float("nan"),
+) -> float:
+    """How far the edge fit's mid-level edges lie outside the true ones (px, > 0: the black
+    square seen too large), from the tag's own geometry: its border is exactly one cell wide.
+
+    A blurred edge whose mid level is off (tone curve, sharpening, ink spread) moves every edge
+    between the border colour and the quiet-zone colour by the same b towards the quiet-zone
+    colour: the outer edges outward, the border's inner edges (where a data cell has the
+    quiet-zone colour) inward. Along one profile the border then measures w = cell + 2 b, while
+    the cell implied by the fitted outer square (corners) is cell + 2 b / n, so
+    b = (w - cell') n / (2 (n - 1)). Median over the profiles through such cells; NaN with
+    fewer than MIN_BORDER_PROFILES. Only profiles where the border is at least
+    max(BORDER_MIN_PX, BORDER_MIN_BLURS x blur_px) across count: a thinner (foreshortened)
+    border never reaches its full level. corners: the fitted corners in the image (distorted
+    image with `intrinsics`)."""
+    distorted = intrinsics is not None and not intrinsics.is_rectified
+    c_fit = undistort_corners_px(corners, intrinsics) if distorted else corners
+    if not np.all(np.isfinite(c_fit)):
+        return float("nan")
+    h = _homography_square_to(c_fit, float(n))
+    canon = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
+    k = _BORDER_PROFILES_PER_CELL
+    offs = 0.5 + _BORDER_CELL_SPAN * (np.arange(k) / (k - 1) - 0.5)
+    t = (np.arange(1, n - 1)[:, None] + offs[None]).reshape(-1) / n  # along each edge
+    ca, cb = canon, np.roll(canon, -1, axis=0)
+    pe_c = ca[:, None] + t[None, :, None] * (cb - ca)[:, None]  # (4, P, 2) on the outer edge
+    out_c = pe_c + 0.5 * _CANON_OUTWARD[:, None]  # quiet-zone middle
+    in1_c = pe_c - _CANON_OUTWARD[:, None]  # the border's inner edge
+    in2_c = pe_c - 2.0 * _CANON_OUTWARD[:, None]  # the far side of the data cell
+    pts = [_apply_h(h, q) for q in (pe_c, out_c, in1_c, in2_c)]
+    if distorted:
+        pts = [distort_pixels(q, intrinsics) for q in pts]
+    pe, p_out, p_in1, p_in2 = pts
+    # Along the straight image line from the quiet-zone middle through the edge point inwards.
+    u = pe - p_out
+    length = np.linalg.norm(u, axis=-1, keepdims=True)
+    if not np.all(length > 1.0):
+        return float("nan")
+    u = u / length
+    cell_n = np.einsum("epk,epk->ep", p_in1 - pe, u)  # one cell along the profile (px)
+    depth2 = np.einsum("epk,epk->ep", p_in2 - pe, u)
+    step = 0.25
+    lo = -float(length.min())
+    hi = float(depth2.max())
+    d = np.arange(np.floor(lo / step), np.ceil(hi / step) + 1) * step
+    xs = pe[..., 0:1] + d * u[..., 0:1]
+    ys = pe[..., 1:2] + d * u[..., 1:2]
+    vals, valid = _sample(img, lut, xs, ys, cfg.edge_interpolation)
+    vals, valid = vals.reshape(-1, len(d)), valid.reshape(-1, len(d))
+    cn, l_out, dep2 = cell_n.reshape(-1), length.reshape(-1), depth2.reshape(-1)
+
+    def level(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        w = (d[None] >= a[:, None]) & (d[None] <= b[:, None])
+        return np.sum(np.where(w, vals, 0.0), axis=1) / np.maximum(w.sum(axis=1), 1)
+
+    q = 0.3 * cn
+    quiet = level(-l_out - q, -l_out + q)  # quiet-zone middle
+    border = level(0.5 * cn - q, 0.5 * cn + q)  # border middle
+    cell_lv = level(0.5 * (cn + dep2) - q, 0.5 * (cn + dep2) + q)  # data-cell middle
+    contrast = border - quiet
+    ok = np.abs(contrast) >= cfg.edge_min_contrast
+    ok &= cn >= max(BORDER_MIN_PX, BORDER_MIN_BLURS * blur_px if np.isfinite(blur_px) else 0.0)
+    ok &= np.abs(cell_lv - quiet) <= 0.25 * np.abs(contrast)  # the cell has the quiet colour
+    ok &= np.all(valid | (d[None] > dep2[:, None]) | (d[None] < -l_out[:, None]), axis=1)
+    f = np.sign(contrast)[:, None] * (vals - 0.5 * (border + quiet)[:, None])  # > 0: border
+    x_out = _crossing(f, d, -0.5 * cn, 0.5 * cn, rising=True)
+    x_in = _crossing(f, d, 0.5 * cn, 0.5 * (cn + dep2), rising=False)  # the first fall inside
+    width = x_in - x_out
+    good = ok & np.isfinite(width)
+    if good.sum() < MIN_BORDER_PROFILES:
+        return float("nan")
+    # the cell the fitted square implies along the profile is cn
+    return float(np.median((width[good] - cn[good]) * n / (2.0 * (n - 1))))
+
+
 def gamma_lut(gamma: float) -> np.ndarray | None:
     """256-entry table raising grey levels to `gamma` (None for 1.0: the identity)."""
     if gamma == 1.0:
@@ -382,4 +494,50 @@ def refine_corners_edges(
         current = new
         if not done.any() or moved < config.edge_converged_px:
             break
+    if result is not None and config.edge_border_correction and result.corner_refined.any():
+        _remove_border_bias(grey, lut, result, lines, n_cells, config, intrinsics, cell_px)
     return result
+
+
+# A border bias beyond this fraction of a cell is not believed (a misread tag): not applied.
+_MAX_BIAS_CELLS = 0.15
+
+
+def _remove_border_bias(
+    grey: np.ndarray,
+    lut: np.ndarray | None,
+    result: EdgeRefinement,
+    lines: list,
+    n_cells: int,
+    config: DetectConfig,
+    intrinsics: PinholeIntrinsics | None,
+    cell_px: float,
+) -> None:
+    """Measure the tag's border bias (`border_bias_px`) and move its refined corners to the
+    intersections of the edges shifted inwards by it (in place)."""
+    b = border_bias_px(
+        grey, lut, result.corners_px, n_cells, config, intrinsics, result.edge_sigma_px
+    )
+    result.edge_bias_px = b
+    if not (np.isfinite(b) and abs(b) <= _MAX_BIAS_CELLS * cell_px):
+        return
+    distorted = intrinsics is not None and not intrinsics.is_rectified
+    c_fit = undistort_corners_px(result.corners_px, intrinsics) if distorted else result.corners_px
+    centre = np.nanmean(c_fit, axis=0)
+    out_lines = []
+    for ln in lines:
+        if ln is None:
+            out_lines.append(None)
+            continue
+        nrm, dd = ln
+        if nrm @ centre - dd > 0:  # make the normal point outwards
+            nrm, dd = -nrm, -dd
+        out_lines.append((nrm, dd - b))
+    for k in np.flatnonzero(result.corner_refined):
+        la, lb = out_lines[(k - 1) % 4], out_lines[k]
+        if la is None or lb is None:
+            continue
+        p = np.linalg.solve(np.array([la[0], lb[0]]), np.array([la[1], lb[1]]))
+        q = distort_pixels(p, intrinsics) if distorted else p
+        if np.all(np.isfinite(q)):
+            result.corners_px[k] = q

@@ -52,6 +52,9 @@ class TagDetections:
         CORNER_APRILTAG (the corrected APRILTAG fallback, `DetectConfig.edge_fallback`).
     edge_gamma: the exponent the edge fit raised grey levels to (`DetectConfig.edge_gamma`, or
         the estimate when that is "auto"; 1.0 for OpenCV's methods).
+    edge_bias_px: (M,) how far outside the true edges the mid-level edges lay, measured from the
+        tag's one-cell border (`edges.border_bias_px`) and removed from the refined corners when
+        `DetectConfig.edge_border_correction` is on; NaN where not measured.
     """
 
     ids: np.ndarray
@@ -66,6 +69,11 @@ class TagDetections:
     corner_method: np.ndarray
     image_shape: tuple[int, int] = field(default=(0, 0))
     edge_gamma: float = 1.0
+    edge_bias_px: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.edge_bias_px is None:
+            self.edge_bias_px = np.full(len(self.ids), np.nan)
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -101,6 +109,7 @@ class TagDetections:
             corner_method=self.corner_method[index],
             image_shape=self.image_shape,
             edge_gamma=self.edge_gamma,
+            edge_bias_px=self.edge_bias_px[index],
         )
 
     def by_id(self) -> dict[int, np.ndarray]:
@@ -339,6 +348,7 @@ def _refine_edges(
             out.edge_residual_px[k] = res.edge_residual_px
             out.edge_sigma_px[k] = res.edge_sigma_px
             out.contrast[k] = res.contrast
+            out.edge_bias_px[k] = res.edge_bias_px
             if np.isfinite(res.polarity):
                 out.inverted[k] = res.polarity < 0
         if config.edge_fallback == "apriltag" and not out.corner_refined[k].all():
