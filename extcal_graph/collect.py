@@ -17,7 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, sample_tag_depth, valid_depth_mask
-from extcal_graph.detect import DetectConfig, TagTracker, detect_charuco_corners, to_grey
+from extcal_graph.detect import (
+    DetectConfig,
+    TagTracker,
+    cells_across,
+    detect_charuco_corners,
+    detection_sigmas_px,
+    to_grey,
+)
 from extcal_graph.errors import ConfigError
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sources.base import CameraStream, Frame
@@ -131,6 +138,7 @@ def collect_camera(
         full_every=cfg.full_search_every if cfg.track else 1,
         intrinsics=intr if distorted else None,
     )
+    n_cells = cells_across(detect_cfg.dictionary)
     kept: list[tuple[float, int, FrameObservation]] = []  # min-heap on quality
     n_read = n_with_tags = 0
     best_n = -1
@@ -170,6 +178,7 @@ def collect_camera(
             corners,
             depth,
             corner_refined=det.corner_refined,
+            corner_sigma_px=detection_sigmas_px(det, n_cells),
             blur_px=blur,
             valid_depth_ratio=ratio,
             chessboard_ids=chess.ids,

@@ -146,3 +146,30 @@ def test_edge_model_is_honest_on_edge_line_corner_noise():
     print(f"\nRMS(error / sigma): {rms}")
     assert 0.7 < rms["edges"] < 1.4, rms
     assert rms["corners"] < rms["edges"], rms  # the per-corner model overstates the sigma
+
+
+def test_detector_sigmas_weight_the_corners_the_detector_trusts():
+    """Half the tags of every view carry 8x the corner noise of the others, and the detector
+    says so (FrameObservation.corner_sigma_px): with noise.detector_sigmas the graph weights
+    them down and the cameras land closer to the truth than with equal weights."""
+    from extcal_graph.sim.observations import ObservationNoise, corner_errors
+
+    err = {False: [], True: []}
+    for seed in range(2):
+        obs, truth = simulate_moving_target(BOARD, ring_rig(4, seed), 40, seed, 0.0)
+        rng = np.random.default_rng(200 + seed)
+        for o in obs:
+            for f in o.frames:
+                sig = np.where((f.ids % 2 == 0)[:, None], 0.8, 0.1) * np.ones((1, 4))
+                for i in range(len(f.ids)):
+                    f.corners_px[i] = f.corners_px[i] + corner_errors(
+                        rng, f.corners_px[i], float(sig[i, 0]), ObservationNoise()
+                    )
+                f.corner_sigma_px = sig
+        for flag in err:
+            res, _ = calibrate_moving(
+                obs, BOARD, MovingConfig(noise=NoiseConfig(detector_sigmas=flag))
+            )
+            for c in res.cameras[1:]:
+                err[flag].append(pose_error(c.world_from_cam, truth.world_from_cam[c.name])[0])
+    assert np.sqrt(np.mean(np.square(err[True]))) < 0.7 * np.sqrt(np.mean(np.square(err[False])))

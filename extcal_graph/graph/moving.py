@@ -23,6 +23,7 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys
@@ -98,6 +99,8 @@ class View:
     chess_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     chess_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # kept, (P, 2)
     sigma_scale: float = 1.0  # per-view shared errors: factor on its rows' sigmas (view_noise)
+    # (M, 4) the detector's corner sigmas relative to DETECTOR_SIGMA_REF_PX (noise.detector_sigmas)
+    corner_rel_sigma: np.ndarray | None = None
 
 
 @dataclass
@@ -276,11 +279,16 @@ def calibrate_moving(
                 good = np.intersect1d(ids, uniq[counts == 1])
                 sel = np.isin(f.depth.tag_ids, good)
                 depth = f.depth.select(sel) if sel.any() else None
+            rel = None
+            if cfg.noise.detector_sigmas and f.corner_sigma_px is not None:
+                known = np.array([int(i) in corners_by_id for i in f.ids], dtype=bool)
+                rel = np.asarray(f.corner_sigma_px, float)[known] / DETECTOR_SIGMA_REF_PX
             views.append(
                 View(
-                    ci, int(fi), k, T, ids, cp, keep, depth, chess_ids=chess_ids, chess_px=chess_px
+                    ci, int(fi), k, T, ids, cp, keep, depth, chess_ids=chess_ids, chess_px=chess_px,
+                    corner_rel_sigma=rel,
                 )
-            )
+            )  # fmt: skip
     timings["view_pnp"] = time.perf_counter() - t_start
 
     # 3. camera graph: relative poses per edge from shared frame sets
@@ -724,15 +732,21 @@ def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
     )
 
 
+# noise.detector_sigmas: a view's edge rows are scaled by their corners' detector sigma over this
+# (per axis, px): an edge-fitted corner of a 6 px cell seen face-on at 0.45 px blur.
+DETECTOR_SIGMA_REF_PX = float(corner_sigma_px(CORNER_EDGES, 6.0, 1.0, 0.45))
+
+
 def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id, length_exponent):
     """(the view's edge rows, its target_from_cam, K) at the current poses."""
     T = target_from_world[v.set_index] @ world_from_cam[v.cam]
     K = cams[v.cam].intrinsics.K
-    return (
-        view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent),
-        T,
-        K,
-    )
+    e = view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent)
+    if v.corner_rel_sigma is not None and len(e.a):
+        # the rows' corners in view_edges' order (tag by tag, kept corners), their mean factor
+        rel = np.concatenate([v.corner_rel_sigma[i][v.corner_keep[i]] for i in range(len(v.ids))])
+        e.scale = e.scale * 0.5 * (rel[e.a] + rel[e.b])
+    return e, T, K
 
 
 def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):

@@ -41,6 +41,9 @@ class NoiseConfig:
     per_camera_corner_sigma: bool = True  # each camera's own corner level, shrunk to the pool
     corner_sigma_prior_dof: float = 18.0  # weight of the pooled level in that shrinkage
     view_errors: bool = True  # moving target: corners of a view share an error (view_noise.py)
+    # moving target, edge model: scale each corner's rows by the detector's sigma of it
+    # (FrameObservation.corner_sigma_px: refined / fallback, cell size, angle, blur)
+    detector_sigmas: bool = False
 
     def __post_init__(self) -> None:
         if self.corner_model not in CORNER_MODELS:

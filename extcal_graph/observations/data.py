@@ -65,6 +65,9 @@ class FrameObservation:
     corners_px: np.ndarray
     depth: DepthSamples = field(default_factory=DepthSamples.empty)
     corner_refined: np.ndarray | None = None  # (M, 4) False: the detector's fallback corner
+    # (M, 4) the detector's per-axis sigma of each corner (detect.corner_sigma_px: refined or
+    # fallback, cell size, viewing angle, blur), px; None when the detections came as input
+    corner_sigma_px: np.ndarray | None = None
     blur_px: float = float("nan")  # median edge blur sigma of the frame's tags (sharpness)
     valid_depth_ratio: float = float("nan")  # share of valid depth around the tags
     chessboard_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
