@@ -62,7 +62,7 @@ class Variant:
 def variants_for(dictionary: str) -> dict[str, Variant]:
     """The detector variants this script can compare, by name."""
     default = DetectConfig(dictionary=dictionary, refinement="edges", inverted="auto")
-    base = replace(default, edge_border_correction=False)  # the edge fit before the border bias
+    base = replace(default, edge_border_correction=False)
     return {
         v.name: v
         for v in (

@@ -18,7 +18,12 @@ from extcal_graph.detect import (
     dictionary_names,
 )
 from extcal_graph.detect.noise import corner_sigma_px, detection_sigmas_px, view_cos_from_quad
-from extcal_graph.detect.tone import INK_TO_PAPER, gamma_from_levels
+from extcal_graph.detect.tone import (
+    BORDER_GAMMAS,
+    INK_TO_PAPER,
+    gamma_from_border,
+    gamma_from_levels,
+)
 from extcal_graph.errors import ConfigError
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
@@ -275,6 +280,16 @@ def test_config_validation():
     assert hash(DetectConfig()) == hash(DetectConfig())
 
 
+def test_gamma_from_border_finds_the_zero_of_the_median_bias():
+    gs = np.asarray(BORDER_GAMMAS)
+    rows = np.stack([0.3 * (gs - 2.1) + e for e in (-0.05, 0.0, 0.02, 0.04, 9.0)])
+    assert gamma_from_border(rows) == pytest.approx(2.1 - 0.02 / 0.3, abs=1e-9)  # the median
+    rows[0, 3] = np.nan  # a tag without every gamma is left out
+    assert gamma_from_border(rows) == pytest.approx(2.1 - 0.03 / 0.3, abs=1e-9)
+    assert np.isnan(gamma_from_border(rows[:0]))  # no tag
+    assert gamma_from_border(rows + 5.0) == 1.0  # no zero on the grid: the nearer end
+
+
 def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
     light = np.linspace(120.0, 230.0, 20)
     for g in (1.0, 1.8, 2.6):
@@ -288,9 +303,14 @@ def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
 
 def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
     """The simulator renders linear light (ink 0.05, paper 0.85) on a pedestal of 12 grey
-    levels: without the pedestal auto finds ~1 and keeps the accuracy; gamma-encoded with 1/2.2
-    it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
+    levels: auto finds ~1 with and without the pedestal (from the border widths; the black and
+    white levels alone read the pedestal as gamma ~1.4) and keeps the accuracy; gamma-encoded
+    with 1/2.2 it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
     auto = DetectConfig(edge_gamma="auto")
+    for image, truth in full_res_views[:2]:
+        det = detect_tags(image, auto)
+        assert abs(det.edge_gamma - 1.0) < 0.1, det.edge_gamma
+        assert _rms(_errors(det, truth)) <= GOAL_RMS_PX
     lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
     no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
     encoded = []

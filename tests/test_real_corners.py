@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,7 +45,7 @@ def measured():
             height=grey.shape[0],
         )
         frames.append((k, f["frame_index"], grey))
-    names = ["edges", "edges-auto", "subpix", "apriltag", "apriltag-0.5"]
+    names = ["edges", "edges-g1", "subpix", "apriltag", "apriltag-0.5"]
     known = m.variants_for(board.spec.dictionary)
     rec = m.measure_frames(frames, crops, board, [known[n] for n in names])
     return m, rec, m.summarise(rec, names), names
@@ -70,16 +71,17 @@ def test_edge_fit_beats_opencv_where_it_refines(measured):
     assert v["apriltag-0.5"]["pooled"]["rms_px"] < 0.7 * v["apriltag"]["pooled"]["rms_px"]
 
 
-def test_auto_gamma_removes_the_outward_bias(measured):
-    """These webcams encode light with gamma ~1.3-3.3: edge_gamma=1 sees the white-on-black
-    tags too large; the gamma estimated from the tags' levels removes most of it."""
+def test_default_removes_the_outward_bias(measured):
+    """These webcams encode light with gamma ~1.5-2.7 (1.1-2.5 from the excerpt's few tags):
+    edge_gamma=1 (the default before Dec 2026) sees the white-on-black tags too large; the
+    default, the gamma estimated per camera from the tags' border widths, removes most of it."""
     _, rec, s, _ = measured
     v = s["variants"]
-    gam = [d["edges-auto"] for d in rec.gamma_by_cam.values()]
-    assert all(1.2 < g < 4.0 for g in gam), gam
-    assert v["edges"]["refined"]["outward_px"] > 0.08
-    assert abs(v["edges-auto"]["refined"]["outward_px"]) < 0.5 * v["edges"]["refined"]["outward_px"]
-    assert v["edges-auto"]["refined"]["rms_px"] < v["edges"]["refined"]["rms_px"]
+    gam = [d["edges"] for d in rec.gamma_by_cam.values()]
+    assert all(1.0 <= g < 4.0 for g in gam) and np.median(gam) > 1.3, gam
+    assert v["edges-g1"]["refined"]["outward_px"] > 0.08
+    assert abs(v["edges"]["refined"]["outward_px"]) < 0.5 * v["edges-g1"]["refined"]["outward_px"]
+    assert v["edges"]["refined"]["rms_px"] < v["edges-g1"]["refined"]["rms_px"]
 
 
 def test_report_and_bad_inputs(measured, tmp_path, capsys):

@@ -67,8 +67,8 @@ class DetectConfig:
     edge_converged_px: float = 0.25
     # Intensities are raised to this power before locating the mid level (linearises a
     # gamma-encoded image; 1.0 = the image is linear in light), or "auto": estimated per camera
-    # (TagTracker) or per image (detect_tags) from the tags' black and white levels (tone.py).
-    edge_gamma: float | str = 1.0
+    # (TagTracker) or per image (detect_tags) from the tags' border widths (tone.py).
+    edge_gamma: float | str = "auto"
     # Measure each tag's edge bias from its one-cell border (edges.border_bias_px: tone curve,
     # sharpening and ink spread shift every edge of that kind alike) and remove it.
     edge_border_correction: bool = False

@@ -316,32 +316,35 @@ def _crossing(
     return np.where(hit[rows, j], x, np.nan)
 
 
-def border_bias_px(
+@dataclass
+class BorderProfiles:
+    """Profiles of one tag across its outer edges through the border-adjacent data cells
+    (`border_profiles`): samples (N, S) at offsets d (S,) px along each profile (> 0 inwards,
+    0 on the given edge), validity, and per profile one cell (cn), the distance to the
+    quiet-zone middle (l_out) and to the far side of the data cell (depth2), px."""
+
+    d: np.ndarray
+    values: np.ndarray
+    valid: np.ndarray
+    cn: np.ndarray
+    l_out: np.ndarray
+    depth2: np.ndarray
+
+
+def border_profiles(
     img: np.ndarray,
     lut: np.ndarray | None,
     corners: np.ndarray,
     n: int,
     cfg: DetectConfig,
     intrinsics: PinholeIntrinsics | None = None,
-    blur_px: float = float("nan"),
-) -> float:
-    """How far the edge fit's mid-level edges lie outside the true ones (px, > 0: the black
-    square seen too large), from the tag's own geometry: its border is exactly one cell wide.
-
-    A blurred edge whose mid level is off (tone curve, sharpening, ink spread) moves every edge
-    between the border colour and the quiet-zone colour by the same b towards the quiet-zone
-    colour: the outer edges outward, the border's inner edges (where a data cell has the
-    quiet-zone colour) inward. Along one profile the border then measures w = cell + 2 b, while
-    the cell implied by the fitted outer square (corners) is cell + 2 b / n, so
-    b = (w - cell') n / (2 (n - 1)). Median over the profiles through such cells; NaN with
-    fewer than MIN_BORDER_PROFILES. Only profiles where the border is at least
-    max(BORDER_MIN_PX, BORDER_MIN_BLURS x blur_px) across count: a thinner (foreshortened)
-    border never reaches its full level. corners: the fitted corners in the image (distorted
-    image with `intrinsics`)."""
+) -> BorderProfiles | None:
+    """Sample `BorderProfiles` of a tag with (4, 2) corners (None if they are not usable):
+    `_BORDER_PROFILES_PER_CELL` per data cell along each edge, over its central part."""
     distorted = intrinsics is not None and not intrinsics.is_rectified
     c_fit = undistort_corners_px(corners, intrinsics) if distorted else corners
     if not np.all(np.isfinite(c_fit)):
-        return float("nan")
+        return None
     h = _homography_square_to(c_fit, float(n))
     canon = np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]])
     k = _BORDER_PROFILES_PER_CELL
@@ -359,8 +362,8 @@ def border_bias_px(
     # Along the straight image line from the quiet-zone middle through the edge point inwards.
     u = pe - p_out
     length = np.linalg.norm(u, axis=-1, keepdims=True)
-    if not np.all(length > 1.0):
-        return float("nan")
+    if not (np.all(np.isfinite(length)) and np.all(length > 1.0)):
+        return None
     u = u / length
     cell_n = np.einsum("epk,epk->ep", p_in1 - pe, u)  # one cell along the profile (px)
     depth2 = np.einsum("epk,epk->ep", p_in2 - pe, u)
@@ -371,8 +374,48 @@ def border_bias_px(
     xs = pe[..., 0:1] + d * u[..., 0:1]
     ys = pe[..., 1:2] + d * u[..., 1:2]
     vals, valid = _sample(img, lut, xs, ys, cfg.edge_interpolation)
-    vals, valid = vals.reshape(-1, len(d)), valid.reshape(-1, len(d))
-    cn, l_out, dep2 = cell_n.reshape(-1), length.reshape(-1), depth2.reshape(-1)
+    return BorderProfiles(
+        d=d,
+        values=vals.reshape(-1, len(d)),
+        valid=valid.reshape(-1, len(d)),
+        cn=cell_n.reshape(-1),
+        l_out=length.reshape(-1),
+        depth2=depth2.reshape(-1),
+    )
+
+
+def border_bias_px(
+    img: np.ndarray,
+    lut: np.ndarray | None,
+    corners: np.ndarray,
+    n: int,
+    cfg: DetectConfig,
+    intrinsics: PinholeIntrinsics | None = None,
+    blur_px: float = float("nan"),
+    own: bool = False,
+    profiles: BorderProfiles | None = None,
+) -> float:
+    """How far the edges of the given corners lie outside the true ones (px, > 0: the black
+    square seen too large), from the tag's own geometry: its border is exactly one cell wide.
+
+    A blurred edge whose mid level is off (tone curve, sharpening, ink spread) moves every edge
+    between the border colour and the quiet-zone colour by the same b towards the quiet-zone
+    colour: the outer edges outward, the border's inner edges (where a data cell has the
+    quiet-zone colour) inward. Along one profile the border then measures w = cell + 2 b, while
+    the cell implied by the fitted outer square (corners) is cell + 2 b / n, so
+    b = (w - cell') n / (2 (n - 1)) (median over the profiles through such cells). The given
+    edges lie x_bar + b outside the true ones, x_bar: the median offset of the mid-level
+    crossings from them (~0 for the edge fit's corners). own: return b, the mid-level
+    crossings' own bias at this `lut` (0 with the right tone curve), instead. Only profiles
+    where the border is at least max(BORDER_MIN_PX, BORDER_MIN_BLURS x blur_px) across count:
+    a thinner (foreshortened) border never reaches its full level. corners: in the image
+    (distorted image with `intrinsics`); profiles: already sampled (`border_profiles` with
+    this `lut`). NaN with fewer than MIN_BORDER_PROFILES."""
+    bp = border_profiles(img, lut, corners, n, cfg, intrinsics) if profiles is None else profiles
+    if bp is None:
+        return float("nan")
+    d, vals, valid = bp.d, bp.values, bp.valid
+    cn, l_out, dep2 = bp.cn, bp.l_out, bp.depth2
 
     def level(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         w = (d[None] >= a[:, None]) & (d[None] <= b[:, None])
@@ -394,8 +437,11 @@ def border_bias_px(
     good = ok & np.isfinite(width)
     if good.sum() < MIN_BORDER_PROFILES:
         return float("nan")
-    # the cell the fitted square implies along the profile is cn
-    return float(np.median((width[good] - cn[good]) * n / (2.0 * (n - 1))))
+    # The mid-level square lies x_bar inside the given one (0 for the edge fit's own corners):
+    # its cell along a profile is cn - 2 x_bar / n, and its edges lie b outside the true ones.
+    x_bar = float(np.median(x_out[good]))
+    b = float(np.median((width[good] - cn[good] + 2.0 * x_bar / n) * n / (2.0 * (n - 1))))
+    return b if own else x_bar + b
 
 
 def gamma_lut(gamma: float) -> np.ndarray | None:

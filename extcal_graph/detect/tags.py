@@ -16,7 +16,12 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig, cells_across
 from extcal_graph.detect.edges import gamma_lut, quad_area, refine_corners_edges
-from extcal_graph.detect.tone import gamma_from_levels, tag_levels
+from extcal_graph.detect.tone import (
+    border_bias_table,
+    gamma_from_border,
+    gamma_from_levels,
+    tag_levels,
+)
 
 # TagDetections.corner_method codes.
 CORNER_OPENCV, CORNER_EDGES, CORNER_APRILTAG = 0, 1, 2
@@ -311,12 +316,28 @@ def detect_tags(
         n_cells = cells_across(config.dictionary)
         gamma = config.edge_gamma if edge_gamma is None else edge_gamma
         if gamma == "auto":
-            # OpenCV's corners are close enough to sample the border and quiet zone levels
-            g = gamma_from_levels(*tag_levels(grey, corners, np.ones(m, dtype=bool), n_cells))
+            g = estimate_gamma(grey, corners, n_cells, config, intrinsics)
             gamma = g if np.isfinite(g) else 1.0
         out.edge_gamma = float(gamma)
         _refine_edges(grey, out, previous, config, intrinsics, float(gamma), n_cells)
     return out
+
+
+def estimate_gamma(
+    grey: np.ndarray,
+    corners_px: np.ndarray,
+    n_cells: int,
+    config: DetectConfig,
+    intrinsics: PinholeIntrinsics | None = None,
+) -> float:
+    """One image's effective gamma from its tags (OpenCV's corners are close enough): where the
+    tags' border widths say the mid level marks the edges (`tone.gamma_from_border`), else from
+    their black and white levels (`tone.gamma_from_levels`); NaN if neither can tell."""
+    g = gamma_from_border(border_bias_table(grey, corners_px, n_cells, config, intrinsics))
+    if np.isfinite(g):
+        return g
+    every = np.ones(len(corners_px), dtype=bool)
+    return gamma_from_levels(*tag_levels(grey, corners_px, every, n_cells))
 
 
 def _refine_edges(
@@ -382,11 +403,13 @@ class TagTracker:
     every `full_every` frames and whenever a tracked tag is lost; ROI searches around the
     previous tags otherwise.
 
-    With `edge_gamma="auto"` the tracker estimates the camera's gamma from the black and white
-    levels of every tag it has seen (`tone`), until GAMMA_SAMPLES edges, then keeps it fixed
-    (`gamma`; NaN before the first estimate, when each frame uses its own)."""
+    With `edge_gamma="auto"` the tracker estimates the camera's gamma from the border widths of
+    the tags it has seen (`tone.gamma_from_border`; from their black and white levels while no
+    border can be measured), until GAMMA_TAGS tags, then keeps it fixed (`gamma`; NaN before the
+    first estimate, when each frame uses its own)."""
 
-    GAMMA_SAMPLES = 400
+    GAMMA_SAMPLES = 400  # edges, for the estimate from black and white levels
+    GAMMA_TAGS = 40  # tags with a measured border, for the estimate from border widths
 
     def __init__(
         self,
@@ -400,6 +423,8 @@ class TagTracker:
         self._previous: TagDetections | None = None
         self._since_full = 0
         self._levels: list[tuple[np.ndarray, np.ndarray]] = []
+        self._border: list[np.ndarray] = []
+        self._gamma_fixed = False
         self.gamma = float("nan") if self.config.edge_gamma == "auto" else self.config.edge_gamma
 
     def detect(self, image: np.ndarray) -> TagDetections:
@@ -422,11 +447,21 @@ class TagTracker:
         return det
 
     def _update_gamma(self, grey: np.ndarray, det: TagDetections) -> None:
-        n = sum(len(d) for d, _ in self._levels)
-        if n >= self.GAMMA_SAMPLES or not len(det):
+        if self._gamma_fixed or not len(det):
             return
         n_cells = cells_across(self.config.dictionary)
-        every = np.ones(len(det), dtype=bool)  # tags of any method: corners within ~0.5 px
+        # tags of any method: corners within ~0.5 px are enough for both estimates
+        table = border_bias_table(grey, det.corners_px, n_cells, self.config, self.intrinsics)
+        self._border.append(table[np.all(np.isfinite(table), axis=1)])
+        rows = np.concatenate(self._border)
+        g = gamma_from_border(rows)
+        if np.isfinite(g):
+            self.gamma = g
+            self._gamma_fixed = len(rows) >= self.GAMMA_TAGS
+            return
+        if sum(len(d) for d, _ in self._levels) >= self.GAMMA_SAMPLES:
+            return
+        every = np.ones(len(det), dtype=bool)
         self._levels.append(tag_levels(grey, det.corners_px, every, n_cells))
         dark = np.concatenate([d for d, _ in self._levels])
         light = np.concatenate([w for _, w in self._levels])

@@ -14,10 +14,14 @@ chessboard saddles (docs/detection.md), so `edge_gamma="auto"` is for such camer
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
-from extcal_graph.detect.edges import quad_area
+from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.detect.config import DetectConfig
+from extcal_graph.detect.edges import border_bias_px, border_profiles, quad_area
 
 # Reflectance of printed black ink relative to the paper (laser / inkjet on white paper ~0.05-0.07;
 # the simulator renders 0.05 / 0.85 = 0.059, which this maps to gamma 1.0).
@@ -68,3 +72,52 @@ def gamma_from_levels(
         return float("nan")
     g = np.log(ink_to_paper) / np.log(dark[ok] / light[ok])
     return float(np.clip(np.median(g), *GAMMA_RANGE))
+
+
+# Gammas at which border_bias_table measures each tag's border bias.
+BORDER_GAMMAS = tuple(float(g) for g in np.arange(1.0, 4.01, 0.25))
+# Fewer tags with a border measurement than this give no estimate (NaN).
+MIN_BORDER_TAGS = 1
+
+
+def border_bias_table(
+    grey: np.ndarray,
+    corners_px: np.ndarray,
+    n_cells: int,
+    config: DetectConfig,
+    intrinsics: PinholeIntrinsics | None = None,
+) -> np.ndarray:
+    """(M, len(BORDER_GAMMAS)) each tag's mid-level bias (`edges.border_bias_px`, own=True, px)
+    with the sampled grey levels raised to each gamma (profiles sampled once); NaN where a
+    tag's border cannot be measured."""
+    out = np.full((len(corners_px), len(BORDER_GAMMAS)), np.nan)
+    for i, c in enumerate(np.asarray(corners_px, dtype=float)):
+        bp = border_profiles(grey, None, c, n_cells, config, intrinsics)
+        if bp is None:
+            continue
+        raw = np.clip(bp.values, 0.0, 255.0) / 255.0  # sampled once, raised to each gamma
+        for j, g in enumerate(BORDER_GAMMAS):
+            bp_g = replace(bp, values=255.0 * raw**g)
+            out[i, j] = border_bias_px(grey, None, c, n_cells, config, own=True, profiles=bp_g)
+    return out
+
+
+def gamma_from_border(table: np.ndarray) -> float:
+    """The gamma at which the tags' border bias vanishes: the zero of the per-gamma median of a
+    `border_bias_table` (linear interpolation), clipped to GAMMA_RANGE; NaN with fewer than
+    MIN_BORDER_TAGS measured tags. With the right tone curve a blurred edge's mid level marks
+    the edge, so every edge, the outer ones and the border's inner ones, is where it should be;
+    a wrong gamma moves them all towards the darker side, which widens the border on one print
+    polarity and narrows it on the other."""
+    t = np.asarray(table, dtype=float).reshape(-1, len(BORDER_GAMMAS))
+    t = t[np.all(np.isfinite(t), axis=1)]
+    if len(t) < MIN_BORDER_TAGS:
+        return float("nan")
+    m = np.median(t, axis=0)
+    gs = np.asarray(BORDER_GAMMAS)
+    if np.all(m > 0) or np.all(m < 0):  # no zero inside the grid: the nearer end
+        g = gs[-1] if abs(m[-1]) < abs(m[0]) else gs[0]
+        return float(np.clip(g, *GAMMA_RANGE))
+    k = int(np.flatnonzero(np.sign(m[:-1]) != np.sign(m[1:]))[0])
+    g = gs[k] + (gs[k + 1] - gs[k]) * m[k] / (m[k] - m[k + 1])
+    return float(np.clip(g, *GAMMA_RANGE))
