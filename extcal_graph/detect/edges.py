@@ -367,7 +367,7 @@ def border_profiles(
     u = u / length
     cell_n = np.einsum("epk,epk->ep", p_in1 - pe, u)  # one cell along the profile (px)
     depth2 = np.einsum("epk,epk->ep", p_in2 - pe, u)
-    step = 0.25
+    step = cfg.edge_profile_step_px
     lo = -float(length.min())
     hi = float(depth2.max())
     d = np.arange(np.floor(lo / step), np.ceil(hi / step) + 1) * step
@@ -414,12 +414,22 @@ def border_bias_px(
     bp = border_profiles(img, lut, corners, n, cfg, intrinsics) if profiles is None else profiles
     if bp is None:
         return float("nan")
-    d, vals, valid = bp.d, bp.values, bp.valid
-    cn, l_out, dep2 = bp.cn, bp.l_out, bp.depth2
+    good, width, x_out = _border_rows(bp, bp.values, n, cfg, blur_px)
+    if good.sum() < MIN_BORDER_PROFILES:
+        return float("nan")
+    x_bar, b = _border_bias(good, width, x_out, bp.cn, n)
+    return b if own else x_bar + b
+
+
+def _border_rows(
+    bp: BorderProfiles, vals: np.ndarray, n: int, cfg: DetectConfig, blur_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per profile (rows of vals (..., N, S)): usable, border width and outer crossing (px)."""
+    d, valid, cn, l_out, dep2 = bp.d, bp.valid, bp.cn, bp.l_out, bp.depth2
 
     def level(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         w = (d[None] >= a[:, None]) & (d[None] <= b[:, None])
-        return np.sum(np.where(w, vals, 0.0), axis=1) / np.maximum(w.sum(axis=1), 1)
+        return np.sum(np.where(w, vals, 0.0), axis=-1) / np.maximum(w.sum(axis=1), 1)
 
     q = 0.3 * cn
     quiet = level(-l_out - q, -l_out + q)  # quiet-zone middle
@@ -430,18 +440,43 @@ def border_bias_px(
     ok &= cn >= max(BORDER_MIN_PX, BORDER_MIN_BLURS * blur_px if np.isfinite(blur_px) else 0.0)
     ok &= np.abs(cell_lv - quiet) <= 0.25 * np.abs(contrast)  # the cell has the quiet colour
     ok &= np.all(valid | (d[None] > dep2[:, None]) | (d[None] < -l_out[:, None]), axis=1)
-    f = np.sign(contrast)[:, None] * (vals - 0.5 * (border + quiet)[:, None])  # > 0: border
-    x_out = _crossing(f, d, -0.5 * cn, 0.5 * cn, rising=True)
-    x_in = _crossing(f, d, 0.5 * cn, 0.5 * (cn + dep2), rising=False)  # the first fall inside
-    width = x_in - x_out
-    good = ok & np.isfinite(width)
-    if good.sum() < MIN_BORDER_PROFILES:
-        return float("nan")
+    f = np.sign(contrast)[..., None] * (vals - 0.5 * (border + quiet)[..., None])  # > 0: border
+    shape = f.shape
+    f2 = f.reshape(-1, shape[-1])
+    reps = f2.shape[0] // len(cn)
+    x_out = _crossing(f2, d, np.tile(-0.5 * cn, reps), np.tile(0.5 * cn, reps), rising=True)
+    x_in = _crossing(
+        f2, d, np.tile(0.5 * cn, reps), np.tile(0.5 * (cn + dep2), reps), rising=False
+    )  # the first fall inside the border
+    width = (x_in - x_out).reshape(shape[:-1])
+    return ok & np.isfinite(width), width, x_out.reshape(shape[:-1])
+
+
+def _border_bias(
+    good: np.ndarray, width: np.ndarray, x_out: np.ndarray, cn: np.ndarray, n: int
+) -> tuple[float, float]:
+    """(x_bar, b) of one set of border profiles (see `border_bias_px`)."""
     # The mid-level square lies x_bar inside the given one (0 for the edge fit's own corners):
     # its cell along a profile is cn - 2 x_bar / n, and its edges lie b outside the true ones.
     x_bar = float(np.median(x_out[good]))
     b = float(np.median((width[good] - cn[good] + 2.0 * x_bar / n) * n / (2.0 * (n - 1))))
-    return b if own else x_bar + b
+    return x_bar, b
+
+
+def border_bias_by_gamma(
+    bp: BorderProfiles, gammas: np.ndarray, n: int, cfg: DetectConfig
+) -> np.ndarray:
+    """(G,) the mid-level crossings' own border bias b (`border_bias_px` with own=True) of
+    profiles sampled without a table, their grey levels raised to each gamma; NaN where too
+    few profiles are usable."""
+    raw = np.clip(bp.values, 0.0, 255.0) / 255.0
+    vals = 255.0 * raw[None] ** np.asarray(gammas, dtype=float)[:, None, None]
+    good, width, x_out = _border_rows(bp, vals, n, cfg, float("nan"))
+    out = np.full(len(gammas), np.nan)
+    for j in range(len(gammas)):
+        if good[j].sum() >= MIN_BORDER_PROFILES:
+            out[j] = _border_bias(good[j], width[j], x_out[j], bp.cn, n)[1]
+    return out
 
 
 def gamma_lut(gamma: float) -> np.ndarray | None:

@@ -323,6 +323,10 @@ def detect_tags(
     return out
 
 
+# detect_tags with edge_gamma="auto" estimates the gamma from this many of the largest tags.
+GAMMA_TAGS_PER_IMAGE = 3
+
+
 def estimate_gamma(
     grey: np.ndarray,
     corners_px: np.ndarray,
@@ -331,9 +335,12 @@ def estimate_gamma(
     intrinsics: PinholeIntrinsics | None = None,
 ) -> float:
     """One image's effective gamma from its tags (OpenCV's corners are close enough): where the
-    tags' border widths say the mid level marks the edges (`tone.gamma_from_border`), else from
-    their black and white levels (`tone.gamma_from_levels`); NaN if neither can tell."""
-    g = gamma_from_border(border_bias_table(grey, corners_px, n_cells, config, intrinsics))
+    GAMMA_TAGS_PER_IMAGE largest tags' border widths say the mid level marks the edges
+    (`tone.gamma_from_border`), else from all tags' black and white levels
+    (`tone.gamma_from_levels`); NaN if neither can tell."""
+    largest = np.argsort([-quad_area(c) for c in corners_px])[:GAMMA_TAGS_PER_IMAGE]
+    table = border_bias_table(grey, corners_px[largest], n_cells, config, intrinsics)
+    g = gamma_from_border(table)
     if np.isfinite(g):
         return g
     every = np.ones(len(corners_px), dtype=bool)
@@ -409,7 +416,7 @@ class TagTracker:
     first estimate, when each frame uses its own)."""
 
     GAMMA_SAMPLES = 400  # edges, for the estimate from black and white levels
-    GAMMA_TAGS = 40  # tags with a measured border, for the estimate from border widths
+    GAMMA_TAGS = 20  # tags with a measured border, for the estimate from border widths
 
     def __init__(
         self,

@@ -14,14 +14,12 @@ chessboard saddles (docs/detection.md), so `edge_gamma="auto"` is for such camer
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import cv2
 import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig
-from extcal_graph.detect.edges import border_bias_px, border_profiles, quad_area
+from extcal_graph.detect.edges import border_bias_by_gamma, border_profiles, quad_area
 
 # Reflectance of printed black ink relative to the paper (laser / inkjet on white paper ~0.05-0.07;
 # the simulator renders 0.05 / 0.85 = 0.059, which this maps to gamma 1.0).
@@ -75,7 +73,7 @@ def gamma_from_levels(
 
 
 # Gammas at which border_bias_table measures each tag's border bias.
-BORDER_GAMMAS = tuple(float(g) for g in np.arange(1.0, 4.01, 0.25))
+BORDER_GAMMAS = tuple(float(g) for g in np.arange(1.0, 4.01, 0.5))
 # Fewer tags with a border measurement than this give no estimate (NaN).
 MIN_BORDER_TAGS = 1
 
@@ -87,18 +85,14 @@ def border_bias_table(
     config: DetectConfig,
     intrinsics: PinholeIntrinsics | None = None,
 ) -> np.ndarray:
-    """(M, len(BORDER_GAMMAS)) each tag's mid-level bias (`edges.border_bias_px`, own=True, px)
+    """(M, len(BORDER_GAMMAS)) each tag's mid-level bias (`edges.border_bias_by_gamma`, px)
     with the sampled grey levels raised to each gamma (profiles sampled once); NaN where a
     tag's border cannot be measured."""
     out = np.full((len(corners_px), len(BORDER_GAMMAS)), np.nan)
     for i, c in enumerate(np.asarray(corners_px, dtype=float)):
         bp = border_profiles(grey, None, c, n_cells, config, intrinsics)
-        if bp is None:
-            continue
-        raw = np.clip(bp.values, 0.0, 255.0) / 255.0  # sampled once, raised to each gamma
-        for j, g in enumerate(BORDER_GAMMAS):
-            bp_g = replace(bp, values=255.0 * raw**g)
-            out[i, j] = border_bias_px(grey, None, c, n_cells, config, own=True, profiles=bp_g)
+        if bp is not None:  # sampled once, raised to each gamma
+            out[i] = border_bias_by_gamma(bp, np.asarray(BORDER_GAMMAS), n_cells, config)
     return out
 
 
