@@ -1,15 +1,20 @@
-"""A camera's effective tone curve (gamma), estimated from the black and white levels of its tags.
+"""A camera's effective tone curve (gamma), estimated from its tags.
 
 Blur mixes light linearly; a camera that encodes light with a power law 1/gamma moves the
 mid-level crossing of a blurred edge towards the dark side (white areas look too large, by a
 fraction of the blur), unless the edge fit raises grey levels to gamma first
-(`DetectConfig.edge_gamma`). Printed ink reflects about INK_TO_PAPER of what the paper does, so
-beside a tag's edges the encoded levels give dark / light = INK_TO_PAPER ** (1 / gamma); the
-median over many edges of a camera is its effective gamma. The model has no black pedestal: an
-affine response (grey = offset + gain * light, e.g. the simulator's offset of 12 grey levels)
-also compresses the levels and reads as gamma ~1.4 although the edge fit needs 1.0 there. On
-real webcams (8-bit output, black near 0) the estimate matches the best gamma measured against
-chessboard saddles (docs/detection.md), so `edge_gamma="auto"` is for such cameras.
+(`DetectConfig.edge_gamma`). Two estimates:
+
+- From the border widths (`gamma_from_border`, used by edge_gamma="auto"): a tag's border is
+  exactly one cell wide, and a wrong gamma moves its outer and inner edges the same way towards
+  the darker side, so the border measured at the mid level is too wide or too narrow
+  (`edges.border_bias_px`). The gamma where that bias vanishes is the camera's. It needs no
+  assumption on the print or a black level: on the simulator (linear light on a pedestal of 12
+  grey levels) it reads 1.0, on the same frames gamma-encoded with 1/2.2 it reads 2.2.
+- From the black and white levels (`gamma_from_levels`, the fallback when no border can be
+  measured: cells under 4 px): printed ink reflects about INK_TO_PAPER of what the paper does,
+  so dark / light = INK_TO_PAPER ** (1 / gamma). A black pedestal or flare also compresses the
+  levels (the simulator's pedestal reads as gamma ~1.4).
 """
 
 from __future__ import annotations
