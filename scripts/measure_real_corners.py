@@ -388,7 +388,7 @@ def measure_frames(
             trackers[cam] = {
                 v.name: TagTracker(v.config, full_every=1, intrinsics=cameras[cam])
                 for v in variants
-                if v.config.edge_gamma == "auto"
+                if v.config.edge_gamma == "auto" and v.config.refinement == "edges"
             }
         measure_view(grey, cameras[cam], board, variants, max_fit_px, rec, cam, idx, trackers[cam])
     rec.gamma_by_cam = {
@@ -512,13 +512,14 @@ def markdown(summary: dict, names: list[str], detail: list[str]) -> str:
             f"{_f(v['refined'].get('rms_minus_ref_px', np.nan))} | "
             f"{_f(v['fallback'].get('rms_minus_ref_px', np.nan))} |"
         )
-    gam = {c: g for c, d in summary.get("gamma_by_cam", {}).items() for g in d.values()}
-    if gam:
-        lines += [
-            "",
-            "edge_gamma estimated per camera (auto): "
-            + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
-        ]
+    for n in names:
+        gam = {c: d[n] for c, d in summary.get("gamma_by_cam", {}).items() if n in d}
+        if gam:
+            lines += [
+                "",
+                f"{n}: edge_gamma estimated per camera (auto): "
+                + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
+            ]
     cams = sorted(summary["variants"][names[0]]["per_camera"])
     lines += [
         "",
