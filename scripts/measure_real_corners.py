@@ -61,15 +61,20 @@ class Variant:
 
 def variants_for(dictionary: str) -> dict[str, Variant]:
     """The detector variants this script can compare, by name."""
-    base = DetectConfig(dictionary=dictionary, refinement="edges", inverted="auto")
+    default = DetectConfig(dictionary=dictionary, refinement="edges", inverted="auto")
+    base = replace(default, edge_border_correction=False)
     return {
         v.name: v
         for v in (
-            Variant("edges", base),
+            Variant("edges", default),
             Variant("edges-dec2026", replace(base, edge_gamma=1.0, edge_fallback="subpix")),
             Variant("edges-g1", replace(base, edge_gamma=1.0)),
             Variant("edges-g2.2", replace(base, edge_gamma=2.2)),
             Variant("edges-auto", replace(base, edge_gamma="auto")),
+            Variant("edges-border", replace(base, edge_gamma=1.0, edge_border_correction=True)),
+            Variant(
+                "edges-auto-border", replace(base, edge_gamma="auto", edge_border_correction=True)
+            ),
             Variant("subpix", replace(base, refinement="subpix")),
             Variant("apriltag", replace(base, refinement="apriltag")),
             Variant("apriltag-0.5", replace(base, refinement="apriltag"), -0.5),
@@ -79,7 +84,8 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
 
 
 def variant(name: str, dictionary: str) -> Variant | None:
-    """A named variant, or "edges-g<gamma>" (the default edge fit at a fixed edge_gamma)."""
+    """A named variant, or "edges-g<gamma>" (the edge fit without the border correction at a
+    fixed edge_gamma)."""
     known = variants_for(dictionary)
     if name in known:
         return known[name]
@@ -88,7 +94,7 @@ def variant(name: str, dictionary: str) -> Variant | None:
             g = float(name[len("edges-g") :])
         except ValueError:
             return None
-        return Variant(name, replace(known["edges"].config, edge_gamma=g))
+        return Variant(name, replace(known["edges-g1"].config, edge_gamma=g))
     return None
 
 
@@ -382,7 +388,7 @@ def measure_frames(
             trackers[cam] = {
                 v.name: TagTracker(v.config, full_every=1, intrinsics=cameras[cam])
                 for v in variants
-                if v.config.edge_gamma == "auto"
+                if v.config.edge_gamma == "auto" and v.config.refinement == "edges"
             }
         measure_view(grey, cameras[cam], board, variants, max_fit_px, rec, cam, idx, trackers[cam])
     rec.gamma_by_cam = {
@@ -506,13 +512,14 @@ def markdown(summary: dict, names: list[str], detail: list[str]) -> str:
             f"{_f(v['refined'].get('rms_minus_ref_px', np.nan))} | "
             f"{_f(v['fallback'].get('rms_minus_ref_px', np.nan))} |"
         )
-    gam = {c: g for c, d in summary.get("gamma_by_cam", {}).items() for g in d.values()}
-    if gam:
-        lines += [
-            "",
-            "edge_gamma estimated per camera (auto): "
-            + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
-        ]
+    for n in names:
+        gam = {c: d[n] for c, d in summary.get("gamma_by_cam", {}).items() if n in d}
+        if gam:
+            lines += [
+                "",
+                f"{n}: edge_gamma estimated per camera (auto): "
+                + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
+            ]
     cams = sorted(summary["variants"][names[0]]["per_camera"])
     lines += [
         "",

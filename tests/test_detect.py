@@ -18,7 +18,12 @@ from extcal_graph.detect import (
     dictionary_names,
 )
 from extcal_graph.detect.noise import corner_sigma_px, detection_sigmas_px, view_cos_from_quad
-from extcal_graph.detect.tone import INK_TO_PAPER, gamma_from_levels
+from extcal_graph.detect.tone import (
+    BORDER_GAMMAS,
+    INK_TO_PAPER,
+    gamma_from_border,
+    gamma_from_levels,
+)
 from extcal_graph.errors import ConfigError
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, default_rig, simulate_session
@@ -275,6 +280,16 @@ def test_config_validation():
     assert hash(DetectConfig()) == hash(DetectConfig())
 
 
+def test_gamma_from_border_finds_the_zero_of_the_median_bias():
+    gs = np.asarray(BORDER_GAMMAS)
+    rows = np.stack([0.3 * (gs - 2.1) + e for e in (-0.05, 0.0, 0.02, 0.04, 9.0)])
+    assert gamma_from_border(rows) == pytest.approx(2.1 - 0.02 / 0.3, abs=1e-9)  # the median
+    rows[0, 3] = np.nan  # a tag without every gamma is left out
+    assert gamma_from_border(rows) == pytest.approx(2.1 - 0.03 / 0.3, abs=1e-9)
+    assert np.isnan(gamma_from_border(rows[:0]))  # no tag
+    assert gamma_from_border(rows + 5.0) == 1.0  # no zero on the grid: the nearer end
+
+
 def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
     light = np.linspace(120.0, 230.0, 20)
     for g in (1.0, 1.8, 2.6):
@@ -288,9 +303,14 @@ def test_gamma_from_levels_inverts_the_ink_to_paper_ratio():
 
 def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
     """The simulator renders linear light (ink 0.05, paper 0.85) on a pedestal of 12 grey
-    levels: without the pedestal auto finds ~1 and keeps the accuracy; gamma-encoded with 1/2.2
-    it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
+    levels: auto finds ~1 with and without the pedestal (from the border widths; the black and
+    white levels alone read the pedestal as gamma ~1.4) and keeps the accuracy; gamma-encoded
+    with 1/2.2 it finds ~2.2 and removes most of the error that edge_gamma=1 leaves."""
     auto = DetectConfig(edge_gamma="auto")
+    for image, truth in full_res_views[:2]:
+        det = detect_tags(image, auto)
+        assert abs(det.edge_gamma - 1.0) < 0.1, det.edge_gamma
+        assert _rms(_errors(det, truth)) <= GOAL_RMS_PX
     lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
     no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
     encoded = []
@@ -309,6 +329,35 @@ def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
     for enc in encoded:
         tracker.detect(enc)
     assert abs(tracker.gamma - 2.2) < 0.35
+
+
+def test_border_correction_removes_the_tone_curve_bias(full_res_views):
+    """Gamma-encoded (1/2.2) images fitted as if linear (edge_gamma=1): every black square is
+    seen too small by a fraction of the blur. The tag's one-cell border measures that bias
+    (edge_bias_px < 0) and removing it takes most of the error away on the face-on tags (the
+    largest of each view; on steep views only part of it: docs/detection.md); on the linear
+    images the measured bias is near 0 and the accuracy stays."""
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
+    no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
+    off = DetectConfig(edge_gamma=1.0, edge_border_correction=False)
+    on = DetectConfig(edge_gamma=1.0, edge_border_correction=True)
+    e_off, e_on, b_enc, b_lin, e_lin = [], [], [], [], []
+    for image, truth in full_res_views[:4]:
+        linear = no_pedestal[image].astype(np.uint8)
+        enc = lut[linear].astype(np.uint8)
+        det = detect_tags(enc, off)
+        e_off.append(_errors(det, truth).reshape(-1, 4)[np.argmax(det.area_px)])
+        det = detect_tags(enc, on)
+        e_on.append(_errors(det, truth).reshape(-1, 4)[np.argmax(det.area_px)])
+        b_enc.append(det.edge_bias_px[det.refined])
+        det = detect_tags(linear, on)
+        e_lin.append(_errors(det, truth))
+        b_lin.append(det.edge_bias_px[det.refined])
+    assert np.nanmedian(np.concatenate(b_enc)) < -0.2
+    assert abs(np.nanmedian(np.concatenate(b_lin))) < 0.03
+    assert _rms(np.concatenate(e_off)) > 0.3
+    assert _rms(np.concatenate(e_on)) < 0.25 * _rms(np.concatenate(e_off))
+    assert _rms(np.concatenate(e_lin)) <= GOAL_RMS_PX
 
 
 def test_corner_sigmas_follow_method_cell_angle_and_blur(full_res_views):
