@@ -187,6 +187,7 @@ def test_map_placement_sigma_from_metadata_default_and_config(tmp_path):
     key = next(iter(meta))
     info = json.loads(meta[key])
     info["tag_sigma_mm"] = "x"
+    info.pop("content_sha256")  # a hand-edited map without our content hash (docs/marker-map.md)
     pq.write_table(table.replace_schema_metadata({key: json.dumps(info)}), tmp_path / "bad.parquet")
     with pytest.raises(InputError) as e:
         load_marker_map(tmp_path / "bad.parquet")
