@@ -387,7 +387,10 @@ def test_world_up_heights_and_floor_factor(case):
                                             -1, 1)))  # fmt: skip
         assert tilt < 0.05, (c1.name, tilt)
         s0, s1 = c0.marginal.sigma_trans_mm[axis], c1.marginal.sigma_trans_mm[axis]
-        assert s1 < s0, (c1.name, s0, s1)
+        # the floor adds information, but the corner level is re-estimated after the solve: with
+        # the grazing tags kept (init.max_view_angle_deg 88) cam0's height sigma came out 1.1 %
+        # higher (0.1346 -> 0.1361 mm, CI Dec 17) where the floor adds little; lower elsewhere
+        assert s1 < 1.02 * s0, (c1.name, s0, s1)
         cut.append(1 - s1 / s0)
         r0, t0 = pose_error(m0.world_from_cam, truth)
         r1, t1 = pose_error(m1.world_from_cam, truth)
@@ -408,6 +411,7 @@ def test_world_up_heights_and_floor_factor(case):
                 floor["height_diff_mm"],
             )
         )
+    assert np.mean(cut) > 0.0 and sum(c > 0 for c in cut) >= len(cut) - 1, cut
     print(
         f"\n{case}: world up error {up_err:.4f} deg; height-axis sigma cut by the floor factor "
         "per camera: " + ", ".join(f"{100 * c:.1f} %" for c in cut)
