@@ -37,7 +37,7 @@ _HELD_SIGMA_MS = 1e-6
 class MotionConfig:
     """target.motion.*: per-camera clock offsets and the target's motion between sync sets."""
 
-    model: str = "interpolate"  # "interpolate": each view at its own exposure time; "none": one pose
+    model: str = "none"  # "interpolate": each view at its own exposure time; "none": one pose
     #                      per set for all its views
     time_offset_sigma_ms: float = 30.0  # prior sigma of a camera's clock offset (mean 0: the
     #                                     recorded times); the reference camera's is held at 0
