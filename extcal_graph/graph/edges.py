@@ -24,6 +24,7 @@ out equal and the model reduces to the per-corner one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -261,11 +262,29 @@ def make_edge_factor(
     units). Static object: keys [pose_key = world_from_cam], points in the world. Moving target
     or static tag: keys [target_key = target_from_world, pose_key], points in the target frame
     (`factors.object_from_cam`)."""
+    return edge_rows_factor(
+        K, rows, sigma, robust_k, pose_keys(pose_key, target_key),
+        lambda values: object_from_cam(values, pose_key, target_key), loss,
+    )  # fmt: skip
+
+
+def edge_rows_factor(
+    K: np.ndarray,
+    rows: LocalEdges,
+    sigma: np.ndarray,
+    robust_k: np.ndarray | float,
+    keys: list[int],
+    camera_pose: Callable,
+    loss: str = "cauchy",
+) -> gtsam.CustomFactor:
+    """The edge-row factor on `keys`: camera_pose(values) gives (the camera pose in the points'
+    frame, a function mapping the (rows, 6) pose Jacobian to one Jacobian per key); used by
+    make_edge_factor and by the target-motion factor (graph/motion.py)."""
     inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
     robustify = cauchy_sqrt if loss == "cauchy" else huber_sqrt
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        C, chain = object_from_cam(values, pose_key, target_key)
+        C, chain = camera_pose(values)
         res, J = edge_rows(C.matrix(), K, rows, H is not None)
         robust, d = robustify(res * inv_sigma, robust_k)
         if H is not None:
@@ -273,7 +292,6 @@ def make_edge_factor(
                 H[i] = Hk
         return robust
 
-    keys = pose_keys(pose_key, target_key)
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), keys, error)
 
 

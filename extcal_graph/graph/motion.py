@@ -26,7 +26,7 @@ import numpy as np
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pixels_and_pose_jacobians
 from extcal_graph.graph import keys
-from extcal_graph.graph.edges import LocalEdges, edge_rows
+from extcal_graph.graph.edges import LocalEdges, edge_rows_factor
 from extcal_graph.graph.factors import huber_sqrt
 
 MODELS = ("none", "interpolate")
@@ -204,18 +204,10 @@ def edge_factor(
     vm: ViewMotion,
 ) -> gtsam.CustomFactor:
     """A view's tag edge rows (graph/edges.py) predicted at its exposure, Huber per row."""
-    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        C, chain = camera_in_target(values, x_key, vm)
-        res, J = edge_rows(C.matrix(), K, rows, H is not None)
-        robust, d = huber_sqrt(res * inv_sigma, huber_k)
-        if H is not None:
-            for i, Hk in enumerate(chain(J * (inv_sigma * d)[:, None])):
-                H[i] = Hk
-        return robust
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), vm.factor_keys(x_key), error)
+    return edge_rows_factor(
+        K, rows, sigma, huber_k, vm.factor_keys(x_key),
+        lambda values: camera_in_target(values, x_key, vm), loss="huber",
+    )  # fmt: skip
 
 
 def point_factor(
