@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
 from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
-from extcal_graph.errors import ConfigError, ExitCode, InputError
+from extcal_graph.errors import ConfigError, ExitCode, InputError, permission_denied
 from extcal_graph.interrupt import StageLog, signals_as_interrupt, signals_deferred
 from extcal_graph.markers import MarkerMap, box_marker_map, check_ids_in_dictionary
 from extcal_graph.output_guard import checked_output_json
@@ -259,6 +259,11 @@ def run_guarded(cfg: DictConfig) -> int:
     except InputError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return int(exc.exit_code)
+    except PermissionError as exc:  # a reader that did not name it: still the user's files
+        if exc.filename is None:
+            raise
+        print(f"error: {permission_denied(exc.filename).message}", file=sys.stderr)
+        return int(ExitCode.INPUT)
 
 
 @hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")

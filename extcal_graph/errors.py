@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shlex
 from enum import IntEnum
 from pathlib import Path
 
@@ -45,3 +47,22 @@ class NoDataError(InputError):
     """Inputs were valid but contain nothing usable (e.g. no tag detections at all)."""
 
     exit_code = ExitCode.NO_DATA
+
+
+def permission_denied(path: str | Path) -> InputError:
+    """The InputError for a file or folder the user running the command may not read: names the
+    outermost folder on the way that cannot be opened (or the file itself) and the fix."""
+    path = Path(path)
+    blocked = path
+    for folder in reversed(path.parents):  # from the root down: the first one we cannot enter
+        if folder.is_dir() and not os.access(folder, os.R_OK | os.X_OK):
+            blocked = folder
+            break
+    what = "folder" if blocked != path or path.is_dir() else "file"
+    flag = "-R u+rX" if what == "folder" else "u+r"
+    return InputError(
+        blocked,
+        f"permission denied: the user running extcal-graph may not open this {what}",
+        f"give that user permission to read it (chmod {flag} {shlex.quote(str(blocked))}), or run "
+        "as its owner",
+    )

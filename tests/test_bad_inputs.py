@@ -933,3 +933,41 @@ def test_every_key_a_message_names_is_accepted_by_the_cli():
                 except Exception as e:  # OmegaConf's key and validation errors alike
                     bad.append(f"{where}: {plus}{key}={value} is refused ({e})")
     assert bad == [], "\n".join(bad)
+
+
+def _without_root_file_access() -> None:
+    """preexec_fn: drop CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH from the bounding set, so that
+    a command started as root obeys file permissions like any user (prctl PR_CAPBSET_DROP)."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+        if libc.prctl(24, cap, 0, 0, 0) != 0:  # PR_CAPBSET_DROP
+            raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP)")
+
+
+@pytest.mark.parametrize("what", ["camera folder", "image"])
+def test_unreadable_camera_folder_or_image_says_permission_denied(session, tmp_path, what):
+    """issue 17 item 8: a camera folder without read permission was a PermissionError traceback
+    (exit 1), an image said "re-export as a complete PNG". The command runs as a subprocess;
+    as root it first drops the capabilities that bypass file permissions (else chmod cannot
+    deny root anything and the test could not fail)."""
+    import os
+    import subprocess
+
+    target = session / "cam1"
+    if what == "image":
+        target = sorted((session / "cam1" / "image").glob("*.png"))[0]
+    os.chmod(target, 0)
+    out = tmp_path / "out" / "result.json"
+    args = [*folder_args(session), f"output.json={out}", f"hydra.run.dir={tmp_path / 'hydra'}"]
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "extcal_graph.cli", *args], capture_output=True, text=True,
+            timeout=300, preexec_fn=_without_root_file_access if os.geteuid() == 0 else None,
+        )  # fmt: skip
+    finally:
+        os.chmod(target, 0o755)
+    assert_user_error(proc.returncode, proc.stderr, out, ExitCode.INPUT, target,
+                      "permission denied", "chmod", "or run as its owner")  # fmt: skip
+    assert "re-export" not in proc.stderr

@@ -25,7 +25,7 @@ import numpy as np
 
 from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
-from extcal_graph.errors import InputError
+from extcal_graph.errors import InputError, permission_denied
 from extcal_graph.sources.base import CameraStream, Frame
 
 logger = logging.getLogger(__name__)
@@ -219,6 +219,8 @@ def read_camera_json(
         ) from None
     except UnicodeDecodeError:
         raise InputError(path, "not a UTF-8 text file", "write camera.json as UTF-8 JSON") from None
+    except PermissionError:
+        raise permission_denied(path) from None
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror})", "check the file") from None
     try:
@@ -259,6 +261,8 @@ def read_frames_csv(path: Path, warn: Warn = _ignore_warning) -> tuple[np.ndarra
             ]
     except UnicodeDecodeError:
         raise InputError(path, "not a UTF-8 text file", fmt_fix) from None
+    except PermissionError:
+        raise permission_denied(path) from None
     except (OSError, csv.Error) as e:
         raise InputError(path, f"cannot be read ({e})", fmt_fix) from None
     if not rows:
@@ -592,6 +596,8 @@ def _load_npy(path: Path, kind: str) -> np.ndarray:
         raise InputError(
             path, "missing file", f"write the {kind} file or remove the frame"
         ) from None
+    except PermissionError:
+        raise permission_denied(path) from None
     except (ValueError, OSError, EOFError) as e:
         problem = _describe_unreadable(path, NPY_SIGNATURE, ".npy")
         if problem.startswith("truncated"):
@@ -612,6 +618,8 @@ def _read_png(path: Path, kind: str) -> np.ndarray:
         data = np.fromfile(path, dtype=np.uint8)
     except FileNotFoundError:
         raise InputError(path, "missing file", fix) from None
+    except PermissionError:
+        raise permission_denied(path) from None
     except OSError as e:
         raise InputError(path, f"cannot be read ({e.strerror})", fix) from None
     if data[: len(PNG_SIGNATURE)].tobytes() != PNG_SIGNATURE:
