@@ -24,7 +24,9 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class CameraSyncReport:
-    """Per camera: frames recorded, used in a match, missing (dropped), present but unmatched."""
+    """Per camera: frames recorded, used in a match, missing in the recording (`dropped`: gaps
+    in its timestamps, frames the camera never wrote; the engine throws none away), present
+    but unmatched."""
 
     name: str
     n_frames: int
@@ -65,8 +67,8 @@ class SyncResult:
         ]
         for r in self.reports.values():
             out.append(
-                f"  {r.name}: {r.n_frames} frames, {r.matched} matched, {r.dropped} dropped, "
-                f"{r.unmatched} unmatched"
+                f"  {r.name}: {r.n_frames} frames, {r.matched} matched, {r.dropped} frames "
+                f"missing in the recording (timestamp gaps), {r.unmatched} unmatched"
             )
         return out
 

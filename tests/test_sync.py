@@ -105,6 +105,9 @@ def test_partial_sets_and_tolerance():
     np.testing.assert_array_equal(full.indices_of("c"), [0, 1, 2, 5, 6, 7, 8, 9])
     assert full.reports["b"].dropped == 2 and full.reports["b"].unmatched == 0
     assert full.reports["c"].matched == 8 and full.reports["c"].unmatched == 2
+    # issue 17 item 14: "2 dropped" read as frames the engine threw away
+    line = next(x for x in full.summary_lines() if x.startswith("  b:"))
+    assert "2 frames missing in the recording" in line and "dropped" not in line, line
     assert len(sync_streams(ts, min_cameras=2)) == 10
     tight = sync_streams(ts, tolerance_ns=5_000_000)
     assert len(tight) == 0 and tight.reports["c"].matched == 0
