@@ -183,3 +183,19 @@ def test_detector_sigmas_weight_the_corners_the_detector_trusts():
             for c in res.cameras[1:]:
                 err[flag].append(pose_error(c.world_from_cam, truth.world_from_cam[c.name])[0])
     assert np.sqrt(np.mean(np.square(err[True]))) < 0.7 * np.sqrt(np.mean(np.square(err[False])))
+
+
+def test_a_moving_solve_logs_its_passes(caplog):
+    """issue 17 item 14: a moving-target run over 1,500 frames was silent for minutes between
+    sync and the cloud: each build -> solve -> re-weight pass logs pass k of n and the time."""
+    obs, _ = simulate_moving_target(BOARD, ring_rig(3, 4), 30, 4)
+    with caplog.at_level("INFO", logger="extcal_graph.progress"):
+        calibrate_moving(obs, BOARD, MovingConfig())
+    lines = [r.getMessage() for r in caplog.records if r.name == "extcal_graph.progress"]
+    passes = [x for x in lines if x.startswith("solving: pass ")]
+    assert len(passes) >= 2, lines
+    n = passes[0].split(" of at most ")[1].split()[0]
+    assert [x.split()[2] for x in passes] == [str(k) for k in range(1, len(passes) + 1)]
+    assert all(f" of at most {n} done (" in x and " s elapsed)" in x for x in passes), passes
+    elapsed = [float(x.rsplit("; ", 1)[1].split()[0]) for x in passes]
+    assert elapsed == sorted(elapsed)

@@ -3,11 +3,14 @@ one build -> solve -> re-weight loop of both targets (`solve_passes`)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import gtsam
+
+log = logging.getLogger("extcal_graph.progress")  # the progress lines of a long solve
 
 
 @dataclass(frozen=True)
@@ -75,20 +78,29 @@ def solve_passes(
     changed, not what the solve would find, so the last solution stands with the new graph
     (its marginals carry the new weights). after_solve(k, values, last) reads the solution,
     re-estimates the weights unless `last`, and says whether another pass is wanted.
-    (graph, values, report) of the last pass; timings accumulates "build" and "solve" (s)."""
+    (graph, values, report) of the last pass; timings accumulates "build" and "solve" (s).
+    Each pass logs a progress line (pass k of at most n, its times, the time elapsed)."""
     graph = values = report = None
     timings = {} if timings is None else timings
     timings.setdefault("build", 0.0)
     timings.setdefault("solve", 0.0)
+    start = time.perf_counter()
     for k in range(n_passes):
         t0 = time.perf_counter()
         graph, initial = build(k)
-        timings["build"] += time.perf_counter() - t0
+        built = time.perf_counter() - t0
+        timings["build"] += built
         if initial is None:
             break
         t0 = time.perf_counter()
         values, report = solve(graph, initial, cfg)
         timings["solve"] += time.perf_counter() - t0
+        log.info(
+            "solving: pass %d of at most %d done (%d factors built in %.1f s, %d iterations in "
+            "%.1f s, %s; %.0f s elapsed)", k + 1, n_passes, graph.size(), built,
+            report.iterations, report.wall_time_s, report.termination,
+            time.perf_counter() - start,
+        )  # fmt: skip
         if not after_solve(k, values, k == n_passes - 1) or k == n_passes - 1:
             break
     return graph, values, report
