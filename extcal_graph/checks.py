@@ -6,6 +6,10 @@
   than STILL_SIGMAS x the camera's solved sigma (Mahalanobis, of the rotation or of the camera
   centre) and by more than STEP_SCATTER x the step's own noise (from the frame-to-frame
   scatter), the camera fails with "the object moved at about frame N".
+- `target_moving` (fails the camera's gates): the target moves between frames (a hand-held
+  board or wand run without target.moving=true): the camera's per-frame PnP poses (frames with
+  >= 2 map tags) fall into MOVING_MIN_PLACES or more places MOVING_MM / MOVING_DEG apart and no
+  place holds half of them; the static solve would keep one place's frames and drop the rest.
 - `identical_cameras` (a warning): two cameras with identical images, or poses equal within
   their noise (one recording copied under two names).
 - `no_valid_depth` (a warning): depth maps were recorded but not one value on the tags was
@@ -38,11 +42,14 @@ STILL_SIGMAS = 3.0  # a step beyond this many solved sigmas fails the camera
 STEP_SCATTER = 5.0  # ...and beyond this many sigmas of the step's own noise (frame scatter)
 MIN_STILL_FRAMES = 4  # frames with the usual tag set needed to test stillness
 IDENTICAL_SIGMAS = 3.0  # two poses closer than this (Mahalanobis, summed covariances)
+MOVING_MM = 50.0  # two frame poses (camera centres in the target's frame) this far apart, or
+MOVING_DEG = 3.0  # this much rotation apart, are two places of the target
+MOVING_MIN_PLACES = 3  # a bumped object takes 2 places; a moving target many
 
 
 @dataclass
 class RunCheck:
-    kind: str  # object_moved | identical_cameras | no_valid_depth
+    kind: str  # object_moved | target_moving | identical_cameras | no_valid_depth
     cameras: list[str]
     message: str
     fails_gate: bool = False
@@ -101,7 +108,9 @@ def run_checks(
         corners_by_id = marker_map.corners_by_id()
         for cam in result.cameras:
             o = obs.get(cam.name)
-            c = _stillness(o, cam, corners_by_id) if o is not None else None
+            if o is None:
+                continue
+            c = _target_moving(o, cam, corners_by_id) or _stillness(o, cam, corners_by_id)
             if c is not None:
                 checks.append(c)
         checks += _identical_cameras(observations, result)
@@ -208,6 +217,48 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
         f"before it (collect.max_frames={frame})"
     )
     return RunCheck("object_moved", [cam.name], msg, True, frame, values)
+
+
+def _target_moving(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCheck | None:
+    """The target takes many places in this camera's frames: a moving target in a static run."""
+    index, poses = [], []
+    for f in o.frames:
+        keep = [i for i, t in enumerate(f.ids) if int(t) in corners_by_id]
+        if len(keep) < 2:  # one tag alone may flip (planar ambiguity): not a place
+            continue
+        obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
+        img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
+        T = _frame_pose(o.intrinsics.K, obj, img)
+        if T is not None:
+            index.append(f.frame_index)
+            poses.append(T)
+    places: list[list[int]] = []  # greedy: a frame joins the first place it is close to
+    for k, T in enumerate(poses):
+        for p in places:
+            R = poses[p[0]]
+            d_mm = 1e3 * float(np.linalg.norm(T[:3, 3] - R[:3, 3]))
+            if d_mm <= MOVING_MM and rotation_angle_deg(R[:3, :3].T @ T[:3, :3]) <= MOVING_DEG:
+                p.append(k)
+                break
+        else:
+            places.append([k])
+    n = len(poses)
+    if len(places) < MOVING_MIN_PLACES or 2 * max(len(p) for p in places) >= n:
+        return None
+    first = [poses[p[0]] for p in places]
+    far_mm = max(1e3 * float(np.linalg.norm(a[:3, 3] - b[:3, 3])) for a in first for b in first)
+    far_deg = max(rotation_angle_deg(a[:3, :3].T @ b[:3, :3]) for a in first for b in first)
+    values = {"places": len(places), "frames_posed": n, "largest_place_frames":
+              max(len(p) for p in places), "max_apart_mm": far_mm, "max_apart_deg": far_deg,
+              "first_frames": [int(index[p[0]]) for p in places][:10]}  # fmt: skip
+    msg = (
+        f"{cam.name}: the target moves between frames: in {n} frames its pose takes "
+        f"{len(places)} places up to {far_mm:.0f} mm / {far_deg:.0f} deg apart (a static object "
+        f"stays in one); the static solve keeps one place and drops the rest. A hand-held board "
+        "or wand: set target.moving=true; a static object: it was moved while recording, "
+        "record again without touching it"
+    )
+    return RunCheck("target_moving", [cam.name], msg, True, None, values)
 
 
 def _core_tags(sets: list[frozenset]) -> frozenset | None:

@@ -971,3 +971,35 @@ def test_unreadable_camera_folder_or_image_says_permission_denied(session, tmp_p
     assert_user_error(proc.returncode, proc.stderr, out, ExitCode.INPUT, target,
                       "permission denied", "chmod", "or run as its owner")  # fmt: skip
     assert "re-export" not in proc.stderr
+
+
+def test_hand_held_board_without_target_moving_says_to_set_it():
+    """issue 17 item 14: a hand-held board calibrated as a static object. On main every camera
+    passed silently (the static solve kept one frame's board place and dropped the others'
+    tags); the run checks (as `cli.run` calls them) now fail each camera that sees the board in
+    many places with the hint to set target.moving=true (tests/test_moving.py: that mode
+    calibrates such recordings)."""
+    from extcal_graph.checks import run_checks
+    from extcal_graph.geometry import pose_error
+    from extcal_graph.pipeline import PipelineConfig, calibrate
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    obs, truth = simulate_moving_target(board, ring_rig(3, 0), 20, 0)
+    run = calibrate(obs, board, PipelineConfig())
+    checks = run_checks(obs, board, run.calibration, run.gates)
+    moving = {c.cameras[0]: c for c in checks if c.kind == "target_moving"}
+    assert set(moving) == {"cam0", "cam1", "cam2"}, [c.message for c in checks]
+    for name, c in moving.items():
+        assert c.fails_gate and "set target.moving=true" in c.message
+        assert c.values["places"] >= 4 and c.values["max_apart_mm"] > 500, c.values
+        assert not run.gates[name].passed and c.message in run.gates[name].failed
+    assert not [c for c in checks if c.kind == "object_moved"]  # one hint, not two
+    # what the static solve made of it: each camera kept its own place of the board, so the
+    # cameras' poses relative to cam0 are metres off (the truth's world is cam0's frame)
+    est = {c.name: c.world_from_cam for c in run.calibration.cameras}
+    for name in ("cam1", "cam2"):
+        rel = np.linalg.inv(est["cam0"]) @ est[name]
+        true_rel = np.linalg.inv(truth.world_from_cam["cam0"]) @ truth.world_from_cam[name]
+        _, trans_m = pose_error(rel, true_rel)
+        assert trans_m > 0.5, (name, trans_m)
