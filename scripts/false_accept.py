@@ -36,6 +36,12 @@ disagree on the distance: wrong intrinsics), and lower max_reprojection_rmse_px 
     python3 -m uv run python scripts/false_accept.py --rigs 200 --json /tmp/fa.json
     python3 -m uv run python scripts/false_accept.py --rigs 10 --rendered --frames 3 -v
     python3 -m uv run python scripts/false_accept.py --rigs 200 --refine-tags-mm 3
+
+In chunks (a long sweep in the background, one fault or seed range per run), then one table:
+
+    FA="nice python3 -m uv run python scripts/false_accept.py --faults moved_tag --rigs 100"
+    $FA --json /tmp/a.json; $FA --first-seed 100 --json /tmp/b.json
+    python3 -m uv run python scripts/false_accept.py --merge /tmp/a.json /tmp/b.json
 """
 
 from __future__ import annotations
@@ -321,6 +327,22 @@ def sweep(faults: Sequence[str], rigs: int, first_seed: int = 0, frames: int = 1
     return rows
 
 
+def merge_chunks(paths: Sequence[str]) -> tuple[list[dict], float]:
+    """The rows of several --json files and their summed wall time; a (fault, seed) in two
+    chunks is refused (it would count twice)."""
+    rows, wall, seen = [], 0.0, set()
+    for path in paths:
+        with open(path) as f:
+            doc = json.load(f)
+        keys = {(r["fault"], r["seed"]) for r in doc["rows"]}
+        if keys & seen:
+            sys.exit(f"{path}: fault/seed {sorted(keys & seen)[0]} is in an earlier chunk too")
+        seen |= keys
+        rows += doc["rows"]
+        wall += float(doc["wall_s"])
+    return rows, wall
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--rigs", type=int, default=200, help="rigs per fault type")
@@ -336,8 +358,15 @@ def main() -> None:
         help="refine tag poses (graph.refine_tag_poses) with this prior sigma",
     )
     ap.add_argument("--json", help="write the summary and every row here")
+    ap.add_argument("--merge", nargs="+", metavar="JSON",
+                    help="no sweep: one summary of these --json files' rows")  # fmt: skip
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
+    if args.merge:
+        rows, wall = merge_chunks(args.merge)
+        print(json.dumps({"summary": summarise(rows), "wall_s": wall, "chunks": args.merge},
+                         indent=2))  # fmt: skip
+        return
     t0 = time.perf_counter()
     rows = sweep(args.faults, args.rigs, args.first_seed, args.frames, args.rendered, args.scale,
                  verbose=args.verbose, tag_prior_mm=args.refine_tags_mm)  # fmt: skip
