@@ -14,9 +14,11 @@ gates.required_trans_mm / gates.required_rot_deg), varied good rigs, one kind pe
 
 A camera counts as *good* when its true error is within half the requirement on every world
 axis; a false reject is a good camera that fails. The table also lists the cameras within the
-requirement, and which gate failed them.
+requirement, which gate failed them, and the sigmas' honesty (RMS of true error / own sigma per
+world axis; all cameras, and those whose own 3 sigma is beyond the requirement).
 
     python3 -m uv run python scripts/false_reject.py --rigs 200 --json /tmp/fr.json
+    python3 -m uv run python scripts/false_reject.py --rigs 200 --kinds far   # 40 far rigs
 """
 
 from __future__ import annotations
@@ -123,6 +125,15 @@ def run_rig(kind: str, seed: int, cfg: PipelineConfig, box: MarkerMap) -> list[d
         else:
             et = float(np.max(np.abs(cmp.errors.trans_err_axes_mm)))
             er = float(np.max(np.abs(cmp.errors.rot_err_axes_deg)))
+            st = np.asarray(cam.marginal.sigma_trans_mm, float)
+            sr = np.asarray(cam.marginal.sigma_rot_deg, float)
+            row.update(
+                # the sigma's honesty: true error / own sigma per world axis
+                z_trans=(np.asarray(cmp.errors.trans_err_axes_mm) / st).tolist(),
+                z_rot=(np.asarray(cmp.errors.rot_err_axes_deg) / sr).tolist(),
+                three_sigma_trans_mm=3 * float(np.max(st)),
+                three_sigma_rot_deg=3 * float(np.max(sr)),
+            )
             row.update(
                 solved=True, max_err_trans_mm=et, max_err_rot_deg=er,
                 good=et <= g.required_trans_mm / 2 and er <= g.required_rot_deg / 2,
@@ -142,6 +153,7 @@ def _gate_of(reason: str) -> str:
 
 
 def summarise(rows: list[dict]) -> dict:
+    g = PipelineConfig().gates
     out = {}
     for kind in [*dict.fromkeys(r["kind"] for r in rows), "all"]:
         rs = [r for r in rows if kind in ("all", r["kind"])]
@@ -161,16 +173,39 @@ def summarise(rows: list[dict]) -> dict:
                 r["passed"] and not r["within"] for r in rs if r["solved"]
             ),
             "rejected_by": dict(collections.Counter(_gate_of(r["reasons"][0]) for r in rejected)),
+            **honesty(rs, g),
         }
     return out
 
 
-def sweep(rigs: int, first_seed: int = 0, verbose: bool = False) -> list[dict]:
+def _rms_z(rows: list[dict]) -> dict:
+    if not rows:
+        return {"cameras": 0}
+    zt = np.array([r["z_trans"] for r in rows])
+    zr = np.array([r["z_rot"] for r in rows])
+    return {"cameras": len(rows), "rms_z_trans_xyz": np.sqrt((zt**2).mean(0)).round(3).tolist(),
+            "rms_z_rot_xyz": np.sqrt((zr**2).mean(0)).round(3).tolist(),
+            "share_axes_beyond_3": float(np.mean(np.abs(np.c_[zt, zr]) > 3))}  # fmt: skip
+
+
+def honesty(rows: list[dict], g) -> dict:
+    """Is the sigma honest (RMS of true error / own sigma ~1)? All solved cameras, and those
+    whose own 3 sigma is beyond the requirement (the ones the 3-sigma rule refuses)."""
+    solved = [r for r in rows if r["solved"]]
+    over = [r for r in solved if r["three_sigma_trans_mm"] > g.required_trans_mm
+            or r["three_sigma_rot_deg"] > g.required_rot_deg]  # fmt: skip
+    return {"honesty_all": _rms_z(solved), "honesty_3_sigma_over_requirement": _rms_z(over)}
+
+
+def sweep(rigs: int, first_seed: int = 0, verbose: bool = False,
+          kinds: tuple[str, ...] = KINDS) -> list[dict]:  # fmt: skip
     box = box_marker_map()
     cfg = PipelineConfig()
     rows = []
     for seed in range(first_seed, first_seed + rigs):
         kind = KINDS[seed % len(KINDS)]
+        if kind not in kinds:
+            continue
         new = run_rig(kind, seed, cfg, box)
         rows += new
         if verbose:
@@ -183,11 +218,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--rigs", type=int, default=200)
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS,
+                    help="only the seeds of these kinds (seed %% 5)")  # fmt: skip
     ap.add_argument("--json", help="write the summary and every row here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    rows = sweep(args.rigs, args.first_seed, args.verbose)
+    rows = sweep(args.rigs, args.first_seed, args.verbose, tuple(args.kinds))
     summary = {"summary": summarise(rows), "wall_s": time.perf_counter() - t0, "args": vars(args)}
     print(json.dumps(summary, indent=2))
     if args.json:

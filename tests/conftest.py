@@ -24,17 +24,46 @@ SLOW_MODULES = {
     "test_ground.py",  # rendered sessions with floor
     "test_interrupt.py",  # signals to running commands
     "test_legacy_cli.py",
+    "test_legacy_json.py",  # both commands end to end (module fixtures of ~15 s each)
     "test_moving.py",  # moving-target graphs over many frames
     "test_moving_ground.py",
     "test_reliability.py",  # fault sweeps
     "test_report.py",  # HTML report, headless browser
     "test_source_svo2.py",  # SVO2 files + stereo matching
     "test_tagslam_calibration.py",  # the real 8-camera data set, calibrated
+    "test_tagslam_data.py",  # the real 8-camera bags, read (a shared fixture of ~2 s)
 }
-# single slow tests of otherwise fast modules, "file.py::test_name" (measured with --durations)
+# single slow tests of otherwise fast modules, "file.py::test_name" (measured with --durations:
+# above ~1.5 s of CPU each; parametrized tests by their name, all cases)
 SLOW_TESTS = {
     "test_bad_inputs.py::test_the_unmodified_session_calibrates",
     "test_bad_inputs.py::test_frames_csv_gap_is_a_warning_and_the_run_goes_on",
+    "test_bad_inputs.py::test_second_run_into_one_folder_owns_its_figures",
+    "test_bad_inputs.py::test_one_camera_without_detections_fails_its_gate_the_other_passes",
+    "test_bad_inputs.py::test_object_bumped_mid_recording_fails_with_the_frame",
+    "test_bad_inputs.py::test_sigint_during_the_report_lists_the_report",
+    "test_bad_inputs.py::test_every_key_a_message_names_is_accepted_by_the_cli",
+    "test_bad_inputs.py::test_a_still_object_passes_the_stillness_check",
+    "test_bad_inputs.py::test_the_maps_dictionary_is_used_unless_the_user_sets_one",
+    "test_bad_inputs.py::test_tags_from_another_dictionary",
+    "test_bad_inputs.py::test_cameras_that_are_copies_of_one_recording_are_a_warning",
+    "test_bad_inputs.py::test_depth_without_one_valid_value_is_a_warning",
+    "test_bad_inputs.py::test_unreadable_camera_folder_or_image_says_permission_denied",
+    "test_bad_inputs.py::test_no_camera_with_depth_skips_the_cloud_and_says_so",
+    "test_consider.py::test_tag_placement_errors_are_covered_by_the_map_consider",
+    "test_consider.py::test_intrinsics_errors_of_the_stated_size_are_covered",
+    "test_consider.py::test_moving_target_consider_matches_a_re_solve_and_reaches_the_other_cameras",
+    "test_detect.py::test_edges_meet_goal_and_beat_subpix_on_default_rig",
+    "test_detect.py::test_lens_distortion_handled_with_intrinsics",
+    "test_folds.py::test_folds_expose_a_sigma_that_ignores_per_view_errors",
+    "test_folds.py::test_folds_agree_with_an_honest_sigma",
+    "test_motion.py::test_sim_offsets_recovered_and_without_the_model_worse",
+    "test_priors.py::test_moving_depth_poor_cameras_keep_their_scale_at_the_prior",
+    "test_sim_realism.py::test_streams_carry_stated_intrinsics_truth_the_drawn_ones",
+    "test_source_video.py::test_caliscope_calibration_agrees_with_caliscope",
+    "test_tools.py::test_map_board_errors_write_nothing",
+    "test_tools.py::test_map_usage",
+    "test_tools.py::test_sim_usage_and_bad_arguments",
     "test_edges.py::test_edge_model_is_more_accurate_and_honest_on_line_structured_corner_errors",
     "test_edges.py::test_our_detector_on_rendered_frames_has_the_edge_line_structure",
     "test_edges.py::test_simulated_edge_errors_are_the_line_parameters_the_graph_reads",
