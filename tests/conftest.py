@@ -14,7 +14,8 @@ import pytest
 from extcal_graph.markers import MarkerMap, box_marker_map
 
 # Marked `slow` here, in one place (besides @pytest.mark.slow in the files): modules whose
-# fixtures render whole sessions, run the command end to end, or sweep many simulated rigs.
+# fixtures render whole sessions, run the command end to end, or sweep many simulated rigs;
+# single tests; tests using a slow fixture.
 # `pytest -m "not slow"` must stay under 60 s wall on 2 cores (README, Development).
 SLOW_MODULES = {
     "test_accuracy_sim.py",  # 12 rendered 4-camera rigs
@@ -64,6 +65,29 @@ SLOW_TESTS = {
     "test_tools.py::test_map_board_errors_write_nothing",
     "test_tools.py::test_map_usage",
     "test_tools.py::test_sim_usage_and_bad_arguments",
+    "test_bad_inputs.py::test_detections_bag_corners_image_values",
+    "test_bad_inputs.py::test_depth_in_millimetres",
+    "test_bad_inputs.py::test_truncated_png_fails_mid_run_naming_the_file",
+    "test_bad_inputs.py::test_unknown_dictionary_is_a_usage_error",
+    "test_bad_inputs.py::test_bad_intrinsics",
+    "test_bad_inputs.py::test_recording_with_zero_detections",
+    "test_bad_inputs.py::test_output_json_under_a_regular_file",
+    "test_bad_inputs.py::test_false_accept_sweep_flags_the_new_faults",
+    "test_bad_inputs.py::test_ros2_image_labelled_rgb8_holding_mono8_data",
+    "test_bad_inputs.py::test_detections_parquet_with_zero_rows",
+    "test_bad_inputs.py::test_camera_json_implausible_sizes_name_the_right_key",
+    "test_bad_inputs.py::test_ros2_bag_camera_without_its_image_topic",
+    "test_bad_inputs.py::test_parquet_wrong_column_type",
+    "test_consider.py::test_fixed_treatment_and_unstated_sigma_add_nothing",
+    "test_markers.py::test_single_bit_flips_of_a_saved_map_never_load_changed_values",
+    "test_noise.py::test_core_only_mean_square_corrects_for_the_absorbed_parameters",
+    "test_noise.py::test_a_noisier_camera_gets_its_own_larger_level_in_the_graph",
+    "test_priors.py::test_moving_pixel_level_recovers_the_simulated_corner_noise",
+    "test_priors.py::test_static_depth_poor_cameras_keep_their_scale_at_the_prior",
+    "test_properties.py::test_composition_inversion_and_point_transforms",
+    "test_source_video.py::test_one_video_calibrates_through_the_command",
+    "test_source_video.py::test_sim_videos_calibrate_to_the_truth",
+    "test_tools.py::test_map_board_charuco_and_png",
     "test_edges.py::test_edge_model_is_more_accurate_and_honest_on_line_structured_corner_errors",
     "test_edges.py::test_our_detector_on_rendered_frames_has_the_edge_line_structure",
     "test_edges.py::test_simulated_edge_errors_are_the_line_parameters_the_graph_reads",
@@ -77,6 +101,14 @@ SLOW_TESTS = {
 }
 
 
+# fixtures that render or measure for seconds: every test that uses one is slow
+SLOW_FIXTURES = {
+    "full_res_views",  # test_detect.py: rendered 1080p views of the box
+    "real_session",  # test_sim_realism.py: a rendered session with the realistic chain
+    "measured",  # test_real_corners.py: the real-corner measurement script
+}
+
+
 def pytest_collection_modifyitems(config, items):
     modules, names = set(), set()
     for item in items:
@@ -84,7 +116,8 @@ def pytest_collection_modifyitems(config, items):
         name = f"{module}::{item.originalname}"
         modules.add(module)
         names.add(name)
-        if module in SLOW_MODULES or name in SLOW_TESTS:
+        uses = set(getattr(item, "fixturenames", ()))
+        if module in SLOW_MODULES or name in SLOW_TESTS or uses & SLOW_FIXTURES:
             item.add_marker(pytest.mark.slow)
     # a renamed test must not leave the fast subset silently (only checked for full modules)
     whole_modules = not any("::" in str(a) for a in config.args)
