@@ -146,6 +146,7 @@ def run_rig(kind: str, seed: int, cfg: PipelineConfig, box: MarkerMap) -> list[d
 def _gate_of(reason: str) -> str:
     for key, name in (("two poses fit", "ambiguity"), ("corners alone", "one plane, corners"),
                       ("3-sigma", "requirement"), ("residuals", "residual ratio"),
+                      ("the camera's other tags", "tag ratio"),
                       ("depth_scale", "depth scale"), ("depth_rmse", "depth RMSE")):  # fmt: skip
         if key in reason:
             return name
