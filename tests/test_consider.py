@@ -124,6 +124,51 @@ def test_consider_term_matches_the_finite_difference_of_a_re_solve(which):
     assert res.cameras[0].consider.covariance_intrinsics is None
 
 
+def _floor_adders(rig, cams, height_sigma_m=5e-4, tilt_sigma_rad=2e-4):
+    """Floor factors of `cams` from the rig's true floor (fits as exact as a large floor gives)."""
+    from extcal_graph.floor import FloorFit, expected_floor_cam, tangent_basis
+    from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
+
+    cov = np.diag([tilt_sigma_rad**2, tilt_sigma_rad**2, height_sigma_m**2])
+    fits = {}
+    for ci in cams:
+        n, h = expected_floor_cam(rig.cameras[ci].world_from_cam, rig.floor_normal_world,
+                                  rig.floor_offset_m)  # fmt: skip
+        fits[ci] = FloorFit(n, h, tangent_basis(n), cov, cov, (0.0, 0.0), 10_000, 10_000, 0.005,
+                            (1.0, 1.0))  # fmt: skip
+    return floor_factor_adders(fits, FloorPlane(rig.floor_normal_world, rig.floor_offset_m))
+
+
+def test_consider_re_solves_hold_the_floor_factors():
+    """With floor factors in the graph (ground.auto_align), the consider part of a focal sigma
+    is the pose change of a re-solve that holds the floor too; the floor changes it (it pins
+    the camera's height and tilt), so a re-solve without it would be wrong."""
+    cfg = CalibrationConfig(noise=NoiseConfig(estimate_from_residuals=False))
+    rig = default_rig(MAP, 3, 7)
+    base = simulate_observations(MAP, rig, 5, ObservationNoise(), 7)
+    floor = _floor_adders(rig, range(3))
+    step = 0.0005 * base[1].intrinsics.fx  # small: the re-solve is linear in it
+    obs = list(base)
+    _with_intrinsics(obs, 1, sigma=IntrinsicsSigma(step, 0, 0, 0, "t"))
+    res = calibrate_observations(obs, MAP, cfg, extra_factors=floor)
+    moved = list(base)
+    _with_intrinsics(moved, 1, fx=step)
+    res2 = calibrate_observations(moved, MAP, cfg, extra_factors=floor)
+    no_floor = calibrate_observations(obs, MAP, cfg)
+    T0, T1 = res.cameras[1].world_from_cam, res2.cameras[1].world_from_cam
+    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))  # body frame [w, v]
+    with_floor = np.sqrt(np.diag(res.cameras[1].consider.covariance_intrinsics))
+    without = np.sqrt(np.diag(no_floor.cameras[1].consider.covariance_intrinsics))
+    # one parameter: the part is s s^T, so its diagonal's roots are |shift|
+    err_with = np.linalg.norm(with_floor - np.abs(xi)) / np.linalg.norm(xi)
+    err_without = np.linalg.norm(without - np.abs(xi)) / np.linalg.norm(xi)
+    print(f"consider part against the re-solve with the floor: {err_with:.1%} off (floor in the "
+          f"re-solves), {err_without:.1%} off (floor left out)")  # fmt: skip
+    assert np.linalg.norm(xi[3:]) > 3e-4  # the move is measurable (> 0.3 mm)
+    assert err_with < 0.1
+    assert err_without > 0.2  # the floor changes what the focal error does
+
+
 def test_fixed_treatment_and_unstated_sigma_add_nothing():
     rig = default_rig(MAP, 3, 2)
     obs = simulate_observations(MAP, rig, 5, ObservationNoise(), 2)

@@ -270,8 +270,10 @@ def calibrate_observations(
     if problem is not None and marginals:
 
         def measurement_factors(who, intr, c, d, poses=world_from_cam, hk=(hk_c, hk_d, hk_e)):
+            # with the floor factors: the floor constrains what an intrinsics error does
             sub = build_graph(intr, {ci: poses[ci] for ci in who}, c, d, hk[0], hk[1], cfg.graph,
-                              edges=edges, edge_robust_k=hk[2])  # fmt: skip
+                              extra_factors=extra_factors, edges=edges,
+                              edge_robust_k=hk[2])  # fmt: skip
             return sub.graph, at_solution(sub.initial, values)
 
         # refined tags carry their own prior: no map consider on top

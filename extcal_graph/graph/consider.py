@@ -10,8 +10,9 @@ d(estimate)/dp at the optimum. The graph's measurement factors are rebuilt with 
 
 and the pose covariance grows by sum_p (S_p s_p)(S_p s_p)^T (independent parameters). A
 single Gauss-Newton step was tried first: on the simulator it disagreed with the re-solve by
-10 % (fx) to several times (cx), so the re-solve it is. Extra factors (ground) are not in the
-rebuilt graph.
+10 % (fx) to several times (cx), so the re-solve it is. The rebuilt graph holds the floor
+factors (`extra_factors`) too: the floor pins a camera's height and tilt, which changes what an
+intrinsics error does to it.
 docs/method.md ("Error budget") and docs/accuracy.md give the figures.
 """
 
