@@ -62,11 +62,12 @@ def load_detections(cfg: DictConfig) -> list:
     )
 
 
-def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
-    """The configured source's camera streams and what to record about the inputs."""
+def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict, MarkerMap]:
+    """The configured source's camera streams, what to record about the inputs and the marker
+    map as the source states it (source=sim: with its realism preset's tag placement sigma)."""
     kind = cfg.source.kind
     if kind == "sim":
-        from extcal_graph.sim.realism import REALISM_CHOICES, realism_preset
+        from extcal_graph.sim.realism import REALISM_CHOICES, realism_preset, stated_marker_map
         from extcal_graph.sim.rig import default_rig
         from extcal_graph.sim.session import SimConfig, simulate_session
 
@@ -93,14 +94,14 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
             "cameras": int(cfg.source.cameras),
             "realism": name,
         }
-        return session.streams, inputs
+        return session.streams, inputs, stated_marker_map(marker_map, sim_cfg.realism)
     from extcal_graph.sources.discover import open_source
 
     path = _source_path(cfg)
     options = {
         k: v for k, v in OmegaConf.to_container(cfg.source).items() if k not in ("kind", "path")
     }
-    return open_source(kind, path, **options), {"source": kind, "path": str(path)}
+    return open_source(kind, path, **options), {"source": kind, "path": str(path)}, marker_map
 
 
 def _source_path(cfg: DictConfig) -> str | list[str]:
@@ -191,7 +192,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
                      f"{len(observations)} cameras solved")  # fmt: skip
     else:  # image streams -> sync / detect / depth sampling -> the observations layer
         stages.begin("opening the recording", "recording opened")
-        streams, inputs = open_streams(cfg, marker_map)
+        streams, inputs, marker_map = open_streams(cfg, marker_map)
         stages.begin(f"reading, detecting and solving ({len(streams)} cameras)",
                      f"{len(streams)} cameras read, detected and solved")  # fmt: skip
         totals = stream_totals(streams, pcfg.collect.max_frames)

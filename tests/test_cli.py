@@ -31,23 +31,32 @@ def sim_run(tmp_path_factory, run_cli):
     return proc, out
 
 
-def test_default_realistic_run_passes_with_errors_inside_its_sigmas(tmp_path, run_cli, box_map):
+def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, box_map):
     """The default run's rig (`sim.realism=real`): true intrinsics and tags off the stated
-    ones, a webcam-like image chain. A good rig passes its gates and every camera lies within
-    3 x its reported sigma of the truth (measured at this commit: 3.9-5.6 mm against sigma
-    norms of 2.3-3.6 mm; the graph does not yet carry the intrinsics' uncertainty, issue 15)."""
+    ones, a webcam-like image chain; the streams state the preset's intrinsics sigma (0.2 % /
+    1 px), which the graph considers. Every camera lies within 3 x its reported sigma of the
+    truth, and a camera the gates refuse is refused only by the precision requirement (its
+    honest 3-sigma is beyond 9 mm): measured on this rig (seed 4): errors 3.9-5.6 mm, largest
+    per-axis sigma 2.5-3.9 mm, cam1 passes, cam0 and cam2 fail at 9.1 / 11.8 mm 3-sigma."""
     out = tmp_path / "result.json"
     args = ("source.cameras=3", "source.frames=3", "source.seed=4", "output.html=false")
     proc = run_cli(tmp_path, *args, f"output.json={out}")
-    assert proc.code == 0, proc.err[-3000:]
     doc = json.loads(out.read_text())
-    assert doc["inputs"]["realism"] == "real" and doc["all_passed"] is True
+    assert proc.code == (0 if doc["all_passed"] else 3), proc.err[-3000:]
+    assert doc["inputs"]["realism"] == "real"
     rig = default_rig(box_map, 3, 4)  # the poses do not depend on the realism
+    n_passed = 0
     for name, cam in doc["cameras"].items():
+        assert cam["error_budget"]["intrinsics"]["treatment"] == "considered"
+        assert cam["error_budget"]["intrinsics"]["sigma_px"]["origin"] == "sim"
         rot, trans = pose_error(np.array(cam["world_from_cam"]), rig.camera(name).world_from_cam)
         sigma_mm = float(np.linalg.norm(cam["sigma_trans_mm"]))
         assert trans * 1e3 < 3.0 * sigma_mm, (name, trans * 1e3, sigma_mm)
         assert trans > 5e-4  # not the exact rig: 0.5 mm is below every realistic error here
+        for reason in cam["gates"]["failed"]:
+            assert "mm required" in reason, (name, reason)
+        n_passed += cam["gates"]["passed"]
+    assert n_passed >= 1
 
 
 def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
@@ -136,6 +145,7 @@ def test_multirun_with_the_joblib_launcher(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "extcal_graph.cli", "-m", "hydra/launcher=joblib",
          "hydra.launcher.n_jobs=2", "source.seed=0,1", "source.cameras=2", "source.frames=2",
+         "sim.realism=ideal",
          "output.html=false", "output.cloud=false", f"hydra.sweep.dir={tmp_path / 'mr'}"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300,
     )  # fmt: skip

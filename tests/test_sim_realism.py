@@ -26,6 +26,8 @@ from extcal_graph.sim.realism import (
     REAL,
     perturbed_marker_map,
     realism_preset,
+    stated_intrinsics_sigma,
+    stated_marker_map,
     true_intrinsics,
 )
 
@@ -206,25 +208,57 @@ def test_graph_is_honest_under_the_real_detector_levels():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15 items 1b/3 (h/budget): the graph takes intrinsics and tag placement as "
-    "exact; measured over 30 rigs: NEES 24.6, 3-sigma coverage 89.6 %",
-)
 def test_real_preset_sigmas_cover_the_errors():
     """Issue 15's criteria on the full `real` preset (true intrinsics 0.2 % / 1 px off the
-    stated ones, tags 0.5 mm / 0.1 deg off the map, REAL_NOISE): 3-sigma coverage >= 97 % of
-    camera-axes and NEES mean in [4.2, 9]."""
-    zs = []
+    stated ones, tags 0.5 mm / 0.1 deg off the map, REAL_NOISE), the observations stating the
+    sigma the intrinsics were drawn with (considered by default): 3-sigma coverage >= 97 % of
+    camera-axes, NEES mean in [4.2, 9], per axis the RMS sigma at most 3x the RMS error. Before
+    the simulator stated its sigma: coverage 89.6 %, NEES 24.6; measured now over these 30 rigs:
+    see the print (docs/accuracy.md has the 50-rig figures)."""
+    zs, sig = [], []
     for seed in range(30):
         rig = default_rig(MAP, 4, seed)
         obs = simulate_observations(MAP, rig, 10, REAL_NOISE, seed, REAL)
         res = calibrate_observations(obs, MAP, CalibrationConfig())
         t, r = normalised_errors(res.cameras, lambda n, rig=rig: rig.camera(n).world_from_cam)
         zs.append(np.hstack([t, r]))
-    z = np.concatenate(zs)
-    assert np.mean(np.abs(z) <= 3.0) >= 0.97
-    assert 4.2 <= np.mean(np.sum(z**2, axis=1)) <= 9.0
+        for c in res.cameras:
+            assert c.consider.intrinsics_treatment == "considered"
+            sig.append(np.r_[c.marginal.sigma_trans_mm, c.marginal.sigma_rot_deg])
+    z, sig = np.concatenate(zs), np.asarray(sig)
+    coverage = float(np.mean(np.abs(z) <= 3.0))
+    nees = float(np.mean(np.sum(z**2, axis=1)))
+    ratio = np.sqrt(np.mean(sig**2, axis=0)) / np.sqrt(np.mean((z * sig) ** 2, axis=0))
+    print(f"\nreal preset, {len(z)} cameras: 3-sigma coverage {coverage:.1%}, NEES {nees:.2f}, "
+          f"RMS sigma / RMS error per axis {np.round(ratio, 2)}")  # fmt: skip
+    assert coverage >= 0.97
+    assert 4.2 <= nees <= 9.0
+    assert np.all(ratio <= 3.0)
+
+
+def test_sim_states_the_sigma_its_preset_draws_with(box):
+    """source=sim: the streams and the fast observations state the preset's intrinsics sigma
+    (origin `sim`) and the map its tag sigma; `ideal` states exact intrinsics and the map."""
+    stated = zed2i_1080p()
+    s = stated_intrinsics_sigma(stated, REAL)
+    assert (s.fx_px, s.fy_px) == (
+        REAL.focal_sigma_rel * stated.fx,
+        REAL.focal_sigma_rel * stated.fy,
+    )
+    assert (s.cx_px, s.cy_px, s.origin) == (REAL.principal_sigma_px, REAL.principal_sigma_px, "sim")
+    assert stated_intrinsics_sigma(stated, IDEAL) is None
+    rig = default_rig(box, 2, 1, intrinsics=HALF)
+    for realism, want in ((REAL, stated_intrinsics_sigma(HALF, REAL)), (IDEAL, None)):
+        lazy = simulate_session(box, rig, SimConfig(n_frames=1, seed=1, lazy=True, realism=realism))
+        held = simulate_session(box, rig, SimConfig(n_frames=1, seed=1, realism=realism))
+        obs = simulate_observations(box, rig, 1, REAL_NOISE, 1, realism)
+        for st in [*lazy.streams, *held.streams]:
+            assert st.intrinsics_sigma == want
+        assert [o.intrinsics_sigma for o in obs] == [want, want]
+    m = stated_marker_map(box, REAL)
+    assert (m.tag_sigma_mm, m.tag_sigma_deg) == (REAL.tag_sigma_trans_mm, REAL.tag_sigma_rot_deg)
+    assert m.corners_by_id().keys() == box.corners_by_id().keys()
+    assert stated_marker_map(box, IDEAL) is box
 
 
 def test_moving_target_projects_through_the_true_intrinsics():

@@ -19,7 +19,7 @@ from extcal_graph.geometry import (
 )
 from extcal_graph.markers import MarkerFace, MarkerMap, tag_corners_on_face, tag_normal
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
-from extcal_graph.sim.realism import IDEAL, Realism, true_camera
+from extcal_graph.sim.realism import IDEAL, Realism, stated_intrinsics_sigma, true_camera
 from extcal_graph.sim.rig import RigSpec, SimCamera, camera_looking_at
 
 
@@ -96,7 +96,8 @@ def simulate_moving_target(
     tags, facing the camera and inside the image. A planar map whose printed side is not +z
     (OpenCV boards: -z) is turned so that its printed side takes the place of +z. realism
     (sim/realism.py): the cameras project through their true intrinsics (REAL: drawn as for
-    the rendered session) while the observations carry the stated ones.
+    the rendered session) while the observations carry the stated ones and the sigma they were
+    drawn with.
 
     motion_hz: the target moves smoothly instead (`smooth_target_pose`: its position, tilt and
     roll oscillate at about this frequency, its printed side turns twice round the rig over the
@@ -181,7 +182,12 @@ def simulate_moving_target(
                 )  # fmt: skip
     obs = [
         CameraObservations(
-            c.name, c.intrinsics, frames[c.name], serial=c.serial, n_frames_read=n_frames
+            c.name,
+            c.intrinsics,
+            frames[c.name],
+            serial=c.serial,
+            n_frames_read=n_frames,
+            intrinsics_sigma=stated_intrinsics_sigma(c.intrinsics, realism),
         )
         for c in rig.cameras
     ]

@@ -14,7 +14,13 @@ import numpy as np
 from extcal_graph.geometry import edge_scale, invert_pose, project_points, tag_edges
 from extcal_graph.markers import MarkerMap, tag_planes, tag_viewing_cos
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
-from extcal_graph.sim.realism import IDEAL, Realism, perturbed_marker_map, true_camera
+from extcal_graph.sim.realism import (
+    IDEAL,
+    Realism,
+    perturbed_marker_map,
+    stated_intrinsics_sigma,
+    true_camera,
+)
 from extcal_graph.sim.rig import RigSpec
 
 _P_REALISM = 0x5EA1  # the realism draws' own stream: `ideal` sessions draw as before
@@ -114,7 +120,8 @@ def simulate_observations(
 
     realism (sim/realism.py): the cameras' true intrinsics and the tags' true placement, drawn
     as for the rendered session (REAL: 0.2 % focal, 1 px principal point, 0.5 mm / 0.1 deg per
-    tag); the observations carry the stated intrinsics, and depth is scaled by stated / true
+    tag); the observations carry the stated intrinsics and the sigma the preset drew them
+    with (`stated_intrinsics_sigma`), and depth is scaled by stated / true
     focal length (stereo Z = f B / d). Pair it with REAL_NOISE for the real detector's levels.
     """
     rng = np.random.default_rng(seed)
@@ -186,6 +193,13 @@ def simulate_observations(
             ts = cam.time_offset_ns + k * cam.frame_period_ns
             frames.append(FrameObservation(k, ts, ids, corners, depth))
         out.append(
-            CameraObservations(cam.name, intr, frames, serial=cam.serial, n_frames_read=n_frames)
+            CameraObservations(
+                cam.name,
+                intr,
+                frames,
+                serial=cam.serial,
+                n_frames_read=n_frames,
+                intrinsics_sigma=stated_intrinsics_sigma(intr, realism),
+            )
         )
     return out

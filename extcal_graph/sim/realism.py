@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.geometry import rodrigues
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.sim.rig import SimCamera
@@ -113,6 +113,28 @@ def true_intrinsics(
         cx=stated.cx + float(dc[0]),
         cy=stated.cy + float(dc[1]),
         distortion=np.asarray(stated.distortion, dtype=float).copy(),
+    )
+
+
+def stated_intrinsics_sigma(stated: PinholeIntrinsics, realism: Realism) -> IntrinsicsSigma | None:
+    """The uncertainty a simulated camera states for its intrinsics: the sigmas the preset
+    draws its true intrinsics with (origin `sim`); None (exact) when it draws none."""
+    if realism.focal_sigma_rel == 0.0 and realism.principal_sigma_px == 0.0:
+        return None
+    f, c = realism.focal_sigma_rel, realism.principal_sigma_px
+    return IntrinsicsSigma(f * stated.fx, f * stated.fy, c, c, origin="sim")
+
+
+def stated_marker_map(marker_map: MarkerMap, realism: Realism) -> MarkerMap:
+    """The map as a simulated session states it: `marker_map` with the preset's tag placement
+    sigmas as its `tag_sigma_mm` / `tag_sigma_deg` entries when the preset moves the tags;
+    `marker_map` itself otherwise."""
+    if realism.tag_sigma_trans_mm == 0.0 and realism.tag_sigma_rot_deg == 0.0:
+        return marker_map
+    return replace(
+        marker_map,
+        tag_sigma_mm=realism.tag_sigma_trans_mm,
+        tag_sigma_deg=realism.tag_sigma_rot_deg,
     )
 
 

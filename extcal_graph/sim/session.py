@@ -28,6 +28,7 @@ from extcal_graph.sim.realism import (
     encode_light,
     noise_sigma_grey,
     perturbed_marker_map,
+    stated_intrinsics_sigma,
     true_camera,
 )
 from extcal_graph.sim.render import (
@@ -490,6 +491,8 @@ class SimStream:
         self.name = sim.cam.name
         self.serial = sim.cam.serial
         self.intrinsics = sim.cam.intrinsics
+        # the sigma the realism preset drew the true intrinsics with (None: exact)
+        self.intrinsics_sigma = stated_intrinsics_sigma(sim.cam.intrinsics, sim.config.realism)
 
     def frames(self) -> Iterator[Frame]:
         for k in range(len(self)):
@@ -503,7 +506,9 @@ class SimStream:
         return np.asarray(self._sim.stamps_ns, dtype=np.int64)
 
     def to_in_memory(self) -> InMemoryStream:
-        return InMemoryStream(self.name, self.intrinsics, list(self.frames()), self.serial)
+        return InMemoryStream(
+            self.name, self.intrinsics, list(self.frames()), self.serial, self.intrinsics_sigma
+        )
 
 
 # ----------------------------------------------------------------------------- truth
