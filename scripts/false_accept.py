@@ -15,6 +15,15 @@ box) is simulated with the fault injected, calibrated with the default pipeline 
               first half of the frames (issue 17 item 4); every camera carries the fault.
 - identical_cameras: cam1's observations are a copy of cam0's (one recording under two names,
               issue 17 item 3); cam1 carries the fault.
+- focal1, focal2, focal5: cam0 is calibrated with fx, fy x1.01, x1.02, x1.05 (issue 15), with
+              its depth; focal1_nodepth, focal2_nodepth, focal5_nodepth: the same with cam0's
+              depth unusable (no depth samples: all NaN in a recording).
+- principal5: cam0 is calibrated with cx and cy each 5 px off (+5 px even seeds, -5 odd).
+- tag2mm:     one tag of the real object 2 mm from its map position (as moved_tag).
+
+--intrinsics-sigma F_REL C_PX: every camera states that intrinsics sigma (relative focal, px of
+principal point; the graph considers it, the default treatment), e.g. 0.001 5 for a ZED factory
+file, 0.002 1 for the `real` simulator preset; default 0 0: exact intrinsics, as before issue 15.
 
 The run checks (extcal_graph/checks.py) run after the gates as in the command: a camera they
 fail is not passed; a camera a warning names (identical_cameras) counts as flagged, not as a
@@ -23,9 +32,11 @@ silent accept.
 A camera's true error "exceeds the gates" when on some world axis its translation error is
 beyond gates.required_trans_mm or its rotation error beyond gates.required_rot_deg (the user's
 requirement; a camera passes when 3 sigma is within it): passing beyond that is a false
-accept. The stricter count is "passing while some axis is beyond 3 x the
-camera's own reported sigma" (for honest Gaussian sigmas ~1.6 % of cameras are, by chance:
-6 axes x 0.27 %; the control row gives the measured base rate).
+accept. Issue 15's count ("false_accepts_issue15"): a passing camera whose translation error
+is beyond max(5 mm, 3 x its own sigma) on some world axis. The stricter count is "passing
+while some axis is beyond 3 x the camera's own reported sigma" (for honest Gaussian sigmas
+~1.6 % of cameras are, by chance: 6 axes x 0.27 %; the control row gives the measured base
+rate).
 
 The fast simulator (sim/observations.py: true projections + the rendered rig's corner and depth
 error model) runs the big sweep; --rendered runs the full renderer + detector instead (slower:
@@ -36,6 +47,8 @@ disagree on the distance: wrong intrinsics), and lower max_reprojection_rmse_px 
     python3 -m uv run python scripts/false_accept.py --rigs 200 --json /tmp/fa.json
     python3 -m uv run python scripts/false_accept.py --rigs 10 --rendered --frames 3 -v
     python3 -m uv run python scripts/false_accept.py --rigs 200 --refine-tags-mm 3
+    python3 -m uv run python scripts/false_accept.py --rigs 200 --faults focal1 focal2 focal5 \
+        focal1_nodepth focal2_nodepth focal5_nodepth principal5 tag2mm --json /tmp/fa15.json
 """
 
 from __future__ import annotations
@@ -52,17 +65,26 @@ import cv2
 import numpy as np
 
 from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
-from extcal_graph.camera import PinholeIntrinsics, zed2i_1080p
+from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics, zed2i_1080p
 from extcal_graph.checks import run_checks
 from extcal_graph.gates import GateConfig
 from extcal_graph.geometry import invert_pose, make_pose
 from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map
 from extcal_graph.observations import CameraObservations
+from extcal_graph.observations.data import DepthSamples
 from extcal_graph.pipeline import PipelineConfig
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations, visible_tags
 from extcal_graph.sim.rig import RigSpec, default_rig
 
-FAULTS = ("none", "intrinsics", "moved_tag", "depth_bias", "moved_object", "identical_cameras")
+FOCAL = {"focal1": 0.01, "focal2": 0.02, "focal5": 0.05}  # issue 15: relative focal errors
+FOCAL |= {f"{k}_nodepth": v for k, v in list(FOCAL.items())}
+BASE_FAULTS = ("none", "intrinsics", "moved_tag", "depth_bias", "moved_object",
+               "identical_cameras")  # fmt: skip
+ISSUE15_FAULTS = (*FOCAL, "principal5", "tag2mm")
+FAULTS = (*BASE_FAULTS, *ISSUE15_FAULTS)
+PRINCIPAL_PX = 5.0
+TAG2_SHIFT_M = 0.002
+ISSUE15_MIN_MM = 5.0  # issue 15: a passing camera must be within max(5 mm, 3 sigma) of the truth
 BUMP_MM = 4.0
 BUMP_DEG = 0.3
 INTRINSICS_ERROR = 0.02
@@ -101,6 +123,8 @@ class FaultCase:
     focal_factor: dict[str, float]
     detail: str
     rig_after: RigSpec | None = None  # moved_object: the rig as it sees the bumped box
+    principal_px: dict[str, float] = dataclasses.field(default_factory=dict)  # cx, cy offset
+    no_depth: set[str] = dataclasses.field(default_factory=set)  # cameras without usable depth
 
 
 def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
@@ -121,13 +145,26 @@ def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
         cam0.depth_scale = 1.0 + sign * DEPTH_BIAS
         faulty = {cam0.name}
         detail = f"{cam0.name} depth x{cam0.depth_scale:.2f}"
-    elif fault == "moved_tag":
+    elif fault in FOCAL:
+        focal = {cam0.name: 1.0 + FOCAL[fault]}
+        faulty = {cam0.name}
+        nodepth = fault.endswith("_nodepth")
+        detail = f"{cam0.name} fx, fy x{focal[cam0.name]:.2f}" + (", no depth" if nodepth else "")
+        case = FaultCase(fault, seed, rig, real, faulty, focal, detail)
+        case.no_depth = {cam0.name} if nodepth else set()
+        return case
+    elif fault == "principal5":
+        case = FaultCase(fault, seed, rig, real, {cam0.name}, {},
+                         f"{cam0.name} cx, cy {sign * PRINCIPAL_PX:+g} px")  # fmt: skip
+        case.principal_px = {cam0.name: sign * PRINCIPAL_PX}
+        return case
+    elif fault in ("moved_tag", "tag2mm"):
         seen = {c.name: visible_tags(nominal, c.world_from_cam, c.intrinsics, 0.2)
                 for c in rig.cameras}  # fmt: skip
         candidates = sorted({t for v in seen.values() for t in v})
         tag = int(rng.choice(candidates))
         d = rng.normal(size=3)
-        shift = TAG_SHIFT_M * d / np.linalg.norm(d)
+        shift = (TAG_SHIFT_M if fault == "moved_tag" else TAG2_SHIFT_M) * d / np.linalg.norm(d)
         real = moved_tag_map(nominal, tag, shift)
         faulty = {n for n, v in seen.items() if tag in v}
         detail = f"tag {tag} moved {np.round(shift * 1e3, 2).tolist()} mm"
@@ -147,7 +184,21 @@ def make_case(fault: str, seed: int, nominal: MarkerMap, n_cameras: int = 4,
     return FaultCase(fault, seed, rig, real, faulty, focal, detail)
 
 
-def observations_fast(case: FaultCase, frames: int) -> list[CameraObservations]:
+def observations_fast(
+    case: FaultCase, frames: int, sigma: tuple[float, float] = (0.0, 0.0)
+) -> list[CameraObservations]:
+    """The fast simulator's observations with the fault; every camera states the intrinsics
+    sigma (relative focal, principal point px; (0, 0): exact)."""
+    obs = _faulty_observations(case, frames)
+    if any(sigma):
+        for o in obs:
+            i = o.intrinsics
+            f, c = sigma
+            o.intrinsics_sigma = IntrinsicsSigma(f * i.fx, f * i.fy, c, c, "false_accept")
+    return obs
+
+
+def _faulty_observations(case: FaultCase, frames: int) -> list[CameraObservations]:
     if case.rig_after is not None:  # the bump after the first half of the frames
         k = frames // 2
         obs = simulate_observations(case.real_map, case.rig, k, ObservationNoise(), case.seed)
@@ -162,6 +213,13 @@ def observations_fast(case: FaultCase, frames: int) -> list[CameraObservations]:
     for o in obs:
         if o.name in case.focal_factor:
             o.intrinsics = scaled_focal(o.intrinsics, case.focal_factor[o.name])
+        if o.name in case.principal_px:
+            d = case.principal_px[o.name]
+            o.intrinsics = dataclasses.replace(o.intrinsics, cx=o.intrinsics.cx + d,
+                                               cy=o.intrinsics.cy + d)  # fmt: skip
+        if o.name in case.no_depth:
+            for f in o.frames:
+                f.depth = DepthSamples.empty()
     return obs
 
 
@@ -187,11 +245,14 @@ def _per_camera(value: float | dict, name: str) -> float | None:
 
 
 def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: int,
-             rendered: bool = False) -> list[dict]:  # fmt: skip
+             rendered: bool = False,
+             sigma: tuple[float, float] = (0.0, 0.0)) -> list[dict]:  # fmt: skip
     """Calibrate one faulty rig with the nominal map: one row per camera."""
-    if rendered and case.fault in ("moved_object", "identical_cameras"):
+    if rendered and (case.fault in ("moved_object", "identical_cameras")
+                     or case.principal_px or case.no_depth):  # fmt: skip
         raise ValueError(f"{case.fault}: fast simulator only")
-    obs = observations_rendered(case, frames, cfg) if rendered else observations_fast(case, frames)
+    obs = (observations_rendered(case, frames, cfg) if rendered
+           else observations_fast(case, frames, sigma))  # fmt: skip
     truth = {c.name: c.world_from_cam for c in case.rig.cameras}
     result, gates, cams = calibrate_and_compare(obs, nominal, truth, cfg)
     checks = run_checks(obs, nominal, result, gates)  # may fail a gate in place
@@ -210,6 +271,7 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
             exceeds = bool(np.max(np.abs(et)) > g.required_trans_mm
                            or np.max(np.abs(er)) > g.required_rot_deg)  # fmt: skip
             beyond_own = bool(np.any(np.abs(et) > 3 * st) or np.any(np.abs(er) > 3 * sr))
+            beyond_15 = bool(np.any(np.abs(et) > np.maximum(ISSUE15_MIN_MM, 3 * st)))
             scale = cam.depth_scale
             row.update(
                 err_trans_mm=et.tolist(), err_rot_deg=er.tolist(),
@@ -217,6 +279,7 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
                 max_err_trans_mm=float(np.max(np.abs(et))),
                 max_err_rot_deg=float(np.max(np.abs(er))),
                 exceeds_gates=exceeds, beyond_3_own_sigma=beyond_own,
+                beyond_issue15=beyond_15,
                 depth_scale=scale, reprojection_rmse_px=cam.reprojection_rmse_px,
                 corner_sigma_px=_per_camera(result.noise["corner_sigma_systematic_px"], cam.name),
                 corner_sigma_temporal_px=float(result.noise["corner_sigma_temporal_px"]),
@@ -259,6 +322,7 @@ def summarise(rows: Sequence[dict]) -> dict:
             "passed_but_flagged_by_a_warning": sum(r["passed"] and r["flagged"] for r in solved),
             "false_accept_rate": len(fa) / max(1, len(rs)),
             "passed_beyond_3_own_sigma": len(strict),
+            "false_accepts_issue15": sum(r["passed"] and r["beyond_issue15"] for r in solved),
             "proposed_passed": len(passed_prop),
             "proposed_false_accepts": sum(r["exceeds_gates"] for r in passed_prop),
             "proposed_passed_beyond_3_own_sigma": sum(r["beyond_3_own_sigma"] for r in passed_prop),
@@ -297,7 +361,8 @@ def pipeline_config(gates: GateConfig | None = None, tag_prior_mm: float | None 
 
 def sweep(faults: Sequence[str], rigs: int, first_seed: int = 0, frames: int = 10,
           rendered: bool = False, scale: float = 1.0, gates: GateConfig | None = None,
-          verbose: bool = False, tag_prior_mm: float | None = None) -> list[dict]:  # fmt: skip
+          verbose: bool = False, tag_prior_mm: float | None = None,
+          sigma: tuple[float, float] = (0.0, 0.0)) -> list[dict]:  # fmt: skip
     nominal = box_marker_map()
     cfg = pipeline_config(gates, tag_prior_mm)
     intr = zed2i_1080p().scaled(scale) if scale != 1.0 else None
@@ -306,7 +371,7 @@ def sweep(faults: Sequence[str], rigs: int, first_seed: int = 0, frames: int = 1
         for seed in range(first_seed, first_seed + rigs):
             case = make_case(fault, seed, nominal, intrinsics=intr)
             try:
-                new = run_case(case, nominal, cfg, frames, rendered)
+                new = run_case(case, nominal, cfg, frames, rendered, sigma)
             except Exception as exc:  # a crash is a finding: count it, keep sweeping
                 new = [{"fault": fault, "seed": seed, "camera": "*", "crash": repr(exc),
                         "faulty": False, "passed": False, "solved": False}]  # fmt: skip
@@ -335,12 +400,16 @@ def main() -> None:
         default=None,
         help="refine tag poses (graph.refine_tag_poses) with this prior sigma",
     )
+    ap.add_argument("--intrinsics-sigma", type=float, nargs=2, default=(0.0, 0.0),
+                    metavar=("F_REL", "C_PX"),
+                    help="the intrinsics sigma every camera states")  # fmt: skip
     ap.add_argument("--json", help="write the summary and every row here")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rows = sweep(args.faults, args.rigs, args.first_seed, args.frames, args.rendered, args.scale,
-                 verbose=args.verbose, tag_prior_mm=args.refine_tags_mm)  # fmt: skip
+                 verbose=args.verbose, tag_prior_mm=args.refine_tags_mm,
+                 sigma=tuple(args.intrinsics_sigma))  # fmt: skip
     summary = {"summary": summarise(rows), "wall_s": time.perf_counter() - t0, "args": vars(args)}
     print(json.dumps(summary, indent=2))
     if args.json:

@@ -147,7 +147,7 @@ def test_what_the_degenerate_cameras_actually_saw(degenerate_rig):
 @pytest.fixture(scope="module")
 def sweep_rows():
     """20 fast-simulated rigs per fault type (the script's sweep, docs/reliability.md)."""
-    return FA.sweep(FA.FAULTS, rigs=20, frames=10)
+    return FA.sweep(FA.BASE_FAULTS, rigs=20, frames=10)
 
 
 def _summary(rows, fault):
@@ -184,6 +184,20 @@ def test_wrong_intrinsics_show_as_a_depth_scale_the_proposed_check_refuses(sweep
 
 def test_current_gates_refuse_wrong_intrinsics(sweep_rows):
     assert _summary(sweep_rows, "intrinsics")["false_accepts"] == 0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 15: a focal error the depth cannot show (1 % with depth: the depth scale "
+    "absorbs it below max_depth_scale_dev; any size without depth) passes every gate; "
+    "docs/reliability.md, section 3 (issue 15 faults): 20 of 20 faulty cameras passed",
+)
+@pytest.mark.parametrize("fault", ["focal1", "focal5_nodepth"])
+def test_a_focal_error_the_depth_cannot_show_is_not_accepted(fault):
+    rows = FA.sweep([fault], rigs=3, frames=10)
+    s = FA.summarise(rows)[fault]
+    assert s["crashes"] == 0 and s["faulty_max_err_trans_mm_median"] > 10  # the fault is real
+    assert s["false_accepts_issue15"] == 0
 
 
 # ------------------------------------------------------------- gates that judge the camera
