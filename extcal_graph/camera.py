@@ -90,7 +90,7 @@ class IntrinsicsSigma:
     fy_px: float
     cx_px: float
     cy_px: float
-    origin: str  # a DEFAULT_INTRINSICS_SIGMA key, "camera.json", "config" or "none"
+    origin: str  # a DEFAULT_INTRINSICS_SIGMA key, "camera.json", "sim", "config" or "none"
 
     @staticmethod
     def default(intr: PinholeIntrinsics, origin: str) -> IntrinsicsSigma:

@@ -67,6 +67,7 @@ def test_a_two_job_sweep_through_the_launcher(tmp_path, launcher):
         proc = subprocess.run(
             [sys.executable, "-m", "extcal_graph.cli", "-m", f"hydra/launcher={launcher}",
              *overrides, "source.seed=0,1", "source.cameras=2", "source.frames=2",
+             "sim.realism=ideal",
              "output.html=false", "output.cloud=false", f"hydra.sweep.dir={sweep}"],
             cwd=tmp_path, capture_output=True, text=True, timeout=480, env=env,
         )  # fmt: skip
