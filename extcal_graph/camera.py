@@ -1,4 +1,10 @@
-"""Camera intrinsics (pinhole + OpenCV plumb_bob distortion) shared by every stage."""
+"""Camera intrinsics shared by every stage: K plus one of the lens models in LENS_MODELS.
+
+pinhole: OpenCV's standard model, distortion [k1, k2, p1, p2, k3] (ROS plumb_bob, kalibr radtan);
+equidistant: OpenCV's fisheye module (Kannala-Brandt), distortion [k1, k2, k3, k4], pixel radius
+f * theta_d with theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), theta
+the ray's angle to the optical axis (ROS / kalibr `equidistant`).
+"""
 
 from __future__ import annotations
 
@@ -6,12 +12,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+LENS_PINHOLE = "pinhole"
+LENS_EQUIDISTANT = "equidistant"
+# lens model -> number of distortion coefficients the readers give it
+LENS_MODELS: dict[str, int] = {LENS_PINHOLE: 5, LENS_EQUIDISTANT: 4}
+# counts cv2 accepts per model (pinhole: OpenCV's 4, 5, 8, 12 or 14 terms)
+_ACCEPTED_SIZES = {LENS_PINHOLE: (4, 5, 8, 12, 14), LENS_EQUIDISTANT: (4,)}
+
 
 @dataclass(frozen=True)
 class PinholeIntrinsics:
-    """Pinhole intrinsics in pixels; pixel centres at integer coordinates (OpenCV convention).
+    """Intrinsics in pixels; pixel centres at integer coordinates (OpenCV convention).
 
-    `distortion` is OpenCV's [k1, k2, p1, p2, k3]; all zeros means a rectified image.
+    lens: a LENS_MODELS key. `distortion` is OpenCV's [k1, k2, p1, p2, k3] for "pinhole" (all
+    zeros: a rectified image) and cv2.fisheye's [k1, k2, k3, k4] for "equidistant" (never
+    rectified: with zero k's it is still the f * theta projection).
     """
 
     width: int
@@ -21,6 +36,17 @@ class PinholeIntrinsics:
     cx: float
     cy: float
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    lens: str = LENS_PINHOLE
+
+    def __post_init__(self) -> None:
+        sizes = _ACCEPTED_SIZES.get(self.lens)
+        if sizes is None:
+            raise ValueError(f"unknown lens model {self.lens!r} (known: {', '.join(LENS_MODELS)})")
+        if np.asarray(self.distortion).size not in sizes:
+            raise ValueError(
+                f"lens {self.lens!r} takes {LENS_MODELS[self.lens]} distortion coefficients, "
+                f"got {np.asarray(self.distortion).size}"
+            )
 
     @property
     def K(self) -> np.ndarray:  # noqa: N802 - conventional name
@@ -28,7 +54,7 @@ class PinholeIntrinsics:
 
     @property
     def is_rectified(self) -> bool:
-        return not np.any(np.asarray(self.distortion) != 0.0)
+        return self.lens == LENS_PINHOLE and not np.any(np.asarray(self.distortion) != 0.0)
 
     def scaled(self, factor: float) -> PinholeIntrinsics:
         """Intrinsics of the same camera at `factor` times the resolution."""
@@ -40,11 +66,12 @@ class PinholeIntrinsics:
             cx=(self.cx + 0.5) * factor - 0.5,
             cy=(self.cy + 0.5) * factor - 0.5,
             distortion=np.asarray(self.distortion).copy(),
+            lens=self.lens,
         )
 
     def to_json(self) -> dict:
         return {
-            "model": "pinhole",
+            "model": self.lens,
             "width": self.width,
             "height": self.height,
             "fx": self.fx,
@@ -56,8 +83,13 @@ class PinholeIntrinsics:
 
     @staticmethod
     def from_json(d: dict) -> PinholeIntrinsics:
-        """The inverse of to_json (distortion optional: none). Raises KeyError, TypeError or
-        ValueError on a malformed dict; callers that read a file turn them into InputError."""
+        """The inverse of to_json (model optional: pinhole; distortion optional: none). Raises
+        KeyError, TypeError or ValueError on a malformed dict; callers that read a file turn
+        them into InputError."""
+        lens = str(d.get("model", LENS_PINHOLE))
+        n = LENS_MODELS.get(lens)
+        if n is None:
+            raise ValueError(f"unknown lens model {lens!r} (known: {', '.join(LENS_MODELS)})")
         return PinholeIntrinsics(
             width=int(d["width"]),
             height=int(d["height"]),
@@ -65,7 +97,8 @@ class PinholeIntrinsics:
             fy=float(d["fy"]),
             cx=float(d["cx"]),
             cy=float(d["cy"]),
-            distortion=np.asarray(d.get("distortion", [0.0] * 5), dtype=float).reshape(5),
+            distortion=np.asarray(d.get("distortion", [0.0] * n), dtype=float).reshape(n),
+            lens=lens,
         )
 
 
@@ -110,3 +143,13 @@ class IntrinsicsSigma:
 def zed2i_1080p() -> PinholeIntrinsics:
     """Typical rectified left-camera intrinsics of a ZED 2i at 1920x1080 (HD1080)."""
     return PinholeIntrinsics(width=1920, height=1080, fx=1066.0, fy=1066.0, cx=959.5, cy=539.5)
+
+
+def fisheye_1080p() -> PinholeIntrinsics:
+    """An illustrative equidistant (Kannala-Brandt) fisheye at 1920x1080: fx = fy = 700 px
+    (f theta: 157 deg across the width, 180 deg across the diagonal), mild k1..k4 (the simulator's
+    `sim.lens=equidistant` camera; not a particular product's calibration)."""
+    return PinholeIntrinsics(
+        width=1920, height=1080, fx=700.0, fy=700.0, cx=959.5, cy=539.5,
+        distortion=np.array([-0.0073, 0.0446, -0.0419, 0.0078]), lens=LENS_EQUIDISTANT,
+    )  # fmt: skip

@@ -28,7 +28,7 @@ from extcal_graph.detect import (
 from extcal_graph.errors import ConfigError
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sources.base import CameraStream, Frame
-from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
+from extcal_graph.undistort import ideal_pinhole, undistort_corners_px, undistort_jacobians
 
 log = logging.getLogger(__name__)
 
@@ -151,8 +151,10 @@ def collect_camera(
         grey = to_grey(frame.image)  # once for the tags and the chessboard corners
         det = tracker.detect(grey)
         corners = det.corners_px
+        jacobian = None
         if distorted and len(det.ids):
             corners = undistort_corners_px(corners, intr)
+            jacobian = undistort_jacobians(corners, intr)
         chess = detect_charuco_corners(grey, charuco, det)
         if distorted and len(chess):
             chess.corners_px = undistort_corners_px(chess.corners_px, intr)
@@ -184,6 +186,7 @@ def collect_camera(
             valid_depth_ratio=ratio,
             chessboard_ids=chess.ids,
             chessboard_px=chess.corners_px,
+            undistort_jacobian=jacobian,
         )
         q = frame_quality(4 * len(det.ids), blur, ratio)
         if len(det.ids):

@@ -165,7 +165,7 @@ def test_read_cameras_yaml_tagslam_and_kalibr_layouts(tmp_path):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (("distortion_model: radtan", "distortion_model: equidistant"), "equidistant"),
+        (("distortion_model: radtan", "distortion_model: fov"), "fov"),
         (
             (
                 "camera_model: pinhole\n  distortion_coeffs: [-0.28",

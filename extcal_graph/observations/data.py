@@ -72,6 +72,9 @@ class FrameObservation:
     valid_depth_ratio: float = float("nan")  # share of valid depth around the tags
     chessboard_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     chessboard_px: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    # (M, 4, 2, 2) d(ideal pinhole px) / d(raw image px) at each corner (undistort.py: how much
+    # the undistortion stretches a detector error there); None: identity (rectified images)
+    undistort_jacobian: np.ndarray | None = None
 
     @property
     def n_tags(self) -> int:

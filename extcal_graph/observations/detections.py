@@ -29,11 +29,11 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_MODELS, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.errors import ConfigError, InputError, NoDataError
 from extcal_graph.observations.data import CameraObservations, FrameObservation
 from extcal_graph.sources.kalibr_yaml import read_cameras_yaml_entries
-from extcal_graph.undistort import ideal_pinhole, undistort_corners_px
+from extcal_graph.undistort import ideal_pinhole, undistort_corners_px, undistort_jacobians
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,9 @@ APRILTAG_ARRAY_TYPES = {
     DETECTOR_APRILTAG_ARRAY: "apriltags",
 }
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+# sensor_msgs/distortion_models.h: EQUIDISTANT = "equidistant"; ROS 1 noetic adds FISHEYE =
+# "fisheye", the same Kannala-Brandt model (theta_d = theta (1 + k1 theta^2 + ... + k4 theta^8))
+CAMERA_INFO_EQUIDISTANT = ("equidistant", "fisheye")
 # Which image a detector publishing this type finds corners in by default, i.e. which model of
 # the camera_info applies (source.corners_image=auto): christianrauch/apriltag_ros subscribes
 # `image_rect` and reads P; TagSLAM's detectors (MIT / UMich, both message types) subscribe
@@ -299,24 +302,28 @@ def _intrinsics_from_camera_info(
         raise InputError(
             path, f"{topic}: CameraInfo K is not a valid camera matrix", "publish a calibrated K"
         )
+    lens = LENS_PINHOLE
     if model in ("plumb_bob", "radtan", "") and D.size in (0, 4, 5):
         dist = D
     elif model == "rational_polynomial" and D.size >= 5 and np.all(D[5:] == 0):
         dist = D[:5]
+    elif model in CAMERA_INFO_EQUIDISTANT and D.size == 4:
+        dist, lens = D, LENS_EQUIDISTANT
     else:
         raise InputError(
             path,
             f"{topic}: CameraInfo distortion_model '{model}' with {D.size} coefficients "
             "is not supported for raw-image corners (supported: plumb_bob with 4 or 5 "
-            "coefficients)",
-            "calibrate with the plumb_bob model, pass the intrinsics as a cameras.yaml, or if "
-            "the corners were found in the rectified image set source.corners_image=rectified",
+            "coefficients, equidistant with 4)",
+            "calibrate with the plumb_bob or equidistant model, pass the intrinsics as a "
+            "cameras.yaml, or if the corners were found in the rectified image set "
+            "source.corners_image=rectified",
         )
-    distortion = np.zeros(5)
+    distortion = np.zeros(LENS_MODELS[lens])
     distortion[: dist.size] = dist
     return PinholeIntrinsics(
         fx=float(K[0]), fy=float(K[4]), cx=float(K[2]), cy=float(K[5]), distortion=distortion,
-        **size,
+        lens=lens, **size,
     )  # fmt: skip
 
 
@@ -790,12 +797,16 @@ def detections_to_observations(cameras: list[CameraDetections]) -> list[CameraOb
         for rec in cam.frames:
             ideal = undistort_corners_px(rec.corners_px, cam.intrinsics).reshape(-1, 4, 2)
             keep = np.isfinite(ideal).all(axis=(1, 2))
+            jac = None
+            if not cam.intrinsics.is_rectified:
+                jac = undistort_jacobians(ideal[keep], cam.intrinsics)
             frames.append(
                 FrameObservation(
                     frame_index=rec.frame_index,
                     timestamp_ns=rec.timestamp_ns,
                     ids=np.asarray(rec.ids, dtype=np.int64)[keep].copy(),
                     corners_px=ideal[keep],
+                    undistort_jacobian=jac,
                 )
             )
         out.append(

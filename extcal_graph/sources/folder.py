@@ -24,7 +24,13 @@ import cv2
 import numpy as np
 
 from extcal_graph.atomic import atomic_path
-from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
+from extcal_graph.camera import (
+    LENS_EQUIDISTANT,
+    LENS_MODELS,
+    LENS_PINHOLE,
+    IntrinsicsSigma,
+    PinholeIntrinsics,
+)
 from extcal_graph.errors import InputError
 from extcal_graph.sources.base import CameraStream, Frame
 
@@ -95,11 +101,12 @@ def parse_camera_json(
     unknown = sorted(set(data) - CAMERA_KEYS)
     if unknown:
         warn("camera-keys", f"ignoring unknown key(s) {', '.join(unknown)}")
-    if data["model"] != "pinhole":
+    lens = data["model"]
+    if lens not in LENS_MODELS:
         raise _Invalid(
-            f"model {data['model']!r} is not supported",
+            f"model {lens!r} is not supported (supported: {', '.join(LENS_MODELS)})",
             'use "model": "pinhole" with OpenCV distortion [k1, k2, p1, p2, k3] (rectified '
-            "images: zeros)",
+            'images: zeros), or "model": "equidistant" with cv2.fisheye\'s [k1, k2, k3, k4]',
         )
     for key in ("width", "height"):
         v = data[key]
@@ -143,19 +150,30 @@ def parse_camera_json(
         v = float(data[key])
         if not -0.5 <= v <= size - 0.5:
             warn(key, f"{key} = {v} lies outside the image (0..{size - 1}); check the intrinsics")
-    distortion = np.zeros(5)
+    n_dist = LENS_MODELS[lens]
+    terms = "[k1, k2, p1, p2, k3]" if lens == LENS_PINHOLE else "[k1, k2, k3, k4]"
+    distortion = np.zeros(n_dist)
+    if lens == LENS_EQUIDISTANT and data.get("distortion") is None:
+        raise _Invalid(
+            'model "equidistant" needs "distortion": [k1, k2, k3, k4]',
+            "write cv2.fisheye's four coefficients (zeros for an ideal f-theta lens)",
+        )
     if "distortion" in data and data["distortion"] is not None:
         d = data["distortion"]
-        if not isinstance(d, list) or len(d) != 5:
+        if not isinstance(d, list) or len(d) != n_dist:
             n = len(d) if isinstance(d, list) else type(d).__name__
+            fix = (
+                "write OpenCV's five plumb_bob coefficients; rectified images use zeros"
+                if lens == LENS_PINHOLE
+                else "write cv2.fisheye's four coefficients k1..k4"
+            )
             raise _Invalid(
-                f"distortion has {n} values, expected 5 ([k1, k2, p1, p2, k3])",
-                "write OpenCV's five plumb_bob coefficients; rectified images use zeros",
+                f"distortion has {n} values, expected {n_dist} for model {lens!r} ({terms})", fix
             )
         if not all(_is_number(v) and math.isfinite(v) for v in d):
             raise _Invalid(
                 f"distortion {d!r} holds a value that is not a finite number",
-                "write five finite numbers [k1, k2, p1, p2, k3]",
+                f"write {n_dist} finite numbers {terms}",
             )
         distortion = np.array(d, dtype=float)
     serial = data.get("serial")
@@ -173,6 +191,7 @@ def parse_camera_json(
         cx=float(data["cx"]),
         cy=float(data["cy"]),
         distortion=distortion,
+        lens=lens,
     )
     return intrinsics, serial
 

@@ -1,7 +1,8 @@
 """Intrinsics from a kalibr camchain / TagSLAM `cameras.yaml` (one top-level key per camera).
 
 Per camera: `camera_model: pinhole`, `intrinsics: [fx, fy, cx, cy]`, `distortion_model`
-(`radtan` / `plumb_bob` / `none`), `distortion_coeffs` ([k1 k2 p1 p2] or [k1 k2 p1 p2 k3]),
+(`radtan` / `plumb_bob` / `none`, `distortion_coeffs` [k1 k2 p1 p2] or [k1 k2 p1 p2 k3]; or
+`equidistant` / `equi`, the Kannala-Brandt fisheye model, [k1 k2 k3 k4] as cv2.fisheye takes them),
 `resolution: [width, height]`; optional `rostopic` (images) and `tagtopic` (TagSLAM detections).
 Other keys (`T_cn_cnm1`, `rig_body`, ...) are ignored.
 """
@@ -15,13 +16,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.errors import InputError
 
 RADTAN_MODELS = ("radtan", "plumb_bob")
+EQUIDISTANT_MODELS = ("equidistant", "equi")  # kalibr writes equidistant (`pinhole-equi`)
 NO_DISTORTION_MODELS = ("none", "")
 FIX_UNSUPPORTED_MODEL = (
-    "recalibrate the intrinsics with the pinhole + radtan (plumb_bob) model, or undistort the "
+    "recalibrate the intrinsics with the pinhole + radtan (plumb_bob) or pinhole + equidistant "
+    "model, or undistort the "
     "corners yourself and give zero distortion_coeffs with distortion_model: none"
 )
 
@@ -95,14 +98,17 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
             )
     elif dist_model in RADTAN_MODELS:
         dist = _numbers(path, name, "distortion_coeffs", coeffs, (4, 5))
+    elif dist_model in EQUIDISTANT_MODELS:
+        dist = _numbers(path, name, "distortion_coeffs", coeffs, (4,))
     else:
         raise InputError(
             path,
             f"camera '{name}': distortion_model '{dist_model}' is not supported "
-            f"(supported: radtan, plumb_bob, none)",
+            f"(supported: radtan, plumb_bob, equidistant, none)",
             FIX_UNSUPPORTED_MODEL,
         )
-    distortion = np.zeros(5)
+    lens = LENS_EQUIDISTANT if dist_model in EQUIDISTANT_MODELS else LENS_PINHOLE
+    distortion = np.zeros(4 if lens == LENS_EQUIDISTANT else 5)
     distortion[: dist.size] = dist
     intr = PinholeIntrinsics(
         width=int(width),
@@ -112,6 +118,7 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
         cx=float(cx),
         cy=float(cy),
         distortion=distortion,
+        lens=lens,
     )
     image_topic = entry.get("rostopic")
     tag_topic = entry.get("tagtopic")
@@ -137,5 +144,5 @@ def read_cameras_yaml_entries(path: str | Path) -> dict[str, CameraYamlEntry]:
 
 
 def read_cameras_yaml(path: str | Path) -> dict[str, PinholeIntrinsics]:
-    """Intrinsics (with OpenCV [k1 k2 p1 p2 k3] distortion) per camera name of a cameras.yaml."""
+    """Intrinsics (lens model and its OpenCV distortion) per camera name of a cameras.yaml."""
     return {name: e.intrinsics for name, e in read_cameras_yaml_entries(path).items()}
