@@ -33,6 +33,7 @@ import numpy as np
 from extcal_graph.geometry import edge_scale, pixels_and_pose_jacobians, tag_edges
 from extcal_graph.graph.factors import huber_sqrt, object_from_cam, pose_keys
 from extcal_graph.graph.measurements import CornerMeasurements, group_ids
+from extcal_graph.undistort import directional_scale
 
 OFFSET, ANGLE, END = 0, 1, 2
 _EDGE_CORNERS = ((0, 1), (1, 2), (2, 3), (3, 0))  # top, right, bottom, left
@@ -141,11 +142,40 @@ def collect_edges(
         corner_b=b,
         normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
         length_px=length,
-        scale=edge_scale(length, length_exponent),
+        scale=lens_edge_scale(
+            corners.undistort_jacobian,
+            a,
+            b,
+            np.asarray(rows["normal"], float).reshape(-1, 2),
+            length,
+            length_exponent,
+        ),
         group=(group_ids(cam, tag, edge, kind, corners.corner[a]) if len(a) else np.zeros(0, int)),
         sigma=np.ones(len(a)),
         covered=covered,
     )
+
+
+def lens_edge_scale(
+    jacobians: np.ndarray | None,
+    a: np.ndarray,
+    b: np.ndarray,
+    normal_px: np.ndarray,
+    length_px: np.ndarray,
+    length_exponent: float = 0.5,
+) -> np.ndarray:
+    """(R,) error scale of edge rows in the ideal image. Without a lens Jacobian (rectified
+    images): `edge_scale`(L). With J = d(ideal) / d(raw) (mean of the row's two corners): the
+    edge was fitted in the raw image, length L_raw = L |J^-1 t| (t the unit edge direction),
+    and its normal error is stretched by |J^T n|: edge_scale(L_raw) |J^T n|."""
+    length = np.asarray(length_px, float)
+    if jacobians is None or not len(a):
+        return edge_scale(length, length_exponent)
+    J = 0.5 * (jacobians[a] + jacobians[b])
+    n = np.asarray(normal_px, float)
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    raw_len = length * np.linalg.norm(np.linalg.solve(J, t[..., None])[..., 0], axis=1)
+    return edge_scale(raw_len, length_exponent) * directional_scale(J, n)
 
 
 def cauchy_sqrt(e: np.ndarray, k: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -372,11 +402,13 @@ def view_edges(
     target_from_cam: np.ndarray,
     K: np.ndarray,
     length_exponent: float = 0.5,
+    undistort_jacobian: np.ndarray | None = None,
 ) -> LocalEdges:
-    """Edge rows of one view: every kept tag's edges, normals from the pose's projection."""
+    """Edge rows of one view: every kept tag's edges, normals from the pose's projection.
+    undistort_jacobian (M, 4, 2, 2): the corners' lens Jacobians (`lens_edge_scale`)."""
     cam_from_target = np.linalg.inv(target_from_cam)
     rows: dict[str, list] = {n: [] for n in ("a", "b", "edge", "kind", "normal", "length")}
-    pts, uv = [], []
+    pts, uv, jac = [], [], []
     for i, tid in enumerate(ids):
         keep = np.flatnonzero(corner_keep[i])
         if not len(keep):
@@ -387,16 +419,21 @@ def view_edges(
             at[int(c)] = len(pts)
             pts.append(q[c])
             uv.append(corners_px[i, c])
+            if undistort_jacobian is not None:
+                jac.append(undistort_jacobian[i, c])
         pc = q @ cam_from_target[:3, :3].T + cam_from_target[:3, 3]
         pred = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         tag_rows(at, pred, rows)
     length = np.asarray(rows["length"], float)
+    a, b = np.asarray(rows["a"], int), np.asarray(rows["b"], int)
+    normal = np.asarray(rows["normal"], float).reshape(-1, 2)
+    jacobians = np.asarray(jac, float).reshape(-1, 2, 2) if undistort_jacobian is not None else None
     return LocalEdges(
         points_m=np.asarray(pts, float).reshape(-1, 3),
         uv_px=np.asarray(uv, float).reshape(-1, 2),
-        a=np.asarray(rows["a"], int),
-        b=np.asarray(rows["b"], int),
+        a=a,
+        b=b,
         kind=np.asarray(rows["kind"], int),
-        normal_px=np.asarray(rows["normal"], float).reshape(-1, 2),
-        scale=edge_scale(length, length_exponent),
+        normal_px=normal,
+        scale=lens_edge_scale(jacobians, a, b, normal, length, length_exponent),
     )

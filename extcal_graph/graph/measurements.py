@@ -14,6 +14,7 @@ import numpy as np
 from extcal_graph.graph.initialise import CameraInit
 from extcal_graph.markers import tag_normal, tag_planes, tag_viewing_cos
 from extcal_graph.observations import CameraObservations
+from extcal_graph.undistort import directional_scale
 
 
 @dataclass
@@ -31,6 +32,10 @@ class CornerMeasurements:
     scale_along: np.ndarray  # (K,) known error scale along that direction: cos^-p_along
     sigma_along_px: np.ndarray  # (K,) graph sigma along it (set by the noise model)
     refined: np.ndarray  # (K,) bool: the edge fit refined this corner (else SUBPIX fallback)
+    # (K, 2, 2) d(ideal px) / d(raw px) of each corner (FrameObservation.undistort_jacobian,
+    # identity for rectified images): the lens' part of `scale` / `scale_along`, and of the
+    # edge rows' scale (graph/edges.py)
+    undistort_jacobian: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.cam.shape[0])
@@ -110,10 +115,13 @@ def collect_corners(
     error along it hardly changes (scale max(cos, min_cos)^-exponent_along; default: the same
     as across, an isotropic model). A corner the edge fit could not refine (the detector's
     SUBPIX fallback, ~10x the error on blurred corners: docs/detection.md) carries
-    unrefined_scale times both."""
+    unrefined_scale times both. A corner of a distorted image (FrameObservation
+    .undistort_jacobian J) has both scales multiplied by |J^T n| for n across / along: the
+    detector's error in the raw image, stretched by the undistortion into the ideal one."""
     exponent_along = exponent if exponent_along is None else exponent_along
     cam_l, frame_l, tag_l, corner_l, uv_l, pt_l, sc_l = [], [], [], [], [], [], []
-    dir_l, sa_l, ref_l = [], [], []
+    dir_l, sa_l, ref_l, jac_l = [], [], [], []
+    any_lens = False
     normal_of = {t: tag_normal(c) for t, c in corners_by_id.items()}
     for ci, (cam, init) in enumerate(zip(cams, inits, strict=True)):
         if not init.ok:
@@ -138,16 +146,27 @@ def collect_corners(
                             K, cam_from_world, corners_by_id[tid][c], normal_of[tid]
                         )
                     unrefined = not (refined is None or refined[c])
-                    dir_l.append(dir_of[(tid, int(c))])
+                    d = dir_of[(tid, int(c))]
+                    lens_along = lens_across = 1.0
+                    jac = np.eye(2)
+                    if f.undistort_jacobian is not None:
+                        jac = np.asarray(f.undistort_jacobian[i, c], float)
+                        any_lens = True
+                        lens_along = float(directional_scale(jac, d))
+                        lens_across = float(directional_scale(jac, np.array([-d[1], d[0]])))
+                    jac_l.append(jac)
+                    dir_l.append(d)
                     ref_l.append(not unrefined)
-                    sa_l.append(a_along * unrefined_scale if unrefined else a_along)
+                    a_al = a_along * lens_along
+                    sa_l.append(a_al * unrefined_scale if unrefined else a_al)
                     cam_l.append(ci)
                     frame_l.append(fi)
                     tag_l.append(tid)
                     corner_l.append(int(c))
                     uv_l.append(f.corners_px[i, c])
                     pt_l.append(corners_by_id[tid][c])
-                    sc_l.append(a * unrefined_scale if unrefined else a)
+                    a_ac = a * lens_across
+                    sc_l.append(a_ac * unrefined_scale if unrefined else a_ac)
     k = len(cam_l)
     cam_a = np.asarray(cam_l, int)
     tag_a = np.asarray(tag_l, int)
@@ -166,6 +185,7 @@ def collect_corners(
         scale_along=np.asarray(sa_l, float),
         sigma_along_px=np.ones(k),
         refined=np.asarray(ref_l, bool).reshape(k),
+        undistort_jacobian=np.asarray(jac_l, float).reshape(k, 2, 2) if any_lens else None,
     )
 
 

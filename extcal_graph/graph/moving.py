@@ -107,6 +107,8 @@ class View:
     target_at_exposure: np.ndarray | None = None  # target.motion: target_from_world at time_ns
     # (M, 4) the detector's corner sigmas relative to DETECTOR_SIGMA_REF_PX (noise.detector_sigmas)
     corner_rel_sigma: np.ndarray | None = None
+    # (M, 4, 2, 2) the kept tags' lens Jacobians (FrameObservation.undistort_jacobian), or None
+    undistort_jacobian: np.ndarray | None = None
 
 
 @dataclass
@@ -244,6 +246,9 @@ def calibrate_moving(
             if cfg.noise.detector_sigmas and f.corner_sigma_px is not None:
                 known = np.array([int(i) in corners_by_id for i in f.ids], dtype=bool)
                 rel = np.asarray(f.corner_sigma_px, float)[known] / DETECTOR_SIGMA_REF_PX
+            lens = None
+            if f.undistort_jacobian is not None:  # view_pose keeps the known tags, in order
+                lens = f.undistort_jacobian[[int(i) in corners_by_id for i in f.ids]]
             views.append(
                 View(
                     ci,
@@ -258,6 +263,7 @@ def calibrate_moving(
                     chess_px=chess_px,
                     time_ns=int(f.timestamp_ns),
                     corner_rel_sigma=rel,
+                    undistort_jacobian=lens,
                 )  # fmt: skip
             )
     timings["view_pnp"] = time.perf_counter() - t_start
@@ -806,7 +812,10 @@ def _view_edges(v: View, cams, world_from_cam, target_from_world, corners_by_id,
     """(the view's edge rows, its target_from_cam, K) at the current poses."""
     T = _target_pose(v, target_from_world) @ world_from_cam[v.cam]
     K = cams[v.cam].intrinsics.K
-    e = view_edges(v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent)
+    e = view_edges(
+        v.ids, v.corners_px, v.corner_keep, corners_by_id, T, K, length_exponent,
+        v.undistort_jacobian,
+    )  # fmt: skip
     if v.corner_rel_sigma is not None and len(e.a):
         # the rows' corners in view_edges' order (tag by tag, kept corners), their mean factor
         rel = np.concatenate([v.corner_rel_sigma[i][v.corner_keep[i]] for i in range(len(v.ids))])
