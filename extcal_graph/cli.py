@@ -10,8 +10,9 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_MODELS, LENS_PINHOLE, fisheye_1080p
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
 from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
@@ -62,6 +63,26 @@ def load_detections(cfg: DictConfig) -> list:
     )
 
 
+def sim_lenses(value: object, n_cameras: int) -> list[str]:
+    """sim.lens: one lens model for every camera or a list of one per camera; ConfigError else."""
+    items = list(value) if isinstance(value, list | ListConfig | tuple) else [value] * n_cameras
+    items = [str(v) for v in items]
+    bad = [v for v in items if v not in LENS_MODELS]
+    if bad or len(items) != n_cameras:
+        problem = (
+            f"sim.lens={bad[0]!r} is not a lens model"
+            if bad
+            else f"sim.lens lists {len(items)} lenses for {n_cameras} cameras"
+        )
+        raise ConfigError(
+            None,
+            problem,
+            f"set sim.lens={' or '.join(LENS_MODELS)}, or a list of one per camera "
+            "(docs/simulator.md)",
+        )
+    return items
+
+
 def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
     """The configured source's camera streams and what to record about the inputs."""
     kind = cfg.source.kind
@@ -79,6 +100,10 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
                 f"set sim.realism={choices} (docs/simulator.md)",
             )
         rig = default_rig(marker_map, n_cameras=int(cfg.source.cameras), seed=int(cfg.source.seed))
+        lenses = sim_lenses(OmegaConf.select(cfg, "sim.lens", default="pinhole"), len(rig.cameras))
+        for cam, lens in zip(rig.cameras, lenses, strict=True):
+            if lens == LENS_EQUIDISTANT:
+                cam.intrinsics = fisheye_1080p()
         # Lazy: frames are drawn as they are read (the same frames, by seed), never all held.
         sim_cfg = SimConfig(
             n_frames=int(cfg.source.frames),
@@ -92,6 +117,7 @@ def open_streams(cfg: DictConfig, marker_map: MarkerMap) -> tuple[list, dict]:
             "seed": int(cfg.source.seed),
             "cameras": int(cfg.source.cameras),
             "realism": name,
+            **({"lens": lenses} if any(x != LENS_PINHOLE for x in lenses) else {}),
         }
         return session.streams, inputs
     from extcal_graph.sources.discover import open_source

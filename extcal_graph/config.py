@@ -87,6 +87,9 @@ class SimSection:
     """sim.*: how imperfect the built-in simulated rig (source=sim) is (docs/simulator.md)."""
 
     realism: str = "real"  # sim.realism.REALISM_CHOICES: ideal | real
+    # camera.LENS_MODELS key for every camera, or a list of them (one per camera): pinhole = the
+    # ZED 2i at 1080p, equidistant = camera.fisheye_1080p rendered through cv2.fisheye's model
+    lens: Any = "pinhole"
 
 
 DetectSection = _section("DetectSection", DetectConfig)

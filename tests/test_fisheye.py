@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from extcal_graph.camera import LENS_EQUIDISTANT, PinholeIntrinsics, fisheye_1080p
-from extcal_graph.errors import InputError
+from extcal_graph.errors import ConfigError, InputError
 from extcal_graph.sources.kalibr_yaml import read_cameras_yaml
 from extcal_graph.undistort import (
     MAX_PINHOLE_ANGLE_DEG,
@@ -308,3 +308,314 @@ def test_ros_camera_info_equidistant_undistorts_the_corners(tmp_path):
     bad = _ros1_camera_info_bag(tmp_path / "bad.bag", "equidistant", np.zeros(5), intr, tags)
     with pytest.raises(InputError, match="'equidistant' with 5 coefficients"):
         read_apriltag_bag(bad, corners_image="raw")
+
+
+# ----------------------------------------------------------------------------- noise
+
+
+def test_edge_rows_carry_the_lens_stretch():
+    """lens_edge_scale: without a Jacobian exactly edge_scale(L); an edge fitted in the raw image
+    is shorter there (L_raw = L |J^-1 t|) and its normal error is stretched by |J^T n|."""
+    from extcal_graph.geometry import edge_scale
+    from extcal_graph.graph.edges import lens_edge_scale
+
+    a, b = np.array([0, 0]), np.array([1, 1])
+    normal = np.array([[1.0, 0.0], [0.0, 1.0]])  # a vertical edge, a horizontal edge
+    length = np.array([120.0, 120.0])
+    np.testing.assert_array_equal(lens_edge_scale(None, a, b, normal, length), edge_scale(length))
+    J = np.tile(np.diag([3.0, 1.0]), (2, 1, 1))  # the ideal image stretched 3x along x
+    got = lens_edge_scale(J, a, b, normal, length, 0.5)
+    # vertical edge (normal x): raw length 120, normal error x3; horizontal edge (normal y):
+    # raw length 40, normal error x1
+    np.testing.assert_allclose(got, [3.0 * edge_scale(120.0), edge_scale(40.0)], rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- simulator
+
+
+def test_renderer_casts_rays_through_the_fisheye_model():
+    """The rendered depth at a pixel centre of a fisheye camera is the Z of the plane point that
+    cv2.fisheye.projectPoints sends to that pixel centre (independent of the renderer's own
+    Newton inversion), out to tags seen ~60 deg off the axis."""
+    from scipy.optimize import least_squares
+
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.sim import RigSpec, SimConfig, simulate_session
+    from extcal_graph.sim.rig import camera_looking_at
+
+    intr = fisheye_1080p().scaled(0.5)
+    mm = box_marker_map()
+    cam = camera_looking_at("fish", [1.6, -1.2, 1.0], [0.0, 0.0, 0.0], intr)
+    cam.world_from_cam = cam.world_from_cam @ make_pose(
+        rodrigues(np.radians([0, 50, 0])), [0, 0, 0]
+    )
+    quiet = dict(depth_noise_static_k=0.0, depth_noise_temporal_k=0.0,
+                 depth_outlier_fraction=0.0, depth_hole_fraction=0.0)  # fmt: skip
+    session = simulate_session(mm, RigSpec([cam], floor_offset_m=-0.3), SimConfig(1, **quiet))
+    depth = session.stream("fish").frame_list[0].depth_m
+    cw = np.linalg.inv(cam.world_from_cam)
+    rvec = cv2.Rodrigues(cw[:3, :3])[0]
+    D = intr.distortion.reshape(4, 1)
+
+    def project(X):
+        return cv2.fisheye.projectPoints(X.reshape(1, 1, 3), rvec, cw[:3, 3], intr.K, D)[0].ravel()
+
+    checked, off_axis = 0, []
+    assert session.truth.corners_px["fish"]
+    for marker_id in session.truth.corners_px["fish"]:
+        c = mm.corners_by_id()[marker_id]
+        origin, ex, ey = c[0], c[1] - c[0], c[3] - c[0]
+        for a0, b0 in [(0.5, 0.5), (0.2, 0.3), (0.8, 0.7)]:
+            u, v = np.round(project(origin + a0 * ex + b0 * ey)).astype(int)
+
+            def resid(ab, u=u, v=v, origin=origin, ex=ex, ey=ey):
+                return project(origin + ab[0] * ex + ab[1] * ey) - [u, v]
+
+            ab = least_squares(resid, [a0, b0], xtol=1e-14, ftol=1e-14).x
+            pc = cw[:3, :3] @ (origin + ab[0] * ex + ab[1] * ey) + cw[:3, 3]
+            assert depth[v, u] == pytest.approx(float(pc[2]), rel=1e-5)
+            off_axis.append(np.degrees(np.arccos(pc[2] / np.linalg.norm(pc))))
+            checked += 1
+    assert checked >= 6 and max(off_axis) > 45.0, (checked, max(off_axis))
+
+
+def test_sim_lens_key():
+    from extcal_graph.cli import sim_lenses
+
+    assert sim_lenses("pinhole", 3) == ["pinhole"] * 3
+    assert sim_lenses(["pinhole", "equidistant"], 2) == ["pinhole", "equidistant"]
+    with pytest.raises(ConfigError, match="'mei' is not a lens model") as err:
+        sim_lenses("mei", 2)
+    assert "equidistant" in err.value.fix
+    with pytest.raises(ConfigError, match="lists 1 lenses for 2 cameras"):
+        sim_lenses(["equidistant"], 2)
+
+
+# ----------------------------------------------------------------------------- TagSLAM format
+
+# An equidistant lens for the aviary cameras: the same K, these k1..k4 (the real set's lenses
+# are plumb_bob; its corners are re-expressed through this model below).
+AVIARY_EQUI_K = [0.05, -0.02, 0.01, -0.002]
+
+
+def _aviary_as_fisheye(tmp_path):
+    """The real TagSLAM test_4 detections re-expressed for an equidistant lens: each corner
+    undistorted with the set's plumb_bob model into its ray, then projected by
+    cv2.fisheye.projectPoints with the same K and AVIARY_EQUI_K; written as the set itself is, a
+    ROS 1 bag of apriltag_msgs/ApriltagArrayStamped on the cameras' `tagtopic`s (rosbags' noetic
+    typestore, AprilTag corner order, header stamps kept) and a kalibr/TagSLAM cameras.yaml
+    with `distortion_model: equidistant`. Returns (bag, yaml, the plumb_bob detections)."""
+    from real_data import TAGSLAM_TEST4
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from extcal_graph.observations.detections import APRILTAG_MSG_DEFINITIONS, read_apriltag_bag
+    from extcal_graph.sources.kalibr_yaml import read_cameras_yaml_entries
+
+    plumb = read_apriltag_bag(
+        TAGSLAM_TEST4 / "tag_detections.bag.bz2", TAGSLAM_TEST4 / "cameras.yaml"
+    )
+    entries = read_cameras_yaml_entries(TAGSLAM_TEST4 / "cameras.yaml")
+    store = get_typestore(Stores.ROS1_NOETIC)
+    types: dict = {}
+    for name, text in APRILTAG_MSG_DEFINITIONS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    T = store.types
+    Pt = T["geometry_msgs/msg/Point"]
+    lines = []
+    bag = tmp_path / "fisheye_tags.bag"
+    with Writer(bag) as w:
+        for cam in plumb:
+            i = cam.intrinsics
+            fish = PinholeIntrinsics(i.width, i.height, i.fx, i.fy, i.cx, i.cy,
+                                     np.array(AVIARY_EQUI_K), LENS_EQUIDISTANT)  # fmt: skip
+            topic = entries[cam.name].tag_topic
+            lines += [
+                f"{cam.name}:", "  camera_model: pinhole", "  distortion_model: equidistant",
+                f"  distortion_coeffs: {AVIARY_EQUI_K}",
+                f"  intrinsics: [{i.fx}, {i.fy}, {i.cx}, {i.cy}]",
+                f"  resolution: [{i.width}, {i.height}]", f"  tagtopic: {topic}",
+            ]  # fmt: skip
+            conn = w.add_connection(
+                topic, "apriltag_msgs/msg/ApriltagArrayStamped", typestore=store
+            )
+            for rec in cam.frames:
+                ideal = undistort_corners_px(rec.corners_px, i).reshape(-1, 2)
+                xy = (ideal - [i.cx, i.cy]) / [i.fx, i.fy]
+                raw = _fisheye_project(fish, np.column_stack([xy, np.ones(len(xy))]))
+                raw = raw.reshape(-1, 4, 2)[:, [1, 0, 3, 2]]  # our TL TR BR BL -> AprilTag p[j]
+                ns = int(rec.timestamp_ns)
+                stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+                msg = T["apriltag_msgs/msg/ApriltagArrayStamped"](
+                    header=T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=cam.name),
+                    apriltags=[
+                        T["apriltag_msgs/msg/Apriltag"](
+                            id=int(tid),
+                            family="mit",
+                            hamming=0,
+                            border=1,
+                            bits=6,
+                            center=Pt(x=float(c[:, 0].mean()), y=float(c[:, 1].mean()), z=0.0),
+                            corners=[Pt(x=float(u), y=float(v), z=0.0) for u, v in c],
+                        )  # fmt: skip
+                        for tid, c in zip(rec.ids, raw, strict=True)
+                    ],
+                )
+                w.write(conn, ns, store.serialize_ros1(msg, msg.__msgtype__))
+    yml = tmp_path / "cameras.yaml"
+    yml.write_text("\n".join(lines) + "\n")
+    return bag, yml, plumb
+
+
+@pytest.mark.slow
+def test_tagslam_format_with_equidistant_runs_end_to_end(tmp_path, run_cli, capsys):
+    """The TagSLAM-format inputs with `distortion_model: equidistant` read back into exactly the
+    ideal-pinhole corners of the original plumb_bob set (1e-6 px), and the command calibrates
+    them (target.moving with the wall tags, as docs/detections-input.md) to the tolerance the
+    plumb_bob set meets against TagSLAM's reference (20 mm / 0.3 deg relative to cam0)."""
+    from real_data import TAGSLAM_TEST4
+
+    from extcal_graph.observations.detections import detections_to_observations, read_apriltag_bag
+    from extcal_graph.observations.tagslam import read_tagslam_reference, relative_pose_differences
+
+    bag, yml, plumb = _aviary_as_fisheye(tmp_path)
+    fish = read_apriltag_bag(bag, yml)
+    assert [c.name for c in fish] == [c.name for c in plumb]
+    assert all(c.intrinsics.lens == LENS_EQUIDISTANT for c in fish)
+    n = 0
+    for a, b in zip(
+        detections_to_observations(plumb), detections_to_observations(fish), strict=True
+    ):
+        for fa, fb in zip(a.frames, b.frames, strict=True):
+            np.testing.assert_array_equal(fa.ids, fb.ids)
+            np.testing.assert_allclose(fb.corners_px, fa.corners_px, atol=1e-6)
+            n += fa.corners_px.size // 2
+    assert n > 1000
+    run = run_cli(
+        tmp_path, "source=detections", f"source.path={bag}", f"source.intrinsics={yml}",
+        f"markers.path={TAGSLAM_TEST4 / 'tagslam.yaml'}", "target.moving=true",
+        "target.static_tag_size_m=0.12", capsys=capsys,
+    )  # fmt: skip
+    assert run.code in (0, 3), run.err[-2000:]  # 3: a gate failed (docs/exit-codes.md)
+    out = json.loads(run.json.read_text())
+    est = {k: np.array(v["world_from_cam"]) for k, v in out["cameras"].items()}
+    ref = read_tagslam_reference(TAGSLAM_TEST4 / "reference.bag.bz2")
+    diff = relative_pose_differences(est, ref.rig_from_cam, anchor="cam0")
+    assert len(diff) == 8  # cam0 itself included (0 mm)
+    for name, (mm, deg) in diff.items():
+        assert mm < 20.0 and deg < 0.3, (name, mm, deg)
+
+
+# ----------------------------------------------------------------------------- calibration
+
+# Camera yaws away from the box (deg): the box lands 0, 25, 40 and 50 deg off the optical axis.
+FISHEYE_YAWS_DEG = (0.0, 25.0, -40.0, 50.0)
+FISHEYE_SEEDS = (1, 2, 3, 4)
+
+
+@pytest.fixture(scope="module")
+def fisheye_rows():
+    """Per seed and camera, (error mm, error deg, z_trans (3,), z_rot (3,)) with the lens
+    model's noise growth and without it (every undistort_jacobian dropped: all corners
+    weighted as at the centre)."""
+    from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.pipeline import PipelineConfig
+    from extcal_graph.sim.rig import default_rig
+
+    rows: dict[str, list] = {"lens": [], "flat": []}
+    for seed in FISHEYE_SEEDS:
+        mm = box_marker_map()
+        rig = default_rig(mm, len(FISHEYE_YAWS_DEG), seed)
+        for cam, yaw in zip(rig.cameras, FISHEYE_YAWS_DEG, strict=True):
+            cam.intrinsics = fisheye_1080p()
+            turn = make_pose(rodrigues(np.radians([0.0, yaw, 0.0])), np.zeros(3))
+            cam.world_from_cam = cam.world_from_cam @ turn
+        cfg = PipelineConfig()
+        sess, obs = render_and_observe(mm, rig, 3, seed, cfg, (), realism="ideal")
+        for mode in ("lens", "flat"):
+            if mode == "flat":
+                for c in obs:
+                    for f in c.frames:
+                        f.undistort_jacobian = None
+            _, _, cams = calibrate_and_compare(obs, mm, sess.truth.world_from_cam, cfg)
+            for cmp in cams:
+                c, e = cmp.camera, cmp.errors
+                assert e is not None, (seed, c.name, c.failure)
+                rows[mode].append((
+                    e.trans_err_mm, e.rot_err_deg,
+                    np.asarray(e.trans_err_axes_mm) / c.marginal.sigma_trans_mm,
+                    np.asarray(e.rot_err_axes_deg) / c.marginal.sigma_rot_deg,
+                ))  # fmt: skip
+    return rows
+
+
+@pytest.mark.slow
+def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
+    """The rendered box seen by 4 equidistant fisheyes (camera.fisheye_1080p) up to 50 deg off
+    their axes, 4 seeds: every camera within 1 mm / 0.02 deg (measured: max 0.72 mm /
+    0.016 deg)."""
+    rows = fisheye_rows["lens"]
+    assert len(rows) == 16
+    assert max(r[0] for r in rows) < 1.0
+    assert max(r[1] for r in rows) < 0.02
+
+
+@pytest.mark.slow
+def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fisheye_rows):
+    """|error| / sigma over the 16 cameras: per world axis RMS(z) below 1.75 with the lens
+    model (measured 0.75-1.57; one camera, 40 deg off-axis, is off by 4.7 / 5.1 sigma on one
+    axis each), and pooled over the axes lower than with every corner weighted as at the centre
+    (measured 1.13 / 1.09 against 1.27 / 1.24)."""
+    zt = np.array([r[2] for r in fisheye_rows["lens"]])
+    zr = np.array([r[3] for r in fisheye_rows["lens"]])
+    for z in (zt, zr):
+        assert np.all(np.sqrt(np.mean(z**2, axis=0)) < 1.75), np.sqrt(np.mean(z**2, axis=0))
+    flat_t = np.array([r[2] for r in fisheye_rows["flat"]])
+    flat_r = np.array([r[3] for r in fisheye_rows["flat"]])
+    assert np.sqrt(np.mean(zt**2)) < np.sqrt(np.mean(flat_t**2))
+    assert np.sqrt(np.mean(zr**2)) < np.sqrt(np.mean(flat_r**2))
+
+
+def test_ros_camera_calibration_yaml_with_equidistant(tmp_path):
+    """A ROS camera_calibration_parsers yaml (image_width / camera_matrix {rows, cols, data} /
+    distortion_model / distortion_coefficients, as camera_calibration writes it) for a fisheye:
+    `distortion_model: equidistant` with 4 coefficients reads as the fisheye model; 5 are
+    refused with the file named."""
+    from extcal_graph.sources.intrinsics_files import read_intrinsics_file
+
+    i = KALIBR_CAM0
+    text = f"""image_width: 640
+image_height: 480
+camera_name: left
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [{i.fx}, 0, {i.cx}, 0, {i.fy}, {i.cy}, 0, 0, 1]
+distortion_model: equidistant
+distortion_coefficients:
+  rows: 1
+  cols: 4
+  data: {list(map(float, i.distortion))}
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [{i.fx}, 0, {i.cx}, 0, 0, {i.fy}, {i.cy}, 0, 0, 0, 1, 0]
+"""
+    p = tmp_path / "left.yaml"
+    p.write_text(text)
+    got = read_intrinsics_file(p)["left"]
+    assert got.lens == LENS_EQUIDISTANT
+    np.testing.assert_array_equal(got.distortion, i.distortion)
+    np.testing.assert_allclose(got.K, i.K)
+    p.write_text(text.replace("cols: 4\n  data: [", "cols: 5\n  data: [0.0, "))
+    with pytest.raises(InputError, match="4 finite equidistant") as err:
+        read_intrinsics_file(p)
+    assert err.value.path == p

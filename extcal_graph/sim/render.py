@@ -7,7 +7,9 @@ pass casts one ray through every pixel centre (depth, surface label, shade); pix
 or the label changes within their 5x5 neighbourhood are re-cast with n x n sub-samples over their
 area and averaged (box-filter anti-aliasing). Tag cells are looked up exactly per sub-sample (no
 texture filtering), so cell edges are exact geometry. Lens distortion: rays go through the
-undistorted directions of the pixel coordinates, so the image is distorted like a real lens'.
+undistorted directions of the pixel coordinates, so the image is distorted like a real lens'
+(pinhole: OpenCV's plumb_bob model; equidistant: cv2.fisheye's Kannala-Brandt model, pixels
+whose ray is more than MAX_RAY_ANGLE_DEG off the axis show the background).
 """
 
 from __future__ import annotations
@@ -17,13 +19,15 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, transform_points
 from extcal_graph.markers import BOX_FACE_FRAMES, MarkerMap, tag_corners_on_face
 
 LABEL_BACKGROUND = -1
 LABEL_FLOOR = 0
 _NEAR_M = 1e-3
+# Rays are cast as (x, y, 1): a fisheye pixel looking this far off the axis or more is background.
+MAX_RAY_ANGLE_DEG = 89.5
 
 
 @dataclass
@@ -299,6 +303,25 @@ def _newton_undistort(xd, yd, x, y, dist: np.ndarray, steps: int = 3):
     return x, y
 
 
+def equidistant_rays(xd: np.ndarray, yd: np.ndarray, dist: np.ndarray, steps: int = 30):
+    """Undistorted normalised coordinates (x, y) of distorted ones (xd, yd) under cv2.fisheye's
+    model theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), theta solved by
+    Newton to ~1e-15 rad; NaN where theta >= MAX_RAY_ANGLE_DEG or the polynomial folds back."""
+    k1, k2, k3, k4 = (float(v) for v in np.asarray(dist, dtype=float).reshape(4))
+    theta_d = np.hypot(xd, yd)
+    th = theta_d.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(steps):
+            t2 = th * th
+            f = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - theta_d
+            df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + 9 * k4 * t2)))
+            th = np.clip(th - f / df, 0.0, np.pi / 2)
+        ok = (th < np.radians(MAX_RAY_ANGLE_DEG)) & (df > 0) & (np.abs(f) < 1e-9)
+        scale = np.where(theta_d > 1e-15, np.tan(th) / np.maximum(theta_d, 1e-300), 1.0)
+    scale = np.where(ok, scale, np.nan)
+    return xd * scale, yd * scale
+
+
 @dataclass
 class _CamPanel:
     """A panel expressed in one camera's frame, ready for vectorised intersection."""
@@ -402,8 +425,11 @@ class _Caster:
             y = (np.asarray(v, dtype=np.float64) - intr.cy) / intr.fy
             return x.astype(np.float32), y.astype(np.float32)
         uu, vv = np.broadcast_arrays(np.asarray(u, np.float64), np.asarray(v, np.float64))
-        pts = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
         dist = np.asarray(intr.distortion, dtype=np.float64)
+        if intr.lens == LENS_EQUIDISTANT:
+            x, y = equidistant_rays((uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, dist)
+            return x.astype(np.float32), y.astype(np.float32)
+        pts = np.stack([uu, vv], axis=-1).reshape(-1, 1, 2)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-10)
         und = cv2.undistortPoints(pts, intr.K, dist, criteria=crit).reshape(-1, 2)
         xd = (uu.reshape(-1) - intr.cx) / intr.fx

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, PinholeIntrinsics
 from extcal_graph.geometry import make_pose, transform_points
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.sim.realism import (
@@ -510,10 +510,20 @@ class SimStream:
 
 
 def _project(cam: SimCamera, pts_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(pixels (N, 2) by cv2.projectPoints, camera-frame points (N, 3))."""
+    """(pixels (N, 2) by cv2.projectPoints or, for an equidistant lens, cv2.fisheye.projectPoints;
+    camera-frame points (N, 3))."""
     cw = cam.cam_from_world
     pts_cam = transform_points(cw, pts_world)
     rvec, _ = cv2.Rodrigues(cw[:3, :3])
+    if cam.intrinsics.lens == LENS_EQUIDISTANT:
+        uv, _ = cv2.fisheye.projectPoints(
+            np.asarray(pts_world, dtype=np.float64).reshape(-1, 1, 3),
+            rvec,
+            cw[:3, 3].astype(np.float64).reshape(3, 1),
+            cam.intrinsics.K,
+            np.asarray(cam.intrinsics.distortion, dtype=np.float64).reshape(4, 1),
+        )
+        return uv.reshape(-1, 2), pts_cam
     uv, _ = cv2.projectPoints(
         np.asarray(pts_world, dtype=np.float64).reshape(-1, 1, 3),
         rvec,

@@ -6,7 +6,8 @@
 - `.yaml` / `.yml`: a kalibr camchain / TagSLAM cameras.yaml (one top-level key per camera,
   extcal_graph/sources/kalibr_yaml.py), or one camera's OpenCV FileStorage file (`%YAML:1.0` or
   `%YAML 1.2`, `camera_matrix` + `distortion_coefficients` + `image_width` / `image_height`) or ROS
-  camera_calibration file (the same keys, `data:` lists).
+  camera_calibration file (the same keys, `data:` lists); `distortion_model: equidistant` (or
+  `fisheye`) there means the fisheye model with 4 coefficients [k1 k2 k3 k4].
 
 Every reader returns {camera name in the file: PinholeIntrinsics}; `match_camera` picks a
 video's camera by name or by the number in it (`cam_0.mp4` <- `[cameras.0]`, `cam0:`, `[cam_0]`).
@@ -24,7 +25,7 @@ import cv2
 import numpy as np
 import yaml
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.errors import InputError
 from extcal_graph.sources.folder import read_camera_json
 from extcal_graph.sources.kalibr_yaml import parse_camera_entry
@@ -36,6 +37,7 @@ FIX_FORMATS = (
 )
 OPENCV_K_KEYS = ("camera_matrix", "cameraMatrix", "K")
 OPENCV_D_KEYS = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D")
+EQUIDISTANT_NAMES = ("equidistant", "fisheye")  # sensor_msgs/distortion_models.h
 
 
 def read_intrinsics_file(path: str | Path) -> dict[str, PinholeIntrinsics]:
@@ -72,7 +74,30 @@ def _distortion(path: Path, cam: str, values: object) -> np.ndarray:
     return out
 
 
-def _intrinsics(path: Path, cam: str, size: object, K: object, dist: object) -> PinholeIntrinsics:  # noqa: N803
+def _fisheye_distortion(path: Path, cam: str, values: object) -> np.ndarray:
+    """cv2.fisheye's [k1 k2 k3 k4]: exactly 4 finite coefficients."""
+    try:
+        d = np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        d = np.zeros(0)
+    if d.size != 4 or not np.all(np.isfinite(d)):
+        raise InputError(
+            path,
+            f"camera {cam!r}: distortion {values!r} is not the 4 finite equidistant "
+            "coefficients [k1 k2 k3 k4]",
+            "write the fisheye calibration's four k's (OpenCV cv2.fisheye / ROS equidistant)",
+        )
+    return d
+
+
+def _intrinsics(
+    path: Path,
+    cam: str,
+    size: object,
+    K: object,
+    dist: object,
+    lens: str = LENS_PINHOLE,  # noqa: N803
+) -> PinholeIntrinsics:
     try:
         w, h = (int(v) for v in np.asarray(size, dtype=float).reshape(2))
         k = np.asarray(K, dtype=float).reshape(3, 3)
@@ -89,6 +114,8 @@ def _intrinsics(path: Path, cam: str, size: object, K: object, dist: object) -> 
             f"camera {cam!r}: size {w}x{h}, fx {fx}, fy {fy} are not a valid pinhole camera",
             "write a positive image size and focal lengths in pixels",
         )
+    if lens == LENS_EQUIDISTANT:
+        return PinholeIntrinsics(w, h, fx, fy, cx, cy, _fisheye_distortion(path, cam, dist), lens)
     return PinholeIntrinsics(w, h, fx, fy, cx, cy, _distortion(path, cam, dist))
 
 
@@ -209,6 +236,9 @@ def read_calibration_yaml(path: str | Path) -> dict[str, PinholeIntrinsics]:
         )
     dist = _matrix(_first(data, OPENCV_D_KEYS))
     name = str(data.get("camera_name") or path.stem)
+    model = str(data.get("distortion_model") or "").lower()
+    if model in EQUIDISTANT_NAMES:
+        return {name: _intrinsics(path, name, size, _matrix(K), dist, LENS_EQUIDISTANT)}
     return {name: _intrinsics(path, name, size, _matrix(K), [0.0] * 5 if dist is None else dist)}
 
 
