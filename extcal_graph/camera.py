@@ -3,7 +3,10 @@
 pinhole: OpenCV's standard model, distortion [k1, k2, p1, p2, k3] (ROS plumb_bob, kalibr radtan);
 equidistant: OpenCV's fisheye module (Kannala-Brandt), distortion [k1, k2, k3, k4], pixel radius
 f * theta_d with theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), theta
-the ray's angle to the optical axis (ROS / kalibr `equidistant`).
+the ray's angle to the optical axis (ROS / kalibr `equidistant`);
+omni: the unified (Mei) omnidirectional model of OpenCV's cv2.omnidir (kalibr `omni` + `radtan`,
+GTSAM's Cal3Unified), distortion [k1, k2, p1, p2, xi]: the ray onto the unit sphere, then
+perspective from xi behind its centre, then radtan [k1 k2 p1 p2], then K.
 """
 
 from __future__ import annotations
@@ -14,10 +17,11 @@ import numpy as np
 
 LENS_PINHOLE = "pinhole"
 LENS_EQUIDISTANT = "equidistant"
+LENS_OMNI = "omni"
 # lens model -> number of distortion coefficients the readers give it
-LENS_MODELS: dict[str, int] = {LENS_PINHOLE: 5, LENS_EQUIDISTANT: 4}
+LENS_MODELS: dict[str, int] = {LENS_PINHOLE: 5, LENS_EQUIDISTANT: 4, LENS_OMNI: 5}
 # counts cv2 accepts per model (pinhole: OpenCV's 4, 5, 8, 12 or 14 terms)
-_ACCEPTED_SIZES = {LENS_PINHOLE: (4, 5, 8, 12, 14), LENS_EQUIDISTANT: (4,)}
+_ACCEPTED_SIZES = {LENS_PINHOLE: (4, 5, 8, 12, 14), LENS_EQUIDISTANT: (4,), LENS_OMNI: (5,)}
 
 
 @dataclass(frozen=True)
@@ -25,8 +29,9 @@ class PinholeIntrinsics:
     """Intrinsics in pixels; pixel centres at integer coordinates (OpenCV convention).
 
     lens: a LENS_MODELS key. `distortion` is OpenCV's [k1, k2, p1, p2, k3] for "pinhole" (all
-    zeros: a rectified image) and cv2.fisheye's [k1, k2, k3, k4] for "equidistant" (never
-    rectified: with zero k's it is still the f * theta projection).
+    zeros: a rectified image), cv2.fisheye's [k1, k2, k3, k4] for "equidistant" and cv2.omnidir's
+    radtan terms plus the mirror parameter, [k1, k2, p1, p2, xi], for "omni" (neither is ever
+    rectified: with zero k's they are still the f * theta and the unified projections).
     """
 
     width: int

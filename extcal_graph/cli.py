@@ -12,7 +12,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from extcal_graph.camera import LENS_EQUIDISTANT, LENS_MODELS, LENS_PINHOLE, fisheye_1080p
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, fisheye_1080p
 from extcal_graph.checks import run_checks
 from extcal_graph.config import pipeline_config
 from extcal_graph.config_checks import check_config, check_overrides, use_map_dictionary
@@ -63,11 +63,14 @@ def load_detections(cfg: DictConfig) -> list:
     )
 
 
+SIM_LENSES = (LENS_PINHOLE, LENS_EQUIDISTANT)  # the lens models the renderer draws
+
+
 def sim_lenses(value: object, n_cameras: int) -> list[str]:
     """sim.lens: one lens model for every camera or a list of one per camera; ConfigError else."""
     items = list(value) if isinstance(value, list | ListConfig | tuple) else [value] * n_cameras
     items = [str(v) for v in items]
-    bad = [v for v in items if v not in LENS_MODELS]
+    bad = [v for v in items if v not in SIM_LENSES]
     if bad or len(items) != n_cameras:
         problem = (
             f"sim.lens={bad[0]!r} is not a lens model"
@@ -77,7 +80,7 @@ def sim_lenses(value: object, n_cameras: int) -> list[str]:
         raise ConfigError(
             None,
             problem,
-            f"set sim.lens={' or '.join(LENS_MODELS)}, or a list of one per camera "
+            f"set sim.lens={' or '.join(SIM_LENSES)}, or a list of one per camera "
             "(docs/simulator.md)",
         )
     return items

@@ -2,8 +2,9 @@
 
 The corners are moved into the ideal image of a pinhole camera with the same K and zero
 distortion; pixel centres stay at integer coordinates. Lens models (camera.LENS_MODELS):
-"pinhole" (OpenCV plumb_bob [k1 k2 p1 p2 k3], cv2.undistortPoints / cv2.projectPoints) and
-"equidistant" (cv2.fisheye [k1 k2 k3 k4], cv2.fisheye.undistortPoints / projectPoints).
+"pinhole" (OpenCV plumb_bob [k1 k2 p1 p2 k3], cv2.undistortPoints / cv2.projectPoints),
+"equidistant" (cv2.fisheye [k1 k2 k3 k4], cv2.fisheye.undistortPoints / projectPoints) and
+"omni" (Mei, cv2.omnidir [k1 k2 p1 p2] and xi, cv2.omnidir.undistortPoints / projectPoints).
 
 The ideal image stretches a fisheye's periphery (pinhole radius f tan(theta) against the lens'
 f theta_d), so a corner's pixel error grows there: `undistort_jacobians` gives the local
@@ -17,7 +18,7 @@ import dataclasses
 import cv2
 import numpy as np
 
-from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_OMNI, LENS_PINHOLE, PinholeIntrinsics
 
 # OpenCV's default runs 5 fixed iterations: with k1 = -0.2 on a 1920 px wide, fx = 1066 camera
 # that leaves 0.18 px at the image corner. Iterate until the reprojection moves < 1e-9 px.
@@ -55,6 +56,11 @@ def undistort_corners_px(corners_px: np.ndarray, intrinsics: PinholeIntrinsics) 
         out = cv2.fisheye.undistortPoints(
             flat, K, dist.reshape(4, 1), R=np.eye(3), P=K, criteria=UNDISTORT_CRITERIA
         )
+    elif intrinsics.lens == LENS_OMNI:
+        xy = cv2.omnidir.undistortPoints(
+            flat.reshape(1, -1, 2), K, dist[:4].reshape(1, 4), np.array([[dist[4]]]), np.eye(3)
+        ).reshape(-1, 2)
+        out = xy * [intrinsics.fx, intrinsics.fy] + [intrinsics.cx, intrinsics.cy]
     else:
         out = cv2.undistortPoints(flat, K, dist, R=None, P=K, criteria=UNDISTORT_CRITERIA)
     out = out.reshape(pts.shape)
@@ -77,6 +83,11 @@ def distort_pixels(ideal_px: np.ndarray, intrinsics: PinholeIntrinsics) -> np.nd
         out, _ = cv2.fisheye.projectPoints(
             rays.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), intrinsics.K, dist.reshape(4, 1)
         )
+    elif intrinsics.lens == LENS_OMNI:
+        out, _ = cv2.omnidir.projectPoints(
+            rays.reshape(1, -1, 3), np.zeros(3), np.zeros(3), intrinsics.K, float(dist[4]),
+            dist[:4].reshape(1, 4),
+        )  # fmt: skip
     else:
         out, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), intrinsics.K, dist)
     return out.reshape(pts.shape)

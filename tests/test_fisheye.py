@@ -176,11 +176,18 @@ def test_kalibr_camchain_with_equidistant_reads_as_the_fisheye_model(tmp_path):
     with pytest.raises(InputError, match="distortion_coeffs") as err:
         read_cameras_yaml(p)
     assert err.value.path == p
-    # the omnidirectional (Mei) and other kalibr models are refused by name, with the fix
-    p.write_text(KALIBR_EQUI_YAML.replace("camera_model: pinhole", "camera_model: omni"))
-    with pytest.raises(InputError, match="omni") as err:
+    # kalibr's other camera models are refused by name, with the fix; omni with equidistant too
+    p.write_text(KALIBR_EQUI_YAML.replace("camera_model: pinhole", "camera_model: ds"))
+    with pytest.raises(InputError, match="camera_model 'ds'") as err:
         read_cameras_yaml(p)
     assert "equidistant" in err.value.fix
+    p.write_text(
+        KALIBR_EQUI_YAML.replace("camera_model: pinhole", "camera_model: omni").replace(
+            "intrinsics: [", "intrinsics: [0.8, "
+        )
+    )
+    with pytest.raises(InputError, match="omni takes distortion_model radtan"):
+        read_cameras_yaml(p)
     p.write_text(KALIBR_EQUI_YAML.replace("distortion_model: equidistant", "distortion_model: fov"))
     with pytest.raises(InputError, match="'fov' is not supported"):
         read_cameras_yaml(p)
@@ -619,3 +626,64 @@ projection_matrix:
     with pytest.raises(InputError, match="4 finite equidistant") as err:
         read_intrinsics_file(p)
     assert err.value.path == p
+
+
+# cam0 of the kalibr wiki's "YAML formats" chain.yaml example (camera_model omni, radtan)
+KALIBR_OMNI_YAML = """\
+cam0:
+  camera_model: omni
+  distortion_coeffs: [-0.3524047797899213, 0.16207450943423096, 0.00036919741711283124,
+    0.000988523976270618]
+  distortion_model: radtan
+  intrinsics: [0.671111239995445, 770.7765589675081, 770.5559465743702, 362.1635863019238,
+    247.88842203540298]
+  resolution: [752, 480]
+  rostopic: /cam0/image_raw
+"""
+
+
+def test_kalibr_omni_reads_as_the_mei_model_and_undistorts_through_cv2_omnidir(tmp_path):
+    """kalibr `camera_model: omni` (intrinsics [xi fu fv pu pv], radtan [k1 k2 r1 r2]) is the
+    unified (Mei) model, lens "omni", distortion [k1 k2 p1 p2 xi]; its undistortion
+    (cv2.omnidir.undistortPoints) round-trips through cv2.omnidir.projectPoints within 0.01 px
+    over the whole image, and rays out to 80 deg land on their pinhole projection (same K)."""
+    from extcal_graph.camera import LENS_OMNI
+
+    p = tmp_path / "chain.yaml"
+    p.write_text(KALIBR_OMNI_YAML)
+    intr = read_cameras_yaml(p)["cam0"]
+    assert intr.lens == LENS_OMNI and (intr.width, intr.height) == (752, 480)
+    assert (intr.fx, intr.cy) == (770.7765589675081, 247.88842203540298)
+    np.testing.assert_array_equal(
+        intr.distortion,
+        [-0.3524047797899213, 0.16207450943423096, 0.00036919741711283124, 0.000988523976270618,
+         0.671111239995445],
+    )  # fmt: skip
+    xi, D = float(intr.distortion[4]), intr.distortion[:4].reshape(1, 4)
+
+    def omni_project(rays):
+        uv, _ = cv2.omnidir.projectPoints(
+            np.asarray(rays, float).reshape(1, -1, 3), np.zeros(3), np.zeros(3), intr.K, xi, D
+        )
+        return uv.reshape(-1, 2)
+
+    u, v = np.meshgrid(np.linspace(-0.5, 751.5, 77), np.linspace(-0.5, 479.5, 49))
+    raw = np.stack([u, v], axis=-1).reshape(-1, 2)
+    ideal = undistort_corners_px(raw, intr)
+    ok = np.isfinite(ideal).all(axis=1)
+    assert ok.all()  # measured: every grid pixel, round trip 2e-12 px
+    xy = (ideal[ok] - [intr.cx, intr.cy]) / [intr.fx, intr.fy]
+    back = omni_project(np.column_stack([xy, np.ones(len(xy))]))
+    assert np.linalg.norm(back - raw[ok], axis=1).max() < 0.01
+    rays = _rays(80.0, 200)
+    got = undistort_corners_px(omni_project(rays), intr)
+    want = rays[:, :2] / rays[:, 2:] * [intr.fx, intr.fy] + [intr.cx, intr.cy]
+    fine = np.isfinite(got).all(axis=1)
+    assert fine.all()
+    np.testing.assert_allclose(got[fine], want[fine], rtol=1e-6, atol=1e-6)
+    # the stretch is modelled as for any lens; the simulator does not draw this model
+    assert np.all(np.isfinite(undistort_jacobians(got[fine][:5], intr)))
+    from extcal_graph.cli import sim_lenses
+
+    with pytest.raises(ConfigError, match="'omni' is not a lens model"):
+        sim_lenses("omni", 1)

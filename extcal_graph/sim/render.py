@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.camera import LENS_EQUIDISTANT, PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, transform_points
 from extcal_graph.markers import BOX_FACE_FRAMES, MarkerMap, tag_corners_on_face
 
@@ -426,6 +426,10 @@ class _Caster:
             return x.astype(np.float32), y.astype(np.float32)
         uu, vv = np.broadcast_arrays(np.asarray(u, np.float64), np.asarray(v, np.float64))
         dist = np.asarray(intr.distortion, dtype=np.float64)
+        if intr.lens not in (LENS_PINHOLE, LENS_EQUIDISTANT):
+            raise ValueError(
+                f"the renderer draws pinhole and equidistant lenses, not {intr.lens!r}"
+            )
         if intr.lens == LENS_EQUIDISTANT:
             x, y = equidistant_rays((uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, dist)
             return x.astype(np.float32), y.astype(np.float32)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from extcal_graph.camera import LENS_EQUIDISTANT, PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.geometry import make_pose, transform_points
 from extcal_graph.markers import MarkerMap, tag_viewing_cos
 from extcal_graph.sim.realism import (
@@ -515,6 +515,10 @@ def _project(cam: SimCamera, pts_world: np.ndarray) -> tuple[np.ndarray, np.ndar
     cw = cam.cam_from_world
     pts_cam = transform_points(cw, pts_world)
     rvec, _ = cv2.Rodrigues(cw[:3, :3])
+    if cam.intrinsics.lens not in (LENS_PINHOLE, LENS_EQUIDISTANT):
+        raise ValueError(
+            f"the simulator projects pinhole and equidistant lenses, not {cam.intrinsics.lens!r}"
+        )
     if cam.intrinsics.lens == LENS_EQUIDISTANT:
         uv, _ = cv2.fisheye.projectPoints(
             np.asarray(pts_world, dtype=np.float64).reshape(-1, 1, 3),

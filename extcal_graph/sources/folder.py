@@ -27,6 +27,7 @@ from extcal_graph.atomic import atomic_path
 from extcal_graph.camera import (
     LENS_EQUIDISTANT,
     LENS_MODELS,
+    LENS_OMNI,
     LENS_PINHOLE,
     IntrinsicsSigma,
     PinholeIntrinsics,
@@ -106,7 +107,8 @@ def parse_camera_json(
         raise _Invalid(
             f"model {lens!r} is not supported (supported: {', '.join(LENS_MODELS)})",
             'use "model": "pinhole" with OpenCV distortion [k1, k2, p1, p2, k3] (rectified '
-            'images: zeros), or "model": "equidistant" with cv2.fisheye\'s [k1, k2, k3, k4]',
+            'images: zeros), "model": "equidistant" with cv2.fisheye\'s [k1, k2, k3, k4], or '
+            '"model": "omni" (Mei) with [k1, k2, p1, p2, xi]',
         )
     for key in ("width", "height"):
         v = data[key]
@@ -151,12 +153,16 @@ def parse_camera_json(
         if not -0.5 <= v <= size - 0.5:
             warn(key, f"{key} = {v} lies outside the image (0..{size - 1}); check the intrinsics")
     n_dist = LENS_MODELS[lens]
-    terms = "[k1, k2, p1, p2, k3]" if lens == LENS_PINHOLE else "[k1, k2, k3, k4]"
+    terms = {
+        LENS_PINHOLE: "[k1, k2, p1, p2, k3]",
+        LENS_EQUIDISTANT: "[k1, k2, k3, k4]",
+        LENS_OMNI: "[k1, k2, p1, p2, xi]",
+    }[lens]
     distortion = np.zeros(n_dist)
-    if lens == LENS_EQUIDISTANT and data.get("distortion") is None:
+    if lens != LENS_PINHOLE and data.get("distortion") is None:
         raise _Invalid(
-            'model "equidistant" needs "distortion": [k1, k2, k3, k4]',
-            "write cv2.fisheye's four coefficients (zeros for an ideal f-theta lens)",
+            f'model "{lens}" needs "distortion": {terms}',
+            f"write the lens' {n_dist} coefficients {terms}",
         )
     if "distortion" in data and data["distortion"] is not None:
         d = data["distortion"]
@@ -165,7 +171,7 @@ def parse_camera_json(
             fix = (
                 "write OpenCV's five plumb_bob coefficients; rectified images use zeros"
                 if lens == LENS_PINHOLE
-                else "write cv2.fisheye's four coefficients k1..k4"
+                else f"write the {n_dist} coefficients {terms}"
             )
             raise _Invalid(
                 f"distortion has {n} values, expected {n_dist} for model {lens!r} ({terms})", fix

@@ -2,7 +2,8 @@
 
 Per camera: `camera_model: pinhole`, `intrinsics: [fx, fy, cx, cy]`, `distortion_model`
 (`radtan` / `plumb_bob` / `none`, `distortion_coeffs` [k1 k2 p1 p2] or [k1 k2 p1 p2 k3]; or
-`equidistant` / `equi`, the Kannala-Brandt fisheye model, [k1 k2 k3 k4] as cv2.fisheye takes them),
+`equidistant` / `equi`, the Kannala-Brandt fisheye model, [k1 k2 k3 k4] as cv2.fisheye takes them);
+or `camera_model: omni` (Mei), `intrinsics: [xi, fx, fy, cx, cy]`, `distortion_model` radtan / none,
 `resolution: [width, height]`; optional `rostopic` (images) and `tagtopic` (TagSLAM detections).
 Other keys (`T_cn_cnm1`, `rig_body`, ...) are ignored.
 """
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from extcal_graph.camera import LENS_EQUIDISTANT, LENS_PINHOLE, PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_OMNI, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.errors import InputError
 
 RADTAN_MODELS = ("radtan", "plumb_bob")
@@ -69,16 +70,27 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
     if not isinstance(entry, Mapping):
         raise InputError(path, f"camera '{name}' is not a mapping", "see docs/detections-input.md")
     cam_model = str(entry.get("camera_model", "pinhole")).lower()
-    if cam_model != "pinhole":
+    if cam_model not in ("pinhole", LENS_OMNI):
         raise InputError(
             path,
-            f"camera '{name}': camera_model '{cam_model}' is not supported (only pinhole)",
+            f"camera '{name}': camera_model '{cam_model}' is not supported (pinhole or omni)",
             FIX_UNSUPPORTED_MODEL,
         )
     for key in ("intrinsics", "resolution"):
         if key not in entry:
             raise InputError(path, f"camera '{name}' has no `{key}`", f"add `{key}` to '{name}'")
-    fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (4,))
+    xi = None
+    if cam_model == LENS_OMNI:  # kalibr's omni: [xi, fu, fv, pu, pv]
+        if np.size(entry["intrinsics"]) != 5:
+            raise InputError(
+                path,
+                f"camera '{name}': camera_model omni takes intrinsics [xi, fu, fv, pu, pv], "
+                f"got {entry['intrinsics']!r}",
+                "write kalibr's omni intrinsics (5 values, xi first)",
+            )
+        xi, fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (5,))
+    else:
+        fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (4,))
     width, height = _numbers(path, name, "resolution", entry["resolution"], (2,))
     if fx <= 0 or fy <= 0 or width <= 0 or height <= 0:
         raise InputError(
@@ -108,8 +120,20 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
             FIX_UNSUPPORTED_MODEL,
         )
     lens = LENS_EQUIDISTANT if dist_model in EQUIDISTANT_MODELS else LENS_PINHOLE
-    distortion = np.zeros(4 if lens == LENS_EQUIDISTANT else 5)
-    distortion[: dist.size] = dist
+    if xi is not None:
+        if lens == LENS_EQUIDISTANT or np.any(dist[4:] != 0):
+            raise InputError(
+                path,
+                f"camera '{name}': camera_model omni takes distortion_model radtan (4 "
+                f"distortion_coeffs) or none, got {dist_model} with {dist.size}",
+                FIX_UNSUPPORTED_MODEL,
+            )
+        lens = LENS_OMNI
+    if lens == LENS_OMNI:  # cv2.omnidir's radtan terms, then xi
+        distortion = np.append(dist[:4], float(xi))
+    else:
+        distortion = np.zeros(4 if lens == LENS_EQUIDISTANT else 5)
+        distortion[: dist.size] = dist
     intr = PinholeIntrinsics(
         width=int(width),
         height=int(height),
