@@ -1,7 +1,9 @@
 """Intrinsics from a kalibr camchain / TagSLAM `cameras.yaml` (one top-level key per camera).
 
 Per camera: `camera_model: pinhole`, `intrinsics: [fx, fy, cx, cy]`, `distortion_model`
-(`radtan` / `plumb_bob` / `none`), `distortion_coeffs` ([k1 k2 p1 p2] or [k1 k2 p1 p2 k3]),
+(`radtan` / `plumb_bob` / `none`, `distortion_coeffs` [k1 k2 p1 p2] or [k1 k2 p1 p2 k3]; or
+`equidistant` / `equi`, the Kannala-Brandt fisheye model, [k1 k2 k3 k4] as cv2.fisheye takes them);
+or `camera_model: omni` (Mei), `intrinsics: [xi, fx, fy, cx, cy]`, `distortion_model` radtan / none,
 `resolution: [width, height]`; optional `rostopic` (images) and `tagtopic` (TagSLAM detections).
 Other keys (`T_cn_cnm1`, `rig_body`, ...) are ignored.
 """
@@ -15,13 +17,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_EQUIDISTANT, LENS_OMNI, LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.errors import InputError
 
 RADTAN_MODELS = ("radtan", "plumb_bob")
+EQUIDISTANT_MODELS = ("equidistant", "equi")  # kalibr writes equidistant (`pinhole-equi`)
 NO_DISTORTION_MODELS = ("none", "")
 FIX_UNSUPPORTED_MODEL = (
-    "recalibrate the intrinsics with the pinhole + radtan (plumb_bob) model, or undistort the "
+    "recalibrate the intrinsics with the pinhole + radtan (plumb_bob) or pinhole + equidistant "
+    "model, or undistort the "
     "corners yourself and give zero distortion_coeffs with distortion_model: none"
 )
 
@@ -66,16 +70,27 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
     if not isinstance(entry, Mapping):
         raise InputError(path, f"camera '{name}' is not a mapping", "see docs/detections-input.md")
     cam_model = str(entry.get("camera_model", "pinhole")).lower()
-    if cam_model != "pinhole":
+    if cam_model not in ("pinhole", LENS_OMNI):
         raise InputError(
             path,
-            f"camera '{name}': camera_model '{cam_model}' is not supported (only pinhole)",
+            f"camera '{name}': camera_model '{cam_model}' is not supported (pinhole or omni)",
             FIX_UNSUPPORTED_MODEL,
         )
     for key in ("intrinsics", "resolution"):
         if key not in entry:
             raise InputError(path, f"camera '{name}' has no `{key}`", f"add `{key}` to '{name}'")
-    fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (4,))
+    xi = None
+    if cam_model == LENS_OMNI:  # kalibr's omni: [xi, fu, fv, pu, pv]
+        if np.size(entry["intrinsics"]) != 5:
+            raise InputError(
+                path,
+                f"camera '{name}': camera_model omni takes intrinsics [xi, fu, fv, pu, pv], "
+                f"got {entry['intrinsics']!r}",
+                "write kalibr's omni intrinsics (5 values, xi first)",
+            )
+        xi, fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (5,))
+    else:
+        fx, fy, cx, cy = _numbers(path, name, "intrinsics", entry["intrinsics"], (4,))
     width, height = _numbers(path, name, "resolution", entry["resolution"], (2,))
     if fx <= 0 or fy <= 0 or width <= 0 or height <= 0:
         raise InputError(
@@ -95,15 +110,30 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
             )
     elif dist_model in RADTAN_MODELS:
         dist = _numbers(path, name, "distortion_coeffs", coeffs, (4, 5))
+    elif dist_model in EQUIDISTANT_MODELS:
+        dist = _numbers(path, name, "distortion_coeffs", coeffs, (4,))
     else:
         raise InputError(
             path,
             f"camera '{name}': distortion_model '{dist_model}' is not supported "
-            f"(supported: radtan, plumb_bob, none)",
+            f"(supported: radtan, plumb_bob, equidistant, none)",
             FIX_UNSUPPORTED_MODEL,
         )
-    distortion = np.zeros(5)
-    distortion[: dist.size] = dist
+    lens = LENS_EQUIDISTANT if dist_model in EQUIDISTANT_MODELS else LENS_PINHOLE
+    if xi is not None:
+        if lens == LENS_EQUIDISTANT or np.any(dist[4:] != 0):
+            raise InputError(
+                path,
+                f"camera '{name}': camera_model omni takes distortion_model radtan (4 "
+                f"distortion_coeffs) or none, got {dist_model} with {dist.size}",
+                FIX_UNSUPPORTED_MODEL,
+            )
+        lens = LENS_OMNI
+    if lens == LENS_OMNI:  # cv2.omnidir's radtan terms, then xi
+        distortion = np.append(dist[:4], float(xi))
+    else:
+        distortion = np.zeros(4 if lens == LENS_EQUIDISTANT else 5)
+        distortion[: dist.size] = dist
     intr = PinholeIntrinsics(
         width=int(width),
         height=int(height),
@@ -112,6 +142,7 @@ def parse_camera_entry(path: Path, name: str, entry: Mapping) -> CameraYamlEntry
         cx=float(cx),
         cy=float(cy),
         distortion=distortion,
+        lens=lens,
     )
     image_topic = entry.get("rostopic")
     tag_topic = entry.get("tagtopic")
@@ -137,5 +168,5 @@ def read_cameras_yaml_entries(path: str | Path) -> dict[str, CameraYamlEntry]:
 
 
 def read_cameras_yaml(path: str | Path) -> dict[str, PinholeIntrinsics]:
-    """Intrinsics (with OpenCV [k1 k2 p1 p2 k3] distortion) per camera name of a cameras.yaml."""
+    """Intrinsics (lens model and its OpenCV distortion) per camera name of a cameras.yaml."""
     return {name: e.intrinsics for name, e in read_cameras_yaml_entries(path).items()}
