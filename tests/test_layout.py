@@ -281,3 +281,21 @@ def test_allowlists_hold_only_live_entries():
 def test_stage_table(module, stage):
     assert module in MODULES
     assert _stage_label(stage_of(module)) == stage
+
+
+def test_graph_builds_no_json():
+    """JSON is built only in report/: no module of graph/ imports json or defines a to_json."""
+    found = []
+    for name, path in MODULES.items():
+        if not (name == "extcal_graph.graph" or name.startswith("extcal_graph.graph.")):
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import) and any(a.name == "json" for a in node.names):
+                found.append(f"{name}:{node.lineno} imports json")
+            elif isinstance(node, ast.ImportFrom) and node.module == "json":
+                found.append(f"{name}:{node.lineno} imports from json")
+            elif isinstance(node, ast.FunctionDef) and node.name == "to_json":
+                found.append(f"{name}:{node.lineno} defines to_json")
+    assert len(MODULES) > 50 and any(m.startswith("extcal_graph.graph.") for m in MODULES)
+    assert not found, f"build the JSON in report/ instead: {found}"

@@ -81,7 +81,7 @@ def test_desynchronised_views_are_dropped():
     k1 = next(k for k, f in enumerate(obs[1].frames) if len(f.ids) >= 3)
     obs[1].frames[k1].corners_px[0, 2] += 25.0
     res, rep = calibrate_moving(obs, BOARD, MovingConfig())
-    dropped = {(d["camera"], d["frame"]) for d in rep.views_dropped}
+    dropped = {(d.camera, d.frame) for d in rep.views_dropped}
     glitched = {("cam2", k) for k in range(10, 15) if len(f2[k].ids)}
     assert glitched and glitched <= dropped, (glitched, dropped)
     # the counts are real: a dropped view's detections are rejected, the bad corner too

@@ -119,15 +119,33 @@ class StaticObs:
     corners_px: np.ndarray  # (4, 2)
 
 
+@dataclass(frozen=True)
+class DroppedView:
+    """A view dropped after a solve for its reprojection RMSE."""
+
+    camera: str
+    frame: int  # the camera's frame index
+    rmse_px: float
+
+
+@dataclass(frozen=True)
+class CameraEdge:
+    """An edge of the camera graph: two cameras linked by the frame sets they both saw."""
+
+    cameras: tuple[str, str]
+    shared_frames: int
+    inliers: int  # of the relative poses, kept by the robust average
+
+
 @dataclass
 class MovingReport:
-    """What the moving-target solve adds to the result JSON."""
+    """What the moving-target solve adds to the result (JSON: report/moving_json.py)."""
 
     reference_camera: str
     sets: int
     views: int
-    views_dropped: list[dict]
-    edges: list[dict]
+    views_dropped: list[DroppedView]
+    edges: list[CameraEdge]
     components: list[list[str]]
     per_view_rmse_px: dict[str, list[float]]
     corner_sigma_px: float
@@ -135,15 +153,10 @@ class MovingReport:
     chessboard_points: int = 0  # ChArUco chessboard corner factors in the final graph
     chessboard_points_dropped: int = 0  # detected but > view_inlier_px from their view's PnP
     chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
-    edge_sigma_px: dict | None = None  # corner_model=edges: offset / angle levels at 100 px
-    view_noise: dict | None = None  # camera -> per-view shared error levels (view_noise.py)
-    time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion (JSON:
-    #   report/motion_json.py)
-
-    def to_json(self) -> dict:
-        out = self.__dict__.copy()
-        out.pop("time_offsets")
-        return out
+    # corner_model=edges: the (offset, angle) levels at 100 px
+    edge_sigma_px: tuple[float, float] | None = None
+    view_noise: dict[str, CameraViewNoise] | None = None  # camera -> per-view shared errors
+    time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion
 
 
 def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
@@ -362,7 +375,7 @@ def calibrate_moving(
     planes = tag_planes(corners_by_id)
     depth_sigma_b: dict[int, float] = {}
     depth_scale: dict[int, float] = {}
-    dropped: list[dict] = []
+    dropped: list[DroppedView] = []
     view_noise: dict[int, CameraViewNoise] = {}
     res: dict[int, np.ndarray] = {}
     has_depth = False
@@ -447,11 +460,9 @@ def calibrate_moving(
         for v in views:
             if v.rmse_px > limit:
                 dropped.append(
-                    {
-                        "camera": names[v.cam],
-                        "frame": int(cams[v.cam].frames[v.frame_pos].frame_index),
-                        "rmse_px": v.rmse_px,
-                    }
+                    DroppedView(
+                        names[v.cam], int(cams[v.cam].frames[v.frame_pos].frame_index), v.rmse_px
+                    )
                 )
             else:
                 keep_views.append(v)
@@ -586,8 +597,8 @@ def calibrate_moving(
                 expected_rmse_px=float(sigma * np.sqrt(2.0 * dof)) if len(r) else None,
             )
         )
-    edge_json = [
-        {"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]), "inliers": n}
+    camera_edges = [
+        CameraEdge((names[i], names[j]), len(rel[(i, j)]), n)
         for (i, j), (_, n) in sorted(edges.items())
     ]
     moving = MovingReport(
@@ -595,7 +606,7 @@ def calibrate_moving(
         len(by_set),
         len(views),
         dropped,
-        edge_json,
+        camera_edges,
         [[names[i] for i in sorted(c)] for c in comps],
         per_view,
         sigma,
@@ -603,10 +614,8 @@ def calibrate_moving(
         chessboard_points=sum(len(v.chess_ids) for v in views),
         chessboard_points_dropped=n_chess_dropped,
         chessboard_sigma_px=chess_sigma if has_chess else None,
-        edge_sigma_px=(
-            {"offset": edge_sigma[OFFSET], "angle": edge_sigma[ANGLE]} if edge_sigma else None
-        ),
-        view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
+        edge_sigma_px=(edge_sigma[OFFSET], edge_sigma[ANGLE]) if edge_sigma else None,
+        view_noise={names[c]: n for c, n in sorted(view_noise.items())} or None,
         time_offsets=time_offsets,
     )
     noise = {

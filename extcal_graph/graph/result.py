@@ -25,9 +25,6 @@ class DepthVerify:
     rmse_m: float | None
     n_valid: int
 
-    def to_json(self) -> dict:
-        return {"rmse_m": self.rmse_m, "n_valid": self.n_valid}
-
 
 @dataclass
 class CameraResult:

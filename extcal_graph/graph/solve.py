@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import gtsam
 
@@ -27,9 +27,6 @@ class SolveReport:
     termination: str  # converged | max_iterations | lambda_limit | error_increased
     wall_time_s: float
     final_lambda: float
-
-    def to_json(self) -> dict:
-        return asdict(self)
 
 
 def solve(

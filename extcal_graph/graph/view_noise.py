@@ -45,14 +45,6 @@ class CameraViewNoise:
     level_px: float  # per corner, per axis: the level the graph's rows carry
     n_shared_views: int  # views of sets >= 2 cameras see (the sigma_v evidence)
 
-    def to_json(self) -> dict:
-        return {
-            "sigma_within_view_px": self.sigma_w_px,
-            "sigma_shared_per_view_px": self.sigma_v_px,
-            "corner_level_px": self.level_px,
-            "shared_views": self.n_shared_views,
-        }
-
 
 def estimate_view_noise(
     views: list[ViewResiduals], floor_px: float, prior_dof: float = 18.0

@@ -8,7 +8,7 @@ from extcal_graph.graph.folds import FoldValidation
 from extcal_graph.graph.moving import MovingReport
 from extcal_graph.ground import CameraGround, GroundReport, WorldFrame
 from extcal_graph.report.folds_json import folds_json
-from extcal_graph.report.motion_json import time_offsets_json
+from extcal_graph.report.moving_json import moving_json
 
 
 def world_json(world: WorldFrame | None) -> dict | None:
@@ -98,9 +98,7 @@ def run_blocks(
     ground) of a run (pipeline.RunResult.blocks)."""
     extra: dict = {}
     if moving is not None:
-        extra["moving_target"] = moving.to_json()
-        if moving.time_offsets:  # target.motion
-            extra["moving_target"]["time_offsets"] = time_offsets_json(moving.time_offsets)
+        extra["moving_target"] = moving_json(moving)
     if folds is not None:
         extra["validate"] = folds_json(folds)
     if ground is not None:

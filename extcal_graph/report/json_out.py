@@ -15,7 +15,7 @@ from extcal_graph.atomic import atomic_path
 from extcal_graph.gates import GateResult
 from extcal_graph.graph.ambiguity import PoseAmbiguity
 from extcal_graph.graph.marginals import world_axis_sigmas
-from extcal_graph.graph.result import CalibrationResult, CameraResult
+from extcal_graph.graph.result import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.graph.solve import SolveReport
 
 if TYPE_CHECKING:
@@ -39,6 +39,23 @@ def _num(x: Any) -> Any:
     return x
 
 
+def depth_verify_json(v: DepthVerify) -> dict:
+    """The seed's depth check at the projected map corners."""
+    return {"rmse_m": v.rmse_m, "n_valid": v.n_valid}
+
+
+def solve_json(solve: SolveReport) -> dict:
+    """The `solver` block: the last solve's LM summary."""
+    return {
+        "iterations": solve.iterations,
+        "initial_error": solve.initial_error,
+        "final_error": solve.final_error,
+        "termination": solve.termination,
+        "wall_time_s": solve.wall_time_s,
+        "final_lambda": solve.final_lambda,
+    }
+
+
 def depth_effect_json(e: DepthEffect) -> dict:
     """Our block: what the depth factors changed (extcal_graph/depth_effect.py)."""
     return {
@@ -46,7 +63,7 @@ def depth_effect_json(e: DepthEffect) -> dict:
         "change_sigmas": _num(e.change_sigmas),
         "delta_rotation_deg": _num(e.delta_rotation_deg),
         "delta_translation_mm": _num(e.delta_translation_mm),
-        "depth_verify_without_depth": e.verify_without_depth.to_json(),
+        "depth_verify_without_depth": depth_verify_json(e.verify_without_depth),
         "rmse_reduction_m": _num(e.rmse_reduction_m),
         "depth_samples": e.depth_samples,
         "sigma_rot_deg_without_depth": _num(e.sigma_rot_deg_without_depth),
@@ -104,8 +121,8 @@ class DepthBlocks:
 
 def _depth_verify_json(cam: CameraResult, blocks: DepthBlocks) -> dict:
     out: dict = {
-        "before": cam.depth_verify_before.to_json(),
-        "after": cam.depth_verify_after.to_json(),
+        "before": depth_verify_json(cam.depth_verify_before),
+        "after": depth_verify_json(cam.depth_verify_after),
     }
     if cam.name in blocks.unit_checks:
         out["unit_check"] = unit_check_json(blocks.unit_checks[cam.name])
@@ -241,7 +258,7 @@ def result_json(
             c.name: camera_json(c, gates[c.name], depth_blocks, calibration.solve)
             for c in calibration.cameras
         },
-        "solver": calibration.solve.to_json() if calibration.solve else None,
+        "solver": solve_json(calibration.solve) if calibration.solve else None,
         "noise": _num(calibration.noise)
         if isinstance(calibration.noise, list)
         else calibration.noise,

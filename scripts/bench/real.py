@@ -183,11 +183,11 @@ def residual_structure(obs, marker_map, cfg) -> str:
     from extcal_graph.sync import sync_streams
 
     run = calibrate(obs, marker_map, cfg)
-    result, mt = run.calibration, run.moving.to_json()
+    result, mt = run.calibration, run.moving
     ids = set(marker_map.ids.tolist())
     ts = {o.name: np.array([f.timestamp_ns for f in o.frames], dtype=np.int64) for o in obs}
     sync = sync_streams(ts, cfg.moving.sync_tolerance_ns, min_cameras=1)
-    dropped = {(d["camera"], d["frame"]) for d in mt["views_dropped"]}
+    dropped = {(d.camera, d.frame) for d in mt.views_dropped}
     stamps = [[ts[o.name][fi] for o, fi in zip(obs, row, strict=True) if fi >= 0]
               for row in sync.matches]  # fmt: skip
     set_time = np.array([np.mean(t) for t in stamps])
@@ -199,7 +199,7 @@ def residual_structure(obs, marker_map, cfg) -> str:
         cand = [(k, int(fi)) for k, fi in enumerate(sync.matches[:, j]) if fi >= 0
                 and ids & set(o.frames[int(fi)].ids.tolist())
                 and (o.name, o.frames[int(fi)].frame_index) not in dropped]  # fmt: skip
-        rmse = mt["per_view_rmse_px"][o.name]
+        rmse = mt.per_view_rmse_px[o.name]
         cam = next(c for c in result.cameras if c.name == o.name)
         q = np.percentile(rmse, [50, 90, 100]) if rmse else [np.nan] * 3
         lines.append(f"{o.name} | {len(rmse)} | {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} | "
