@@ -1,9 +1,13 @@
-"""Build the one factor graph: every camera and frame, reprojection and depth factors.
+"""The one graph builder: every camera, target and frame, from plain typed rows.
 
-Variables: x<i> = world_from_cam of camera i (Pose3); s<i> its depth scale (double, prior
-1 +- depth_scale_sigma); l<j> = the map's corner points (Point3 held by tight priors, so the
-fast built-in projection factor can be used). Ground / floor factors are added by callers
-through `extra_factors` (extcal_graph/ground.py, extcal_graph/graph/ground_factor.py).
+A target is rigid and has one pose per epoch (keys.target_from_world): a moving board one per
+synced frame set, a static tag (landmark, or a map tag refined with graph.refine_tag_poses) one
+for the whole recording; the static object is the world itself (WORLD: 2-key factors, the fast
+path). `GraphRows` lists the variables and the corner / edge / depth rows; `build_graph` turns
+them into one factor graph (the floor and other callers' factors through `extra_factors`,
+extcal_graph/ground.py, graph/ground_factor.py). `object_rows` makes the rows of the static
+object (x<i> = world_from_cam, s<i> depth scale with its prior, l<j> the map's corner points
+held by tight priors); graph/moving.py makes those of a moving target.
 """
 
 from __future__ import annotations
@@ -15,10 +19,11 @@ import gtsam
 import gtsam_unstable
 import numpy as np
 
+from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pinhole_pixels, transform_points
 from extcal_graph.graph import keys
-from extcal_graph.graph.edges import EdgeMeasurements, camera_edges, make_edge_factor
+from extcal_graph.graph.edges import EdgeMeasurements, LocalEdges, camera_edges, make_edge_factor
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
@@ -30,6 +35,8 @@ from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurement
 
 POINT_PRIOR_SIGMA_M = 1e-8
 MAX_DEPTH_PER_FACTOR = 20_000
+WORLD = -1  # the target key of rows on the static object: the world frame itself
+_POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
 @dataclass(frozen=True)
@@ -52,13 +59,133 @@ class GraphConfig:
 
 
 @dataclass
+class Reprojections:
+    """Corner rows: camera cam[k] sees point point_key[k] (a fixed point of target target_key[k],
+    in that target's frame; WORLD: the static object) at uv_px[k] with noise[k]."""
+
+    cam: list[int] = field(default_factory=list)
+    target_key: list[int] = field(default_factory=list)
+    point_key: list[int] = field(default_factory=list)
+    uv_px: list[np.ndarray] = field(default_factory=list)
+    noise: list[gtsam.noiseModel.Base] = field(default_factory=list)
+
+    def add(self, cam: int, target_key: int, point_key: int, uv_px, noise) -> None:
+        self.cam.append(cam)
+        self.target_key.append(target_key)
+        self.point_key.append(point_key)
+        self.uv_px.append(uv_px)
+        self.noise.append(noise)
+
+    def __len__(self) -> int:
+        return len(self.cam)
+
+
+@dataclass(frozen=True)
+class EdgeBlock:
+    """Edge rows of one factor (a camera of the static object, a view of a moving target, a
+    static tag in one camera), in the frame of target_key (WORLD: the static object)."""
+
+    cam: int
+    target_key: int
+    edges: LocalEdges
+    sigma_px: np.ndarray
+    robust_k: np.ndarray | float
+    loss: str
+
+
+@dataclass(frozen=True)
+class DepthBlock:
+    """Depth samples of one factor, their planes in the frame of target_key (WORLD: the
+    world), with their sigmas and robust thresholds."""
+
+    cam: int
+    target_key: int
+    samples: DepthPlaneSamples
+    sigma_m: np.ndarray
+    robust_k: np.ndarray
+
+
+@dataclass
+class GraphRows:
+    """Everything one graph holds: the variables with their initial values and priors, and the
+    measurement rows. Cameras are indexed as in `intrinsics`."""
+
+    intrinsics: Sequence[PinholeIntrinsics]
+    world_from_cam: dict[int, np.ndarray]  # camera -> initial pose
+    target_from_world: dict[int, np.ndarray] = field(default_factory=dict)  # target key ->
+    #   initial pose (one per target and epoch)
+    pose_priors: list[tuple[int, np.ndarray, gtsam.noiseModel.Base]] = field(default_factory=list)
+    points: dict[int, np.ndarray] = field(default_factory=dict)  # key -> fixed point, target frame
+    reprojections: Reprojections = field(default_factory=Reprojections)
+    edges: list[EdgeBlock] = field(default_factory=list)
+    depth_scale: dict[int, tuple[float, float]] = field(default_factory=dict)  # camera ->
+    #   (initial scale, prior sigma about 1)
+    depth: list[DepthBlock] = field(default_factory=list)
+    factors: list[gtsam.NonlinearFactor] = field(default_factory=list)  # built elsewhere:
+    #   target.motion's views at their exposure (graph/motion.py)
+
+
+def build_graph(
+    rows: GraphRows, extra_factors: Sequence[FactorAdder] = ()
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The factor graph and initial values of `rows`, then `extra_factors` (the floor)."""
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for ci in sorted(rows.world_from_cam):
+        values.insert(keys.world_from_cam(ci), pose3(rows.world_from_cam[ci]))
+    for key, pose, noise in rows.pose_priors:
+        graph.add(gtsam.PriorFactorPose3(key, pose3(pose), noise))
+    for key, pose in rows.target_from_world.items():
+        values.insert(key, pose3(pose))
+    for b in rows.edges:
+        K = rows.intrinsics[b.cam].K
+        o_key = None if b.target_key == WORLD else b.target_key
+        x_key = keys.world_from_cam(b.cam)
+        graph.add(make_edge_factor(K, b.edges, b.sigma_px, b.robust_k, x_key, o_key, b.loss))
+    for key, p in rows.points.items():
+        values.insert(key, gtsam.Point3(*p))
+        graph.add(gtsam.PriorFactorPoint3(key, gtsam.Point3(*p), _POINT_NOISE))
+    r = rows.reprojections
+    cal = {ci: _calibration(rows.intrinsics[ci]) for ci in sorted(set(r.cam))}
+    for ci, o_key, p_key, uv, noise in zip(r.cam, r.target_key, r.point_key, r.uv_px, r.noise,
+                                           strict=True):  # fmt: skip
+        x_key = keys.world_from_cam(ci)
+        if o_key == WORLD:
+            graph.add(make_projection_factor(uv, noise, x_key, p_key, cal[ci]))
+        else:  # the camera in the target's frame: target_from_world * world_from_cam
+            graph.add(
+                gtsam_unstable.ProjectionFactorPPPCal3_S2(
+                    np.asarray(uv, dtype=float), noise, o_key, x_key, p_key, cal[ci], False, False
+                )
+            )
+    for ci, (s0, sigma) in rows.depth_scale.items():
+        s_key = keys.depth_scale(ci)
+        values.insert(s_key, float(s0))
+        graph.add(gtsam.PriorFactorDouble(s_key, 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma)))
+    for d in rows.depth:
+        o_key = None if d.target_key == WORLD else d.target_key
+        x_key, s_key = keys.world_from_cam(d.cam), keys.depth_scale(d.cam)
+        graph.add(make_depth_factor(x_key, s_key, d.samples, d.sigma_m, d.robust_k, o_key))
+    for f in rows.factors:
+        graph.add(f)
+    for add in extra_factors:
+        add(graph, values)
+    return graph, values
+
+
+def _calibration(intr: PinholeIntrinsics) -> gtsam.Cal3_S2:
+    return gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
+
+
+@dataclass
 class GraphProblem:
+    """The static object's graph and what its rows were made of."""
+
     graph: gtsam.NonlinearFactorGraph
     initial: gtsam.Values
     cam_indices: list[int]  # cameras in the graph
     corners: CornerMeasurements
     depth: DepthMeasurements
-    point_key_of: dict[tuple[int, int], int] = field(default_factory=dict)
     tag_key_of: dict[int, int] = field(default_factory=dict)
     tag_centre_m: dict[int, np.ndarray] = field(default_factory=dict)
     n_projection_factors: int = 0
@@ -67,8 +194,9 @@ class GraphProblem:
     n_depth_samples: int = 0
 
 
-def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
-    """tag_from_world variables with a prior at the map position, sigma about the tag centre.
+def _tag_pose_rows(rows: GraphRows, corners, in_graph, cfg: GraphConfig):
+    """graph.refine_tag_poses: each seen map tag a static target with its own pose, its prior
+    at the map position with sigma about the tag centre.
 
     The prior is wanted as world_from_tag * Exp(delta), delta ~ N(0, Sigma) in the tag's own
     frame; for the variable tag_from_world that is a right perturbation by -Ad(world_from_tag)
@@ -90,9 +218,9 @@ def _add_tag_poses(graph, values, corners, in_graph, cfg: GraphConfig):
         ad = world_from_tag.AdjointMap()
         cov = ad @ np.diag(sig**2) @ ad.T
         key = keys.tag_pose(tid)
-        nominal = world_from_tag.inverse()
-        values.insert(key, nominal)
-        graph.add(gtsam.PriorFactorPose3(key, nominal, gtsam.noiseModel.Gaussian.Covariance(cov)))
+        nominal = world_from_tag.inverse().matrix()
+        rows.target_from_world[key] = nominal
+        rows.pose_priors.append((key, nominal, gtsam.noiseModel.Gaussian.Covariance(cov)))
         tag_key_of[tid], tag_centre[tid] = key, centre
     return tag_key_of, tag_centre
 
@@ -113,8 +241,8 @@ def pose3(world_from_cam: np.ndarray) -> gtsam.Pose3:
     return gtsam.Pose3(gtsam.Rot3(world_from_cam[:3, :3]), gtsam.Point3(*world_from_cam[:3, 3]))
 
 
-def build_graph(
-    intrinsics: Sequence,
+def object_graph(
+    intrinsics: Sequence[PinholeIntrinsics],
     initial_world_from_cam: dict[int, np.ndarray],
     corners: CornerMeasurements,
     depth: DepthMeasurements,
@@ -126,61 +254,41 @@ def build_graph(
     edges: EdgeMeasurements | None = None,
     edge_robust_k: np.ndarray | None = None,
 ) -> GraphProblem:
-    """All cameras in `initial_world_from_cam` with their corner and depth measurements.
-    With `edges` (graph/edges.py; static object only), the corners of fully seen tags enter as
-    edge line parameters and only the other corners as projection factors."""
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
+    """The static object's graph: all cameras in `initial_world_from_cam` with their corner and
+    depth measurements (the object is the world: 2-key factors). With `edges` (graph/edges.py),
+    the corners of fully seen tags enter as edge line parameters, the others as corners."""
     cams = sorted(initial_world_from_cam)
-    for ci in cams:
-        values.insert(keys.world_from_cam(ci), pose3(initial_world_from_cam[ci]))
-
+    rows = GraphRows(intrinsics, {ci: initial_world_from_cam[ci] for ci in cams})
     in_graph = np.isin(corners.cam, cams)
     n_edge_rows = 0
     if edges is not None and len(edges):
         if cfg.refine_tag_poses:
             raise ValueError("edge measurements need fixed map points (refine_tag_poses=False)")
         for ci in cams:
-            rows, local = camera_edges(edges, corners, ci)
-            if not len(rows):
+            sel, local = camera_edges(edges, corners, ci)
+            if not len(sel):
                 continue
-            graph.add(
-                make_edge_factor(
-                    intrinsics[ci].K,
-                    local,
-                    edges.sigma[rows],
-                    np.asarray(edge_robust_k, dtype=float)[rows],
-                    keys.world_from_cam(ci),
-                    loss=cfg.corner_loss,
-                )
+            robust_k = np.asarray(edge_robust_k, dtype=float)[sel]
+            rows.edges.append(
+                EdgeBlock(ci, WORLD, local, edges.sigma[sel], robust_k, cfg.corner_loss)
             )
-            n_edge_rows += len(rows)
+            n_edge_rows += len(sel)
         in_graph &= ~edges.covered
     tag_key_of, tag_centre = {}, {}
     if cfg.refine_tag_poses:
-        tag_key_of, tag_centre = _add_tag_poses(graph, values, corners, in_graph, cfg)
+        tag_key_of, tag_centre = _tag_pose_rows(rows, corners, in_graph, cfg)
     point_key_of: dict[tuple[int, int], int] = {}
-    point_noise = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
     for tid, c, p in zip(
         corners.tag_id[in_graph], corners.corner[in_graph], corners.point_m[in_graph], strict=True
     ):
         key = (int(tid), int(c))
         if key not in point_key_of:
-            k = keys.map_point(len(point_key_of))
-            point_key_of[key] = k
+            k = point_key_of[key] = keys.map_point(len(point_key_of))
             # tag mode: the corner in its tag's frame (origin at the tag centre, map axes)
-            q = p - tag_centre[int(tid)] if cfg.refine_tag_poses else p
-            values.insert(k, gtsam.Point3(*q))
-            graph.add(gtsam.PriorFactorPoint3(k, gtsam.Point3(*q), point_noise))
+            rows.points[k] = p - tag_centre[int(tid)] if cfg.refine_tag_poses else p
 
-    cal = {
-        ci: gtsam.Cal3_S2(intr.fx, intr.fy, 0.0, intr.cx, intr.cy)
-        for ci, intr in enumerate(intrinsics)
-    }
     noise_cache: dict[tuple[float, float], gtsam.noiseModel.Base] = {}
-    n_proj = 0
     for k in np.flatnonzero(in_graph):
-        ci = int(corners.cam[k])
         sig = float(corners.sigma_px[k])
         hk = float(corner_huber_k[k])
         if abs(float(corners.sigma_along_px[k]) - sig) <= 1e-9 * sig:
@@ -190,37 +298,19 @@ def build_graph(
                 noise = noise_cache[nkey] = projection_noise(sig, hk, cfg.corner_loss)
         else:
             noise = projection_noise(corners.covariance_px2(k), hk, cfg.corner_loss)
-        pk = point_key_of[(int(corners.tag_id[k]), int(corners.corner[k]))]
-        if cfg.refine_tag_poses:
-            graph.add(
-                gtsam_unstable.ProjectionFactorPPPCal3_S2(
-                    np.asarray(corners.uv_px[k], dtype=float),
-                    noise,
-                    tag_key_of[int(corners.tag_id[k])],
-                    keys.world_from_cam(ci),
-                    pk,
-                    cal[ci],
-                    False,
-                    False,
-                )
-            )
-        else:
-            x_key = keys.world_from_cam(ci)
-            graph.add(make_projection_factor(corners.uv_px[k], noise, x_key, pk, cal[ci]))
-        n_proj += 1
+        tid = int(corners.tag_id[k])
+        pk = point_key_of[(tid, int(corners.corner[k]))]
+        o_key = tag_key_of[tid] if cfg.refine_tag_poses else WORLD
+        rows.reprojections.add(int(corners.cam[k]), o_key, pk, corners.uv_px[k], noise)
 
-    n_depth_f = n_depth_s = 0
+    n_depth_s = 0
     if cfg.use_depth and len(depth):
+        sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
         scale_cams = sorted(set(int(c) for c in depth.cam) & set(cams))
         for ci in scale_cams:
             s0 = 1.0 if initial_scale is None else float(initial_scale.get(ci, 1.0))
-            s_key = keys.depth_scale(ci)
-            values.insert(s_key, s0)
-            sigma = cfg.depth_scale_sigma if cfg.estimate_depth_scale else 1e-9
-            graph.add(
-                gtsam.PriorFactorDouble(s_key, 1.0, gtsam.noiseModel.Isotropic.Sigma(1, sigma))
-            )
-        # static mode: one vectorised factor per camera (chunks bound the Jacobian size)
+            rows.depth_scale[ci] = (s0, sigma)
+        # one vectorised factor per camera (chunks bound the Jacobian size)
         for ci in scale_cams:
             idx = np.flatnonzero(depth.cam == ci)
             Kinv = np.linalg.inv(intrinsics[ci].K)
@@ -235,27 +325,22 @@ def build_graph(
                     depth.plane_offset[chunk],
                     depth.depth_m[chunk],
                 )
-                x_key, s_key = keys.world_from_cam(ci), keys.depth_scale(ci)
                 sig, hk = depth.sigma_m[chunk], depth_huber_k[chunk]
-                graph.add(make_depth_factor(x_key, s_key, samples, sig, hk))
-                n_depth_f += 1
+                rows.depth.append(DepthBlock(ci, WORLD, samples, sig, hk))
                 n_depth_s += len(chunk)
 
-    for add in extra_factors:
-        add(graph, values)
-
+    graph, values = build_graph(rows, extra_factors)
     return GraphProblem(
         graph=graph,
         initial=values,
         cam_indices=cams,
         corners=corners,
         depth=depth,
-        point_key_of=point_key_of,
         tag_key_of=tag_key_of,
         tag_centre_m=tag_centre,
-        n_projection_factors=n_proj,
+        n_projection_factors=len(rows.reprojections),
         n_edge_rows=n_edge_rows,
-        n_depth_factors=n_depth_f,
+        n_depth_factors=len(rows.depth),
         n_depth_samples=n_depth_s,
     )
 

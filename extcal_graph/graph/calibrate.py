@@ -16,9 +16,9 @@ from extcal_graph.geometry import invert_pose, pinhole_pixels, transform_points
 from extcal_graph.graph import keys
 from extcal_graph.graph.build import (
     GraphConfig,
-    build_graph,
     corner_residuals_px,
     depth_residuals_m,
+    object_graph,
     refined_corner_points,
 )
 from extcal_graph.graph.consider import (
@@ -213,7 +213,7 @@ def calibrate_observations(
 
     def build(pass_: int):
         nonlocal problem
-        problem = build_graph(
+        problem = object_graph(
             intrinsics,
             poses,
             corners,
@@ -270,7 +270,7 @@ def calibrate_observations(
     if problem is not None and marginals:
 
         def measurement_factors(who, intr, c, d, poses=world_from_cam, hk=(hk_c, hk_d, hk_e)):
-            sub = build_graph(intr, {ci: poses[ci] for ci in who}, c, d, hk[0], hk[1], cfg.graph,
+            sub = object_graph(intr, {ci: poses[ci] for ci in who}, c, d, hk[0], hk[1], cfg.graph,
                               edges=edges, edge_robust_k=hk[2])  # fmt: skip
             return sub.graph, at_solution(sub.initial, values)
 

@@ -21,27 +21,24 @@ from dataclasses import dataclass, field
 
 import cv2
 import gtsam
-import gtsam_unstable
 import numpy as np
 
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, motion
-from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
+from extcal_graph.graph.build import DepthBlock, EdgeBlock, GraphConfig, GraphRows, build_graph
 from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
     LocalEdges,
-    make_edge_factor,
     view_edges,
 )
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
     depth_plane_residuals,
-    make_depth_factor,
     projection_noise,
 )
 from extcal_graph.graph.marginals import camera_marginals
@@ -59,8 +56,6 @@ from extcal_graph.graph.view_noise import (
 from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
-
-_POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
 @dataclass(frozen=True)
@@ -384,7 +379,7 @@ def calibrate_moving(
 
     def build(pass_: int):
         nonlocal has_depth
-        graph, initial = _build(
+        rows = _rows(
             cams,
             views,
             world_from_cam,
@@ -400,9 +395,8 @@ def calibrate_moving(
             cfg.noise.edge_length_exponent,
             motion_state,
         )
-        _add_static_tags(
-            graph,
-            initial,
+        _static_tag_rows(
+            rows,
             cams,
             statics,
             tag_from_world,
@@ -413,11 +407,9 @@ def calibrate_moving(
             edge_sigma,
             cfg.noise.edge_length_exponent,
         )
-        has_depth = _add_depth(
-            graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
-        )
-        for add in extra_factors:
-            add(graph, initial)
+        has_depth = _depth_rows(rows, cams, views, target_from_world, planes, depth_sigma_b, cfg)
+        offsets = [] if motion_state is None else [motion_state.add_offsets]
+        graph, initial = build_graph(rows, [*offsets, *extra_factors])
         if (
             pass_ == 1
             and not dropped
@@ -525,15 +517,14 @@ def calibrate_moving(
     def measurement_graph(who, intr, c, d):
         """The final pass's graph with other intrinsics (the cameras share the target poses)."""
         moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
-        g, init = _build(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
-                         sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
-                         edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
-        _add_static_tags(g, init, moved, statics, tag_from_world, static_local, sigma,
+        rows = _rows(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
+                     sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
+                     edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
+        _static_tag_rows(rows, moved, statics, tag_from_world, static_local, sigma,
                          cfg.noise.huber_k, world_from_cam, edge_sigma,
                          cfg.noise.edge_length_exponent)  # fmt: skip
-        _add_depth(g, init, moved, views, target_from_world, planes, depth_sigma_b, cfg)
-        for add in extra_factors:
-            add(g, init)
+        _depth_rows(rows, moved, views, target_from_world, planes, depth_sigma_b, cfg)
+        g, init = build_graph(rows, extra_factors)
         return g, at_solution(init, values)
 
     t0 = time.perf_counter()
@@ -639,7 +630,7 @@ def calibrate_moving(
     return CalibrationResult(results, report, noise, timings, size), moving
 
 
-def _build(
+def _rows(
     cams,
     views,
     world_from_cam,
@@ -654,13 +645,11 @@ def _build(
     edge_sigma=None,
     edge_length_exponent=0.5,
     motion_state: MotionState | None = None,
-):
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    for ci, T in world_from_cam.items():
-        values.insert(keys.world_from_cam(ci), pose3(T))
+) -> GraphRows:
+    """The moving target's rows: one target pose per synced set (epoch), the views' corner or
+    edge rows and their chessboard corners (target.motion: the views at their exposure)."""
+    rows = GraphRows([c.intrinsics for c in cams], dict(world_from_cam))
     if motion_state is not None:
-        motion_state.add_offsets(graph, values)
         motion_state.plan(
             [(v.set_index, v.cam, v.time_ns) for v in views if v.set_index in target_from_world]
         )
@@ -674,15 +663,10 @@ def _build(
         if anchor_set is None
         else (keys.moving_target(anchor_set), target_from_world[anchor_set])
     )
-    graph.add(
-        gtsam.PriorFactorPose3(
-            anchor_key, pose3(anchor_pose), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
-        )
-    )
+    rows.pose_priors.append((anchor_key, anchor_pose, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     for k, T in target_from_world.items():
-        values.insert(keys.moving_target(k), pose3(T))
+        rows.target_from_world[keys.moving_target(k)] = T
     point_key: dict[tuple[int, int], int] = {}
-    cal = _calibrations(cams)
     for v in views:
         if v.set_index not in target_from_world:
             continue
@@ -694,15 +678,14 @@ def _build(
                                   edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
-                graph.add(
-                    make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber")
-                    if vm is None
-                    else motion.edge_factor(K, e, sig, huber_k, x_key, vm)
-                )
+                if vm is None:
+                    rows.edges.append(EdgeBlock(v.cam, o_key, e, sig, huber_k, "huber"))
+                else:
+                    rows.factors.append(motion.edge_factor(K, e, sig, huber_k, x_key, vm))
             continue
         if vm is not None:
             pts = [corners_by_id[int(t)][kk] for t, kk in zip(v.ids, v.corner_keep, strict=True)]
-            graph.add(
+            rows.factors.append(
                 motion.point_factor(
                     cams[v.cam].intrinsics.K, np.concatenate(pts), v.corners_px[v.corner_keep],
                     sigma * v.sigma_scale, huber_k, x_key, vm,
@@ -714,34 +697,29 @@ def _build(
                 key = (int(tid), int(c))
                 if key not in point_key:
                     point_key[key] = keys.map_point(len(point_key))
-                    _add_fixed_point(graph, values, point_key[key], corners_by_id[int(tid)][c])
-                graph.add(
-                    _target_projection(
-                        v.corners_px[i, c], noise, o_key, x_key, point_key[key], cal[v.cam]
-                    )
-                )
+                    rows.points[point_key[key]] = corners_by_id[int(tid)][c]
+                rows.reprojections.add(v.cam, o_key, point_key[key], v.corners_px[i, c], noise)
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
     for v in views:
         if v.set_index not in target_from_world or not len(v.chess_ids) or not chess_sigma:
             continue
         chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
+        o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
         vm = view_motion(v)
         if vm is not None:
             pts = np.stack([chess_by_id[int(pid)] for pid in v.chess_ids])
-            graph.add(
+            rows.factors.append(
                 motion.point_factor(
                     cams[v.cam].intrinsics.K, pts, v.chess_px, chess_sigma * v.sigma_scale,
-                    huber_k, keys.world_from_cam(v.cam), vm,
+                    huber_k, x_key, vm,
                 )
             )  # fmt: skip
             continue
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = keys.chessboard_point(pid)
-            if not values.exists(key):
-                _add_fixed_point(graph, values, key, chess_by_id[int(pid)])
-            o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
-            graph.add(_target_projection(uv, chess_noise, o_key, x_key, key, cal[v.cam]))
-    return graph, values
+            rows.points.setdefault(key, chess_by_id[int(pid)])
+            rows.reprojections.add(v.cam, o_key, key, uv, chess_noise)
+    return rows
 
 
 def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
@@ -764,28 +742,6 @@ def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_
 def _poses(values: gtsam.Values, key, indices) -> dict[int, np.ndarray]:
     """index -> the solved Pose3 of key(index) as a 4x4 matrix."""
     return {i: values.atPose3(key(i)).matrix() for i in indices}
-
-
-def _calibrations(cams: list[CameraObservations]) -> dict[int, gtsam.Cal3_S2]:
-    return {
-        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
-        for ci, c in enumerate(cams)
-    }
-
-
-def _add_fixed_point(graph, values, key: int, point_m: np.ndarray) -> None:
-    """A known point of the target (or of a static tag) as a variable held by a tight prior."""
-    p = gtsam.Point3(*point_m)
-    values.insert(key, p)
-    graph.add(gtsam.PriorFactorPoint3(key, p, _POINT_NOISE))
-
-
-def _target_projection(uv_px, noise, object_key: int, pose_key: int, point_key: int, cal):
-    """Reprojection of a point of a moving object: the camera in the object's frame is
-    object_from_world * world_from_cam; cheirality does not throw (see make_projection_factor)."""
-    return gtsam_unstable.ProjectionFactorPPPCal3_S2(
-        np.asarray(uv_px, dtype=float), noise, object_key, pose_key, point_key, cal, False, False
-    )
 
 
 def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
@@ -1012,9 +968,8 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
     return out
 
 
-def _add_static_tags(
-    graph,
-    values,
+def _static_tag_rows(
+    rows: GraphRows,
     cams,
     statics,
     tag_from_world,
@@ -1024,15 +979,16 @@ def _add_static_tags(
     world_from_cam=None,
     edge_sigma=None,
     edge_length_exponent=0.5,
-):
-    """Static landmarks. A static camera seeing a static tag repeats the same measurement every
-    frame (its error repeats too: docs/method.md), so the N repeats enter as their median with
-    the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper.
-    With edge_sigma (the edge-line model), one edge factor per (camera, tag) on its median."""
+) -> None:
+    """Static landmarks: each tag a second, static target (one epoch, no prior). A static
+    camera seeing a static tag repeats the same measurement every frame (its error repeats too:
+    docs/method.md), so the N repeats enter as their median with the single-frame sigma: the
+    information of N factors of sigma * sqrt(N), N times cheaper. With edge_sigma (the edge-line
+    model), one edge block per (camera, tag) on its median."""
     if not statics:
         return
     for tid, T in tag_from_world.items():
-        values.insert(keys.tag_pose(tid), pose3(T))
+        rows.target_from_world[keys.tag_pose(tid)] = T
     if edge_sigma is not None:
         for (ci, tid), uv in _static_medians(statics).items():
             K = cams[ci].intrinsics.K
@@ -1040,19 +996,16 @@ def _add_static_tags(
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
                            edge_length_exponent)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
-            x_key, o_key = keys.world_from_cam(ci), keys.tag_pose(tid)
-            graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
+            rows.edges.append(EdgeBlock(ci, keys.tag_pose(tid), e, sig, huber_k, "huber"))
         return
     for tid in tag_from_world:
         for c in range(4):
-            _add_fixed_point(graph, values, keys.tag_corner_point(tid, c), local[c])
-    cal = _calibrations(cams)
+            rows.points[keys.tag_corner_point(tid, c)] = local[c]
     noise = projection_noise(sigma, huber_k)
     for (ci, tid), uv in _static_medians(statics).items():
-        o_key, x_key = keys.tag_pose(tid), keys.world_from_cam(ci)
         for c in range(4):
             p_key = keys.tag_corner_point(tid, c)
-            graph.add(_target_projection(uv[c], noise, o_key, x_key, p_key, cal[ci]))
+            rows.reprojections.add(ci, keys.tag_pose(tid), p_key, uv[c], noise)
 
 
 def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
@@ -1081,23 +1034,18 @@ def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
     return n.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / n.depth_confidence_scale)
 
 
-def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
-    """Depth factors, one per view; each camera's depth scale with its prior. The target moves,
-    so views are independent: sigma = model sigma x the camera's measured level sigma_b."""
+def _depth_rows(rows: GraphRows, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
+    """Depth rows, one block per view; each camera's depth scale with its prior. The target
+    moves, so views are independent: sigma = model sigma x the camera's measured level sigma_b."""
     used = False
     for v in views:
         if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
             continue
-        s_key = keys.depth_scale(v.cam)
-        if not values.exists(s_key):
-            values.insert(s_key, 1.0)
-            prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.graph.depth_scale_sigma)
-            graph.add(gtsam.PriorFactorDouble(s_key, 1.0, prior))
+        rows.depth_scale.setdefault(v.cam, (1.0, cfg.graph.depth_scale_sigma))
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
         hk = np.full(len(sig), cfg.noise.huber_k)
-        x_key, o_key = keys.world_from_cam(v.cam), keys.moving_target(v.set_index)
-        graph.add(make_depth_factor(x_key, s_key, samples, sig, hk, o_key))
+        rows.depth.append(DepthBlock(v.cam, keys.moving_target(v.set_index), samples, sig, hk))
         used = True
     return used
 
