@@ -43,8 +43,8 @@ from extcal_graph.graph.measurements import collect_corners, collect_depth
 from extcal_graph.graph.noise import (
     NoiseConfig,
     per_measurement_sigma,
-    shrunk_sigma,
-    systematic_mean_square,
+    regroup,
+    sigma_levels,
     systematic_sigma,
     temporal_sigma,
 )
@@ -411,23 +411,11 @@ def _systematic_sigmas(
     """Corner sigma_b per measurement (px; each camera's own level shrunk towards the pooled
     one, docs/method.md) and per-camera depth sigma_b (model units), from residuals."""
     res_c = corners.unit_residuals(corner_residuals_px(corners, poses, intrinsics))
-    ok = np.all(np.isfinite(res_c), axis=1)
-    core = corner_loss == "cauchy"
-    ms_pool, _ = systematic_mean_square(
-        res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params, core
-    )
-    sigma_b_c = np.full(len(corners), max(np.sqrt(ms_pool), cfg.corner_sigma_floor_px))
-    if cfg.per_camera_corner_sigma:
-        for ci in poses:
-            sel = ok & (corners.cam == ci)
-            if sel.sum() < 4:
-                continue
-            ms_c, dof_c = systematic_mean_square(
-                res_c[sel], _regroup(corners.group[sel]), sig_e_c, 6, core
-            )
-            sigma_b_c[corners.cam == ci] = shrunk_sigma(
-                ms_c, dof_c, ms_pool, cfg.corner_sigma_prior_dof, cfg.corner_sigma_floor_px
-            )
+    sigma_b_c = sigma_levels(
+        res_c, corners.group, sig_e_c, 6 * len(poses) + extra_params, cfg.corner_sigma_floor_px,
+        core_only=corner_loss == "cauchy", cam=corners.cam if cfg.per_camera_corner_sigma else None,
+        prior_dof=cfg.corner_sigma_prior_dof,
+    )  # fmt: skip
     res_d = depth_residuals_m(depth, poses, scale, intrinsics) / np.maximum(
         depth.base_sigma_m, 1e-12
     )
@@ -436,7 +424,7 @@ def _systematic_sigmas(
         sel = (depth.cam == ci) & np.isfinite(res_d)
         if sel.sum() > 10:
             sigma_b_d[depth.cam == ci] = systematic_sigma(
-                res_d[sel], _regroup(depth.group[sel]), sig_e_d, 4, cfg.depth_sigma_floor
+                res_d[sel], regroup(depth.group[sel]), sig_e_d, 4, cfg.depth_sigma_floor
             )
     return sigma_b_c, sigma_b_d
 
@@ -476,7 +464,7 @@ def _estimate_levels(
     sigma_b_e = None
     if edges is not None:
         unit_e = _edge_unit_residuals(edges, corners, poses, intrinsics, standardise=True)
-        sigma_b_e = _edge_systematic(edges, unit_e, sig_e[2], poses, cfg.noise)
+        sigma_b_e = _edge_systematic(edges, unit_e, sig_e[2], cfg.noise)
     return sigma_b_c, sigma_b_d, sigma_b_e
 
 
@@ -497,14 +485,14 @@ def _edge_temporal_sigmas(edges: EdgeMeasurements, unit_res: np.ndarray) -> np.n
     level = {}
     for kind in (OFFSET, ANGLE):
         sel = (edges.kind == kind) & np.isfinite(unit_res)
-        level[kind] = temporal_sigma(unit_res[sel], _regroup(edges.group[sel])) if sel.any() else 0
+        level[kind] = temporal_sigma(unit_res[sel], regroup(edges.group[sel])) if sel.any() else 0
         out[edges.kind == kind] = level[kind]
     out[edges.kind == END] = np.hypot(level[OFFSET], level[ANGLE])
     return out
 
 
 def _edge_systematic(
-    edges: EdgeMeasurements, unit_res: np.ndarray, sig_e: np.ndarray, poses: dict, cfg
+    edges: EdgeMeasurements, unit_res: np.ndarray, sig_e: np.ndarray, cfg
 ) -> np.ndarray:
     """(R,) sigma_b per row in units of the row's scale: per kind, each camera's level shrunk
     towards the pooled one, as for corners (core scale: the loss is redescending)."""
@@ -512,26 +500,12 @@ def _edge_systematic(
     sigma_b = np.full(len(edges), floor)
     for kind in (OFFSET, ANGLE):
         of_kind = edges.kind == kind
-        ok = of_kind & np.isfinite(unit_res)
-        if not ok.any():
-            continue
-        se = float(sig_e[of_kind][0])
-        ms_pool, _ = systematic_mean_square(
-            unit_res[ok], _regroup(edges.group[ok]), se, 0, core_only=True
-        )
-        sigma_b[of_kind] = max(np.sqrt(ms_pool), floor)
-        if not cfg.per_camera_corner_sigma:
-            continue
-        for ci in poses:
-            sel = ok & (edges.cam == ci)
-            if sel.sum() < 4:
-                continue
-            ms_c, dof_c = systematic_mean_square(
-                unit_res[sel], _regroup(edges.group[sel]), se, 0, core_only=True
-            )
-            sigma_b[of_kind & (edges.cam == ci)] = shrunk_sigma(
-                ms_c, dof_c, ms_pool, cfg.corner_sigma_prior_dof, floor
-            )
+        if of_kind.any():
+            sigma_b[of_kind] = sigma_levels(
+                unit_res[of_kind], edges.group[of_kind], float(sig_e[of_kind][0]), 0, floor,
+                core_only=True, cam=edges.cam[of_kind] if cfg.per_camera_corner_sigma else None,
+                cam_params=0, prior_dof=cfg.corner_sigma_prior_dof,
+            )  # fmt: skip
     # an END row is one corner's displacement: offset +- angle, their variances add
     for ci in np.unique(edges.cam[edges.kind == END]):
         of_cam = edges.cam == ci
@@ -549,8 +523,3 @@ def _edge_weights(edges: EdgeMeasurements, cfg, sigma_b: np.ndarray, sig_e: np.n
         edges.scale, edges.group, sigma_b, sig_e, cfg.correlated_repeats
     )
     return cfg.huber_k * single / np.maximum(edges.sigma, 1e-12)
-
-
-def _regroup(group: np.ndarray) -> np.ndarray:
-    _, inv = np.unique(group, return_inverse=True)
-    return inv.reshape(-1)

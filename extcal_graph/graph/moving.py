@@ -43,7 +43,7 @@ from extcal_graph.graph.factors import (
 )
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
-from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
+from extcal_graph.graph.noise import NoiseConfig, sigma_levels
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result, depth_status
 from extcal_graph.graph.solve import SolverConfig, solve_passes
@@ -745,13 +745,14 @@ def _poses(values: gtsam.Values, key, indices) -> dict[int, np.ndarray]:
 
 
 def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
-    """A pixel sigma level re-estimated from residuals by the static estimator, every residual
-    its own repeat group (the views are independent): the mean square over their share `dof`
-    of the degrees of freedom, never below floor_px."""
-    r = residuals.reshape(len(residuals), -1)
-    share = r.size * (1.0 - dof)  # the parameters these residuals absorbed
-    ms, _ = systematic_mean_square(r, np.arange(len(r)), 0.0, share, clip=False)
-    return max(float(np.sqrt(ms)), floor_px)
+    """A pixel sigma level by the static estimator (noise.sigma_levels), every residual its
+    own repeat group (the views are independent): the mean square over their share `dof` of
+    the degrees of freedom, never below floor_px."""
+    if not len(residuals):
+        return floor_px
+    share = residuals.size * (1.0 - dof)  # the parameters these residuals absorbed
+    groups = np.arange(len(residuals))
+    return float(sigma_levels(residuals, groups, 0.0, share, floor_px, clip=False)[0])
 
 
 def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:

@@ -140,6 +140,49 @@ def systematic_sigma(
     return float(max(np.sqrt(ms), floor))
 
 
+def regroup(group: np.ndarray) -> np.ndarray:
+    """Group labels renumbered 0..G-1 (as systematic_mean_square expects)."""
+    _, inv = np.unique(group, return_inverse=True)
+    return inv.reshape(-1)
+
+
+def sigma_levels(
+    residuals: np.ndarray,
+    group: np.ndarray,
+    sigma_e: float,
+    n_params: float,
+    floor: float,
+    core_only: bool = False,
+    clip: bool = True,
+    cam: np.ndarray | None = None,
+    cam_params: float = 6,
+    prior_dof: float = 18.0,
+) -> np.ndarray:
+    """The one sigma_b estimator: (N,) level per residual row (already divided by a_k; rows with
+    a non-finite entry are left out of the estimates), the pooled level of all rows after a solve
+    that absorbed n_params; with `cam`, each camera's own level (cam_params absorbed, >= 4 rows)
+    shrunk towards the pool. Independent measurements (a moving target's views) are singleton
+    groups with sigma_e = 0."""
+    res = residuals.reshape(len(residuals), -1)
+    ok = np.all(np.isfinite(res), axis=1)
+    out = np.full(len(res), floor, dtype=float)
+    if not ok.any():
+        return out
+    ms_pool, _ = systematic_mean_square(
+        res[ok], regroup(group[ok]), sigma_e, n_params, core_only, clip
+    )
+    out[:] = max(np.sqrt(ms_pool), floor)
+    for ci in [] if cam is None else np.unique(cam[ok]):
+        sel = ok & (cam == ci)
+        if sel.sum() < 4:
+            continue
+        ms_c, dof_c = systematic_mean_square(
+            res[sel], regroup(group[sel]), sigma_e, cam_params, core_only, clip
+        )
+        out[cam == ci] = shrunk_sigma(ms_c, dof_c, ms_pool, prior_dof, floor)
+    return out
+
+
 def shrunk_sigma(
     ms_own: float, dof_own: int, ms_pool: float, dof_prior: float, floor: float
 ) -> float:
