@@ -1052,7 +1052,8 @@ def _depth_rows(rows: GraphRows, cams, views, target_from_world, planes, sigma_b
 
 
 def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
-    """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
+    """Per camera: the level of the depth residuals in units of the depth model sigma
+    (noise.sigma_levels: 1.4826 MAD about zero, the views independent)."""
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
         o_key = keys.moving_target(v.set_index)
@@ -1064,7 +1065,7 @@ def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
         res, _, _ = depth_plane_residuals(C, s, samples, False)
         per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
     out = {}
-    for ci, rs in per_cam.items():
+    for ci, rs in per_cam.items():  # the static estimator's core scale, singleton groups
         r = np.concatenate(rs)
-        out[ci] = float(max(1.4826 * np.median(np.abs(r - np.median(r))), 0.05))
+        out[ci] = float(sigma_levels(r, np.arange(len(r)), 0.0, 0, 0.05, core_only=True)[0])
     return out
