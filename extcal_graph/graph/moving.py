@@ -1052,8 +1052,9 @@ def _depth_rows(rows: GraphRows, cams, views, target_from_world, planes, sigma_b
 
 
 def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
-    """Per camera: the level of the depth residuals in units of the depth model sigma
-    (noise.sigma_levels: 1.4826 MAD about zero, the views independent)."""
+    """Per camera: robust RMS of the depth residuals in units of the depth model sigma (1.4826
+    MAD about their median; noise.sigma_levels' core scale, about zero, let a depth scale of
+    tests/test_priors.py run to 0.006)."""
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
         o_key = keys.moving_target(v.set_index)
@@ -1065,7 +1066,7 @@ def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
         res, _, _ = depth_plane_residuals(C, s, samples, False)
         per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
     out = {}
-    for ci, rs in per_cam.items():  # the static estimator's core scale, singleton groups
+    for ci, rs in per_cam.items():
         r = np.concatenate(rs)
-        out[ci] = float(sigma_levels(r, np.arange(len(r)), 0.0, 0, 0.05, core_only=True)[0])
+        out[ci] = float(max(1.4826 * np.median(np.abs(r - np.median(r))), 0.05))
     return out
