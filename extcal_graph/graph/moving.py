@@ -41,6 +41,7 @@ from extcal_graph.graph.factors import (
     depth_plane_residuals,
     projection_noise,
 )
+from extcal_graph.graph.initialise import InitConfig, initialise_camera
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
 from extcal_graph.graph.noise import NoiseConfig, sigma_levels
@@ -54,7 +55,7 @@ from extcal_graph.graph.view_noise import (
     view_sigma_scale,
 )
 from extcal_graph.markers import MarkerMap, tag_planes
-from extcal_graph.observations import CameraObservations, DepthSamples
+from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sync import sync_streams
 
 
@@ -377,37 +378,20 @@ def calibrate_moving(
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
 
+    def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None):
+        """The rows at the current poses and levels: the views (target epochs), the static
+        landmark tags (a second, static target) and the depth; (rows, any depth rows)."""
+        rows = _rows(cams_, views, world_from_cam, target_from_world, corners_by_id, ref, sigma,
+                     cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma, edge_sigma,
+                     cfg.noise.edge_length_exponent, motion_)  # fmt: skip
+        _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
+                         cfg.noise.huber_k, world_from_cam, edge_sigma,
+                         cfg.noise.edge_length_exponent)  # fmt: skip
+        return rows, _depth_rows(rows, cams_, views, target_from_world, planes, depth_sigma_b, cfg)
+
     def build(pass_: int):
         nonlocal has_depth
-        rows = _rows(
-            cams,
-            views,
-            world_from_cam,
-            target_from_world,
-            corners_by_id,
-            ref,
-            sigma,
-            cfg.noise.huber_k,
-            anchor_set,
-            chess_by_id,
-            chess_sigma,
-            edge_sigma,
-            cfg.noise.edge_length_exponent,
-            motion_state,
-        )
-        _static_tag_rows(
-            rows,
-            cams,
-            statics,
-            tag_from_world,
-            static_local,
-            sigma,
-            cfg.noise.huber_k,
-            world_from_cam,
-            edge_sigma,
-            cfg.noise.edge_length_exponent,
-        )
-        has_depth = _depth_rows(rows, cams, views, target_from_world, planes, depth_sigma_b, cfg)
+        rows, has_depth = graph_rows(cams, motion_state)
         offsets = [] if motion_state is None else [motion_state.add_offsets]
         graph, initial = build_graph(rows, [*offsets, *extra_factors])
         if (
@@ -517,13 +501,7 @@ def calibrate_moving(
     def measurement_graph(who, intr, c, d):
         """The final pass's graph with other intrinsics (the cameras share the target poses)."""
         moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
-        rows = _rows(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
-                     sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
-                     edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
-        _static_tag_rows(rows, moved, statics, tag_from_world, static_local, sigma,
-                         cfg.noise.huber_k, world_from_cam, edge_sigma,
-                         cfg.noise.edge_length_exponent)  # fmt: skip
-        _depth_rows(rows, moved, views, target_from_world, planes, depth_sigma_b, cfg)
+        rows, _ = graph_rows(moved, None)
         g, init = build_graph(rows, extra_factors)
         return g, at_solution(init, values)
 
@@ -893,38 +871,27 @@ def _tag_local_corners(corners_by_id: dict[int, np.ndarray], size_m: float) -> n
 
 def _relocate_weak_cameras(statics, cams, world_from_cam, support, ref, local, min_support):
     """Cameras placed through few shared target frames (cam0 of the TagSLAM set sees the wand
-    once) are re-located by RANSAC PnP on the static tags as the well-placed cameras see them;
-    if the reference camera is such a camera, everything is re-expressed in its new pose."""
+    once) are re-located by the static initialiser (graph/initialise.py: RANSAC over tags) on
+    the median corners of the static tags, posed as the well-placed cameras see them; if the
+    reference camera is such a camera, everything is re-expressed in its new pose."""
     weak = [ci for ci in world_from_cam if support.get(ci, 0) < min_support]
     strong = {ci: T for ci, T in world_from_cam.items() if ci not in weak}
     if not weak or not strong:
         return world_from_cam
     tags = _init_static_tags([o for o in statics if o.cam in strong], cams, strong, local)
+    tag_map = {tid: transform_points(invert_pose(T), local) for tid, T in tags.items()}
+    medians = _static_medians([o for o in statics if o.tag_id in tags])
     out = dict(world_from_cam)
     for ci in weak:
-        obj, img = [], []
-        for tid in {o.tag_id for o in statics if o.cam == ci and o.tag_id in tags}:
-            uv = np.median(
-                np.stack([o.corners_px for o in statics if o.cam == ci and o.tag_id == tid]), axis=0
-            )
-            obj.append(transform_points(invert_pose(tags[tid]), local))
-            img.append(uv)
-        if len(obj) < 2:
+        seen = sorted(tid for c, tid in medians if c == ci)
+        if len(seen) < 2:
             continue
-        try:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                np.concatenate(obj).reshape(-1, 1, 3),
-                np.concatenate(img).reshape(-1, 1, 2),
-                cams[ci].intrinsics.K,
-                None,
-                iterationsCount=200,
-                reprojectionError=3.0,
-                flags=cv2.SOLVEPNP_SQPNP,
-            )
-        except cv2.error:
-            continue
-        if ok and inl is not None and len(inl) >= 8:
-            out[ci] = invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+        frame = FrameObservation(0, 0, np.array(seen), np.stack([medians[(ci, t)] for t in seen]))
+        init = initialise_camera(
+            dataclasses.replace(cams[ci], frames=[frame]), tag_map, InitConfig()
+        )
+        if init.ok and sum(int(k.sum()) for k in init.corner_keep) >= 8:
+            out[ci] = init.world_from_cam
     if ref in weak:  # the world is the reference camera: re-anchor
         ref_from_world = invert_pose(out[ref])
         out = {ci: ref_from_world @ T for ci, T in out.items()}
