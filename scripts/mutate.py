@@ -401,16 +401,16 @@ MUTATIONS = [
     Mutation(
         "M21",
         "extcal_graph/graph/calibrate.py",
-        "res_c[ok], _regroup(corners.group[ok]), sig_e_c, 6 * len(poses) + extra_params, core",
-        "res_c[ok], _regroup(corners.group[ok]), sig_e_c, extra_params, core",
+        "res_c, corners.group, sig_e_c, 6 * len(poses) + extra_params, cfg.corner_sigma_floor_px,",
+        "res_c, corners.group, sig_e_c, extra_params, cfg.corner_sigma_floor_px,",
         ("tests/test_edges.py", "tests/test_graph_static.py"),
         "pooled corner sigma_b ignores the 6 pose parameters per camera (corner model)",
     ),
     Mutation(
         "M22",
         "extcal_graph/graph/moving.py",
-        "    return max(float(np.sqrt(np.sum(residuals**2) / (residuals.size * dof))), floor_px)",
-        "    return max(float(np.sqrt(np.sum(residuals**2) / residuals.size)), floor_px)",
+        "    share = residuals.size * (1.0 - dof)  # the parameters these residuals absorbed",
+        "    share = 0.0",
         (f"{PRIORS}::test_moving_pixel_level_recovers_the_simulated_corner_noise",)
         + MOVING_FAST
         + MOVING_HONEST,
