@@ -21,32 +21,30 @@ from dataclasses import dataclass, field
 
 import cv2
 import gtsam
-import gtsam_unstable
 import numpy as np
 
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, motion
-from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
+from extcal_graph.graph.build import DepthBlock, EdgeBlock, GraphConfig, GraphRows, build_graph
 from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
     LocalEdges,
-    make_edge_factor,
     view_edges,
 )
 from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
     depth_plane_residuals,
-    make_depth_factor,
     projection_noise,
 )
+from extcal_graph.graph.initialise import InitConfig, initialise_camera
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
-from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
+from extcal_graph.graph.noise import NoiseConfig, sigma_levels
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result, depth_status
 from extcal_graph.graph.solve import SolverConfig, solve_passes
@@ -57,10 +55,8 @@ from extcal_graph.graph.view_noise import (
     view_sigma_scale,
 )
 from extcal_graph.markers import MarkerMap, tag_planes
-from extcal_graph.observations import CameraObservations, DepthSamples
+from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sync import sync_streams
-
-_POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
 @dataclass(frozen=True)
@@ -121,15 +117,33 @@ class StaticObs:
     corners_px: np.ndarray  # (4, 2)
 
 
+@dataclass(frozen=True)
+class DroppedView:
+    """A view dropped after a solve for its reprojection RMSE."""
+
+    camera: str
+    frame: int  # the camera's frame index
+    rmse_px: float
+
+
+@dataclass(frozen=True)
+class CameraEdge:
+    """An edge of the camera graph: two cameras linked by the frame sets they both saw."""
+
+    cameras: tuple[str, str]
+    shared_frames: int
+    inliers: int  # of the relative poses, kept by the robust average
+
+
 @dataclass
 class MovingReport:
-    """What the moving-target solve adds to the result JSON."""
+    """What the moving-target solve adds to the result (JSON: report/moving_json.py)."""
 
     reference_camera: str
     sets: int
     views: int
-    views_dropped: list[dict]
-    edges: list[dict]
+    views_dropped: list[DroppedView]
+    edges: list[CameraEdge]
     components: list[list[str]]
     per_view_rmse_px: dict[str, list[float]]
     corner_sigma_px: float
@@ -137,15 +151,10 @@ class MovingReport:
     chessboard_points: int = 0  # ChArUco chessboard corner factors in the final graph
     chessboard_points_dropped: int = 0  # detected but > view_inlier_px from their view's PnP
     chessboard_sigma_px: float | None = None  # their own re-estimated pixel sigma
-    edge_sigma_px: dict | None = None  # corner_model=edges: offset / angle levels at 100 px
-    view_noise: dict | None = None  # camera -> per-view shared error levels (view_noise.py)
-    time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion (JSON:
-    #   report/motion_json.py)
-
-    def to_json(self) -> dict:
-        out = self.__dict__.copy()
-        out.pop("time_offsets")
-        return out
+    # corner_model=edges: the (offset, angle) levels at 100 px
+    edge_sigma_px: tuple[float, float] | None = None
+    view_noise: dict[str, CameraViewNoise] | None = None  # camera -> per-view shared errors
+    time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion
 
 
 def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
@@ -368,49 +377,29 @@ def calibrate_moving(
     planes = tag_planes(corners_by_id)
     depth_sigma_b: dict[int, float] = {}
     depth_scale: dict[int, float] = {}
-    dropped: list[dict] = []
+    dropped: list[DroppedView] = []
     view_noise: dict[int, CameraViewNoise] = {}
     res: dict[int, np.ndarray] = {}
     has_depth = False
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
 
+    def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None):
+        """The rows at the current poses and levels: the views (target epochs), the static
+        landmark tags (a second, static target) and the depth; (rows, any depth rows)."""
+        rows = _rows(cams_, views, world_from_cam, target_from_world, corners_by_id, ref, sigma,
+                     cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma, edge_sigma,
+                     cfg.noise.edge_length_exponent, motion_)  # fmt: skip
+        _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
+                         cfg.noise.huber_k, world_from_cam, edge_sigma,
+                         cfg.noise.edge_length_exponent)  # fmt: skip
+        return rows, _depth_rows(rows, cams_, views, target_from_world, planes, depth_sigma_b, cfg)
+
     def build(pass_: int):
         nonlocal has_depth
-        graph, initial = _build(
-            cams,
-            views,
-            world_from_cam,
-            target_from_world,
-            corners_by_id,
-            ref,
-            sigma,
-            cfg.noise.huber_k,
-            anchor_set,
-            chess_by_id,
-            chess_sigma,
-            edge_sigma,
-            cfg.noise.edge_length_exponent,
-            motion_state,
-        )
-        _add_static_tags(
-            graph,
-            initial,
-            cams,
-            statics,
-            tag_from_world,
-            static_local,
-            sigma,
-            cfg.noise.huber_k,
-            world_from_cam,
-            edge_sigma,
-            cfg.noise.edge_length_exponent,
-        )
-        has_depth = _add_depth(
-            graph, initial, cams, views, target_from_world, planes, depth_sigma_b, cfg
-        )
-        for add in extra_factors:
-            add(graph, initial)
+        rows, has_depth = graph_rows(cams, motion_state)
+        offsets = [] if motion_state is None else [motion_state.add_offsets]
+        graph, initial = build_graph(rows, [*offsets, *extra_factors])
         if (
             pass_ == 1
             and not dropped
@@ -453,11 +442,9 @@ def calibrate_moving(
         for v in views:
             if v.rmse_px > limit:
                 dropped.append(
-                    {
-                        "camera": names[v.cam],
-                        "frame": int(cams[v.cam].frames[v.frame_pos].frame_index),
-                        "rmse_px": v.rmse_px,
-                    }
+                    DroppedView(
+                        names[v.cam], int(cams[v.cam].frames[v.frame_pos].frame_index), v.rmse_px
+                    )
                 )
             else:
                 keep_views.append(v)
@@ -520,15 +507,8 @@ def calibrate_moving(
     def measurement_graph(who, intr, c, d):
         """The final pass's graph with other intrinsics (the cameras share the target poses)."""
         moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
-        g, init = _build(moved, views, world_from_cam, target_from_world, corners_by_id, ref,
-                         sigma, cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma,
-                         edge_sigma, cfg.noise.edge_length_exponent)  # fmt: skip
-        _add_static_tags(g, init, moved, statics, tag_from_world, static_local, sigma,
-                         cfg.noise.huber_k, world_from_cam, edge_sigma,
-                         cfg.noise.edge_length_exponent)  # fmt: skip
-        _add_depth(g, init, moved, views, target_from_world, planes, depth_sigma_b, cfg)
-        for add in extra_factors:
-            add(g, init)
+        rows, _ = graph_rows(moved, None)
+        g, init = build_graph(rows, extra_factors)
         return g, at_solution(init, values)
 
     t0 = time.perf_counter()
@@ -592,8 +572,8 @@ def calibrate_moving(
                 expected_rmse_px=float(sigma * np.sqrt(2.0 * dof)) if len(r) else None,
             )
         )
-    edge_json = [
-        {"cameras": [names[i], names[j]], "shared_frames": len(rel[(i, j)]), "inliers": n}
+    camera_edges = [
+        CameraEdge((names[i], names[j]), len(rel[(i, j)]), n)
         for (i, j), (_, n) in sorted(edges.items())
     ]
     moving = MovingReport(
@@ -601,7 +581,7 @@ def calibrate_moving(
         len(by_set),
         len(views),
         dropped,
-        edge_json,
+        camera_edges,
         [[names[i] for i in sorted(c)] for c in comps],
         per_view,
         sigma,
@@ -609,10 +589,8 @@ def calibrate_moving(
         chessboard_points=sum(len(v.chess_ids) for v in views),
         chessboard_points_dropped=n_chess_dropped,
         chessboard_sigma_px=chess_sigma if has_chess else None,
-        edge_sigma_px=(
-            {"offset": edge_sigma[OFFSET], "angle": edge_sigma[ANGLE]} if edge_sigma else None
-        ),
-        view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
+        edge_sigma_px=(edge_sigma[OFFSET], edge_sigma[ANGLE]) if edge_sigma else None,
+        view_noise={names[c]: n for c, n in sorted(view_noise.items())} or None,
         time_offsets=time_offsets,
     )
     noise = {
@@ -636,7 +614,7 @@ def calibrate_moving(
     return CalibrationResult(results, report, noise, timings, size), moving
 
 
-def _build(
+def _rows(
     cams,
     views,
     world_from_cam,
@@ -651,13 +629,11 @@ def _build(
     edge_sigma=None,
     edge_length_exponent=0.5,
     motion_state: MotionState | None = None,
-):
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    for ci, T in world_from_cam.items():
-        values.insert(keys.world_from_cam(ci), pose3(T))
+) -> GraphRows:
+    """The moving target's rows: one target pose per synced set (epoch), the views' corner or
+    edge rows and their chessboard corners (target.motion: the views at their exposure)."""
+    rows = GraphRows([c.intrinsics for c in cams], dict(world_from_cam))
     if motion_state is not None:
-        motion_state.add_offsets(graph, values)
         motion_state.plan(
             [(v.set_index, v.cam, v.time_ns) for v in views if v.set_index in target_from_world]
         )
@@ -671,15 +647,10 @@ def _build(
         if anchor_set is None
         else (keys.moving_target(anchor_set), target_from_world[anchor_set])
     )
-    graph.add(
-        gtsam.PriorFactorPose3(
-            anchor_key, pose3(anchor_pose), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
-        )
-    )
+    rows.pose_priors.append((anchor_key, anchor_pose, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     for k, T in target_from_world.items():
-        values.insert(keys.moving_target(k), pose3(T))
+        rows.target_from_world[keys.moving_target(k)] = T
     point_key: dict[tuple[int, int], int] = {}
-    cal = _calibrations(cams)
     for v in views:
         if v.set_index not in target_from_world:
             continue
@@ -691,15 +662,14 @@ def _build(
                                   edge_length_exponent)  # fmt: skip
             if len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
-                graph.add(
-                    make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber")
-                    if vm is None
-                    else motion.edge_factor(K, e, sig, huber_k, x_key, vm)
-                )
+                if vm is None:
+                    rows.edges.append(EdgeBlock(v.cam, o_key, e, sig, huber_k, "huber"))
+                else:
+                    rows.factors.append(motion.edge_factor(K, e, sig, huber_k, x_key, vm))
             continue
         if vm is not None:
             pts = [corners_by_id[int(t)][kk] for t, kk in zip(v.ids, v.corner_keep, strict=True)]
-            graph.add(
+            rows.factors.append(
                 motion.point_factor(
                     cams[v.cam].intrinsics.K, np.concatenate(pts), v.corners_px[v.corner_keep],
                     sigma * v.sigma_scale, huber_k, x_key, vm,
@@ -711,34 +681,29 @@ def _build(
                 key = (int(tid), int(c))
                 if key not in point_key:
                     point_key[key] = keys.map_point(len(point_key))
-                    _add_fixed_point(graph, values, point_key[key], corners_by_id[int(tid)][c])
-                graph.add(
-                    _target_projection(
-                        v.corners_px[i, c], noise, o_key, x_key, point_key[key], cal[v.cam]
-                    )
-                )
+                    rows.points[point_key[key]] = corners_by_id[int(tid)][c]
+                rows.reprojections.add(v.cam, o_key, point_key[key], v.corners_px[i, c], noise)
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
     for v in views:
         if v.set_index not in target_from_world or not len(v.chess_ids) or not chess_sigma:
             continue
         chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
+        o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
         vm = view_motion(v)
         if vm is not None:
             pts = np.stack([chess_by_id[int(pid)] for pid in v.chess_ids])
-            graph.add(
+            rows.factors.append(
                 motion.point_factor(
                     cams[v.cam].intrinsics.K, pts, v.chess_px, chess_sigma * v.sigma_scale,
-                    huber_k, keys.world_from_cam(v.cam), vm,
+                    huber_k, x_key, vm,
                 )
             )  # fmt: skip
             continue
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = keys.chessboard_point(pid)
-            if not values.exists(key):
-                _add_fixed_point(graph, values, key, chess_by_id[int(pid)])
-            o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
-            graph.add(_target_projection(uv, chess_noise, o_key, x_key, key, cal[v.cam]))
-    return graph, values
+            rows.points.setdefault(key, chess_by_id[int(pid)])
+            rows.reprojections.add(v.cam, o_key, key, uv, chess_noise)
+    return rows
 
 
 def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
@@ -763,36 +728,15 @@ def _poses(values: gtsam.Values, key, indices) -> dict[int, np.ndarray]:
     return {i: values.atPose3(key(i)).matrix() for i in indices}
 
 
-def _calibrations(cams: list[CameraObservations]) -> dict[int, gtsam.Cal3_S2]:
-    return {
-        ci: gtsam.Cal3_S2(c.intrinsics.fx, c.intrinsics.fy, 0.0, c.intrinsics.cx, c.intrinsics.cy)
-        for ci, c in enumerate(cams)
-    }
-
-
-def _add_fixed_point(graph, values, key: int, point_m: np.ndarray) -> None:
-    """A known point of the target (or of a static tag) as a variable held by a tight prior."""
-    p = gtsam.Point3(*point_m)
-    values.insert(key, p)
-    graph.add(gtsam.PriorFactorPoint3(key, p, _POINT_NOISE))
-
-
-def _target_projection(uv_px, noise, object_key: int, pose_key: int, point_key: int, cal):
-    """Reprojection of a point of a moving object: the camera in the object's frame is
-    object_from_world * world_from_cam; cheirality does not throw (see make_projection_factor)."""
-    return gtsam_unstable.ProjectionFactorPPPCal3_S2(
-        np.asarray(uv_px, dtype=float), noise, object_key, pose_key, point_key, cal, False, False
-    )
-
-
 def _level(residuals: np.ndarray, dof: float, floor_px: float) -> float:
-    """A pixel sigma level re-estimated from residuals by the static estimator, every residual
-    its own repeat group (the views are independent): the mean square over their share `dof`
-    of the degrees of freedom, never below floor_px."""
-    r = residuals.reshape(len(residuals), -1)
-    share = r.size * (1.0 - dof)  # the parameters these residuals absorbed
-    ms, _ = systematic_mean_square(r, np.arange(len(r)), 0.0, share, clip=False)
-    return max(float(np.sqrt(ms)), floor_px)
+    """A pixel sigma level by the static estimator (noise.sigma_levels), every residual its
+    own repeat group (the views are independent): the mean square over their share `dof` of
+    the degrees of freedom, never below floor_px."""
+    if not len(residuals):
+        return floor_px
+    share = residuals.size * (1.0 - dof)  # the parameters these residuals absorbed
+    groups = np.arange(len(residuals))
+    return float(sigma_levels(residuals, groups, 0.0, share, floor_px, clip=False)[0])
 
 
 def _edge_level(e: LocalEdges, edge_sigma: dict[int, float]) -> np.ndarray:
@@ -936,38 +880,27 @@ def _tag_local_corners(corners_by_id: dict[int, np.ndarray], size_m: float) -> n
 
 def _relocate_weak_cameras(statics, cams, world_from_cam, support, ref, local, min_support):
     """Cameras placed through few shared target frames (cam0 of the TagSLAM set sees the wand
-    once) are re-located by RANSAC PnP on the static tags as the well-placed cameras see them;
-    if the reference camera is such a camera, everything is re-expressed in its new pose."""
+    once) are re-located by the static initialiser (graph/initialise.py: RANSAC over tags) on
+    the median corners of the static tags, posed as the well-placed cameras see them; if the
+    reference camera is such a camera, everything is re-expressed in its new pose."""
     weak = [ci for ci in world_from_cam if support.get(ci, 0) < min_support]
     strong = {ci: T for ci, T in world_from_cam.items() if ci not in weak}
     if not weak or not strong:
         return world_from_cam
     tags = _init_static_tags([o for o in statics if o.cam in strong], cams, strong, local)
+    tag_map = {tid: transform_points(invert_pose(T), local) for tid, T in tags.items()}
+    medians = _static_medians([o for o in statics if o.tag_id in tags])
     out = dict(world_from_cam)
     for ci in weak:
-        obj, img = [], []
-        for tid in {o.tag_id for o in statics if o.cam == ci and o.tag_id in tags}:
-            uv = np.median(
-                np.stack([o.corners_px for o in statics if o.cam == ci and o.tag_id == tid]), axis=0
-            )
-            obj.append(transform_points(invert_pose(tags[tid]), local))
-            img.append(uv)
-        if len(obj) < 2:
+        seen = sorted(tid for c, tid in medians if c == ci)
+        if len(seen) < 2:
             continue
-        try:
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                np.concatenate(obj).reshape(-1, 1, 3),
-                np.concatenate(img).reshape(-1, 1, 2),
-                cams[ci].intrinsics.K,
-                None,
-                iterationsCount=200,
-                reprojectionError=3.0,
-                flags=cv2.SOLVEPNP_SQPNP,
-            )
-        except cv2.error:
-            continue
-        if ok and inl is not None and len(inl) >= 8:
-            out[ci] = invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
+        frame = FrameObservation(0, 0, np.array(seen), np.stack([medians[(ci, t)] for t in seen]))
+        init = initialise_camera(
+            dataclasses.replace(cams[ci], frames=[frame]), tag_map, InitConfig()
+        )
+        if init.ok and sum(int(k.sum()) for k in init.corner_keep) >= 8:
+            out[ci] = init.world_from_cam
     if ref in weak:  # the world is the reference camera: re-anchor
         ref_from_world = invert_pose(out[ref])
         out = {ci: ref_from_world @ T for ci, T in out.items()}
@@ -1012,9 +945,8 @@ def _init_static_tags(statics, cams, world_from_cam, local) -> dict[int, np.ndar
     return out
 
 
-def _add_static_tags(
-    graph,
-    values,
+def _static_tag_rows(
+    rows: GraphRows,
     cams,
     statics,
     tag_from_world,
@@ -1024,15 +956,16 @@ def _add_static_tags(
     world_from_cam=None,
     edge_sigma=None,
     edge_length_exponent=0.5,
-):
-    """Static landmarks. A static camera seeing a static tag repeats the same measurement every
-    frame (its error repeats too: docs/method.md), so the N repeats enter as their median with
-    the single-frame sigma: the information of N factors of sigma * sqrt(N), N times cheaper.
-    With edge_sigma (the edge-line model), one edge factor per (camera, tag) on its median."""
+) -> None:
+    """Static landmarks: each tag a second, static target (one epoch, no prior). A static
+    camera seeing a static tag repeats the same measurement every frame (its error repeats too:
+    docs/method.md), so the N repeats enter as their median with the single-frame sigma: the
+    information of N factors of sigma * sqrt(N), N times cheaper. With edge_sigma (the edge-line
+    model), one edge block per (camera, tag) on its median."""
     if not statics:
         return
     for tid, T in tag_from_world.items():
-        values.insert(keys.tag_pose(tid), pose3(T))
+        rows.target_from_world[keys.tag_pose(tid)] = T
     if edge_sigma is not None:
         for (ci, tid), uv in _static_medians(statics).items():
             K = cams[ci].intrinsics.K
@@ -1040,19 +973,16 @@ def _add_static_tags(
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
                            edge_length_exponent)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
-            x_key, o_key = keys.world_from_cam(ci), keys.tag_pose(tid)
-            graph.add(make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber"))
+            rows.edges.append(EdgeBlock(ci, keys.tag_pose(tid), e, sig, huber_k, "huber"))
         return
     for tid in tag_from_world:
         for c in range(4):
-            _add_fixed_point(graph, values, keys.tag_corner_point(tid, c), local[c])
-    cal = _calibrations(cams)
+            rows.points[keys.tag_corner_point(tid, c)] = local[c]
     noise = projection_noise(sigma, huber_k)
     for (ci, tid), uv in _static_medians(statics).items():
-        o_key, x_key = keys.tag_pose(tid), keys.world_from_cam(ci)
         for c in range(4):
             p_key = keys.tag_corner_point(tid, c)
-            graph.add(_target_projection(uv[c], noise, o_key, x_key, p_key, cal[ci]))
+            rows.reprojections.add(ci, keys.tag_pose(tid), p_key, uv[c], noise)
 
 
 def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
@@ -1081,29 +1011,26 @@ def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
     return n.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / n.depth_confidence_scale)
 
 
-def _add_depth(graph, values, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
-    """Depth factors, one per view; each camera's depth scale with its prior. The target moves,
-    so views are independent: sigma = model sigma x the camera's measured level sigma_b."""
+def _depth_rows(rows: GraphRows, cams, views, target_from_world, planes, sigma_b, cfg) -> bool:
+    """Depth rows, one block per view; each camera's depth scale with its prior. The target
+    moves, so views are independent: sigma = model sigma x the camera's measured level sigma_b."""
     used = False
     for v in views:
         if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
             continue
-        s_key = keys.depth_scale(v.cam)
-        if not values.exists(s_key):
-            values.insert(s_key, 1.0)
-            prior = gtsam.noiseModel.Isotropic.Sigma(1, cfg.graph.depth_scale_sigma)
-            graph.add(gtsam.PriorFactorDouble(s_key, 1.0, prior))
+        rows.depth_scale.setdefault(v.cam, (1.0, cfg.graph.depth_scale_sigma))
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
         sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
         hk = np.full(len(sig), cfg.noise.huber_k)
-        x_key, o_key = keys.world_from_cam(v.cam), keys.moving_target(v.set_index)
-        graph.add(make_depth_factor(x_key, s_key, samples, sig, hk, o_key))
+        rows.depth.append(DepthBlock(v.cam, keys.moving_target(v.set_index), samples, sig, hk))
         used = True
     return used
 
 
 def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
-    """Per camera: robust RMS of the depth residuals in units of the depth model sigma."""
+    """Per camera: robust RMS of the depth residuals in units of the depth model sigma (1.4826
+    MAD about their median; noise.sigma_levels' core scale, about zero, let a depth scale of
+    tests/test_priors.py run to 0.006)."""
     per_cam: dict[int, list[np.ndarray]] = {}
     for v in views:
         o_key = keys.moving_target(v.set_index)
