@@ -15,7 +15,7 @@ from extcal_graph.geometry import pose_error
 from extcal_graph.graph import keys, motion
 from extcal_graph.graph.edges import view_edges
 from extcal_graph.graph.motion import MotionConfig, ViewMotion
-from extcal_graph.graph.moving import MovingConfig
+from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
@@ -93,8 +93,58 @@ def test_motion_config_errors_name_the_key():
         MotionConfig(model="spline")
     with pytest.raises(ConfigError, match="time_offset_sigma_ms"):
         MotionConfig(time_offset_sigma_ms=0.0)
+    with pytest.raises(ConfigError, match="smooth_ratio"):
+        MotionConfig(smooth_ratio=1.5)
+    assert MotionConfig().model == "auto"
     cfg = pipeline_config({"target": {"motion": {"model": "interpolate"}}})
     assert cfg.moving.motion == MotionConfig(model="interpolate")
+
+
+def _poses_along(positions: np.ndarray, angles: np.ndarray) -> dict[int, np.ndarray]:
+    """target_from_world per set from the target's world positions and rotation angles."""
+    out = {}
+    for k, (p, a) in enumerate(zip(positions, angles, strict=True)):
+        world_from_target = gtsam.Pose3(gtsam.Rot3.Rodrigues(*a), p).matrix()
+        out[k] = np.linalg.inv(world_from_target)
+    return out
+
+
+def test_smoothness_separates_smooth_motion_from_independent_poses():
+    """The interpolation of a set's neighbours predicts a smoothly moving target (ratio ~0, a
+    0.02 here) and not independent random poses (ratio ~0.5-1); a target still
+    within noise is no motion to model either (ratio ~0.9)."""
+    rng = np.random.default_rng(0)
+    n = 40
+    timeline = motion.Timeline.from_slots(np.arange(n) * 33_333_333, 33_333_333, 0)
+    pts = np.concatenate(list(BOARD.corners_by_id().values()))
+    t = np.arange(n)[:, None] / 30.0
+    smooth = _poses_along(0.3 * np.sin(2 * t) + [0, 0, 1.5], np.cos(1.5 * t) * [0.5, 0.25, -0.15])
+    ratio, triples = motion.smoothness(timeline, smooth, list(range(n)), pts, 2.5)
+    assert triples == n - 2 and ratio < 0.05, ratio  # measured 0.023
+    random = _poses_along(rng.uniform(-0.4, 0.4, (n, 3)) + [0, 0, 1.5], rng.normal(0, 0.5, (n, 3)))
+    ratio, _ = motion.smoothness(timeline, random, list(range(n)), pts, 2.5)
+    assert ratio > 0.4, ratio
+    still = _poses_along(rng.normal(0, 1e-3, (n, 3)) + [0, 0, 1.5], rng.normal(0, 1e-3, (n, 3)))
+    ratio, _ = motion.smoothness(timeline, still, list(range(n)), pts, 2.5)
+    assert ratio > 0.5, ratio
+    # a gap wider than max_gap_frames periods breaks the triples: too few to decide
+    sparse = motion.Timeline.from_slots(np.arange(n) * 200_000_000, 33_333_333, 0)
+    choice = motion.choose_model(MotionConfig(), sparse, smooth, list(range(n)), pts)
+    assert choice.model == "none" and choice.triples == 0 and "min_triples" in choice.reason
+    fixed = motion.choose_model(MotionConfig(model="none"), timeline, smooth, list(range(n)), pts)
+    assert fixed == motion.MotionChoice("none", "none", "target.motion.model=none")
+
+
+def test_auto_keeps_one_pose_per_set_when_the_target_jumps():
+    """The simulator's default moving target takes an independent random pose per set (the
+    honesty and depth-prior tests' case): auto measures it far from smooth (0.79-0.89 in
+    seeds 0-2) and uses no motion model, no clock offsets."""
+    obs, _ = simulate_moving_target(BOARD, ring_rig(5, 1), 60, 1, corner_sigma_px=0.15)
+    _, rep = calibrate_moving(obs, BOARD, MovingConfig())
+    choice = rep.motion_model
+    assert choice.requested == "auto" and choice.model == "none", choice
+    assert choice.smooth_ratio > 0.5 and choice.triples > 40, choice
+    assert "does not move smoothly" in choice.reason and not rep.time_offsets
 
 
 OFFSETS_NS = {"cam0": 0, "cam1": 8_000_000, "cam2": -12_000_000, "cam3": 18_000_000}
@@ -112,7 +162,7 @@ def test_sim_offsets_recovered_and_without_the_model_worse():
     )
     assert truth.exposure_offset_ns == OFFSETS_NS
     errors = {}
-    for model in ("none", "interpolate"):
+    for model in ("none", "interpolate", "auto"):
         cfg = PipelineConfig(
             moving_target=True, moving=MovingConfig(motion=MotionConfig(model=model))
         )
@@ -124,6 +174,15 @@ def test_sim_offsets_recovered_and_without_the_model_worse():
             z.append(1e3 * (c.world_from_cam[:3, 3] - T[:3, 3]) / c.marginal.sigma_trans_mm)
         errors[model] = (np.array(mm), np.abs(np.concatenate(z)), result, more)
     mm, z, result, more = errors["interpolate"]
+    # auto measures the motion smooth (ratio 0.036 here) and solves exactly as interpolate
+    auto = errors["auto"][3]["moving_target"]["motion_model"]
+    assert auto["requested"] == "auto" and auto["model"] == "interpolate", auto
+    assert auto["smooth_ratio"] < 0.1 and "moves smoothly" in auto["reason"]
+    assert np.array_equal(errors["auto"][0], mm)
+    assert more["moving_target"]["motion_model"] == {
+        "requested": "interpolate", "model": "interpolate",
+        "reason": "target.motion.model=interpolate",
+    }  # fmt: skip
     print("with the model: mm", mm.round(2), "max |z|", z.max().round(2))
     assert mm.max() < 5.0 and z.max() < 4.0, (mm, z)
     assert all(c.reprojection_rmse_px < 0.25 for c in result.cameras)

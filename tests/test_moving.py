@@ -3,6 +3,8 @@ camera, sigma honesty, disconnected cameras reported, frames that do not fit dro
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from honesty_bands import check_honest, normalised_errors
@@ -183,3 +185,27 @@ def test_detector_sigmas_weight_the_corners_the_detector_trusts():
             for c in res.cameras[1:]:
                 err[flag].append(pose_error(c.world_from_cam, truth.world_from_cam[c.name])[0])
     assert np.sqrt(np.mean(np.square(err[True]))) < 0.7 * np.sqrt(np.mean(np.square(err[False])))
+
+
+def test_reference_camera_without_target_is_a_user_error_naming_the_fix():
+    """The world is the reference camera: when it never sees the target the engine stops with
+    the camera, the key and a camera that would do (was a bare ValueError from the solve)."""
+    from extcal_graph.errors import ConfigError, ExitCode
+
+    obs, _ = simulate_moving_target(BOARD, ring_rig(4, 0), 20, 0)
+    empty = (np.zeros(0, int), np.zeros((0, 4, 2)))
+    obs[0].frames = [FrameObservation(f.frame_index, f.timestamp_ns, *empty) for f in obs[0].frames]
+    with pytest.raises(ConfigError) as err:
+        calibrate_moving(obs, BOARD, MovingConfig())
+    msg = str(err.value)
+    assert err.value.exit_code == ExitCode.USAGE
+    assert "the reference camera cam0 (the default: the first camera) never saw the target" in msg
+    assert re.search(
+        r"fix: set world.reference_camera to a camera that sees the target, e.g. "
+        r"world.reference_camera=cam[123] \(\d+ target views\)",
+        msg,
+    ), msg
+    with pytest.raises(ConfigError, match=r"reference camera cam0 \(world.reference_camera=cam0"):
+        calibrate_moving(obs, BOARD, MovingConfig(reference_camera="cam0"))
+    with pytest.raises(ConfigError, match=r"(?s)'cam9' is not a camera.*cam0, cam1, cam2, cam3"):
+        calibrate_moving(obs, BOARD, MovingConfig(reference_camera="cam9"))

@@ -282,6 +282,12 @@ def test_caliscope_calibration_agrees_with_caliscope(caliscope, tmp_path):
                              "DICT_4X4_1000")  # fmt: skip
     cfg = PipelineConfig(moving_target=True, detect=DetectConfig(dictionary="DICT_4X4_1000"))
     run = calibrate(open_source("video", caliscope), board, cfg)
+    # target.motion.model=auto: the board moves smoothly between the 6 fps sets (measured
+    # ratio 0.08 against the 0.2 limit; the simulator's independent poses give 0.79-1.09)
+    choice = run.moving.motion_model
+    assert choice.requested == "auto" and choice.model == "interpolate", choice
+    assert choice.smooth_ratio < 0.15 and choice.triples >= 30, choice
+    assert len(run.moving.time_offsets) == 4
     arr = tomllib.loads((caliscope / "camera_array.toml").read_text())["cameras"]
 
     def cam_from_world(c: dict) -> np.ndarray:

@@ -29,7 +29,7 @@ from extcal_graph.graph import keys
 from extcal_graph.graph.edges import LocalEdges, edge_rows_factor
 from extcal_graph.graph.factors import huber_sqrt
 
-MODELS = ("none", "interpolate")
+MODELS = ("auto", "none", "interpolate")
 _HELD_SIGMA_MS = 1e-6
 
 
@@ -37,11 +37,15 @@ _HELD_SIGMA_MS = 1e-6
 class MotionConfig:
     """target.motion.*: per-camera clock offsets and the target's motion between sync sets."""
 
-    model: str = "none"  # "interpolate": each view at its own exposure time; "none": one pose
-    #                      per set for all its views
+    model: str = "auto"  # "interpolate": each view at its own exposure time; "none": one pose
+    #                      per set for all its views; "auto": interpolate when the solved target
+    #                      poses move smoothly between neighbouring sets (choose_model)
     time_offset_sigma_ms: float = 30.0  # prior sigma of a camera's clock offset (mean 0: the
     #                                     recorded times); the reference camera's is held at 0
     max_gap_frames: float = 2.5  # no interpolation across sets further apart (frame periods)
+    smooth_ratio: float = 0.2  # auto: interpolate when the median ratio of a set's error from
+    #                            its neighbours' interpolation to their step is below this
+    min_triples: int = 5  # auto: sets with a neighbour on both sides needed to decide
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -49,6 +53,13 @@ class MotionConfig:
                 None,
                 f"target.motion.model={self.model!r} is not a motion model",
                 f"use one of {', '.join(MODELS)}",
+            )
+        if not 0 < self.smooth_ratio < 1 or self.min_triples < 1:
+            raise ConfigError(
+                None,
+                "target.motion.smooth_ratio must be in (0, 1) and target.motion.min_triples >= 1 "
+                f"(got {self.smooth_ratio}, {self.min_triples})",
+                "give values in range (defaults 0.2 and 5)",
             )
         if not self.time_offset_sigma_ms > 0 or not self.max_gap_frames > 0:
             raise ConfigError(
@@ -344,3 +355,81 @@ class MotionState:
         if vm is None or vm.epoch not in poses or vm.neighbour not in poses:
             return None
         return target_at_exposure(vm, poses, self.offsets_ms.get(cam, 0.0))
+
+
+@dataclass(frozen=True)
+class MotionChoice:
+    """The motion model a calibration used and why (target.motion.model=auto decides)."""
+
+    requested: str  # target.motion.model as configured
+    model: str  # "none" or "interpolate": what the graph used
+    reason: str
+    smooth_ratio: float | None = None  # median interpolation error / neighbour step (auto)
+    triples: int = 0  # sets with a neighbour on both sides the ratio was taken over
+
+
+def smoothness(
+    timeline: Timeline,
+    target_from_world: Mapping[int, np.ndarray],
+    sets: list[int],
+    points_m: np.ndarray,
+    max_gap_frames: float,
+) -> tuple[float | None, int]:
+    """(median ratio, triples): for every set k with a neighbour a before and b after it (both
+    within max_gap_frames periods), the RMS distance of the target's points between its pose
+    and the interpolation of a and b at tau_k, over their RMS distance between a and b. Smooth
+    motion sampled finely gives ~0 (the interpolation's error is second order), a target still
+    within its pose noise ~0.9, independent poses per set ~0.5 or more. None: no triple."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    epoch_ms = timeline.epoch_ms
+    gap = max_gap_frames * timeline.period_ms
+    order = sorted((k for k in sets if k in target_from_world), key=lambda k: (epoch_ms[k], k))
+
+    def world_points(T: np.ndarray) -> np.ndarray:  # the target's points in the world
+        W = np.linalg.inv(T)
+        return pts @ W[:3, :3].T + W[:3, 3]
+
+    ratios = []
+    for a, k, b in zip(order, order[1:], order[2:], strict=False):
+        ta, tk, tb = epoch_ms[a], epoch_ms[k], epoch_ms[b]
+        if tk - ta > gap or tb - tk > gap or not tb > ta:
+            continue
+        o_a, o_b = gtsam.Pose3(target_from_world[a]), gtsam.Pose3(target_from_world[b])
+        pred, _ = interpolate(o_a, o_b, (tk - ta) / (tb - ta), jacobians=False)
+        p_a, p_b = world_points(o_a.matrix()), world_points(o_b.matrix())
+        step = float(np.sqrt(np.mean(np.sum((p_b - p_a) ** 2, axis=1))))
+        if step <= 0:
+            continue
+        d = world_points(pred.matrix()) - world_points(target_from_world[k])
+        ratios.append(float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) / step)
+    return (float(np.median(ratios)) if ratios else None), len(ratios)
+
+
+def choose_model(
+    cfg: MotionConfig,
+    timeline: Timeline,
+    target_from_world: Mapping[int, np.ndarray],
+    sets: list[int],
+    points_m: np.ndarray,
+) -> MotionChoice:
+    """The model to use: the configured one, or with auto interpolate only when the target's
+    solved poses move smoothly between neighbouring sets (smoothness below cfg.smooth_ratio
+    over at least cfg.min_triples sets)."""
+    if cfg.model != "auto":
+        return MotionChoice(cfg.model, cfg.model, f"target.motion.model={cfg.model}")
+    ratio, n = smoothness(timeline, target_from_world, sets, points_m, cfg.max_gap_frames)
+    if ratio is None or n < cfg.min_triples:
+        return MotionChoice(
+            "auto", "none",
+            f"{n} sync sets seen by two or more cameras have such a set on both sides within "
+            f"{cfg.max_gap_frames:g} frame periods (< target.motion.min_triples={cfg.min_triples})"
+            ": too few to tell whether the target moves smoothly", ratio, n,
+        )  # fmt: skip
+    smooth = ratio < cfg.smooth_ratio
+    return MotionChoice(
+        "auto", "interpolate" if smooth else "none",
+        f"a set's pose is {ratio:.2f} of its neighbours' step away from their interpolation "
+        f"(median over {n} sets; target.motion.smooth_ratio={cfg.smooth_ratio:g}): the target "
+        + ("moves smoothly between sets" if smooth else "does not move smoothly between sets"),
+        ratio, n,
+    )  # fmt: skip

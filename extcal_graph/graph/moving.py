@@ -15,6 +15,7 @@ connected component are reported with what is missing, never solved into nonsens
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ import gtsam_unstable
 import numpy as np
 
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
-from extcal_graph.errors import ConfigError
+from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, motion
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
@@ -45,7 +46,13 @@ from extcal_graph.graph.factors import (
     projection_noise,
 )
 from extcal_graph.graph.marginals import camera_marginals
-from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
+from extcal_graph.graph.motion import (
+    CameraTimeOffset,
+    MotionChoice,
+    MotionConfig,
+    MotionState,
+    Timeline,
+)
 from extcal_graph.graph.noise import NoiseConfig, systematic_mean_square
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result, depth_status
@@ -60,6 +67,7 @@ from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, DepthSamples
 from extcal_graph.sync import sync_streams
 
+log = logging.getLogger(__name__)
 _POINT_NOISE = gtsam.noiseModel.Isotropic.Sigma(3, POINT_PRIOR_SIGMA_M)
 
 
@@ -139,10 +147,13 @@ class MovingReport:
     view_noise: dict | None = None  # camera -> per-view shared error levels (view_noise.py)
     time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion (JSON:
     #   report/motion_json.py)
+    motion_model: MotionChoice | None = None  # target.motion: the model used and why (JSON:
+    #   report/motion_json.py)
 
     def to_json(self) -> dict:
         out = self.__dict__.copy()
         out.pop("time_offsets")
+        out.pop("motion_model")
         return out
 
 
@@ -201,7 +212,7 @@ def calibrate_moving(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = [c.name for c in cams]
-    ref = names.index(cfg.reference_camera) if cfg.reference_camera else 0
+    ref = _reference_index(names, cfg.reference_camera)
     corners_by_id = target.corners_by_id()
     chess_by_id = target.chessboard_points_by_id() if cfg.use_chessboard else {}
     n_chess_dropped = 0
@@ -261,6 +272,7 @@ def calibrate_moving(
                 )  # fmt: skip
             )
     timings["view_pnp"] = time.perf_counter() - t_start
+    _check_reference_sees_target(views, names, ref, cfg.reference_camera)
 
     # 3. camera graph: relative poses per edge from shared frame sets
     by_set: dict[int, list[View]] = {}
@@ -340,13 +352,16 @@ def calibrate_moving(
         target_from_world = {k: T @ world_from_target for k, T in target_from_world.items()}
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
+    # target.motion: the model (auto: interpolate when the target moves smoothly between sets)
+    timeline = Timeline.from_slots(sync.slot_times_ns, sync.period_ns, ref)
+    target_points = np.concatenate(list(corners_by_id.values()))
+    motion_choice = motion.choose_model(
+        cfg.motion, timeline, target_from_world, _shared_sets(views), target_points
+    )
+    log.info("target.motion: %s (%s)", motion_choice.model, motion_choice.reason)
     motion_state = (
-        MotionState(
-            cfg.motion,
-            Timeline.from_slots(sync.slot_times_ns, sync.period_ns, ref),
-            {ci: 0.0 for ci in sorted(world_from_cam)},
-        )
-        if cfg.motion.model == "interpolate"
+        MotionState(cfg.motion, timeline, {ci: 0.0 for ci in sorted(world_from_cam)})
+        if motion_choice.model == "interpolate"
         else None
     )
     sigma = cfg.noise.corner_sigma_px
@@ -608,6 +623,7 @@ def calibrate_moving(
         ),
         view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
         time_offsets=time_offsets,
+        motion_model=motion_choice,
     )
     noise = {
         "corner_sigma_px": sigma,
@@ -870,6 +886,50 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
         for i, (tid, keep) in enumerate(zip(v.ids, v.corner_keep, strict=True))
     ]
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _reference_index(names: list[str], reference_camera: str | None) -> int:
+    """The reference camera's index (world.reference_camera; default the first camera)."""
+    if reference_camera is None:
+        return 0
+    if reference_camera not in names:
+        raise ConfigError(
+            None,
+            f"world.reference_camera={reference_camera!r} is not a camera of this recording",
+            f"use one of {', '.join(names)}",
+        )
+    return names.index(reference_camera)
+
+
+def _check_reference_sees_target(views: list[View], names: list[str], ref: int, chosen) -> None:
+    """The world is the reference camera: it must see the target (a pose) in some frame."""
+    if any(v.cam == ref for v in views):
+        return
+    if not views:
+        raise NoDataError(
+            None,
+            "no camera saw the target whole enough for a pose (tags of the marker map, corners "
+            "consistent with one pose)",
+            "check the marker map (target.map / the board) matches the recorded target",
+        )
+    n = {ci: sum(v.cam == ci for v in views) for ci in range(len(names))}
+    best = max(n, key=lambda ci: (n[ci], -ci))
+    how = f"world.reference_camera={chosen}" if chosen else "the default: the first camera"
+    raise ConfigError(
+        None,
+        f"the reference camera {names[ref]} ({how}) never saw the target whole enough for a pose, "
+        "so it cannot be the world the others are placed in",
+        f"set world.reference_camera to a camera that sees the target, e.g. "
+        f"world.reference_camera={names[best]} ({n[best]} target views)",
+    )
+
+
+def _shared_sets(views: list[View]) -> list[int]:
+    """The sync sets two or more cameras' views see (the ones that carry motion information)."""
+    n: dict[int, int] = {}
+    for v in views:
+        n[v.set_index] = n.get(v.set_index, 0) + 1
+    return sorted(k for k, c in n.items() if c >= 2)
 
 
 def _target_pose(v: View, target_from_world: dict[int, np.ndarray]) -> np.ndarray:

@@ -8,7 +8,7 @@ from extcal_graph.graph.folds import FoldValidation
 from extcal_graph.graph.moving import MovingReport
 from extcal_graph.ground import CameraGround, GroundReport, WorldFrame
 from extcal_graph.report.folds_json import folds_json
-from extcal_graph.report.motion_json import time_offsets_json
+from extcal_graph.report.motion_json import motion_model_json, time_offsets_json
 
 
 def world_json(world: WorldFrame | None) -> dict | None:
@@ -99,6 +99,8 @@ def run_blocks(
     extra: dict = {}
     if moving is not None:
         extra["moving_target"] = moving.to_json()
+        if moving.motion_model is not None:  # target.motion
+            extra["moving_target"]["motion_model"] = motion_model_json(moving.motion_model)
         if moving.time_offsets:  # target.motion
             extra["moving_target"]["time_offsets"] = time_offsets_json(moving.time_offsets)
     if folds is not None:

@@ -3,7 +3,16 @@ offsets and target motion")."""
 
 from __future__ import annotations
 
-from extcal_graph.graph.motion import CameraTimeOffset
+from extcal_graph.graph.motion import CameraTimeOffset, MotionChoice
+
+
+def motion_model_json(choice: MotionChoice) -> dict:
+    """The `moving_target.motion_model` block: the model the graph used and why."""
+    out: dict = {"requested": choice.requested, "model": choice.model, "reason": choice.reason}
+    if choice.smooth_ratio is not None:
+        out["smooth_ratio"] = round(choice.smooth_ratio, 4)
+        out["triples"] = choice.triples
+    return out
 
 
 def time_offsets_json(offsets: list[CameraTimeOffset]) -> dict:
