@@ -276,8 +276,9 @@ def test_caliscope_videos_times_and_intrinsics(caliscope):
 def test_caliscope_calibration_agrees_with_caliscope(caliscope, tmp_path):
     """Moving inverted ChArUco board (4 x 5 squares of 54 mm, 40.5 mm DICT_4X4_1000 markers).
     caliscope's own result is a peer's, not the truth: single-frame PnP agrees with it to 5-30 mm
-    and 0.5-1.5 deg (its README). Measured here 10-19 mm, 0.59-0.98 deg, RMSE 0.72-1.62 px; we
-    assert that level (30 mm, 1.5 deg, 2.5 px), so a wrong intrinsics or frame mapping fails."""
+    and 0.5-1.5 deg (its README). Measured here with the default (auto: interpolate) 6.0-13.1 mm,
+    0.43-1.06 deg, RMSE 0.42-0.69 px; we assert 30 mm, 1.5 deg, 2.5 px, so a wrong intrinsics or
+    frame mapping fails."""
     board = board_marker_map(opencv_board("charuco", 4, 5, 0.0405, 0.054, "DICT_4X4_1000"),
                              "DICT_4X4_1000")  # fmt: skip
     cfg = PipelineConfig(moving_target=True, detect=DetectConfig(dictionary="DICT_4X4_1000"))

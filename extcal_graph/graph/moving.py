@@ -15,6 +15,7 @@ connected component are reported with what is missing, never solved into nonsens
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -28,7 +29,7 @@ import numpy as np
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
-from extcal_graph.graph import keys, motion
+from extcal_graph.graph import keys, map_refine, motion
 from extcal_graph.graph.build import POINT_PRIOR_SIGMA_M, GraphConfig, pose3
 from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
@@ -45,6 +46,7 @@ from extcal_graph.graph.factors import (
     make_depth_factor,
     projection_noise,
 )
+from extcal_graph.graph.map_refine import MapRefinement
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import (
     CameraTimeOffset,
@@ -149,11 +151,14 @@ class MovingReport:
     #   report/motion_json.py)
     motion_model: MotionChoice | None = None  # target.motion: the model used and why (JSON:
     #   report/motion_json.py)
+    tag_corrections: dict | None = None  # graph.refine_tag_poses: tag -> {trans_mm, rot_deg}
 
     def to_json(self) -> dict:
         out = self.__dict__.copy()
         out.pop("time_offsets")
         out.pop("motion_model")
+        if self.tag_corrections is None:
+            out.pop("tag_corrections")
         return out
 
 
@@ -364,6 +369,14 @@ def calibrate_moving(
         if motion_choice.model == "interpolate"
         else None
     )
+    # graph.refine_tag_poses: a pose correction per map tag (graph/map_refine.py)
+    map_ref = (
+        MapRefinement.create(corners_by_id, cfg.graph.tag_prior_sigma_mm,
+                             cfg.graph.tag_prior_sigma_deg, cfg.noise.corner_model)
+        if cfg.graph.refine_tag_poses
+        else None
+    )  # fmt: skip
+    map_original = corners_by_id
     sigma = cfg.noise.corner_sigma_px
     dof = 1.0  # the residuals' share of the degrees of freedom (set by each pass)
     chess_sigma = cfg.chessboard_sigma_px
@@ -401,6 +414,7 @@ def calibrate_moving(
             edge_sigma,
             cfg.noise.edge_length_exponent,
             motion_state,
+            map_ref,
         )
         _add_static_tags(
             graph,
@@ -434,7 +448,10 @@ def calibrate_moving(
 
     def after_solve(pass_: int, values, last: bool) -> bool:
         nonlocal world_from_cam, target_from_world, tag_from_world, depth_scale, depth_sigma_b
-        nonlocal res, views, sigma, chess_sigma, view_noise
+        nonlocal res, views, sigma, chess_sigma, view_noise, corners_by_id
+        if map_ref is not None:  # the map at the solved corrections
+            map_ref.update(values)
+            corners_by_id = map_ref.corners(map_original)
         world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
         target_from_world = _poses(values, keys.moving_target, target_from_world)
         tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
@@ -493,6 +510,7 @@ def calibrate_moving(
         n_obs = (r.size if unit_e is None else len(unit_e)) + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         n_par += len(motion_state.offsets_ms) - 1 if motion_state is not None else 0
+        n_par += 6 * len(map_ref.corrections) if map_ref is not None else 0
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
         sigma = _level(r, dof, cfg.noise.corner_sigma_floor_px)
@@ -624,6 +642,7 @@ def calibrate_moving(
         view_noise={names[c]: n.to_json() for c, n in sorted(view_noise.items())} or None,
         time_offsets=time_offsets,
         motion_model=motion_choice,
+        tag_corrections=map_ref.summary() if map_ref is not None else None,
     )
     noise = {
         "corner_sigma_px": sigma,
@@ -661,11 +680,14 @@ def _build(
     edge_sigma=None,
     edge_length_exponent=0.5,
     motion_state: MotionState | None = None,
+    map_ref: MapRefinement | None = None,
 ):
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for ci, T in world_from_cam.items():
         values.insert(keys.world_from_cam(ci), pose3(T))
+    if map_ref is not None:
+        map_ref.add_priors(graph, values)
     if motion_state is not None:
         motion_state.add_offsets(graph, values)
         motion_state.plan(
@@ -699,7 +721,10 @@ def _build(
         if edge_sigma is not None:
             e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
                                   edge_length_exponent)  # fmt: skip
-            if len(e):
+            if len(e) and map_ref is not None:  # graph.refine_tag_poses: a factor per tag
+                sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
+                _add_tag_edge_factors(graph, v, e, sig, K, huber_k, x_key, o_key, vm, values)
+            elif len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
                 graph.add(
                     make_edge_factor(K, e, sig, huber_k, x_key, o_key, "huber")
@@ -749,6 +774,22 @@ def _build(
             o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
             graph.add(_target_projection(uv, chess_noise, o_key, x_key, key, cal[v.cam]))
     return graph, values
+
+
+def _add_tag_edge_factors(graph, v: View, e, sig, K, huber_k, x_key, o_key, vm, values) -> None:
+    """A view's edge rows split by tag, each with its tag's map correction (map_refine.py)."""
+    corner_tag = np.concatenate(
+        [np.full(int(kk.sum()), int(t)) for t, kk in zip(v.ids, v.corner_keep, strict=True)]
+    )
+    if vm is None:
+        base_keys, base = [o_key, x_key], map_refine.target_camera_pose(o_key, x_key)
+    else:
+        base_keys = vm.factor_keys(x_key)
+        base = functools.partial(motion.camera_in_target, x_key=x_key, vm=vm)
+    rows_of = map_refine.split_by_tag(e, corner_tag)
+    for tid, rows in rows_of.items():
+        sel = corner_tag[e.a] == tid
+        graph.add(map_refine.tag_edge_factor(K, rows, sig[sel], huber_k, tid, base_keys, base))
 
 
 def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
