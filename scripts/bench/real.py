@@ -253,6 +253,34 @@ def residual_structure(obs, marker_map, cfg) -> str:
     return "\n".join(lines)
 
 
+def map_consistency(obs, marker_map, view_inlier_px: float = 3.0) -> str:
+    """Per set of target tags seen together in one view: the median / p90 RMSE of that view's
+    own PnP fit on the map (docs/moving-target.md, "Refining the target's map"). One tag fits
+    its 8 corners with 6 parameters; two tags that fit far worse than one tag each say the map's
+    relative placement of the two is off."""
+    from extcal_graph.geometry import invert_pose, project_points
+    from extcal_graph.graph.pnp import view_pose
+
+    corners = marker_map.corners_by_id()
+    by_tags: dict[tuple[int, ...], list[float]] = {}
+    for o in obs:
+        K = o.intrinsics.K
+        for f in o.frames:
+            out = view_pose(f.ids, f.corners_px, corners, K, view_inlier_px)
+            if out is None or not out[3].all():
+                continue
+            T, ids, cp, _ = out
+            obj = np.concatenate([corners[int(t)] for t in ids])
+            err = cp.reshape(-1, 2) - project_points(K, invert_pose(T), obj)
+            key = tuple(sorted(int(t) for t in ids))
+            by_tags.setdefault(key, []).append(float(np.sqrt(np.mean(np.sum(err**2, axis=1)))))
+    lines = ["tags in the view | views | view PnP RMSE median / p90 px"]
+    for key, r in sorted(by_tags.items()):
+        lines.append(f"{', '.join(map(str, key))} | {len(r)} | {np.median(r):.2f} / "
+                     f"{np.percentile(r, 90):.2f}")  # fmt: skip
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--recordings", default="caliscope,tagslam", help="comma-separated")
@@ -263,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, help="keep each recording's detections here (pickle)")
     ap.add_argument("--residuals", action="store_true",
                     help="also: per-view residuals vs time spread and motion")  # fmt: skip
+    ap.add_argument("--map-check", action="store_true",
+                    help="also: per tag combination, fit of a view's PnP on the map")  # fmt: skip
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a configuration override on top of the recording's (repeatable), "
                     "e.g. --set validate.folds=3 --set noise.view_errors=false")  # fmt: skip
@@ -287,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
         # the configuration of today's code (a cached one may predate it), plus --set
         inputs = {**inputs, "overrides": [*inputs["overrides"], *a.set]}
         cfg = engine_config(*inputs["overrides"])
+        if a.map_check:
+            print(f"== {name}: the target map against single views")
+            print(map_consistency(obs, marker_map, cfg.moving.view_inlier_px))
         if a.residuals:
             print(f"== {name}: residual structure of the whole recording")
             print(residual_structure(obs, marker_map, cfg))
