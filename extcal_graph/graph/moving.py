@@ -723,7 +723,7 @@ def _build(
                                   edge_length_exponent)  # fmt: skip
             if len(e) and map_ref is not None:  # graph.refine_tag_poses: a factor per tag
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
-                _add_tag_edge_factors(graph, v, e, sig, K, huber_k, x_key, o_key, vm, values)
+                _add_tag_edge_factors(graph, v, e, sig, K, huber_k, x_key, o_key, vm)
             elif len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
                 graph.add(
@@ -776,7 +776,7 @@ def _build(
     return graph, values
 
 
-def _add_tag_edge_factors(graph, v: View, e, sig, K, huber_k, x_key, o_key, vm, values) -> None:
+def _add_tag_edge_factors(graph, v: View, e, sig, K, huber_k, x_key, o_key, vm) -> None:
     """A view's edge rows split by tag, each with its tag's map correction (map_refine.py)."""
     corner_tag = np.concatenate(
         [np.full(int(kk.sum()), int(t)) for t, kk in zip(v.ids, v.corner_keep, strict=True)]
@@ -951,7 +951,8 @@ def _check_reference_sees_target(views: list[View], names: list[str], ref: int, 
             None,
             "no camera saw the target whole enough for a pose (tags of the marker map, corners "
             "consistent with one pose)",
-            "check the marker map (target.map / the board) matches the recorded target",
+            "check that the marker map (markers.path) is the recorded target and its dictionary "
+            "(detect.dictionary) the printed one",
         )
     n = {ci: sum(v.cam == ci for v in views) for ci in range(len(names))}
     best = max(n, key=lambda ci: (n[ci], -ci))
