@@ -15,6 +15,8 @@ connected component are reported with what is missing, never solved into nonsens
 from __future__ import annotations
 
 import dataclasses
+import functools
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,9 +26,9 @@ import gtsam
 import numpy as np
 
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
-from extcal_graph.errors import ConfigError
+from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
-from extcal_graph.graph import keys, motion
+from extcal_graph.graph import keys, map_refine, motion
 from extcal_graph.graph.build import DepthBlock, EdgeBlock, GraphConfig, GraphRows, build_graph
 from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
@@ -42,8 +44,15 @@ from extcal_graph.graph.factors import (
     projection_noise,
 )
 from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.map_refine import MapRefinement
 from extcal_graph.graph.marginals import camera_marginals
-from extcal_graph.graph.motion import CameraTimeOffset, MotionConfig, MotionState, Timeline
+from extcal_graph.graph.motion import (
+    CameraTimeOffset,
+    MotionChoice,
+    MotionConfig,
+    MotionState,
+    Timeline,
+)
 from extcal_graph.graph.noise import NoiseConfig, sigma_levels
 from extcal_graph.graph.pnp import single_tag_hypotheses, tag_errors, view_pose
 from extcal_graph.graph.result import CalibrationResult, camera_result, depth_status
@@ -57,6 +66,8 @@ from extcal_graph.graph.view_noise import (
 from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations, DepthSamples, FrameObservation
 from extcal_graph.sync import sync_streams
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -155,6 +166,8 @@ class MovingReport:
     edge_sigma_px: tuple[float, float] | None = None
     view_noise: dict[str, CameraViewNoise] | None = None  # camera -> per-view shared errors
     time_offsets: list[CameraTimeOffset] = field(default_factory=list)  # target.motion
+    motion_model: MotionChoice | None = None  # target.motion: the model used and why
+    tag_corrections: dict | None = None  # graph.refine_tag_poses: tag -> {trans_mm, rot_deg}
 
 
 def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
@@ -212,7 +225,7 @@ def calibrate_moving(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = [c.name for c in cams]
-    ref = names.index(cfg.reference_camera) if cfg.reference_camera else 0
+    ref = _reference_index(names, cfg.reference_camera)
     corners_by_id = target.corners_by_id()
     chess_by_id = target.chessboard_points_by_id() if cfg.use_chessboard else {}
     n_chess_dropped = 0
@@ -276,6 +289,7 @@ def calibrate_moving(
                 )  # fmt: skip
             )
     timings["view_pnp"] = time.perf_counter() - t_start
+    _check_reference_sees_target(views, names, ref, cfg.reference_camera)
 
     # 3. camera graph: relative poses per edge from shared frame sets
     by_set: dict[int, list[View]] = {}
@@ -355,15 +369,26 @@ def calibrate_moving(
         target_from_world = {k: T @ world_from_target for k, T in target_from_world.items()}
         tag_from_world = {t: T @ world_from_target for t, T in tag_from_world.items()}
 
+    # target.motion: the model (auto: interpolate when the target moves smoothly between sets)
+    timeline = Timeline.from_slots(sync.slot_times_ns, sync.period_ns, ref)
+    target_points = np.concatenate(list(corners_by_id.values()))
+    motion_choice = motion.choose_model(
+        cfg.motion, timeline, target_from_world, _shared_sets(views), target_points
+    )
+    log.info("target.motion: %s (%s)", motion_choice.model, motion_choice.reason)
     motion_state = (
-        MotionState(
-            cfg.motion,
-            Timeline.from_slots(sync.slot_times_ns, sync.period_ns, ref),
-            {ci: 0.0 for ci in sorted(world_from_cam)},
-        )
-        if cfg.motion.model == "interpolate"
+        MotionState(cfg.motion, timeline, {ci: 0.0 for ci in sorted(world_from_cam)})
+        if motion_choice.model == "interpolate"
         else None
     )
+    # graph.refine_tag_poses: a pose correction per map tag (graph/map_refine.py)
+    map_ref = (
+        MapRefinement.create(corners_by_id, cfg.graph.tag_prior_sigma_mm,
+                             cfg.graph.tag_prior_sigma_deg, cfg.noise.corner_model)
+        if cfg.graph.refine_tag_poses
+        else None
+    )  # fmt: skip
+    map_original = corners_by_id
     sigma = cfg.noise.corner_sigma_px
     dof = 1.0  # the residuals' share of the degrees of freedom (set by each pass)
     chess_sigma = cfg.chessboard_sigma_px
@@ -384,12 +409,13 @@ def calibrate_moving(
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
 
-    def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None):
+    def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None,
+                   map_: MapRefinement | None = None):  # fmt: skip
         """The rows at the current poses and levels: the views (target epochs), the static
         landmark tags (a second, static target) and the depth; (rows, any depth rows)."""
         rows = _rows(cams_, views, world_from_cam, target_from_world, corners_by_id, ref, sigma,
                      cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma, edge_sigma,
-                     cfg.noise.edge_length_exponent, motion_)  # fmt: skip
+                     cfg.noise.edge_length_exponent, motion_, map_)  # fmt: skip
         _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
                          cfg.noise.huber_k, world_from_cam, edge_sigma,
                          cfg.noise.edge_length_exponent)  # fmt: skip
@@ -397,9 +423,10 @@ def calibrate_moving(
 
     def build(pass_: int):
         nonlocal has_depth
-        rows, has_depth = graph_rows(cams, motion_state)
+        rows, has_depth = graph_rows(cams, motion_state, map_ref)
         offsets = [] if motion_state is None else [motion_state.add_offsets]
-        graph, initial = build_graph(rows, [*offsets, *extra_factors])
+        map_priors = [] if map_ref is None else [map_ref.add_priors]
+        graph, initial = build_graph(rows, [*map_priors, *offsets, *extra_factors])
         if (
             pass_ == 1
             and not dropped
@@ -414,7 +441,10 @@ def calibrate_moving(
 
     def after_solve(pass_: int, values, last: bool) -> bool:
         nonlocal world_from_cam, target_from_world, tag_from_world, depth_scale, depth_sigma_b
-        nonlocal res, views, sigma, chess_sigma, view_noise
+        nonlocal res, views, sigma, chess_sigma, view_noise, corners_by_id
+        if map_ref is not None:  # the map at the solved corrections
+            map_ref.update(values)
+            corners_by_id = map_ref.corners(map_original)
         world_from_cam = _poses(values, keys.world_from_cam, world_from_cam)
         target_from_world = _poses(values, keys.moving_target, target_from_world)
         tag_from_world = _poses(values, keys.tag_pose, tag_from_world)
@@ -471,6 +501,7 @@ def calibrate_moving(
         n_obs = (r.size if unit_e is None else len(unit_e)) + rc.size
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         n_par += len(motion_state.offsets_ms) - 1 if motion_state is not None else 0
+        n_par += 6 * len(map_ref.corrections) if map_ref is not None else 0
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
         sigma = _level(r, dof, cfg.noise.corner_sigma_floor_px)
@@ -592,6 +623,8 @@ def calibrate_moving(
         edge_sigma_px=(edge_sigma[OFFSET], edge_sigma[ANGLE]) if edge_sigma else None,
         view_noise={names[c]: n for c, n in sorted(view_noise.items())} or None,
         time_offsets=time_offsets,
+        motion_model=motion_choice,
+        tag_corrections=map_ref.summary() if map_ref is not None else None,
     )
     noise = {
         "corner_sigma_px": sigma,
@@ -629,9 +662,11 @@ def _rows(
     edge_sigma=None,
     edge_length_exponent=0.5,
     motion_state: MotionState | None = None,
+    map_ref: MapRefinement | None = None,
 ) -> GraphRows:
     """The moving target's rows: one target pose per synced set (epoch), the views' corner or
-    edge rows and their chessboard corners (target.motion: the views at their exposure)."""
+    edge rows and their chessboard corners (target.motion: the views at their exposure;
+    graph.refine_tag_poses: a factor per (view, tag) with the tag's map correction)."""
     rows = GraphRows([c.intrinsics for c in cams], dict(world_from_cam))
     if motion_state is not None:
         motion_state.plan(
@@ -660,7 +695,10 @@ def _rows(
         if edge_sigma is not None:
             e, _, K = _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
                                   edge_length_exponent)  # fmt: skip
-            if len(e):
+            if len(e) and map_ref is not None:  # graph.refine_tag_poses: a factor per tag
+                sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
+                _add_tag_edge_factors(rows.factors, v, e, sig, K, huber_k, x_key, o_key, vm)
+            elif len(e):
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
                 if vm is None:
                     rows.edges.append(EdgeBlock(v.cam, o_key, e, sig, huber_k, "huber"))
@@ -704,6 +742,22 @@ def _rows(
             rows.points.setdefault(key, chess_by_id[int(pid)])
             rows.reprojections.add(v.cam, o_key, key, uv, chess_noise)
     return rows
+
+
+def _add_tag_edge_factors(factors: list, v: View, e, sig, K, huber_k, x_key, o_key, vm) -> None:
+    """A view's edge rows split by tag, each with its tag's map correction (map_refine.py)."""
+    corner_tag = np.concatenate(
+        [np.full(int(kk.sum()), int(t)) for t, kk in zip(v.ids, v.corner_keep, strict=True)]
+    )
+    if vm is None:
+        base_keys, base = [o_key, x_key], map_refine.target_camera_pose(o_key, x_key)
+    else:
+        base_keys = vm.factor_keys(x_key)
+        base = functools.partial(motion.camera_in_target, x_key=x_key, vm=vm)
+    rows_of = map_refine.split_by_tag(e, corner_tag)
+    for tid, rows in rows_of.items():
+        sel = corner_tag[e.a] == tid
+        factors.append(map_refine.tag_edge_factor(K, rows, sig[sel], huber_k, tid, base_keys, base))
 
 
 def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
@@ -823,6 +877,51 @@ def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id
         for i, (tid, keep) in enumerate(zip(v.ids, v.corner_keep, strict=True))
     ]
     return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _reference_index(names: list[str], reference_camera: str | None) -> int:
+    """The reference camera's index (world.reference_camera; default the first camera)."""
+    if reference_camera is None:
+        return 0
+    if reference_camera not in names:
+        raise ConfigError(
+            None,
+            f"world.reference_camera={reference_camera!r} is not a camera of this recording",
+            f"use one of {', '.join(names)}",
+        )
+    return names.index(reference_camera)
+
+
+def _check_reference_sees_target(views: list[View], names: list[str], ref: int, chosen) -> None:
+    """The world is the reference camera: it must see the target (a pose) in some frame."""
+    if any(v.cam == ref for v in views):
+        return
+    if not views:
+        raise NoDataError(
+            None,
+            "no camera saw the target whole enough for a pose (tags of the marker map, corners "
+            "consistent with one pose)",
+            "check that the marker map (markers.path) is the recorded target and its dictionary "
+            "(detect.dictionary) the printed one",
+        )
+    n = {ci: sum(v.cam == ci for v in views) for ci in range(len(names))}
+    best = max(n, key=lambda ci: (n[ci], -ci))
+    how = f"world.reference_camera={chosen}" if chosen else "the default: the first camera"
+    raise ConfigError(
+        None,
+        f"the reference camera {names[ref]} ({how}) never saw the target whole enough for a pose, "
+        "so it cannot be the world the others are placed in",
+        f"set world.reference_camera to a camera that sees the target, e.g. "
+        f"world.reference_camera={names[best]} ({n[best]} target views)",
+    )
+
+
+def _shared_sets(views: list[View]) -> list[int]:
+    """The sync sets two or more cameras' views see (the ones that carry motion information)."""
+    n: dict[int, int] = {}
+    for v in views:
+        n[v.set_index] = n.get(v.set_index, 0) + 1
+    return sorted(k for k, c in n.items() if c >= 2)
 
 
 def _target_pose(v: View, target_from_world: dict[int, np.ndarray]) -> np.ndarray:

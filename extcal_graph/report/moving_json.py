@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from extcal_graph.graph.moving import MovingReport
 from extcal_graph.graph.view_noise import CameraViewNoise
-from extcal_graph.report.motion_json import time_offsets_json
+from extcal_graph.report.motion_json import motion_model_json, time_offsets_json
 
 
 def view_noise_json(noise: CameraViewNoise) -> dict:
@@ -19,7 +19,8 @@ def view_noise_json(noise: CameraViewNoise) -> dict:
 
 
 def moving_json(moving: MovingReport) -> dict:
-    """The `moving_target` block; `time_offsets` only with target.motion."""
+    """The `moving_target` block; `time_offsets` only with target.motion, `tag_corrections` only
+    with graph.refine_tag_poses."""
     out: dict = {
         "reference_camera": moving.reference_camera,
         "sets": moving.sets,
@@ -50,6 +51,10 @@ def moving_json(moving: MovingReport) -> dict:
             else {name: view_noise_json(n) for name, n in moving.view_noise.items()}
         ),
     }
+    if moving.tag_corrections is not None:  # graph.refine_tag_poses
+        out["tag_corrections"] = moving.tag_corrections
+    if moving.motion_model is not None:  # target.motion
+        out["motion_model"] = motion_model_json(moving.motion_model)
     if moving.time_offsets:  # target.motion
         out["time_offsets"] = time_offsets_json(moving.time_offsets)
     return out
