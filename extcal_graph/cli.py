@@ -141,7 +141,7 @@ def _fused_cloud(cfg, pcfg, run_result, marker_map, out: Path, extra: dict, stag
             marker_map_in_world(run_result.blocks()[0], marker_map),
             ccfg,
         )
-    if len(pcd.points):
+    if len(pcd):
         with signals_deferred():  # a signal held here is delivered after wrote(): listed
             ply = write_ply_atomic(pcd, out.with_name("cloud.ply"))
             stages.wrote(ply)

@@ -477,8 +477,8 @@ def test_ply_holds_every_camera_in_its_colour(run_out):
     o3d = open3d()
     back = o3d.io.read_point_cloud(str(run_out["out"] / "cloud.ply"))
     pcd = run_out["pcd"]
-    assert len(back.points) == len(pcd.points) > 100_000
-    np.testing.assert_allclose(np.asarray(back.points), np.asarray(pcd.points), atol=1e-5)
+    assert len(back.points) == len(pcd) > 100_000
+    np.testing.assert_allclose(np.asarray(back.points), pcd.points_world_m, atol=1e-5)
     rgb = np.rint(np.asarray(back.colors) * 255).astype(np.int64)
     assert len(np.unique(rgb[:, 0] * 65536 + rgb[:, 1] * 256 + rgb[:, 2])) == 4
     # the box top (z = +0.3 m) is where every camera's points meet
@@ -559,7 +559,7 @@ def test_report_of_a_degenerate_run_without_depth(tmp_path):
     session = simulate_session(MAP, rig, SimConfig(n_frames=2, seed=0, with_depth=False))
     run = calibrate(session.streams, MAP)
     pcd, cloud = fused_cloud(run.observations, run.calibration.cameras, MAP)
-    assert len(pcd.points) == 0 and cloud["consistency"]["pairs"] == {}
+    assert len(pcd) == 0 and cloud["consistency"]["pairs"] == {}
     assert cloud["skipped"]["away"] == "not solved"
     doc = json.loads(
         json.dumps(result_json(run.calibration, run.gates, {}, extra={"cloud": cloud}))

@@ -25,12 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from extcal_graph.atomic import atomic_path
+from extcal_graph.atomic import write_bytes_atomic
 from extcal_graph.geometry import pinhole_pixels
 from extcal_graph.graph.result import CameraResult
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
-from extcal_graph.open3d_loader import open3d
 
 log = logging.getLogger(__name__)
 
@@ -136,22 +135,24 @@ def _back_project(
     world_from_cam: np.ndarray,
     depth_scale: float | None,
     cfg: CloudConfig,
-    pixels: np.ndarray | None = None,
+    window: tuple[slice, slice] = (slice(None), slice(None)),
 ) -> np.ndarray:
-    """(N, 3) world points of the valid, confident depth pixels (only those in the boolean
-    image `pixels` when given)."""
+    """(N, 3) world points of the valid, confident depth pixels in `window` (rows, columns;
+    a step keeps every step-th pixel), in row-major order."""
     depth = obs.verify_depth_m
     if depth is None:
         return np.zeros((0, 3))
+    rs, cs = (w.indices(n) for w, n in zip(window, depth.shape, strict=True))
+    d = depth[slice(*rs), slice(*cs)]
     with np.errstate(invalid="ignore"):
-        ok = np.isfinite(depth) & (depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m)
+        ok = np.isfinite(d) & (d >= cfg.min_depth_m) & (d <= cfg.max_depth_m)
         if obs.verify_confidence is not None:
-            ok &= obs.verify_confidence <= cfg.confidence_threshold
-    if pixels is not None:
-        ok &= pixels
+            ok &= obs.verify_confidence[slice(*rs), slice(*cs)] <= cfg.confidence_threshold
     flat = np.flatnonzero(ok)
-    rows, cols = np.divmod(flat, depth.shape[1])
-    z = depth.reshape(-1)[flat].astype(np.float64)
+    rows, cols = np.divmod(flat, d.shape[1])
+    rows = rs[0] + rs[2] * rows
+    cols = cs[0] + cs[2] * cols
+    z = d.reshape(-1)[flat].astype(np.float64)
     if cfg.apply_depth_scale and depth_scale is not None and depth_scale > 0:
         z /= depth_scale
     k = obs.intrinsics
@@ -164,25 +165,22 @@ def _back_project(
     return pts
 
 
-def _object_pixels(
+def _object_window(
     obs: CameraObservations, world_from_cam: np.ndarray, marker_map: MarkerMap, grow_m: float
-) -> np.ndarray:
-    """Boolean image: the bounding rectangle of the object's (grown) extent in the image; the
+) -> tuple[slice, slice]:
+    """(rows, columns): the bounding rectangle of the object's (grown) extent in the image; the
     whole image when the object is not entirely in front of the camera."""
     h, w = obs.verify_depth_m.shape
     lo, hi = object_extent(marker_map)
     box = box_corners(lo - grow_m, hi + grow_m)
     R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
     pc = (box - t) @ R
-    out = np.zeros((h, w), bool)
     if np.any(pc[:, 2] <= 1e-3):
-        out[:] = True
-        return out
+        return slice(None), slice(None)
     u, v = pinhole_pixels(obs.intrinsics.K, pc).T
     c0, c1 = int(np.clip(np.floor(u.min()), 0, w)), int(np.clip(np.ceil(u.max()) + 1, 0, w))
     r0, r1 = int(np.clip(np.floor(v.min()), 0, h)), int(np.clip(np.ceil(v.max()) + 1, 0, h))
-    out[r0:r1, c0:c1] = True
-    return out
+    return slice(r0, r1), slice(c0, c1)
 
 
 def camera_points_world(
@@ -228,26 +226,49 @@ def on_faces(
     return out
 
 
-def _pcd(points: np.ndarray):  # noqa: ANN202 - o3d.geometry.PointCloud
-    o3d = open3d()
-    pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
-    return pcd
+@dataclass(frozen=True)
+class FusedCloud:
+    """The fused cloud: points in the world frame (m) and their colours (RGB in [0, 1])."""
+
+    points_world_m: np.ndarray  # (N, 3) float64
+    rgb: np.ndarray  # (N, 3) float64
+
+    def __len__(self) -> int:
+        return len(self.points_world_m)
 
 
-def _nn_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance from every point of a to its nearest neighbour in b (Open3D KD-tree)."""
-    return np.asarray(_pcd(a).compute_point_cloud_distance(_pcd(b)))
+class _Trees:
+    """KD-trees (SciPy, exact) of the reference points, built once per (camera, face, in-plane
+    or 3D) and reused by every pair that matches against them."""
+
+    def __init__(self) -> None:
+        self._trees: dict = {}
+
+    def nn_distance(self, key: tuple, ref: np.ndarray, query: np.ndarray) -> np.ndarray:
+        """Distance from every query point to its nearest neighbour in ref."""
+        if len(ref) == 0:
+            return np.full(len(query), np.inf)
+        tree = self._trees.get(key)
+        if tree is None:
+            from scipy.spatial import cKDTree
+
+            tree = self._trees[key] = cKDTree(np.ascontiguousarray(ref, dtype=np.float64))
+        dist, _ = tree.query(np.ascontiguousarray(query, dtype=np.float64), k=1)
+        return np.asarray(dist, dtype=np.float64)
 
 
-def _matched_distances(a_query, b_ref, face: FacePlane, cfg: CloudConfig) -> np.ndarray:
-    """NN distances (m) from a's face points inside b's in-plane footprint to b's face points."""
+def _matched_distances(
+    a_query: np.ndarray, b_ref: np.ndarray, b_key: tuple, face: FacePlane, cfg: CloudConfig,
+    trees: _Trees,
+) -> np.ndarray:  # fmt: skip
+    """NN distances (m) from a's face points inside b's in-plane footprint to b's face points
+    (b_key: which camera and face b_ref is, for the tree cache)."""
     basis = np.column_stack([face.e1, face.e2])
-    flat = lambda p: np.column_stack([p @ basis, np.zeros(len(p))])  # noqa: E731
-    sel = _nn_distance(flat(a_query), flat(b_ref)) <= cfg.overlap_radius_m
+    flat = lambda p: p @ basis  # noqa: E731 - in-plane coordinates
+    sel = trees.nn_distance((*b_key, "plane"), flat(b_ref), flat(a_query)) <= cfg.overlap_radius_m
     if not sel.any():
         return np.zeros(0)
-    return _nn_distance(a_query[sel], b_ref)
+    return trees.nn_distance((*b_key, "3d"), b_ref, a_query[sel])
 
 
 def cloud_consistency(
@@ -284,14 +305,19 @@ def cloud_consistency(
             query[name][fi] = q
             ref[name][fi] = pts[r_idx == fi]
     pairs = {}
+    trees = _Trees()
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
             per_face, dists = {}, []
             for fi in sorted(set(query[a]) & set(query[b])):
                 d = np.concatenate(
                     [
-                        _matched_distances(query[a][fi], ref[b][fi], faces[fi], cfg),
-                        _matched_distances(query[b][fi], ref[a][fi], faces[fi], cfg),
+                        _matched_distances(
+                            query[a][fi], ref[b][fi], (b, fi), faces[fi], cfg, trees
+                        ),
+                        _matched_distances(
+                            query[b][fi], ref[a][fi], (a, fi), faces[fi], cfg, trees
+                        ),
                     ]
                 )
                 if len(d) < cfg.min_overlap_points:
@@ -334,15 +360,14 @@ def fused_cloud(
     results: Sequence[CameraResult],
     marker_map: MarkerMap | None,
     cfg: CloudConfig | None = None,
-):  # noqa: ANN201 - (o3d.geometry.PointCloud, dict)
-    """(Open3D cloud of every solved camera in the world, coloured per camera; the JSON dict with
+) -> tuple[FusedCloud, dict]:
+    """(The cloud of every solved camera in the world, coloured per camera; the JSON dict with
     point counts and the per-pair consistency). Cameras without a pose or a depth map are left
     out and listed under "skipped". marker_map must be in the results' world frame
     (`marker_map_in_world`); None: no consistency (the object is not fixed in the world).
     The cloud keeps every cfg.pixel_stride-th pixel of every
     cfg.pixel_stride-th row (file size); the consistency uses every pixel around the object."""
     cfg = CloudConfig() if cfg is None else cfg
-    o3d = open3d()
     by_name = {r.name: r for r in results}
     points: dict[str, np.ndarray] = {}
     centres: dict[str, np.ndarray] = {}
@@ -361,21 +386,20 @@ def fused_cloud(
         T, scale = res.world_from_cam, res.depth_scale
         # every pixel around the object (the consistency), every pixel_stride-th elsewhere
         if marker_map is not None:
-            roi = _object_pixels(obs, T, marker_map, grow)
+            roi = _object_window(obs, T, marker_map, grow)
             points[obs.name] = _back_project(obs, T, scale, cfg, roi)
         centres[obs.name] = T[:3, 3]
         colours[obs.name] = [round(c, 3) for c in camera_colour(ci)]
-        grid = np.zeros(obs.verify_depth_m.shape, bool)
-        grid[:: cfg.pixel_stride, :: cfg.pixel_stride] = True
-        thin = _back_project(obs, T, scale, cfg, grid)
+        step = slice(None, None, cfg.pixel_stride)
+        thin = _back_project(obs, T, scale, cfg, (step, step))
         out_pts.append(thin)
         out_rgb.append(np.broadcast_to(camera_colour(ci), thin.shape))
-    pcd = o3d.geometry.PointCloud()
     if out_pts:
-        pcd.points = o3d.utility.Vector3dVector(np.concatenate(out_pts))
-        pcd.colors = o3d.utility.Vector3dVector(np.concatenate(out_rgb))
+        pcd = FusedCloud(np.concatenate(out_pts), np.concatenate(out_rgb).astype(np.float64))
+    else:
+        pcd = FusedCloud(np.zeros((0, 3)), np.zeros((0, 3)))
     info = {
-        "n_points": int(len(pcd.points)),
+        "n_points": int(len(pcd)),
         "points_per_camera": {n: int(len(p)) for n, p in zip(colours, out_pts, strict=True)},
         "colours": colours,
         "pixel_stride": cfg.pixel_stride,
@@ -395,24 +419,33 @@ def fused_cloud(
     return pcd, info
 
 
-def write_ply_atomic(pcd, path: str | Path) -> Path:  # noqa: ANN001 - o3d.geometry.PointCloud
-    """Binary PLY (float32 xyz, uchar rgb) through Open3D: temp file in the same folder, rename."""
-    o3d = open3d()
+def write_ply_atomic(pcd: FusedCloud, path: str | Path) -> Path:
+    """Binary little-endian PLY (float32 x y z, uchar red green blue): temp file in the same
+    folder, then rename."""
     path = Path(path)
-    t = o3d.t.geometry.PointCloud()
-    t.point.positions = o3d.core.Tensor(np.asarray(pcd.points, dtype=np.float32))
-    if pcd.has_colors():
-        rgb = np.clip(np.rint(np.asarray(pcd.colors) * 255.0), 0, 255).astype(np.uint8)
-        t.point.colors = o3d.core.Tensor(rgb)
-    with atomic_path(path, suffix=".ply", mode=0o644) as tmp:  # Open3D picks the format by suffix
-        if not o3d.t.io.write_point_cloud(str(tmp), t, write_ascii=False, compressed=False):
-            raise OSError(f"Open3D could not write {tmp}")
-    return path
+    vertex = np.empty(
+        len(pcd),
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")],
+    )
+    xyz = np.asarray(pcd.points_world_m, dtype=np.float32).reshape(-1, 3)
+    rgb = np.clip(np.rint(np.asarray(pcd.rgb).reshape(-1, 3) * 255.0), 0, 255).astype(np.uint8)
+    for k, name in enumerate("xyz"):
+        vertex[name] = xyz[:, k]
+    for k, name in enumerate("rgb"):
+        vertex[name] = rgb[:, k]
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(pcd)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
+    return write_bytes_atomic(path, header.encode("ascii") + vertex.tobytes(), mode=0o644)
 
 
-def show_preview(pcd, enabled: bool) -> bool:  # noqa: ANN001 - o3d.geometry.PointCloud
+def show_preview(pcd: FusedCloud, enabled: bool) -> bool:
     """Open an Open3D window on the cloud only when asked (output.preview=true) and a display
-    exists; returns whether a window was opened. The default never opens one."""
+    exists; returns whether a window was opened. The default never opens one (nor imports
+    Open3D)."""
     if not enabled:
         return False
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
@@ -421,5 +454,11 @@ def show_preview(pcd, enabled: bool) -> bool:  # noqa: ANN001 - o3d.geometry.Poi
             "window opened; open report.html or the PLY instead"
         )
         return False
-    open3d().visualization.draw_geometries([pcd], window_name="extcal-graph: fused cloud")
+    from extcal_graph.open3d_loader import open3d
+
+    o3d = open3d()
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(pcd.points_world_m)
+    cloud.colors = o3d.utility.Vector3dVector(pcd.rgb)
+    o3d.visualization.draw_geometries([cloud], window_name="extcal-graph: fused cloud")
     return True
