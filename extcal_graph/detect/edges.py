@@ -102,7 +102,7 @@ def _sample(
     x1 = int(np.clip(np.ceil(x.max()) + 3, x0 + 1, w))
     y1 = int(np.clip(np.ceil(y.max()) + 3, y0 + 1, h))
     patch = img[y0:y1, x0:x1]
-    patch = (lut[patch] if lut is not None else patch).astype(np.float32)
+    patch = lut.astype(np.float32)[patch] if lut is not None else patch.astype(np.float32)
     shape2d = (-1, x.shape[-1]) if x.ndim > 1 else (1, -1)
     mx = (x - x0).astype(np.float32).reshape(shape2d)
     my = (y - y0).astype(np.float32).reshape(shape2d)
@@ -429,7 +429,9 @@ def _border_rows(
 
     def level(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         w = (d[None] >= a[:, None]) & (d[None] <= b[:, None])
-        return np.sum(np.where(w, vals, 0.0), axis=-1) / np.maximum(w.sum(axis=1), 1)
+        return np.einsum("...ns,ns->...n", vals, w.astype(vals.dtype)) / np.maximum(
+            w.sum(axis=1), 1
+        )
 
     q = 0.3 * cn
     quiet = level(-l_out - q, -l_out + q)  # quiet-zone middle
@@ -470,13 +472,41 @@ def border_bias_by_gamma(
     profiles sampled without a table, their grey levels raised to each gamma; NaN where too
     few profiles are usable."""
     raw = np.clip(bp.values, 0.0, 255.0) / 255.0
-    vals = 255.0 * raw[None] ** np.asarray(gammas, dtype=float)[:, None, None]
+    vals = 255.0 * _powers(raw, np.asarray(gammas, dtype=float))
     good, width, x_out = _border_rows(bp, vals, n, cfg, float("nan"))
-    out = np.full(len(gammas), np.nan)
-    for j in range(len(gammas)):
-        if good[j].sum() >= MIN_BORDER_PROFILES:
-            out[j] = _border_bias(good[j], width[j], x_out[j], bp.cn, n)[1]
-    return out
+    # _border_bias for every gamma at once (the same arithmetic, medians of the usable rows)
+    x_bar = _masked_medians(x_out, good)
+    b = _masked_medians((width - bp.cn + 2.0 * x_bar[:, None] / n) * n / (2.0 * (n - 1)), good)
+    return np.where(good.sum(axis=1) >= MIN_BORDER_PROFILES, b, np.nan)
+
+
+def _masked_medians(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(G,) np.median of each row of values (G, N) over its entries where mask (NaN if none)."""
+    s = np.sort(np.where(mask, values, np.inf), axis=1)
+    k = mask.sum(axis=1)
+    rows = np.arange(len(s))
+    lo, hi = s[rows, np.maximum(k - 1, 0) // 2], s[rows, k // 2]
+    with np.errstate(invalid="ignore"):
+        mid = np.where(k % 2 == 1, lo, (lo + hi) / 2.0)
+    return np.where(k > 0, mid, np.nan)
+
+
+def _powers(x: np.ndarray, gammas: np.ndarray) -> np.ndarray:
+    """(G, *x.shape) x (>= 0) raised to each gamma; half-integer gammas (the estimate's grid)
+    by products of sqrt(x), the same to a few ulps as `**` and several times faster."""
+    halves = 2.0 * gammas
+    if not (np.all(halves == np.round(halves)) and np.all(halves >= 1)):
+        return x[None] ** gammas.reshape((-1,) + (1,) * x.ndim)
+    root = np.sqrt(x)
+    need = sorted({int(h) for h in halves})
+    by_k = {}
+    acc = root.copy()
+    for k in range(1, need[-1] + 1):
+        if k > 1:
+            acc = acc * root
+        if k in need:
+            by_k[k] = x if k == 2 else acc  # x ** 1.0 exactly
+    return np.stack([by_k[int(h)] for h in halves])
 
 
 def gamma_lut(gamma: float) -> np.ndarray | None:
