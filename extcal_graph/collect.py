@@ -43,12 +43,19 @@ class CollectConfig:
     track: bool = True  # static scene: search only near the previous frame's tags
     full_search_every: int = 30
     use_depth: bool = True
+    workers: int = 1  # cameras collected in parallel processes (forked; 1: in process)
 
     def __post_init__(self) -> None:
         if isinstance(self.frame_stride, bool) or not isinstance(self.frame_stride, int):
             raise ConfigError(None, f"collect.frame_stride={self.frame_stride!r}", _STRIDE_FIX)
         if self.frame_stride < 1:
             raise ConfigError(None, f"collect.frame_stride={self.frame_stride} is < 1", _STRIDE_FIX)
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigError(
+                None,
+                f"collect.workers={self.workers!r} is not an integer >= 1",
+                "set collect.workers=1 (in process) or 2 (two cameras at a time)",
+            )
 
 
 _STRIDE_FIX = "set collect.frame_stride to an integer >= 1 (1 uses every frame)"

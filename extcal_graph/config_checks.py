@@ -62,6 +62,7 @@ RULES: dict[str, Rule] = {
     "collect.best_k": Rule("int", 1, nullable=True, example="10 (or null: all)"),
     "collect.track": Rule("bool", example="true"),
     "collect.full_search_every": Rule("int", 1, example="30"),
+    "collect.workers": Rule("int", 1, example="2"),
     "noise.corner_sigma_px": Rule(**POS, example="0.15"),
     "noise.corner_sigma_floor_px": Rule(**POS, example="0.001"),
     "noise.huber_k": Rule(**POS, example="2.0"),

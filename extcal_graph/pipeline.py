@@ -6,9 +6,11 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from extcal_graph.collect import CollectConfig, collect_camera
+from extcal_graph.collect_parallel import fork_available, run_parallel
 from extcal_graph.detect import DetectConfig
 from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.gates import GateConfig, GateResult, evaluate_gates
@@ -73,20 +75,20 @@ def observe(
     marker_map: MarkerMap | None = None,
 ) -> list[CameraObservations]:
     """Detect every stream; with a marker_map holding ChArUco boards their chessboard corners
-    are detected too."""
-    out = []
+    are detected too. collect.workers > 1: cameras in parallel processes (the same result)."""
     charuco = marker_map.charuco if marker_map is not None else []
-    for s in streams:
-        cb = (lambda n, name=s.name: progress(name, n)) if progress else None
-        out.append(
-            collect_camera(s, cfg.detect, cfg.calibration.depth_sampling, cfg.collect, cb, charuco)
-        )
-        log.info(
-            "%s: %d frames read, %d tag detections",
-            s.name,
-            out[-1].n_frames_read,
-            out[-1].n_detections,
-        )
+    jobs = [
+        partial(collect_camera, s, cfg.detect, cfg.calibration.depth_sampling, cfg.collect,
+                charuco=charuco)
+        for s in streams
+    ]  # fmt: skip
+    ticks = [(lambda n, name=s.name: progress(name, n)) if progress else None for s in streams]
+    if cfg.collect.workers > 1 and len(streams) > 1 and fork_available():
+        out = run_parallel(jobs, cfg.collect.workers, ticks)
+    else:
+        out = [job(tick) for job, tick in zip(jobs, ticks, strict=True)]
+    for o in out:
+        log.info("%s: %d frames read, %d tag detections", o.name, o.n_frames_read, o.n_detections)
     return out
 
 

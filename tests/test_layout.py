@@ -51,6 +51,7 @@ STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
             # bags, the detections parquet) that produce observations without images
             "extcal_graph.observations",
             "extcal_graph.collect",  # images + detections + depth -> CameraObservations
+            "extcal_graph.collect_parallel",  # the cameras of collect in worker processes
             "extcal_graph.depth_samples",
             # the simulator's direct observations (no rendering) and their fault injection
             "extcal_graph.sim.observations",
