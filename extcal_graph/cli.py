@@ -3,8 +3,10 @@ simulated rig. Exit codes: docs/exit-codes.md (0 all gates pass, 3 a gate failed
 
 from __future__ import annotations
 
+import importlib
 import logging
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -170,10 +172,33 @@ def _depth_blocks(cfg, pcfg, run_result: RunResult, marker_map: MarkerMap) -> De
     )
 
 
+def _import_ahead(cfg: DictConfig) -> threading.Thread:
+    """Import the report's and the cloud's libraries (matplotlib, SciPy's KD-tree) in a
+    background thread while the recording is read: OpenCV and numpy release the GIL, so on a
+    second core the imports cost no wall time. Nothing here feeds a number."""
+    names = []
+    if cfg.output.get("html", True):
+        names.append("extcal_graph.report.html")
+    if cfg.output.get("cloud", True):
+        names.append("scipy.spatial")
+
+    def work() -> None:
+        for name in names:
+            try:
+                importlib.import_module(name)
+            except Exception:  # noqa: BLE001 - the main thread's own import reports it
+                return
+
+    thread = threading.Thread(target=work, name="extcal-import-ahead", daemon=True)
+    thread.start()
+    return thread
+
+
 def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     stages = StageLog() if stages is None else stages  # what finished, for an interrupt
     t0 = time.perf_counter()
     check_config(cfg)  # every value typed and in range before any work
+    ahead = _import_ahead(cfg) if cfg.source.kind != "detections" else None
     out = checked_output_json(cfg)
     stages.begin("loading the marker map", "marker map loaded")
     marker_map = load_markers(cfg)
@@ -200,6 +225,8 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
             observations = observe(streams, pcfg, progress, marker_map)
         del streams  # readers (a simulator's per-camera models) are not needed past here
         timings = {"read_detect": time.perf_counter() - t_obs}
+    if ahead is not None:
+        ahead.join()  # imports finish before the solve (no import racing the solver's)
     # one path from the observations on: graph -> ground -> gates
     run_result = calibrate(observations, marker_map, pcfg)
     run_result.timings_s = {**timings, **run_result.timings_s}
