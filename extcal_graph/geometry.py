@@ -118,9 +118,15 @@ EDGE_REFERENCE_PX = 100.0  # the edge length at which an edge row's error scale 
 def tag_edges(uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """((4, 2) unit image normals, (4,) lengths in px) of a tag's edges, edge e running from
     corner e to corner e + 1 (TL TR BR BL): n = [-t_y, t_x] / |t|, the convention of every row."""
-    t = np.roll(np.asarray(uv_px, dtype=float), -1, axis=0) - uv_px
+    uv = np.asarray(uv_px, dtype=float)
+    t = uv[_NEXT_CORNER if len(uv) == 4 else np.arange(1, len(uv) + 1) % len(uv)] - uv
     length = np.hypot(t[:, 0], t[:, 1])
-    return np.column_stack([-t[:, 1], t[:, 0]]) / np.maximum(length, 1e-9)[:, None], length
+    normals = np.empty_like(t)
+    normals[:, 0], normals[:, 1] = -t[:, 1], t[:, 0]
+    return normals / np.maximum(length, 1e-9)[:, None], length
+
+
+_NEXT_CORNER = np.array([1, 2, 3, 0])
 
 
 def edge_scale(length_px: np.ndarray | float, exponent: float = 0.5) -> np.ndarray:

@@ -18,6 +18,12 @@
 
     uv run python scripts/bench/speed.py --out outputs/bench
     uv run python scripts/bench/speed.py --out outputs/bench --only-e2e --e2e default svo2:4x150
+    uv run python scripts/bench/speed.py --only-e2e --e2e default --set collect.workers=2
+    uv run python scripts/bench/speed.py --only-e2e --e2e --moving 4x400
+
+4. Moving target (--moving [CAMxFRAMES]): graph.moving.calibrate_moving on a simulated
+   hand-held board, half the frames then all of them, each in its own process; the whole /
+   half ratio (2 = linear; the goal <= 2.5).
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ E2E_GOALS = {
     "rosbag2": (None, {"read_detect_fps": 60.0}),
 }
 CAMERAS = [2, 4, 8, 16]
+MOVING = "4x1546"  # the issue's moving-target size (4 cameras x 1,546 frames)
 
 
 def _rss_mb() -> float:
@@ -253,8 +260,10 @@ def _accuracy(result: dict, cameras: int, seed: int) -> dict:
     }
 
 
-def end_to_end(spec: str, out: Path, seed: int) -> dict:
-    """One CLI run: wall, CPU, peak RSS, the stages' split and the read + detect rate."""
+def end_to_end(spec: str, out: Path, seed: int, overrides: tuple[str, ...] = ()) -> dict:
+    """One CLI run: wall, CPU, peak RSS, the stages' split and the read + detect rate.
+    overrides: extra CLI overrides for the row (e.g. collect.workers=2). CPU includes the
+    run's worker processes; peak RSS is the largest single process (wait4's ru_maxrss)."""
     kind, _, size = spec.partition(":")
     cameras, frames = (int(v) for v in size.split("x")) if size else (4, 10)
     tmp = Path(tempfile.mkdtemp(prefix=f"speed_{kind}_", dir=out))
@@ -266,6 +275,7 @@ def end_to_end(spec: str, out: Path, seed: int) -> dict:
             args = [f"source={kind}", f"source.path={path}"]
         t_write = time.perf_counter() - t0
         exe = Path(sys.executable).with_name("extcal-graph")
+        args += list(overrides)
         cmd = [str(exe), *args, f"hydra.run.dir={tmp / 'run'}"]
         load = os.getloadavg()
         t0 = time.perf_counter()
@@ -314,6 +324,52 @@ def end_to_end(spec: str, out: Path, seed: int) -> dict:
     return row
 
 
+def moving_scaling(cameras: int, frames: int, seed: int) -> dict:
+    """The moving-target solve (graph.moving.calibrate_moving) on a simulated hand-held board
+    seen by a ring of cameras: the first half of the frames, then all of them (each in its own
+    process: wall, CPU, peak RSS); the whole / half time ratio is 2 for a linear solve."""
+    rows = {}
+    for part, n in (("half", frames // 2), ("whole", frames)):
+        cmd = [sys.executable, __file__, "--one-moving", str(cameras), str(n), "--seed", str(seed)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        rows[part] = json.loads(out.strip().splitlines()[-1])
+    ratio = rows["whole"]["wall_s"] / max(rows["half"]["wall_s"], 1e-9)
+    cpu_ratio = rows["whole"]["cpu_s"] / max(rows["half"]["cpu_s"], 1e-9)
+    return {
+        "row": f"moving:{cameras}x{frames}",
+        **rows,
+        "whole_over_half_wall": ratio,
+        "whole_over_half_cpu": cpu_ratio,
+        "goals": {"wall_s": 30.0, "whole_over_half": 2.5},
+        "goals_met": {
+            "wall_s": rows["whole"]["wall_s"] <= 30.0,
+            "whole_over_half": cpu_ratio <= 2.5,
+        },
+    }
+
+
+def one_moving(cameras: int, frames: int, seed: int) -> dict:
+    """One moving-target solve in this process (see moving_scaling)."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    obs, _ = simulate_moving_target(board, ring_rig(cameras, seed), frames, seed)
+    before = _rss_mb()
+    c0, t0 = time.process_time(), time.perf_counter()
+    res, rep = calibrate_moving(obs, board, MovingConfig())
+    return {
+        "cameras": cameras,
+        "frames": frames,
+        "views": rep.views,
+        "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
+        "timings_s": dict(res.timings_s),
+        "peak_rss_mb": _rss_mb(),
+        "peak_minus_before_mb": _rss_mb() - before,
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("outputs/bench"))
@@ -325,9 +381,31 @@ def main() -> int:
     ap.add_argument(
         "--one-graph", nargs=2, type=int, metavar=("CAMERAS", "FRAMES"), help=argparse.SUPPRESS
     )
+    ap.add_argument(
+        "--one-moving", nargs=2, type=int, metavar=("CAMERAS", "FRAMES"), help=argparse.SUPPRESS
+    )
     ap.add_argument("--e2e", nargs="*", default=E2E, help="end-to-end rows (kind:CAMxFRAMES)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a CLI override for every end-to-end row (repeatable), e.g. collect.workers=2",
+    )
+    ap.add_argument(
+        "--moving",
+        nargs="?",
+        const=MOVING,
+        default=None,
+        metavar="CAMxFRAMES",
+        help=f"also the moving-target row: half then all frames (default {MOVING})",
+    )
     ap.add_argument("--only-e2e", action="store_true", help="just the end-to-end rows")
     args = ap.parse_args()
+    if args.one_moving:
+        c, f = args.one_moving
+        print(json.dumps(one_moving(c, f, args.seed)))
+        return 0
     if args.one_graph:
         c, f = args.one_graph
         print(json.dumps(one_graph(c, f, args.repeats, args.seed)))
@@ -335,9 +413,15 @@ def main() -> int:
 
     t_start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
-    doc: dict = {"loadavg_start": os.getloadavg(), "end_to_end": [], "graph": []}
+    doc: dict = {
+        "loadavg_start": os.getloadavg(),
+        "cpu_count": os.cpu_count(),
+        "overrides": args.set,
+        "end_to_end": [],
+        "graph": [],
+    }
     for spec in args.e2e:
-        row = end_to_end(spec, args.out, args.seed)
+        row = end_to_end(spec, args.out, args.seed, tuple(args.set))
         doc["end_to_end"].append(row)
         fps = row["read_detect_fps"]
         print(
@@ -345,6 +429,16 @@ def main() -> int:
             f"{row['cpu_s']:.1f} s, peak {row['peak_rss_mb']:.0f} MB, read+detect "
             f"{'-' if fps is None else f'{fps:.1f}'} frames/s, stages {row['stages_s']}, "
             f"accuracy {row['accuracy']}",
+            flush=True,
+        )
+    if args.moving:
+        cams, frames = (int(v) for v in args.moving.split("x"))
+        doc["moving"] = m = moving_scaling(cams, frames, args.seed)
+        print(
+            f"moving {args.moving}: half {m['half']['wall_s']:.1f} s, whole "
+            f"{m['whole']['wall_s']:.1f} s wall ({m['whole']['cpu_s']:.1f} CPU s, peak "
+            f"{m['whole']['peak_rss_mb']:.0f} MB); whole / half {m['whole_over_half_wall']:.2f} "
+            f"wall, {m['whole_over_half_cpu']:.2f} CPU",
             flush=True,
         )
     if args.only_e2e:
