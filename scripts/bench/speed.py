@@ -120,8 +120,17 @@ def one_graph(cameras: int, frames: int, repeats: int, seed: int) -> dict:
     }
 
 
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def read_detect(out: Path, frames: int, seed: int) -> dict:
-    """frames/s of reading a folder session, of read + detect, and of detect in memory."""
+    """frames/s of reading a folder session, of read + detect (in process, and with the cameras
+    in 2 worker processes), and of detect in memory; per core = frames / CPU s."""
+    import numpy as np
+
+    from extcal_graph.collect import CollectConfig
     from extcal_graph.markers import box_marker_map
     from extcal_graph.pipeline import PipelineConfig, observe
     from extcal_graph.sim import SimConfig, default_rig, simulate_session
@@ -147,6 +156,17 @@ def read_detect(out: Path, frames: int, seed: int) -> dict:
         t0, c0 = time.perf_counter(), time.process_time()
         obs = observe(open_session(folder), PipelineConfig())
         t_rd, c_rd = time.perf_counter() - t0, time.process_time() - c0
+        # the same with the cameras in 2 worker processes (collect.workers=2); CPU counts them
+        two = PipelineConfig(collect=CollectConfig(workers=2))
+        t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu_s()
+        obs2 = observe(open_session(folder), two)
+        t_rd2 = time.perf_counter() - t0
+        c_rd2 = time.process_time() - c0 + _children_cpu_s() - k0
+        same = all(
+            np.array_equal(f.corners_px, g.corners_px)
+            for a, b in zip(obs, obs2, strict=True)
+            for f, g in zip(a.frames, b.frames, strict=True)
+        )
         mem = simulate_session(mm, rig, SimConfig(n_frames=frames, seed=seed)).streams
         t0, c0 = time.perf_counter(), time.process_time()
         observe(mem, PipelineConfig())
@@ -160,8 +180,20 @@ def read_detect(out: Path, frames: int, seed: int) -> dict:
         "session_mb": size_mb,
         "detections": int(sum(o.n_detections for o in obs)),
         "read": {"wall_s": t_read, "cpu_s": c_read, "fps": n / t_read},
-        "read_detect": {"wall_s": t_rd, "cpu_s": c_rd, "fps": n / t_rd},
-        "detect_in_memory": {"wall_s": t_det, "cpu_s": c_det, "fps": n / t_det},
+        "read_detect": {"wall_s": t_rd, "cpu_s": c_rd, "fps": n / t_rd, "fps_per_core": n / c_rd},
+        "read_detect_2_workers": {
+            "wall_s": t_rd2,
+            "cpu_s": c_rd2,
+            "fps": n / t_rd2,
+            "fps_per_core": n / c_rd2,
+            "corners_identical": same,
+        },
+        "detect_in_memory": {
+            "wall_s": t_det,
+            "cpu_s": c_det,
+            "fps": n / t_det,
+            "fps_per_core": n / c_det,
+        },
         "loadavg": os.getloadavg(),
     }
 
@@ -401,6 +433,9 @@ def main() -> int:
         help=f"also the moving-target row: half then all frames (default {MOVING})",
     )
     ap.add_argument("--only-e2e", action="store_true", help="just the end-to-end rows")
+    ap.add_argument(
+        "--only-read-detect", action="store_true", help="the end-to-end rows and read + detect"
+    )
     args = ap.parse_args()
     if args.one_moving:
         c, f = args.one_moving
@@ -446,7 +481,18 @@ def main() -> int:
         _atomic_json(args.out / "speed_e2e.json", doc)
         return 0
     doc["read_detect"] = read_detect(args.out, args.detect_frames, args.seed)
-    print(f"read+detect: {doc['read_detect']['read_detect']['fps']:.1f} frames/s", flush=True)
+    rd = doc["read_detect"]
+    print(
+        f"read+detect: {rd['read_detect']['fps']:.1f} frames/s "
+        f"({rd['read_detect']['fps_per_core']:.1f} per CPU s); 2 workers "
+        f"{rd['read_detect_2_workers']['fps']:.1f} frames/s "
+        f"({rd['read_detect_2_workers']['fps_per_core']:.1f} per CPU s)",
+        flush=True,
+    )
+    if args.only_read_detect:
+        doc["wall_s"] = time.perf_counter() - t_start
+        _atomic_json(args.out / "speed_read_detect.json", doc)
+        return 0
     configs = [(4, f) for f in args.frames] + [(c, 100) for c in args.cameras if c != 4]
     for cams, frames in configs:
         reps = args.repeats if frames <= 300 else 1
