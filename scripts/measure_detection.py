@@ -190,6 +190,11 @@ def speed(views: list[View], repeats: int) -> str:
     imgs = [img for v in views for img in v.images]
     cases = [
         ("full image, inverted=auto (2 passes), edges", DetectConfig(), None),
+        (
+            "full image, inverted=auto, edges, edge_gamma=1 (no estimate)",
+            DetectConfig(edge_gamma=1.0),
+            None,
+        ),
         ("full image, inverted=false, edges", DetectConfig(inverted="false"), None),
         (
             "full image, inverted=false, subpix",

@@ -6,9 +6,10 @@
    reading + detection + depth sampling (pipeline.observe), and for detection on frames
    already in memory.
 2. End to end through the CLI (`extcal-graph`, one subprocess per row: wall, CPU = user + sys
-   of that process, peak RSS from wait4, the stages' split from the log's timestamps): the
-   default run (built-in rig), a .svo2 rig, a folder session and a ROS 2 bag (mcap), each from
-   the simulator (inputs written untimed first). Rows: --e2e default svo2:4x150 folder:4x150 ...
+   of that process and its workers, peak RSS from wait4 (the largest single process), the
+   stages' split from the log's timestamps): the default run (built-in rig), a .svo2 rig, a
+   folder session and a ROS 2 bag (mcap), each from the simulator (inputs written untimed
+   first). Rows: --e2e default svo2:4x150 folder:4x150 ...
 3. Graph: build, solve and marginals (graph.calibrate.calibrate_observations) against the
    number of frames (4 cameras) and of cameras (100 frames), on the fast simulator
    (sim.observations: no rendering, the corner/depth error model only). Each configuration
