@@ -165,7 +165,7 @@ def _back_project(
     return pts
 
 
-def _object_window(
+def object_window(
     obs: CameraObservations, world_from_cam: np.ndarray, marker_map: MarkerMap, grow_m: float
 ) -> tuple[slice, slice]:
     """(rows, columns): the bounding rectangle of the object's (grown) extent in the image; the
@@ -386,7 +386,7 @@ def fused_cloud(
         T, scale = res.world_from_cam, res.depth_scale
         # every pixel around the object (the consistency), every pixel_stride-th elsewhere
         if marker_map is not None:
-            roi = _object_window(obs, T, marker_map, grow)
+            roi = object_window(obs, T, marker_map, grow)
             points[obs.name] = _back_project(obs, T, scale, cfg, roi)
         centres[obs.name] = T[:3, 3]
         colours[obs.name] = [round(c, 3) for c in camera_colour(ci)]

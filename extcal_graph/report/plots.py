@@ -23,7 +23,13 @@ from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.markers import MarkerMap, tag_planes
 from extcal_graph.observations import CameraObservations
-from extcal_graph.report.cloud import box_corners, camera_colour, face_planes, object_extent
+from extcal_graph.report.cloud import (
+    box_corners,
+    camera_colour,
+    face_planes,
+    object_extent,
+    object_window,
+)
 from extcal_graph.undistort import distort_pixels
 
 DPI = 100
@@ -438,10 +444,20 @@ def depth_residual_map(
     if depth is None:
         return None
     k = obs.intrinsics
-    rows, cols = np.mgrid[0 : depth.shape[0] : step, 0 : depth.shape[1] : step]
-    z = depth[::step, ::step].astype(np.float64)
+    out = np.full(
+        (len(range(0, depth.shape[0], step)), len(range(0, depth.shape[1], step))), np.nan
+    )
+    # only the object's bounding rectangle in the image can hold a face (the rest stays NaN)
+    win_r, win_c = object_window(obs, world_from_cam, marker_map, 0.0)
+    (r0, r1, _), (c0, c1, _) = win_r.indices(depth.shape[0]), win_c.indices(depth.shape[1])
+    i0, i1, j0, j1 = -(-r0 // step), -(-r1 // step), -(-c0 // step), -(-c1 // step)
+    if i1 <= i0 or j1 <= j0:
+        return out
+    rows, cols = np.mgrid[i0 * step : r1 : step, j0 * step : c1 : step]
+    z = depth[i0 * step : r1 : step, j0 * step : c1 : step].astype(np.float64)
     if obs.verify_confidence is not None:
-        z = np.where(obs.verify_confidence[::step, ::step] <= confidence_threshold, z, np.nan)
+        conf = obs.verify_confidence[i0 * step : r1 : step, j0 * step : c1 : step]
+        z = np.where(conf <= confidence_threshold, z, np.nan)
     rx, ry = (cols - k.cx) / k.fx, (rows - k.cy) / k.fy  # camera ray (rx, ry, 1): s is Z
     R, t = world_from_cam[:3, :3], world_from_cam[:3, 3]
     corners = box_corners(*object_extent(marker_map))
@@ -460,8 +476,10 @@ def depth_residual_map(
         z_pred = np.where(ok & (s_hit < z_pred), s_hit, z_pred)
     scale = 1.0 if depth_scale is None else float(depth_scale)
     with np.errstate(invalid="ignore"):
-        res = np.where(np.isfinite(z_pred) & np.isfinite(z), z - scale * z_pred, np.nan)
-    return res
+        out[i0:i1, j0:j1] = np.where(
+            np.isfinite(z_pred) & np.isfinite(z), z - scale * z_pred, np.nan
+        )
+    return out
 
 
 def _lut(cmap_name: str) -> np.ndarray:
