@@ -19,6 +19,7 @@ from extcal_graph.graph.motion import MotionConfig, ViewMotion
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.graph.noise import NoiseConfig
 from extcal_graph.markers.map import MarkerFace, MarkerMap, box_marker_map
+from extcal_graph.report.moving_json import moving_json
 from extcal_graph.sim.moving import ring_rig, simulate_moving_target
 
 K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
@@ -127,7 +128,7 @@ def test_misplaced_tags_recovered_and_cameras_honest_with_refinement():
         print("refine", refine, "mm", np.round(mm, 2), "max |z|", np.max(z).round(2))
     mm0, z0, rep0 = out[False]
     mm1, z1, rep1 = out[True]
-    assert rep0.tag_corrections is None and "tag_corrections" not in rep0.to_json()
+    assert rep0.tag_corrections is None and "tag_corrections" not in moving_json(rep0)
     corr = rep1.tag_corrections
     print(corr)
     for tid in ids:
