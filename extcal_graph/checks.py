@@ -144,6 +144,25 @@ def _frame_pose(K: np.ndarray, obj: np.ndarray, img: np.ndarray) -> np.ndarray |
     return invert_pose(make_pose(cv2.Rodrigues(rvec)[0], tvec.reshape(3)))
 
 
+def _frame_poses(
+    o: CameraObservations, corners_by_id, tags_of
+) -> tuple[list[int], list[np.ndarray]]:
+    """(frame indices, world_from_cam) of the frames whose PnP on the tags `tags_of(frame)`
+    picks (indices into f.ids; None: skip the frame) succeeds."""
+    index, poses = [], []
+    for f in o.frames:
+        keep = tags_of(f)
+        if keep is None:
+            continue
+        obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
+        img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
+        T = _frame_pose(o.intrinsics.K, obj, img)
+        if T is not None:
+            index.append(f.frame_index)
+            poses.append(T)
+    return index, poses
+
+
 def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCheck | None:
     if cam.marginal is None or len(o.frames) < MIN_STILL_FRAMES:
         return None
@@ -151,17 +170,12 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
     core = _core_tags(sets)
     if core is None:
         return None
-    index, poses = [], []
-    for f, s in zip(o.frames, sets, strict=True):
-        if not core <= s:
-            continue
+
+    def on_core(f) -> list[int] | None:  # the frames that see every core tag, on those tags
         keep = [i for i, t in enumerate(f.ids) if int(t) in core]
-        obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
-        img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
-        T = _frame_pose(o.intrinsics.K, obj, img)
-        if T is not None:
-            index.append(f.frame_index)
-            poses.append(T)
+        return keep if {int(f.ids[i]) for i in keep} == core else None
+
+    index, poses = _frame_poses(o, corners_by_id, on_core)
     if len(poses) < MIN_STILL_FRAMES:
         return None
     order = np.argsort(index)
@@ -221,17 +235,12 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
 
 def _target_moving(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCheck | None:
     """The target takes many places in this camera's frames: a moving target in a static run."""
-    index, poses = [], []
-    for f in o.frames:
+
+    def mapped(f) -> list[int] | None:  # one tag alone may flip (planar ambiguity): not a place
         keep = [i for i, t in enumerate(f.ids) if int(t) in corners_by_id]
-        if len(keep) < 2:  # one tag alone may flip (planar ambiguity): not a place
-            continue
-        obj = np.concatenate([corners_by_id[int(f.ids[i])] for i in keep]).astype(np.float64)
-        img = np.concatenate([f.corners_px[i] for i in keep]).astype(np.float64)
-        T = _frame_pose(o.intrinsics.K, obj, img)
-        if T is not None:
-            index.append(f.frame_index)
-            poses.append(T)
+        return keep if len(keep) >= 2 else None
+
+    index, poses = _frame_poses(o, corners_by_id, mapped)
     places: list[list[int]] = []  # greedy: a frame joins the first place it is close to
     for k, T in enumerate(poses):
         for p in places:
