@@ -9,6 +9,7 @@ import dataclasses
 import gtsam
 import numpy as np
 import pytest
+from numerical import numerical_jacobians
 
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pose_error
@@ -24,26 +25,6 @@ from extcal_graph.sim.moving import ring_rig, simulate_moving_target
 
 K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
 CUBE = box_marker_map(box_size_m=0.2, tag_size_m=0.12)
-
-
-def _numeric(factor, values, kinds, eps=1e-6):
-    out = []
-    for key, dim in kinds:
-        cols = []
-        for j in range(dim):
-            errs = []
-            for sgn in (1.0, -1.0):
-                v = gtsam.Values(values)
-                if dim == 6:
-                    d = np.zeros(6)
-                    d[j] = sgn * eps
-                    v.update(key, values.atPose3(key).retract(d))
-                else:
-                    v.update(key, values.atDouble(key) + sgn * eps)
-                errs.append(factor.unwhitenedError(v))
-            cols.append((errs[0] - errs[1]) / (2 * eps))
-        out.append(np.column_stack(cols))
-    return out
 
 
 @pytest.mark.parametrize("with_motion", [False, True])
@@ -85,7 +66,7 @@ def test_tag_factor_jacobians_match_numerical(with_motion):
                                         base_keys, base)  # fmt: skip
     A = factor.linearize(values).jacobian()[0]
     analytic = np.split(A, np.cumsum([dim for _, dim in kinds])[:-1], axis=1)
-    for a, n in zip(analytic, _numeric(factor, values, kinds), strict=True):
+    for a, n in zip(analytic, numerical_jacobians(factor, values, kinds), strict=True):
         assert np.allclose(a, n, rtol=1e-4, atol=1e-4 * np.abs(n).max()), a - n
     assert np.abs(analytic[-1]).max() > 1.0  # the tag's correction does move the prediction
 

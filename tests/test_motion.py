@@ -8,6 +8,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from numerical import numerical_jacobians
 
 from extcal_graph.config import pipeline_config
 from extcal_graph.errors import ConfigError
@@ -21,28 +22,6 @@ from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_ta
 
 BOARD = grid_board_map()
 K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
-
-
-def _numerical_jacobians(factor, values, key_kinds, eps=1e-6):
-    """Central differences of the factor's (whitened) error wrt each key's tangent."""
-    out = []
-    for key, kind in key_kinds:
-        dim = 6 if kind == "pose" else 1
-        cols = []
-        for j in range(dim):
-            errs = []
-            for sgn in (1.0, -1.0):
-                v = gtsam.Values(values)
-                if kind == "pose":
-                    d = np.zeros(6)
-                    d[j] = sgn * eps
-                    v.update(key, values.atPose3(key).retract(d))
-                else:
-                    v.update(key, values.atDouble(key) + sgn * eps)
-                errs.append(factor.unwhitenedError(v))
-            cols.append((errs[0] - errs[1]) / (2 * eps))
-        out.append(np.column_stack(cols))
-    return out
 
 
 def test_motion_factor_jacobians_match_numerical():
@@ -59,8 +38,8 @@ def test_motion_factor_jacobians_match_numerical():
     values.insert(keys.moving_target(4), o_n)
     values.insert(keys.world_from_cam(1), x)
     values.insert(keys.time_offset_ms(1), 7.5)
-    kinds = [(keys.moving_target(3), "pose"), (keys.world_from_cam(1), "pose"),
-             (keys.moving_target(4), "pose"), (keys.time_offset_ms(1), "double")]  # fmt: skip
+    kinds = [(keys.moving_target(3), 6), (keys.world_from_cam(1), 6),
+             (keys.moving_target(4), 6), (keys.time_offset_ms(1), 1)]  # fmt: skip
     corners = BOARD.corners_by_id()
     ids = np.array(sorted(corners))[:3]
     T = cam_in_target.matrix()
@@ -75,7 +54,7 @@ def test_motion_factor_jacobians_match_numerical():
         lin = factor.linearize(values)
         A = lin.jacobian()[0]  # unit noise, no robust weight at these residuals: A = H
         analytic = np.split(A, np.cumsum([6, 6, 6]), axis=1)
-        numeric = _numerical_jacobians(factor, values, kinds)
+        numeric = numerical_jacobians(factor, values, kinds)
         for a, n in zip(analytic, numeric, strict=True):
             assert np.allclose(a, n, rtol=1e-4, atol=1e-4 * np.abs(n).max()), a - n
         assert np.abs(analytic[3]).max() > 0.01  # the offset does move the prediction
