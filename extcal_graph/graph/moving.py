@@ -29,7 +29,14 @@ from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, map_refine, motion
-from extcal_graph.graph.build import DepthBlock, EdgeBlock, GraphConfig, GraphRows, build_graph
+from extcal_graph.graph.build import (
+    DepthBlock,
+    EdgeBlock,
+    GraphConfig,
+    GraphRows,
+    build_graph,
+    pose3,
+)
 from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
 from extcal_graph.graph.edges import (
     ANGLE,
@@ -116,6 +123,7 @@ class View:
     corner_rel_sigma: np.ndarray | None = None
     # (M, 4, 2, 2) the kept tags' lens Jacobians (FrameObservation.undistort_jacobian), or None
     undistort_jacobian: np.ndarray | None = None
+    depth_sigma_m: np.ndarray | None = None  # the depth samples' model sigmas (_depth_base_sigma)
 
 
 @dataclass
@@ -288,6 +296,10 @@ def calibrate_moving(
                     undistort_jacobian=lens,
                 )  # fmt: skip
             )
+    planes = tag_planes(corners_by_id)
+    for v in views:
+        if v.depth is not None:
+            v.depth_sigma_m = _depth_base_sigma(v, cams[v.cam].intrinsics.K, planes, cfg)
     timings["view_pnp"] = time.perf_counter() - t_start
     _check_reference_sees_target(views, names, ref, cfg.reference_camera)
 
@@ -399,8 +411,11 @@ def calibrate_moving(
         else None
     )
     has_chess = any(len(v.chess_ids) for v in views)
-    planes = tag_planes(corners_by_id)
-    depth_sigma_b: dict[int, float] = {}
+    depth_sigma_b = (
+        _depth_sigma_b(cams, views, world_from_cam, target_from_world, {}, planes, cfg)
+        if cfg.graph.use_depth
+        else {}
+    )
     depth_scale: dict[int, float] = {}
     dropped: list[DroppedView] = []
     view_noise: dict[int, CameraViewNoise] = {}
@@ -455,7 +470,8 @@ def calibrate_moving(
         depth_scale = {ci: values.atDouble(keys.depth_scale(ci)) for ci in world_from_cam
                        if values.exists(keys.depth_scale(ci))}  # fmt: skip
         if has_depth and pass_ == 0:
-            depth_sigma_b = _depth_sigma_b(cams, views, values, planes, cfg)
+            depth_sigma_b = _depth_sigma_b(cams, views, world_from_cam, target_from_world,
+                                           depth_scale, planes, cfg)  # fmt: skip
         res = {
             id(v): _view_residuals(
                 v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, corners_by_id
@@ -1105,8 +1121,13 @@ def _view_depth_samples(v: View, K: np.ndarray, planes) -> DepthPlaneSamples:
     return DepthPlaneSamples.from_arrays(rays, d.tag_ids, normals, offsets, d.depth_m)
 
 
-def _depth_base_sigma(v: View, cfg: MovingConfig) -> np.ndarray:
-    z, n = v.depth.depth_m, cfg.noise
+def _depth_base_sigma(v: View, K: np.ndarray, planes, cfg: MovingConfig) -> np.ndarray:
+    """The depth model sigma k z^2 (1 + confidence / scale) of the view's samples, z the depth
+    its PnP pose predicts: at the measured z, samples that noise puts near the camera got a tiny
+    sigma and pulled the depth scale to 0 (tests/test_priors.py, 0.3 z^2 depth noise)."""
+    res, _, _ = depth_plane_residuals(pose3(v.target_from_cam), 1.0,
+                                      _view_depth_samples(v, K, planes), False)  # fmt: skip
+    z, n = res + v.depth.depth_m, cfg.noise
     return n.depth_sigma_k_per_m * z**2 * (1.0 + v.depth.confidence / n.depth_confidence_scale)
 
 
@@ -1119,29 +1140,36 @@ def _depth_rows(rows: GraphRows, cams, views, target_from_world, planes, sigma_b
             continue
         rows.depth_scale.setdefault(v.cam, (1.0, cfg.graph.depth_scale_sigma))
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
-        sig = _depth_base_sigma(v, cfg) * sigma_b.get(v.cam, 1.0)
+        sig = v.depth_sigma_m * sigma_b.get(v.cam, 1.0)
         hk = np.full(len(sig), cfg.noise.huber_k)
         rows.depth.append(DepthBlock(v.cam, keys.moving_target(v.set_index), samples, sig, hk))
         used = True
     return used
 
 
-def _depth_sigma_b(cams, views, values, planes, cfg) -> dict[int, float]:
-    """Per camera: robust RMS of the depth residuals in units of the depth model sigma (1.4826
-    MAD about their median; noise.sigma_levels' core scale, about zero, let a depth scale of
-    tests/test_priors.py run to 0.006)."""
-    per_cam: dict[int, list[np.ndarray]] = {}
+def _depth_sigma_b(cams, views, world_from_cam, target_from_world, scale, planes, cfg):
+    """Per camera: the level of the depth residuals in units of the depth model sigma, by the
+    static estimator (noise.sigma_levels: core scale, the views independent singleton groups),
+    at the given poses and depth scales (camera -> s; 1 when absent).
+
+    Estimated at the initial values too, as the static graph does: with the model's prior level
+    a camera whose depth is far noisier than the model says (tests/test_priors.py, 0.3 z^2)
+    pulls its scale to ~0 in the first solve, and a level read there sees z_meas, not noise."""
+    r, cam = [], []
     for v in views:
-        o_key = keys.moving_target(v.set_index)
-        if v.depth is None or not len(v.depth) or not values.exists(o_key):
+        if v.depth is None or not len(v.depth) or v.set_index not in target_from_world:
             continue
         samples = _view_depth_samples(v, cams[v.cam].intrinsics.K, planes)
-        C = values.atPose3(o_key).compose(values.atPose3(keys.world_from_cam(v.cam)))
-        s = values.atDouble(keys.depth_scale(v.cam))
-        res, _, _ = depth_plane_residuals(C, s, samples, False)
-        per_cam.setdefault(v.cam, []).append(res / _depth_base_sigma(v, cfg))
+        C = pose3(_target_pose(v, target_from_world) @ world_from_cam[v.cam])
+        res, _, _ = depth_plane_residuals(C, scale.get(v.cam, 1.0), samples, False)
+        r.append(res / v.depth_sigma_m)
+        cam.append(np.full(len(res), v.cam))
+    if not r:
+        return {}
+    r, cam = np.concatenate(r), np.concatenate(cam)
     out = {}
-    for ci, rs in per_cam.items():
-        r = np.concatenate(rs)
-        out[ci] = float(max(1.4826 * np.median(np.abs(r - np.median(r))), 0.05))
+    for ci in np.unique(cam):  # each camera its own level (its depth noise is its own)
+        sel = cam == ci
+        out[int(ci)] = float(sigma_levels(r[sel], np.arange(int(sel.sum())), 0.0, 0, 0.05,
+                                          core_only=True)[0])  # fmt: skip
     return out
