@@ -1,10 +1,11 @@
-"""Ground alignment: which face of the object stands on the floor, the world frame standing on
-it (height 0 at the floor, a configurable up axis), and the floor seen in each camera's depth as
-a factor in the graph. docs/ground.md describes the decision flow, the frame and the factor.
+"""Ground alignment: the world frame standing on the floor (height 0 at the floor, a
+configurable up axis), and the floor seen in each camera's depth as a factor in the graph. The
+floor is known (a static object: the ground face, chosen here) or free (a moving target: a floor
+variable, graph/ground_factor.FreeFloor). docs/ground.md describes the flow, frame and factor.
 
 Flow: `plan_ground` (before the solve: initial poses, face selection, floor fits, the graph's
-`extra_factors`) -> calibrate_observations -> `finish_ground` (the result in the aligned world,
-and the report).
+`extra_factors`) -> calibrate_observations or calibrate_moving (with `plan.extra_factors`,
+`plan.on_solved`) -> `finish_ground` (the result in the aligned world, and the report).
 """
 
 from __future__ import annotations
@@ -22,16 +23,24 @@ from extcal_graph.floor import (
     FloorFit,
     expected_floor_cam,
     fit_floor_or_reason,
+    fit_floor_without_prior,
     object_box,
     object_pixel_mask,
     record_floor_result,
 )
 from extcal_graph.graph.factors import FactorAdder
-from extcal_graph.graph.ground_factor import FloorPlane, floor_factor_adders
+from extcal_graph.graph.ground_factor import FloorPlane, FreeFloor, SolvedFloor, floor_factor_adders
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
+from extcal_graph.graph.moving import MovingConfig
+from extcal_graph.graph.pnp import view_pose
 from extcal_graph.graph.result import CalibrationResult, CameraResult
-from extcal_graph.ground_frame import camera_attitude, ground_from_frame, parse_up
+from extcal_graph.ground_frame import (
+    camera_attitude,
+    floor_world_from_frame,
+    ground_from_frame,
+    parse_up,
+)
 from extcal_graph.markers import MarkerFace, MarkerMap
 from extcal_graph.observations import CameraObservations
 
@@ -40,6 +49,10 @@ log = logging.getLogger(__name__)
 YAW_RULE = (
     "world +X (+Y when up is +-X) is the map's x axis projected onto the floor; the map's y "
     "axis is used instead when its x axis is within 45 deg of vertical"
+)
+YAW_RULE_MOVING = (
+    "world +X (+Y when up is +-X) is the reference camera's x axis projected onto the floor; its "
+    "optical axis (z) is used instead when its x axis is within 45 deg of vertical"
 )
 HEURISTIC_MIN_SCORE = 0.5  # cos 60 deg: below, the cameras are probably not upright
 HEURISTIC_AMBIGUITY = 0.1  # best and second-best scores closer than this: warn
@@ -209,10 +222,26 @@ class GroundPlan:
     camera_names: list[str] = field(default_factory=list)
     inits: list[CameraInit] | None = None  # the initial PnP it ran (reused by the graph)
     reason: str = ""  # why there is no alignment
+    free_floor: FreeFloor | None = None  # a moving target: the floor a variable of the graph
+    reference_frame: int | None = None  # a moving target: world.reference_frame
 
     @property
     def aligned(self) -> bool:
         return self.world_from_map is not None
+
+    @property
+    def used(self) -> list[int]:
+        """Cameras whose floor factor is in the graph (a free floor: those that agree)."""
+        return self.free_floor.used if self.free_floor else sorted(self.floor_fits)
+
+    @property
+    def solved(self) -> SolvedFloor | None:
+        return self.free_floor.solved if self.free_floor else None
+
+    def on_solved(self, graph, values) -> None:
+        """For calibrate_moving: read the free floor after the solve."""
+        if self.free_floor is not None:
+            self.free_floor.on_solved(graph, values)
 
 
 def plan_ground(
@@ -220,11 +249,15 @@ def plan_ground(
     marker_map: MarkerMap,
     cfg: GroundConfig,
     init_cfg: InitConfig | None = None,
+    moving: MovingConfig | None = None,
 ) -> GroundPlan:
     """Select the ground face (from the initial PnP poses for the heuristic), fit the floor in
-    every camera's depth and build the floor factors. No-op plan when auto_align is off."""
+    every camera's depth and build the floor factors; with `moving` (a moving target), a free
+    floor instead. No-op plan when auto_align is off."""
     parse_up(cfg.up)
     names = [o.name for o in observations]
+    if moving is not None:
+        return _plan_free_floor(observations, marker_map, cfg, moving, names)
     if not cfg.auto_align:
         if cfg.face is not None or cfg.marker_id is not None:
             log.warning("ground.face / ground.marker_id are set but ground.auto_align is false: "
@@ -268,6 +301,50 @@ def plan_ground(
         )
         record_floor_result(o.name, ci, out, plan.floor_fits, plan.floor_skipped, log)
     plan.extra_factors = floor_factor_adders(plan.floor_fits, floor, fcfg.huber_k)
+    return plan
+
+
+def _plan_free_floor(observations, target: MarkerMap, cfg: GroundConfig, moving: MovingConfig,
+                     names: list[str]) -> GroundPlan:  # fmt: skip
+    """A moving target's plan: the floor fitted in each camera's depth map with no expected
+    plane, the target in that frame masked (its silhouette from the view's PnP, its 3-D box)."""
+    plan = GroundPlan(None, cfg.up, None, camera_names=names, reason="ground.auto_align is false")
+    if not cfg.auto_align:
+        return plan
+    if cfg.face is not None or cfg.marker_id is not None:
+        log.warning("ground.face / ground.marker_id are ignored with target.moving: the floor "
+                    "seen in depth defines the ground")  # fmt: skip
+    if not cfg.floor_factor:
+        plan.reason = "ground.floor_factor is false (target.moving needs it)"
+        return plan
+    ref = names.index(moving.reference_camera) if moving.reference_camera else 0
+    fcfg = cfg.floor
+    plan.reason, plan.reference_frame = "", moving.reference_frame
+    plan.free_floor = FreeFloor(
+        plan.floor_fits, plan.floor_skipped, len(names), ref, fcfg.huber_k, fcfg.max_angle_deg,
+        fcfg.max_height_diff_m,
+    )  # fmt: skip
+    corners_by_id = target.corners_by_id()
+    lo, hi = object_box(target, fcfg.object_margin_m)
+    for ci, o in enumerate(observations):
+        if o.verify_depth_m is None:
+            plan.floor_skipped[ci] = "no depth map (or a distorted stream: rectified depth only)"
+            continue
+        mask = box = None
+        frame = next((f for f in o.frames if f.frame_index == o.verify_frame_index), None)
+        if frame is not None and len(frame.ids):
+            pose = view_pose(frame.ids, frame.corners_px, corners_by_id, o.intrinsics.K,
+                             moving.view_inlier_px)  # fmt: skip
+            if pose is not None:
+                target_from_cam = pose[0]
+                mask = object_pixel_mask(target, target_from_cam, o.intrinsics,
+                                         fcfg.object_margin_m)  # fmt: skip
+                box = (target_from_cam, lo, hi)
+        out = fit_floor_without_prior(o.verify_depth_m, o.verify_confidence, o.intrinsics, fcfg,
+                                      mask, box)  # fmt: skip
+        record_floor_result(o.name, ci, out, plan.floor_fits, plan.floor_skipped, log)
+    if plan.floor_fits:
+        plan.extra_factors = [plan.free_floor.add_factors]
     return plan
 
 
@@ -335,28 +412,14 @@ def finish_ground(
     """(result in the aligned world, its world frame or None, the ground report).
 
     Without alignment the result is returned unchanged and the world is None (the default
-    marker-map frame applies)."""
+    frame applies: the marker map's, or the moving target's reference camera or frame)."""
+    if plan.free_floor is not None:
+        return _finish_free_floor(result, plan)
     if not plan.aligned:
         return result, None, GroundReport(False, plan.reason)
     face = plan.face
-    floor = face.floor
     aligned = realign_result(result, plan.world_from_map)
-    axis, _ = parse_up(plan.up)
-    cams = {}
-    for ci, (c_map, c) in enumerate(zip(result.cameras, aligned.cameras, strict=True)):
-        entry = CameraGround(c.world_from_cam is not None)
-        if c.world_from_cam is not None:
-            entry.attitude = camera_attitude(c.world_from_cam, plan.up)
-            if c.marginal is not None:
-                entry.sigma_height_mm = float(c.marginal.sigma_trans_mm[axis])
-        entry.floor_fit = plan.floor_fits.get(ci)
-        entry.floor_reason = plan.floor_skipped.get(ci, "no floor fit")
-        if entry.floor_fit is not None and c_map.world_from_cam is not None:
-            T = c_map.world_from_cam
-            entry.floor_angle_deg, entry.floor_height_diff_mm = floor_check(
-                entry.floor_fit, T, c_map.depth_scale, floor.up, floor.height_of(T)
-            )
-        cams[c.name] = entry
+    cams = _camera_grounds(result, aligned, plan, True, plan.floor_fits, face.floor)
     world = WorldFrame(
         "ground",
         description=(
@@ -371,3 +434,84 @@ def finish_ground(
     )
     ground = GroundReport(True, face=face, floor_factors=len(plan.floor_fits), cameras=cams)
     return aligned, world, ground
+
+
+def _finish_free_floor(result: CalibrationResult, plan: GroundPlan):
+    """finish_ground of a moving target: the ground world from the solved floor variable."""
+    free, fl = plan.free_floor, plan.free_floor.solved
+    if fl is None:
+        reasons = "; ".join(f"{plan.camera_names[ci]}: {r}" for ci, r in
+                            sorted(plan.floor_skipped.items()))  # fmt: skip
+        reason = f"no camera saw the floor ({reasons})"
+        log.warning("Ground alignment skipped: %s", reason)
+        return result, None, _free_floor_report(result, result, plan, False, reason)
+    ref_cam = result.cameras[free.reference].world_from_cam
+    if ref_cam is None:
+        return result, None, _free_floor_report(result, result, plan, False,
+                                                "reference camera failed")  # fmt: skip
+    if plan.reference_frame is None:
+        origin, origin_rule = ref_cam[:3, 3], "the reference camera's centre projected on the floor"
+    else:
+        origin = np.zeros(3)
+        origin_rule = (
+            f"the target's origin at frame {plan.reference_frame} of the reference camera, "
+            "projected on the floor"
+        )
+    world_from_solve = floor_world_from_frame(
+        fl.normal, fl.offset_m, origin, ref_cam[:3, 0], plan.up, fallback_heading=ref_cam[:3, 2]
+    )
+    aligned = realign_result(result, world_from_solve)
+    world = WorldFrame(
+        "ground",
+        description=(
+            f"stands on the floor seen in depth by {len(free.used)} camera(s): origin at "
+            f"{origin_rule}, the floor in the plane height = 0, up axis {plan.up}; metres; "
+            "cameras x right, y down, z forward"
+        ),
+        up=plan.up,
+        origin=origin_rule,
+        reference_camera=plan.camera_names[free.reference],
+        reference_frame=plan.reference_frame,
+        yaw_rule=YAW_RULE_MOVING,
+        solve_frame="reference_camera" if plan.reference_frame is None else "target",
+        world_from_solve=world_from_solve,
+    )
+    return aligned, world, _free_floor_report(result, aligned, plan, True, "")
+
+
+def _free_floor_report(result, aligned, plan: GroundPlan, ok: bool, reason: str) -> GroundReport:
+    free, fl = plan.free_floor, plan.free_floor.solved
+    fits = {ci: plan.floor_fits[ci] for ci in free.used}
+    cams = _camera_grounds(result, aligned, plan, ok, fits, fl.plane if fl else None, fl)
+    out = GroundReport(ok, reason, moving=True, floor_factors=len(free.used), cameras=cams)
+    if ok and fl is not None and fl.covariance is not None:
+        tilt_var = 0.5 * np.trace(fl.covariance[:2, :2])
+        out.floor_sigma_tilt_deg = float(np.degrees(np.sqrt(tilt_var)))
+        out.floor_sigma_offset_mm = 1e3 * float(np.sqrt(fl.covariance[2, 2]))
+    return out
+
+
+def _camera_grounds(result, aligned, plan: GroundPlan, ok: bool, fits: dict[int, FloorFit],
+                    floor: FloorPlane | None, solved: SolvedFloor | None = None):  # fmt: skip
+    """Per camera: its attitude on the floor, the sigma of its height (of its tilt: from the
+    free floor's joint marginals when solved), its floor fit in the graph against `floor`."""
+    axis, _ = parse_up(plan.up)
+    cams = {}
+    for ci, (c_s, c) in enumerate(zip(result.cameras, aligned.cameras, strict=True)):
+        entry = CameraGround(c.world_from_cam is not None)
+        if ok and c.world_from_cam is not None:
+            entry.attitude = camera_attitude(c.world_from_cam, plan.up)
+            if solved is not None and ci in solved.sigma_height_m:
+                entry.sigma_height_mm = 1e3 * solved.sigma_height_m[ci]
+                entry.sigma_tilt_deg = float(np.degrees(solved.sigma_tilt_rad[ci]))
+            elif c.marginal is not None:
+                entry.sigma_height_mm = float(c.marginal.sigma_trans_mm[axis])
+        entry.floor_fit = fits.get(ci)
+        entry.floor_reason = plan.floor_skipped.get(ci, "no floor fit")
+        if entry.floor_fit is not None and floor is not None and c_s.world_from_cam is not None:
+            T = c_s.world_from_cam
+            entry.floor_angle_deg, entry.floor_height_diff_mm = floor_check(
+                entry.floor_fit, T, c_s.depth_scale, floor.up, floor.height_of(T)
+            )
+        cams[c.name] = entry
+    return cams

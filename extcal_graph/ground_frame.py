@@ -1,7 +1,7 @@
 """The ground frame's pure maths: the up axis (`world.up`), the world standing on a floor plane
 (height 0 on it, `up` along its normal, a yaw rule) and a camera's attitude in it. No graph, no
-configuration: shared by the static and the moving-target ground (ground.py,
-graph/moving_ground.py) and the report."""
+configuration: shared by the static and the moving-target ground (ground.py) and the
+report."""
 
 from __future__ import annotations
 

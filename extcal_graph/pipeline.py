@@ -21,7 +21,6 @@ from extcal_graph.graph.calibrate import (
 )
 from extcal_graph.graph.folds import FoldValidation, ValidateConfig, honest_result, validate_folds
 from extcal_graph.graph.moving import MovingConfig, MovingReport, calibrate_moving
-from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
 from extcal_graph.graph.result import CalibrationResult
 from extcal_graph.ground import GroundConfig, GroundReport, WorldFrame, finish_ground, plan_ground
 from extcal_graph.markers import MarkerMap
@@ -198,7 +197,7 @@ def _calibrate_moving_target(
 ) -> RunResult:
     """The moving-target graph with its floor plan (gates not yet evaluated); without a ground
     alignment the world is the reference camera or the target at moving.reference_frame."""
-    floor = plan_moving_ground(observations, marker_map, cfg.ground, cfg.moving)
+    floor = plan_ground(observations, marker_map, cfg.ground, moving=cfg.moving)
     result, moving = calibrate_moving(
         observations, marker_map, cfg.moving, floor.extra_factors, floor.on_solved
     )
@@ -207,7 +206,7 @@ def _calibrate_moving_target(
         with stage(f"validating on {cfg.validate.folds} folds"):
             folds = validate_folds(observations, marker_map, cfg.moving, result, cfg.validate.folds)
         result = honest_result(result, folds)
-    result, world, ground = finish_moving_ground(result, floor)
+    result, world, ground = finish_ground(result, floor)
     run = RunResult(result, {}, observations, {}, world, None, moving, folds)
     if cfg.ground.auto_align:
         run.ground = ground

@@ -1,5 +1,5 @@
-"""Ground alignment in the moving-target mode (graph/moving_ground.py): a simulated ring rig on a
-floor (sim/moving.py draws the floor and the waved board into each camera's depth map); the floor
+"""Ground alignment in the moving-target mode (ground.py, a free floor): a simulated ring rig on
+a floor (sim/moving.py draws the floor and the waved board into each camera's depth map); the floor
 plane variable against the simulator's floor, cameras without a floor, the pipeline's world."""
 
 from __future__ import annotations
@@ -18,8 +18,7 @@ from extcal_graph.geometry import pose_error
 from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.ground_factor import floor_plane_residual
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
-from extcal_graph.graph.moving_ground import finish_moving_ground, plan_moving_ground
-from extcal_graph.ground import GroundConfig
+from extcal_graph.ground import GroundConfig, finish_ground, plan_ground
 from extcal_graph.ground_frame import camera_attitude, up_vector
 from extcal_graph.pipeline import PipelineConfig, calibrate_with_ground
 from extcal_graph.report.ground_json import ground_json, world_json
@@ -43,10 +42,10 @@ def solved():
     """4 cameras x 50 frames, cam2 with a 0.5 % depth scale error; with and without the floor."""
     obs, truth = _sim(depth_scales={"cam2": 1.005})
     mc = MovingConfig()
-    plan = plan_moving_ground(obs, BOARD, GroundConfig(auto_align=True), mc)
+    plan = plan_ground(obs, BOARD, GroundConfig(auto_align=True), moving=mc)
     res, _ = calibrate_moving(obs, BOARD, mc, plan.extra_factors, plan.on_solved)
     res0, _ = calibrate_moving(obs, BOARD, mc)
-    aligned, world, ground = finish_moving_ground(res, plan)
+    aligned, world, ground = finish_ground(res, plan)
     world, ground = world_json(world), ground_json(ground)
     return obs, truth, plan, res, res0, aligned, world, ground
 
@@ -184,9 +183,9 @@ def test_camera_without_floor_gets_a_reason_and_calibrates():
     raised, _ = _sim(seed=1, n_frames=40, floor=(FLOOR[0], 0.4))
     obs[3].verify_depth_m = raised[3].verify_depth_m
     mc = MovingConfig()
-    plan = plan_moving_ground(obs, BOARD, GroundConfig(auto_align=True, up="+Z"), mc)
+    plan = plan_ground(obs, BOARD, GroundConfig(auto_align=True, up="+Z"), moving=mc)
     res, _ = calibrate_moving(obs, BOARD, mc, plan.extra_factors, plan.on_solved)
-    aligned, world, ground = finish_moving_ground(res, plan)
+    aligned, world, ground = finish_ground(res, plan)
     world, ground = world_json(world), ground_json(ground)
     assert plan.used == [0, 2]
     floor = {n: c["floor"] for n, c in ground["cameras"].items()}
@@ -207,7 +206,7 @@ def test_camera_without_floor_gets_a_reason_and_calibrates():
         assert abs(err) < 0.002, (c.name, err)
         print(f"{c.name}: height error with 2 floor cameras {1e3 * err:+.3f} mm")
     obs[2].verify_depth_m = None
-    plan = plan_moving_ground(obs, BOARD, GroundConfig(auto_align=True), mc)
+    plan = plan_ground(obs, BOARD, GroundConfig(auto_align=True), moving=mc)
     assert plan.floor_skipped[2].startswith("no depth map")
 
 

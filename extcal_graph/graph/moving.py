@@ -229,7 +229,7 @@ def calibrate_moving(
     """Jointly calibrate the cameras from a moving target (world = the reference camera).
 
     extra_factors: called with (graph, initial values) after each pass's factors are in (the
-    floor of graph/moving_ground.py); on_solved: called with the final graph and values."""
+    free floor of ground.plan_ground); on_solved: called with the final graph and values."""
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = [c.name for c in cams]

@@ -1,5 +1,5 @@
 """The JSON `world` and `ground` blocks (docs/output-json.md, docs/ground.md) from the typed
-world frame and ground report of ground.py / graph/moving_ground.py, and a run's top-level
+world frame and ground report of ground.py (static object or moving target), and a run's top-level
 blocks (`run_blocks`)."""
 
 from __future__ import annotations
