@@ -38,8 +38,10 @@ def test_static_depth_poor_cameras_keep_their_scale_at_the_prior():
 
 
 def test_moving_depth_poor_cameras_keep_their_scale_at_the_prior():
-    """Moving target, depth noise 0.3 z^2: without the scale prior the scales run to 0.26,
-    0.83, even -0.003 (2 seeds, measured with depth_scale_sigma=1e6); with it all stay at 1."""
+    """Moving target, depth noise 0.3 z^2: without the scale prior the scales spread over
+    0.988-1.025 (2 seeds, measured with depth_scale_sigma=1e6: seed 0's cam2 outside 1.5 %;
+    0.26, 0.83, even -0.003 while the depth sigma was read at the measured depth); with it all
+    stay within 1 %."""
     from extcal_graph.graph.moving import MovingConfig, calibrate_moving
     from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
