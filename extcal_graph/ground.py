@@ -32,7 +32,7 @@ from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.ground_factor import FloorPlane, FreeFloor, SolvedFloor, floor_factor_adders
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
 from extcal_graph.graph.marginals import CameraMarginal, world_axis_sigmas
-from extcal_graph.graph.moving import MovingConfig
+from extcal_graph.graph.moving import MovingConfig, reference_index
 from extcal_graph.graph.pnp import view_pose
 from extcal_graph.graph.result import CalibrationResult, CameraResult
 from extcal_graph.ground_frame import (
@@ -317,7 +317,7 @@ def _plan_free_floor(observations, target: MarkerMap, cfg: GroundConfig, moving:
     if not cfg.floor_factor:
         plan.reason = "ground.floor_factor is false (target.moving needs it)"
         return plan
-    ref = names.index(moving.reference_camera) if moving.reference_camera else 0
+    ref = reference_index(names, moving.reference_camera)
     fcfg = cfg.floor
     plan.reason, plan.reference_frame = "", moving.reference_frame
     plan.free_floor = FreeFloor(

@@ -233,7 +233,7 @@ def calibrate_moving(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = [c.name for c in cams]
-    ref = _reference_index(names, cfg.reference_camera)
+    ref = reference_index(names, cfg.reference_camera)
     corners_by_id = target.corners_by_id()
     chess_by_id = target.chessboard_points_by_id() if cfg.use_chessboard else {}
     n_chess_dropped = 0
@@ -472,39 +472,21 @@ def calibrate_moving(
         if has_depth and pass_ == 0:
             depth_sigma_b = _depth_sigma_b(cams, views, world_from_cam, target_from_world,
                                            depth_scale, planes, cfg)  # fmt: skip
-        res = {
-            id(v): _view_residuals(
-                v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, corners_by_id
-            )
-            for v in views
-        }
+        res = {id(v): _view_residuals(v, cams, world_from_cam, target_from_world, corners_by_id)
+               for v in views}  # fmt: skip
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
         if last:
             return False
         med = float(np.median([v.rmse_px for v in views]))
         limit = max(cfg.drop_view_rmse_px, cfg.drop_view_factor * med)
-        keep_views = []
-        for v in views:
-            if v.rmse_px > limit:
-                dropped.append(
-                    DroppedView(
-                        names[v.cam], int(cams[v.cam].frames[v.frame_pos].frame_index), v.rmse_px
-                    )
-                )
-            else:
-                keep_views.append(v)
-        views = keep_views
+        dropped.extend(DroppedView(names[v.cam], int(cams[v.cam].frames[v.frame_pos].frame_index),
+                                   v.rmse_px) for v in views if v.rmse_px > limit)  # fmt: skip
+        views = [v for v in views if v.rmse_px <= limit]
         r = np.concatenate([res[id(v)] for v in views])
-        rc = np.concatenate(
-            [np.zeros((0, 2))]
-            + [
-                _chess_residuals(
-                    v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, chess_by_id
-                )
-                for v in views
-            ]
-        )
+        res_chess = {id(v): _view_residuals(v, cams, world_from_cam, target_from_world, chess_by_id,
+                                            chess=True) for v in views}  # fmt: skip
+        rc = np.concatenate([np.zeros((0, 2)), *res_chess.values()])
         unit_e = kind_e = None
         if edge_sigma is not None:
             ve = [
@@ -529,8 +511,7 @@ def calibrate_moving(
         if rc.size:
             chess_sigma = _level(rc, dof, cfg.noise.corner_sigma_floor_px)
         if cfg.noise.view_errors:
-            view_noise = _set_view_scales(views, cams, world_from_cam, target_from_world,
-                                          res, chess_by_id, cfg)  # fmt: skip
+            view_noise = _set_view_scales(views, res, res_chess, cfg)
         return True
 
     graph, values, report = solve_passes(build, after_solve, last_pass + 1, cfg.solver)
@@ -692,6 +673,11 @@ def _rows(
     def view_motion(v: View):  # target.motion: the view at its own exposure time, or None
         return None if motion_state is None else motion_state.view(v.set_index, v.cam)
 
+    def add_moved(v: View, vm, points, px, level):  # points seen at the view's exposure time
+        factor = motion.point_factor(cams[v.cam].intrinsics.K, points, px, level * v.sigma_scale,
+                                     huber_k, keys.world_from_cam(v.cam), vm)  # fmt: skip
+        rows.factors.append(factor)
+
     # the gauge: the reference camera, or the target at the reference frame, held in place
     anchor_key, anchor_pose = (
         (keys.world_from_cam(ref), world_from_cam[ref])
@@ -723,12 +709,7 @@ def _rows(
             continue
         if vm is not None:
             pts = [corners_by_id[int(t)][kk] for t, kk in zip(v.ids, v.corner_keep, strict=True)]
-            rows.factors.append(
-                motion.point_factor(
-                    cams[v.cam].intrinsics.K, np.concatenate(pts), v.corners_px[v.corner_keep],
-                    sigma * v.sigma_scale, huber_k, x_key, vm,
-                )
-            )  # fmt: skip
+            add_moved(v, vm, np.concatenate(pts), v.corners_px[v.corner_keep], sigma)
             continue
         for i, tid in enumerate(v.ids):
             for c in np.flatnonzero(v.corner_keep[i]):
@@ -741,22 +722,16 @@ def _rows(
     for v in views:
         if v.set_index not in target_from_world or not len(v.chess_ids) or not chess_sigma:
             continue
-        chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
-        o_key, x_key = keys.moving_target(v.set_index), keys.world_from_cam(v.cam)
         vm = view_motion(v)
         if vm is not None:
-            pts = np.stack([chess_by_id[int(pid)] for pid in v.chess_ids])
-            rows.factors.append(
-                motion.point_factor(
-                    cams[v.cam].intrinsics.K, pts, v.chess_px, chess_sigma * v.sigma_scale,
-                    huber_k, x_key, vm,
-                )
-            )  # fmt: skip
+            add_moved(v, vm, np.stack([chess_by_id[int(i)] for i in v.chess_ids]), v.chess_px,
+                      chess_sigma)  # fmt: skip
             continue
+        chess_noise = projection_noise(chess_sigma * v.sigma_scale, huber_k)
         for pid, uv in zip(v.chess_ids, v.chess_px, strict=True):
             key = keys.chessboard_point(pid)
             rows.points.setdefault(key, chess_by_id[int(pid)])
-            rows.reprojections.add(v.cam, o_key, key, uv, chess_noise)
+            rows.reprojections.add(v.cam, keys.moving_target(v.set_index), key, uv, chess_noise)
     return rows
 
 
@@ -776,15 +751,11 @@ def _add_tag_edge_factors(factors: list, v: View, e, sig, K, huber_k, x_key, o_k
         factors.append(map_refine.tag_edge_factor(K, rows, sig[sel], huber_k, tid, base_keys, base))
 
 
-def _set_view_scales(views, cams, world_from_cam, target_from_world, res, chess_by_id, cfg):
+def _set_view_scales(views, res, res_chess, cfg):
     """Estimate the per-view shared error levels from the residuals (marker and chessboard
-    corners) and set each view's sigma scale; camera -> its levels."""
-    per_view = []
-    for v in views:
-        rc = _chess_residuals(
-            v, cams[v.cam].intrinsics.K, world_from_cam, target_from_world, chess_by_id
-        )
-        per_view.append(ViewResiduals(v.cam, v.set_index, np.concatenate([res[id(v)], rc])))
+    corners, view id -> (N, 2)) and set each view's sigma scale; camera -> its levels."""
+    per_view = [ViewResiduals(v.cam, v.set_index, np.concatenate([res[id(v)], res_chess[id(v)]]))
+                for v in views]  # fmt: skip
     levels = estimate_view_noise(
         per_view, cfg.noise.corner_sigma_floor_px, cfg.noise.corner_sigma_prior_dof
     )
@@ -876,26 +847,23 @@ def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
     return T, pids[ok], px[ok], int((~ok).sum())
 
 
-def _chess_residuals(v: View, K, world_from_cam, target_from_world, chess_by_id) -> np.ndarray:
-    if not len(v.chess_ids) or v.set_index not in target_from_world:
+def _view_residuals(v: View, cams, world_from_cam, target_from_world, points_by_id,
+                    chess: bool = False) -> np.ndarray:  # fmt: skip
+    """(N, 2) measured - predicted px of the view's kept tag corners (chess: its chessboard
+    corners) at the current poses; points_by_id: the map's corners (chessboard points)."""
+    obj = (
+        [points_by_id[int(i)][None] for i in v.chess_ids]
+        if chess
+        else [points_by_id[int(t)][kk] for t, kk in zip(v.ids, v.corner_keep, strict=True)]
+    )
+    if not obj or v.set_index not in target_from_world or v.cam not in world_from_cam:
         return np.zeros((0, 2))
     cam_from_target = invert_pose(_target_pose(v, target_from_world) @ world_from_cam[v.cam])
-    obj = np.stack([chess_by_id[int(i)] for i in v.chess_ids])
-    return v.chess_px - project_points(K, cam_from_target, obj)
+    px = v.chess_px if chess else v.corners_px[v.corner_keep]
+    return px - project_points(cams[v.cam].intrinsics.K, cam_from_target, np.concatenate(obj))
 
 
-def _view_residuals(v: View, K, world_from_cam, target_from_world, corners_by_id) -> np.ndarray:
-    if v.set_index not in target_from_world or v.cam not in world_from_cam:
-        return np.zeros((0, 2))
-    cam_from_target = invert_pose(_target_pose(v, target_from_world) @ world_from_cam[v.cam])
-    out = [
-        v.corners_px[i][keep] - project_points(K, cam_from_target, corners_by_id[int(tid)][keep])
-        for i, (tid, keep) in enumerate(zip(v.ids, v.corner_keep, strict=True))
-    ]
-    return np.concatenate(out) if out else np.zeros((0, 2))
-
-
-def _reference_index(names: list[str], reference_camera: str | None) -> int:
+def reference_index(names: list[str], reference_camera: str | None) -> int:
     """The reference camera's index (world.reference_camera; default the first camera)."""
     if reference_camera is None:
         return 0
