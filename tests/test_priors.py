@@ -39,9 +39,8 @@ def test_static_depth_poor_cameras_keep_their_scale_at_the_prior():
 
 def test_moving_depth_poor_cameras_keep_their_scale_at_the_prior():
     """Moving target, depth noise 0.3 z^2: without the scale prior the scales spread over
-    0.988-1.025 (2 seeds, measured with depth_scale_sigma=1e6: seed 0's cam2 outside 1.5 %;
-    0.26, 0.83, even -0.003 while the depth sigma was read at the measured depth); with it all
-    stay within 1 %."""
+    0.988-1.025 (2 seeds, measured with depth_scale_sigma=1e6: seed 0's cam2 outside 1.5 %);
+    with it all stay within 1 %."""
     from extcal_graph.graph.moving import MovingConfig, calibrate_moving
     from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
 
@@ -52,6 +51,25 @@ def test_moving_depth_poor_cameras_keep_their_scale_at_the_prior():
         for c in res.cameras:
             assert c.n_depth_samples > 0, (seed, c.name)
             assert abs(c.depth_scale - 1.0) < DEV, (seed, c.name, c.depth_scale)
+
+
+def test_moving_noisy_depth_does_not_bias_the_scale_without_its_prior():
+    """The same depth-poor rig with the scale prior off (depth_scale_sigma=1e6): the depth alone
+    must not drag a scale away from the truth (1). With the model sigma read at the measured
+    depth, noisy near readings got tiny sigmas: seed 1's scales ran to 0.70, 0.67, 0.57, 0.93;
+    at the PnP-predicted depth they stay within 0.988-1.025 (measured, seeds 0 and 1)."""
+    from extcal_graph.graph.build import GraphConfig
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    cfg = MovingConfig(graph=GraphConfig(depth_scale_sigma=1e6))
+    for seed in (0, 1):
+        obs, _ = simulate_moving_target(board, ring_rig(4, seed), 20, seed, depth_k_per_m=0.3)
+        res, _ = calibrate_moving(obs, board, cfg)
+        for c in res.cameras:
+            assert c.n_depth_samples > 0, (seed, c.name)
+            assert abs(c.depth_scale - 1.0) < 0.05, (seed, c.name, c.depth_scale)
 
 
 def _edge_offsets_rendered(tag_size_m: float, seed: int, frames: int):
