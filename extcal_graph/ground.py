@@ -15,6 +15,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 
 from extcal_graph.errors import ConfigError
@@ -238,7 +239,7 @@ class GroundPlan:
     def solved(self) -> SolvedFloor | None:
         return self.free_floor.solved if self.free_floor else None
 
-    def on_solved(self, graph, values) -> None:
+    def on_solved(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
         """For calibrate_moving: read the free floor after the solve."""
         if self.free_floor is not None:
             self.free_floor.on_solved(graph, values)
@@ -436,7 +437,9 @@ def finish_ground(
     return aligned, world, ground
 
 
-def _finish_free_floor(result: CalibrationResult, plan: GroundPlan):
+def _finish_free_floor(
+    result: CalibrationResult, plan: GroundPlan
+) -> tuple[CalibrationResult, WorldFrame | None, GroundReport]:
     """finish_ground of a moving target: the ground world from the solved floor variable."""
     free, fl = plan.free_floor, plan.free_floor.solved
     if fl is None:
