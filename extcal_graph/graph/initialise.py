@@ -2,6 +2,9 @@
 with the marker map (a spare print of a tag elsewhere in the scene, a misread id).
 
 Static object: the world is the marker map's frame, so PnP gives world_from_cam directly.
+Moving target (`camera_graph`): per-view PnP poses link the cameras that saw the same epoch;
+relative poses averaged robustly per edge, then a maximum-support spanning tree from the
+reference camera.
 """
 
 from __future__ import annotations
@@ -197,3 +200,87 @@ def initialise_camera(
     if n_kept < cfg.min_corners:
         out.reason = f"only {n_kept} corners agree with the marker map (need {cfg.min_corners})"
     return out
+
+
+@dataclass
+class CameraGraph:
+    """Cameras linked by the target epochs they saw together, and the initial poses a
+    maximum-support spanning tree from the reference camera gives them."""
+
+    world_from_cam: dict[int, np.ndarray]  # the cameras the tree reached (reference: identity)
+    support: dict[int, float]  # shared epochs on the tree edge that placed each camera
+    edges: dict[tuple[int, int], tuple[np.ndarray, int]]  # (i < j) -> (cam_i_from_cam_j, inliers)
+    shared: dict[tuple[int, int], int]  # (i < j) -> epochs both cameras saw
+    components: list[set[int]]  # connected components, ordered by their lowest camera
+
+
+def camera_graph(
+    view_poses: list[tuple[int, int, np.ndarray]], n_cameras: int, ref: int, min_edge_support: int
+) -> CameraGraph:
+    """view_poses: (camera, epoch, target_from_cam) per view. An edge needs min_edge_support
+    shared epochs; the tree grows along the edge with the most inliers first."""
+    by_epoch: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for ci, k, T in view_poses:
+        by_epoch.setdefault(k, []).append((ci, T))
+    rel: dict[tuple[int, int], list[np.ndarray]] = {}
+    for vs in by_epoch.values():
+        for ca, T_a in vs:
+            for cb, T_b in vs:
+                if ca < cb:  # cam_a_from_cam_b
+                    rel.setdefault((ca, cb), []).append(invert_pose(T_a) @ T_b)
+    edges = {e: _average_poses(p) for e, p in rel.items() if len(p) >= min_edge_support}
+    world_from_cam = {ref: np.eye(4)}
+    support: dict[int, float] = {ref: np.inf}
+    while True:
+        best = None
+        for (i, j), (T_ij, n) in edges.items():
+            if (i in world_from_cam) != (j in world_from_cam):
+                if best is None or n > best[2]:
+                    best = (i, j, n, T_ij)
+        if best is None:
+            break
+        i, j, n, T_ij = best
+        if i in world_from_cam:
+            world_from_cam[j] = world_from_cam[i] @ T_ij
+            support[j] = n
+        else:
+            world_from_cam[i] = world_from_cam[j] @ invert_pose(T_ij)
+            support[i] = n
+    shared = {e: len(p) for e, p in rel.items()}
+    return CameraGraph(world_from_cam, support, edges, shared, _components(n_cameras, edges))
+
+
+def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
+    """Robust mean of rigid transforms: drop those > 3 robust sigmas from the median, then the
+    chordal mean rotation (SVD projection) and the mean translation of the rest."""
+    P = np.stack(poses)
+    t = P[:, :3, 3]
+    med_t = np.median(t, axis=0)
+    R0 = P[int(np.argmin(np.linalg.norm(t - med_t, axis=1))), :3, :3]
+    ang = np.array([np.linalg.norm(cv2.Rodrigues(R0.T @ p[:3, :3])[0]) for p in P])
+    dt = np.linalg.norm(t - med_t, axis=1)
+    ok = np.ones(len(P), bool)
+    for d in (ang, dt):
+        s = 1.4826 * np.median(np.abs(d - np.median(d))) + 1e-9
+        ok &= d <= np.median(d) + 3 * s
+    M = P[ok, :3, :3].sum(axis=0)
+    u, _, vt = np.linalg.svd(M)
+    R = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
+    return make_pose(R, t[ok].mean(axis=0)), int(ok.sum())
+
+
+def _components(n: int, edges: dict[tuple[int, int], object]) -> list[set[int]]:
+    parent = list(range(n))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in edges:
+        parent[find(i)] = find(j)
+    comps: dict[int, set[int]] = {}
+    for i in range(n):
+        comps.setdefault(find(i), set()).add(i)
+    return sorted(comps.values(), key=lambda c: min(c))

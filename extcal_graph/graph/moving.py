@@ -50,7 +50,7 @@ from extcal_graph.graph.factors import (
     depth_plane_residuals,
     projection_noise,
 )
-from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.initialise import InitConfig, camera_graph, initialise_camera
 from extcal_graph.graph.map_refine import MapRefinement
 from extcal_graph.graph.marginals import camera_marginals
 from extcal_graph.graph.motion import (
@@ -178,42 +178,6 @@ class MovingReport:
     tag_corrections: dict | None = None  # graph.refine_tag_poses: tag -> {trans_mm, rot_deg}
 
 
-def _average_poses(poses: list[np.ndarray]) -> tuple[np.ndarray, int]:
-    """Robust mean of rigid transforms: drop those > 3 robust sigmas from the median, then the
-    chordal mean rotation (SVD projection) and the mean translation of the rest."""
-    P = np.stack(poses)
-    t = P[:, :3, 3]
-    med_t = np.median(t, axis=0)
-    R0 = P[int(np.argmin(np.linalg.norm(t - med_t, axis=1))), :3, :3]
-    ang = np.array([np.linalg.norm(cv2.Rodrigues(R0.T @ p[:3, :3])[0]) for p in P])
-    dt = np.linalg.norm(t - med_t, axis=1)
-    ok = np.ones(len(P), bool)
-    for d in (ang, dt):
-        s = 1.4826 * np.median(np.abs(d - np.median(d))) + 1e-9
-        ok &= d <= np.median(d) + 3 * s
-    M = P[ok, :3, :3].sum(axis=0)
-    u, _, vt = np.linalg.svd(M)
-    R = u @ np.diag([1, 1, np.linalg.det(u @ vt)]) @ vt
-    return make_pose(R, t[ok].mean(axis=0)), int(ok.sum())
-
-
-def _components(n: int, edges: dict[tuple[int, int], int]) -> list[set[int]]:
-    parent = list(range(n))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for i, j in edges:
-        parent[find(i)] = find(j)
-    comps: dict[int, set[int]] = {}
-    for i in range(n):
-        comps.setdefault(find(i), set()).add(i)
-    return sorted(comps.values(), key=lambda c: min(c))
-
-
 def _names(names: list[str], idx) -> str:
     ns = [names[i] for i in sorted(idx)]
     return ", ".join(ns) if len(ns) <= 4 else f"{ns[0]}-{ns[-1]}"
@@ -303,24 +267,13 @@ def calibrate_moving(
     timings["view_pnp"] = time.perf_counter() - t_start
     _check_reference_sees_target(views, names, ref, cfg.reference_camera)
 
-    # 3. camera graph: relative poses per edge from shared frame sets
+    # 3-4. camera graph (relative poses per edge from shared frame sets), spanning tree
     by_set: dict[int, list[View]] = {}
     for v in views:
         by_set.setdefault(v.set_index, []).append(v)
-    rel: dict[tuple[int, int], list[np.ndarray]] = {}
-    for vs in by_set.values():
-        for a in vs:
-            for b in vs:
-                if a.cam < b.cam:  # cam_a_from_cam_b
-                    rel.setdefault((a.cam, b.cam), []).append(
-                        invert_pose(a.target_from_cam) @ b.target_from_cam
-                    )
-    edges: dict[tuple[int, int], tuple[np.ndarray, int]] = {}
-    for key, poses in rel.items():
-        if len(poses) >= cfg.min_edge_support:
-            edges[key] = _average_poses(poses)
-    comps = _components(len(cams), {k: v[1] for k, v in edges.items()})
-    ref_comp = next(c for c in comps if ref in c)
+    cg = camera_graph([(v.cam, v.set_index, v.target_from_cam) for v in views], len(cams), ref,
+                      cfg.min_edge_support)  # fmt: skip
+    ref_comp = next(c for c in cg.components if ref in c)
     failures: dict[int, str] = {}
     for ci in range(len(cams)):
         if ci in ref_comp:
@@ -335,25 +288,7 @@ def calibrate_moving(
                 f"{names[ci]} shares no frame with {_names(names, ref_comp)}: record the target "
                 f"where {names[ci]} and another camera both see it"
             )
-
-    # 4. maximum-support spanning tree from the reference camera
-    world_from_cam = {ref: np.eye(4)}
-    support = {ref: np.inf}  # shared frames on the tree edge that placed each camera
-    while True:
-        best = None
-        for (i, j), (T_ij, n) in edges.items():
-            if (i in world_from_cam) != (j in world_from_cam):
-                if best is None or n > best[2]:
-                    best = (i, j, n, T_ij)
-        if best is None:
-            break
-        i, j, n, T_ij = best
-        if i in world_from_cam:
-            world_from_cam[j] = world_from_cam[i] @ T_ij
-            support[j] = n
-        else:
-            world_from_cam[i] = world_from_cam[j] @ invert_pose(T_ij)
-            support[i] = n
+    world_from_cam, support = cg.world_from_cam, cg.support
     timings["camera_graph"] = time.perf_counter() - t_start - timings["view_pnp"]
 
     # 5. target pose per frame set from its best view among solved cameras
@@ -601,8 +536,8 @@ def calibrate_moving(
             )
         )
     camera_edges = [
-        CameraEdge((names[i], names[j]), len(rel[(i, j)]), n)
-        for (i, j), (_, n) in sorted(edges.items())
+        CameraEdge((names[i], names[j]), cg.shared[(i, j)], n)
+        for (i, j), (_, n) in sorted(cg.edges.items())
     ]
     moving = MovingReport(
         names[ref],
@@ -610,7 +545,7 @@ def calibrate_moving(
         len(views),
         dropped,
         camera_edges,
-        [[names[i] for i in sorted(c)] for c in comps],
+        [[names[i] for i in sorted(c)] for c in cg.components],
         per_view,
         sigma,
         static_tags=len(tag_from_world),
