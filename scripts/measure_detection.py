@@ -107,17 +107,30 @@ def measure(
     methods: list[str],
     edge_gamma: float | str = 1.0,
     border_correction: bool | None = None,
+    edge_offset: float | str = 0.0,
+    per_camera: bool = False,
 ) -> dict[str, MethodStats]:
-    """Corner errors per method; border_correction None: DetectConfig's default."""
+    """Corner errors per method; border_correction None: DetectConfig's default. per_camera:
+    each camera's frames through one TagTracker (full search every frame; its per-camera gamma
+    and edge offset, as the pipeline's collect stage, measured once both are fixed: the
+    tracker first runs over the camera's frames until they are), else detect_tags per image."""
     stats = {m: MethodStats() for m in methods}
     extra = {} if border_correction is None else {"edge_border_correction": border_correction}
     for v in views:
         for m in methods:
-            cfg = DetectConfig(refinement=m, edge_gamma=edge_gamma, **extra)
+            cfg = DetectConfig(
+                refinement=m, edge_gamma=edge_gamma, edge_offset_px=edge_offset, **extra
+            )
+            tracker = TagTracker(cfg, full_every=1) if per_camera else None
+            for _ in range(20 if tracker is not None and m == "edges" else 0):
+                if tracker.settled:
+                    break
+                for img in v.images:  # warm-up: until the camera's gamma and offset are fixed
+                    tracker.detect(img)
             per_frame = []
             for img in v.images:
                 t0 = time.process_time()
-                det = detect_tags(img, cfg)
+                det = detect_tags(img, cfg) if tracker is None else tracker.detect(img)
                 stats[m].seconds.append(time.process_time() - t0)
                 stats[m].gammas.append((v.true_gamma, float(det.edge_gamma)))
                 per_frame.append(det.by_id())
@@ -185,14 +198,19 @@ def angle_table(stats: dict[str, MethodStats]) -> str:
 
 
 def speed(views: list[View], repeats: int) -> str:
-    """CPU ms per frame: full-image detection vs the TagTracker's ROI search (static scene)."""
-    rows = ["| mode | CPU ms / frame (median) | frames / s |", "|---|---|---|"]
+    """CPU ms per frame: full-image detection vs the TagTracker's ROI search (static scene).
+    Each repeat gives every camera a fresh TagTracker over its frames, so the mean includes
+    its per-camera estimates (gamma, edge offset) once per camera sequence."""
+    rows = [
+        "| mode | CPU ms / frame (median) | CPU ms / frame (mean) | frames / s |",
+        "|---|---|---|---|",
+    ]
     imgs = [img for v in views for img in v.images]
     cases = [
         ("full image, inverted=auto (2 passes), edges", DetectConfig(), None),
         (
-            "full image, inverted=auto, edges, edge_gamma=1 (no estimate)",
-            DetectConfig(edge_gamma=1.0),
+            "full image, inverted=auto, edges, edge_gamma=1, edge_offset_px=0 (no estimates)",
+            DetectConfig(edge_gamma=1.0, edge_offset_px=0.0),
             None,
         ),
         ("full image, inverted=false, edges", DetectConfig(inverted="false"), None),
@@ -202,12 +220,18 @@ def speed(views: list[View], repeats: int) -> str:
             None,
         ),
         ("TagTracker (ROI search, full every 30), auto, edges", DetectConfig(), 30),
+        (
+            "TagTracker (ROI search, full every 30), edges, edge_gamma=1, edge_offset_px=0 "
+            "(no estimates)",
+            DetectConfig(edge_gamma=1.0, edge_offset_px=0.0),
+            30,
+        ),
     ]
     for name, cfg, full_every in cases:
         times = []
         for v in views:
-            tracker = TagTracker(cfg, full_every=full_every) if full_every else None
             for _ in range(repeats):
+                tracker = TagTracker(cfg, full_every=full_every) if full_every else None
                 for img in v.images:
                     t0 = time.process_time()
                     if tracker is None:
@@ -215,8 +239,8 @@ def speed(views: list[View], repeats: int) -> str:
                     else:
                         tracker.detect(img)
                     times.append(time.process_time() - t0)
-        ms = 1000 * float(np.median(times))
-        rows.append(f"| {name} | {ms:.1f} | {1000 / ms:.0f} |")
+        ms, mean = 1000 * float(np.median(times)), 1000 * float(np.mean(times))
+        rows.append(f"| {name} | {ms:.1f} | {mean:.1f} | {1000 / mean:.0f} |")
     rows.append("")
     rows.append(f"({len(imgs)} images x {repeats} repeats, {imgs[0].shape[1]}x{imgs[0].shape[0]})")
     return "\n".join(rows)
@@ -370,6 +394,17 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="DetectConfig.edge_border_correction (default: its default)",
     )
+    ap.add_argument(
+        "--edge-offset",
+        type=lambda v: v if v.strip().lower() == "auto" else float(v),
+        default=0.0,
+        help="DetectConfig.edge_offset_px (a number or auto; default 0: none)",
+    )
+    ap.add_argument(
+        "--per-camera",
+        action="store_true",
+        help="one TagTracker per camera (its gamma and edge offset) instead of per image",
+    )
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads")
     ap.add_argument("--speed", action="store_true", help="also time full vs ROI detection")
@@ -383,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.encode_gamma is not None:
         encode_gamma(views, args.encode_gamma)
     border = None if args.border_correction is None else args.border_correction == "on"
-    stats = measure(views, args.methods, args.edge_gamma, border)
+    stats = measure(views, args.methods, args.edge_gamma, border, args.edge_offset, args.per_camera)
     print(table(stats))
     print()
     print(angle_table(stats))

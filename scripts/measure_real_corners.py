@@ -67,8 +67,12 @@ def variants_for(dictionary: str) -> dict[str, Variant]:
         v.name: v
         for v in (
             Variant("edges", default),
-            Variant("edges-dec2026", replace(base, edge_gamma=1.0, edge_fallback="subpix")),
+            Variant(
+                "edges-dec2026",
+                replace(base, edge_gamma=1.0, edge_fallback="subpix", edge_offset_px=0.0),
+            ),
             Variant("edges-g1", replace(base, edge_gamma=1.0)),
+            Variant("edges-no-offset", replace(base, edge_offset_px=0.0)),
             Variant("edges-g2.2", replace(base, edge_gamma=2.2)),
             Variant("edges-auto", replace(base, edge_gamma="auto")),
             Variant("edges-border", replace(base, edge_gamma=1.0, edge_border_correction=True)),
@@ -278,17 +282,19 @@ class Records:
     view_deg: list = field(default_factory=list)
     blur_px: list = field(default_factory=list)
     refined: list = field(default_factory=list)  # the "edges" variant refined this corner
+    method: list = field(default_factory=list)  # the "edges" variant's corner_method
     fit_rms: list = field(default_factory=list)
     views_used: int = 0
     views_skipped: int = 0
     gamma_by_cam: dict = field(default_factory=dict)  # "auto" variants: the tracker's estimate
+    offset_by_cam: dict = field(default_factory=dict)  # likewise its edge offset, px
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
             k: np.asarray(getattr(self, k))
             for k in (
                 "cam", "view", "marker", "err", "ref_var", "outward", "cell_px", "view_deg",
-                "blur_px", "refined", "fit_rms",
+                "blur_px", "refined", "method", "fit_rms",
             )
         }  # fmt: skip
 
@@ -327,9 +333,14 @@ def measure_view(
             det = detect_tags(grey, v.config, intrinsics=intr)
         found.append(
             {
-                int(i): (c + v.shift_px, cr, s)
-                for i, c, cr, s in zip(
-                    det.ids, det.corners_px, det.corner_refined, det.edge_sigma_px, strict=True
+                int(i): (c + v.shift_px, cr, s, cm)
+                for i, c, cr, s, cm in zip(
+                    det.ids,
+                    det.corners_px,
+                    det.corner_refined,
+                    det.edge_sigma_px,
+                    det.corner_method,
+                    strict=True,
                 )
             }
         )
@@ -357,6 +368,7 @@ def measure_view(
         cell = np.sqrt(quad_area(found[0][mid][0])) / n_cells
         blur = float(found[default][mid][2]) if default is not None else float("nan")
         refined = found[default][mid][1] if default is not None else np.zeros(4, dtype=bool)
+        method = found[default][mid][3] if default is not None else np.full(4, -1)
         for k in range(4):
             rec.cam.append(cam)
             rec.view.append(view)
@@ -368,6 +380,7 @@ def measure_view(
             rec.view_deg.append(float(np.degrees(np.arccos(min(cosv, 1.0)))))
             rec.blur_px.append(blur)
             rec.refined.append(bool(refined[k]))
+            rec.method.append(int(method[k]))
             rec.fit_rms.append(ref.fit_rms_px)
     rec.views_used += 1
     return True
@@ -388,11 +401,15 @@ def measure_frames(
             trackers[cam] = {
                 v.name: TagTracker(v.config, full_every=1, intrinsics=cameras[cam])
                 for v in variants
-                if v.config.edge_gamma == "auto" and v.config.refinement == "edges"
+                if "auto" in (v.config.edge_gamma, v.config.edge_offset_px)
+                and v.config.refinement == "edges"
             }
         measure_view(grey, cameras[cam], board, variants, max_fit_px, rec, cam, idx, trackers[cam])
     rec.gamma_by_cam = {
         int(c): {n: float(t.gamma) for n, t in tr.items()} for c, tr in trackers.items()
+    }
+    rec.offset_by_cam = {
+        int(c): {n: float(t.edge_offset_px) for n, t in tr.items()} for c, tr in trackers.items()
     }
     return rec
 
@@ -442,6 +459,7 @@ def summarise(rec: Records, names: list[str]) -> dict:
         "saddle_fit_rms_px_median": float(np.median(a["fit_rms"])) if len(rv) else float("nan"),
         "refined_fraction": float(a["refined"].mean()) if len(rv) else float("nan"),
         "gamma_by_cam": rec.gamma_by_cam,
+        "edge_offset_by_cam_px": rec.offset_by_cam,
         "variants": {},
     }
     if not len(rv):
@@ -519,6 +537,13 @@ def markdown(summary: dict, names: list[str], detail: list[str]) -> str:
                 "",
                 f"{n}: edge_gamma estimated per camera (auto): "
                 + ", ".join(f"cam {c} {g:.2f}" for c, g in sorted(gam.items())),
+            ]
+        off = {c: d[n] for c, d in summary.get("edge_offset_by_cam_px", {}).items() if n in d}
+        if off and any(np.isfinite(o) for o in off.values()):
+            lines += [
+                "",
+                f"{n}: edge offset measured per camera (auto, px): "
+                + ", ".join(f"cam {c} {o:+.3f}" for c, o in sorted(off.items())),
             ]
     cams = sorted(summary["variants"][names[0]]["per_camera"])
     lines += [

@@ -14,8 +14,10 @@ from extcal_graph.detect import (
     DetectConfig,
     TagDetections,
     TagTracker,
+    apriltag_corners,
     detect_tags,
     dictionary_names,
+    quad_area,
 )
 from extcal_graph.detect.noise import corner_sigma_px, detection_sigmas_px, view_cos_from_quad
 from extcal_graph.detect.tone import (
@@ -248,6 +250,26 @@ def test_tiny_tags_fall_back_to_corrected_apriltag(full_res_views):
     assert _rms(e_at) < 0.8 * _rms(e_sub), (_rms(e_at), _rms(e_sub))
 
 
+def test_apriltag_fallback_retries_tiny_tags_upsampled(full_res_views):
+    """Tags of ~2 px cells that OpenCV's APRILTAG quad fit does not take in the plain crop
+    (found by a scan of these views; SUBPIX was kept for them before) come back from the crop
+    upsampled 2x, their corners mapped back exactly, and beat SUBPIX."""
+    cfg = DetectConfig()
+    e_at, e_sub = [], []
+    for view, f, tag_id in ((2, 0.08, 23), (4, 0.10, 22), (7, 0.10, 23)):
+        image, truth = full_res_views[view]
+        small = cv2.resize(image, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        sub = detect_tags(small, DetectConfig(refinement="subpix"))
+        c = sub.corners_px[sub.ids.tolist().index(tag_id)]
+        assert np.sqrt(quad_area(c)) / 8 < 2.5  # cells of ~2 px
+        at = apriltag_corners(small, c, tag_id, False, cfg)
+        assert at is not None, (view, f, tag_id)
+        true_small = (truth[tag_id] + 0.5) * f - 0.5
+        e_at.append(at - true_small)
+        e_sub.append(c - true_small)
+    assert _rms(np.concatenate(e_at)) < 0.5 * _rms(np.concatenate(e_sub))
+
+
 def test_previous_roi_search_and_tracker(full_res_views):
     image, truth = full_res_views[5]
     full = detect_tags(image)
@@ -323,7 +345,7 @@ def test_auto_gamma_on_linear_and_encoded_images(full_res_views):
         encoded.append(enc)
         det = detect_tags(enc, auto)
         assert abs(det.edge_gamma - 2.2) < 0.35, det.edge_gamma
-        lin = detect_tags(enc, DetectConfig(edge_gamma=1.0))
+        lin = detect_tags(enc, DetectConfig(edge_gamma=1.0, edge_offset_px=0.0))
         assert _rms(_errors(det, truth)) < 0.7 * _rms(_errors(lin, truth))
     tracker = TagTracker(auto, full_every=1)
     for enc in encoded:
@@ -339,7 +361,7 @@ def test_border_correction_removes_the_tone_curve_bias(full_res_views):
     images the measured bias is near 0 and the accuracy stays."""
     lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
     no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
-    off = DetectConfig(edge_gamma=1.0, edge_border_correction=False)
+    off = DetectConfig(edge_gamma=1.0, edge_border_correction=False, edge_offset_px=0.0)
     on = DetectConfig(edge_gamma=1.0, edge_border_correction=True)
     e_off, e_on, b_enc, b_lin, e_lin = [], [], [], [], []
     for image, truth in full_res_views[:4]:
@@ -358,6 +380,47 @@ def test_border_correction_removes_the_tone_curve_bias(full_res_views):
     assert _rms(np.concatenate(e_off)) > 0.3
     assert _rms(np.concatenate(e_on)) < 0.25 * _rms(np.concatenate(e_off))
     assert _rms(np.concatenate(e_lin)) <= GOAL_RMS_PX
+
+
+def test_camera_edge_offset_removes_what_the_tone_curve_leaves(full_res_views):
+    """Gamma-encoded (1/2.2) images fitted with a wrong tone curve (edge_gamma=1): every black
+    square is seen too small. TagTracker measures that shared edge offset from the tags' borders
+    (edge_offset_px="auto"), fixes it after OFFSET_TAGS tags and removes the same offset from
+    every refined corner; on linear images it measures ~0 and changes nothing that matters."""
+    lut = np.clip(np.round(255.0 * (np.arange(256) / 255.0) ** (1.0 / 2.2)), 0, 255)
+    no_pedestal = np.clip(np.round((np.arange(256) - 12.0) * 255.0 / 243.0), 0, 255)
+    none = DetectConfig(edge_gamma=1.0, edge_offset_px=0.0)
+    auto = DetectConfig(edge_gamma=1.0, edge_offset_px="auto")
+    views = full_res_views[:4]
+    for images, expect in (
+        ([lut[no_pedestal[im].astype(np.uint8)].astype(np.uint8) for im, _ in views], "enc"),
+        ([no_pedestal[im].astype(np.uint8) for im, _ in views], "lin"),
+    ):
+        tracker = TagTracker(auto, full_every=1)
+        for _ in range(3):  # the offset is fixed after OFFSET_TAGS refined tags
+            for im in images:
+                tracker.detect(im)
+        assert np.isfinite(tracker.edge_offset_px)
+        e_none, e_auto = [], []
+        for im, (_, truth) in zip(images, views, strict=True):
+            e_none.append(_errors(detect_tags(im, none), truth))
+            det = tracker.detect(im)
+            assert det.edge_offset_px == tracker.edge_offset_px  # one value for the camera
+            e_auto.append(_errors(det, truth))
+        r_none, r_auto = _rms(np.concatenate(e_none)), _rms(np.concatenate(e_auto))
+        if expect == "enc":
+            assert tracker.edge_offset_px < -0.15, tracker.edge_offset_px
+            assert r_none > 0.3
+            assert r_auto < 0.5 * r_none, (r_auto, r_none)
+        else:
+            assert abs(tracker.edge_offset_px) < 0.03, tracker.edge_offset_px
+            assert r_auto <= GOAL_RMS_PX
+    with pytest.raises(ConfigError, match="edge_offset_px"):
+        DetectConfig(edge_offset_px="sometimes")
+    with pytest.raises(ConfigError, match="edge_offset_px"):
+        DetectConfig(edge_offset_px=3.0)
+    assert DetectConfig(edge_offset_px="Auto").edge_offset_px == "auto"
+    assert DetectConfig(edge_offset_px="0.1").edge_offset_px == 0.1
 
 
 def test_corner_sigmas_follow_method_cell_angle_and_blur(full_res_views):

@@ -72,6 +72,11 @@ class DetectConfig:
     # Measure each tag's edge bias from its one-cell border (edges.border_bias_px: tone curve,
     # sharpening and ink spread shift every edge of that kind alike) and remove it.
     edge_border_correction: bool = False
+    # The camera's edge offset (px, > 0: the mid-level edges lie outside the true ones), removed
+    # from every refined corner: "auto" = measured from the tags' one-cell borders
+    # (edges.border_bias_px, median over tags: per camera by TagTracker, fixed after
+    # OFFSET_TAGS tags; per image by detect_tags), a number = that offset, 0 = none.
+    edge_offset_px: float | str = "auto"
     # ROI search around `previous` detections: margin as a fraction of the tag size, plus pixels.
     roi_margin_frac: float = 0.35
     roi_margin_px: float = 16.0
@@ -117,6 +122,21 @@ class DetectConfig:
                     "use auto (estimated per camera), 1.0 (linear images) or e.g. 2.2",
                 )
             object.__setattr__(self, "edge_gamma", gf)
+        o = self.edge_offset_px
+        if isinstance(o, str) and o.strip().lower() == "auto":
+            object.__setattr__(self, "edge_offset_px", "auto")
+        else:
+            try:
+                of = float(o)
+            except (TypeError, ValueError):
+                of = float("nan")
+            if not -2.0 <= of <= 2.0:
+                raise ConfigError(
+                    None,
+                    f"detect.edge_offset_px={o!r} is not a number in -2..2 or auto",
+                    "use auto (measured per camera from the tags' borders) or 0 (none)",
+                )
+            object.__setattr__(self, "edge_offset_px", of)
         if self.edge_fallback not in EDGE_FALLBACKS:
             raise ConfigError(
                 None,

@@ -610,6 +610,42 @@ def refine_corners_edges(
     return result
 
 
+def shift_edges_inward(
+    corners_px: np.ndarray,
+    offset_px: float,
+    move: np.ndarray,
+    intrinsics: PinholeIntrinsics | None = None,
+) -> np.ndarray:
+    """(4, 2) corners of the quadrilateral whose four edges are moved `offset_px` inwards
+    (towards the tag centre; < 0 outwards); only the corners where `move` (4,) is True change.
+    With a distorted `intrinsics` the edges are moved in the ideal pinhole image."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    distorted = intrinsics is not None and not intrinsics.is_rectified
+    c_fit = undistort_corners_px(c, intrinsics) if distorted else c
+    out = c.copy()
+    if offset_px == 0.0 or not np.all(np.isfinite(c_fit)):
+        return out
+    centre = c_fit.mean(axis=0)
+    lines = []
+    for k in range(4):
+        a, b = c_fit[k], c_fit[(k + 1) % 4]
+        t = (b - a) / np.linalg.norm(b - a)
+        nrm = np.array([t[1], -t[0]])
+        if nrm @ (a - centre) < 0:  # outward normal
+            nrm = -nrm
+        lines.append((nrm, float(nrm @ a) - offset_px))
+    for k in np.flatnonzero(np.asarray(move, dtype=bool)):
+        la, lb = lines[(k - 1) % 4], lines[k]
+        a = np.array([la[0], lb[0]])
+        if abs(float(np.linalg.det(a))) < 0.05:
+            continue
+        p = np.linalg.solve(a, np.array([la[1], lb[1]]))
+        q = distort_pixels(p, intrinsics) if distorted else p
+        if np.all(np.isfinite(q)):
+            out[k] = q
+    return out
+
+
 # A border bias beyond this fraction of a cell is not believed (a misread tag): not applied.
 _MAX_BIAS_CELLS = 0.15
 

@@ -15,7 +15,13 @@ import numpy as np
 
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig, cells_across
-from extcal_graph.detect.edges import gamma_lut, quad_area, refine_corners_edges
+from extcal_graph.detect.edges import (
+    border_bias_px,
+    gamma_lut,
+    quad_area,
+    refine_corners_edges,
+    shift_edges_inward,
+)
 from extcal_graph.detect.tone import (
     border_bias_table,
     gamma_from_border,
@@ -59,7 +65,10 @@ class TagDetections:
         the estimate when that is "auto"; 1.0 for OpenCV's methods).
     edge_bias_px: (M,) how far outside the true edges the mid-level edges lay, measured from the
         tag's one-cell border (`edges.border_bias_px`) and removed from the refined corners when
-        `DetectConfig.edge_border_correction` is on; NaN where not measured.
+        `DetectConfig.edge_border_correction` is on, or measured for the camera's edge offset
+        (`edge_offset_px` auto: before that offset was removed); NaN where not measured.
+    edge_offset_px: the edge offset removed from every refined corner (px, > 0: the edges were
+        moved inwards; `DetectConfig.edge_offset_px`).
     """
 
     ids: np.ndarray
@@ -75,6 +84,7 @@ class TagDetections:
     image_shape: tuple[int, int] = field(default=(0, 0))
     edge_gamma: float = 1.0
     edge_bias_px: np.ndarray | None = None
+    edge_offset_px: float = 0.0
 
     def __post_init__(self) -> None:
         if self.edge_bias_px is None:
@@ -115,6 +125,7 @@ class TagDetections:
             image_shape=self.image_shape,
             edge_gamma=self.edge_gamma,
             edge_bias_px=self.edge_bias_px[index],
+            edge_offset_px=self.edge_offset_px,
         )
 
     def by_id(self) -> dict[int, np.ndarray]:
@@ -203,16 +214,39 @@ def apriltag_corners(
     m = config.roi_margin_frac * float(np.max(hi - lo)) + config.roi_margin_px
     x0, y0 = int(max(0, np.floor(lo[0] - m))), int(max(0, np.floor(lo[1] - m)))
     x1, y1 = int(min(w, np.ceil(hi[0] + m) + 1)), int(min(h, np.ceil(hi[1] + m) + 1))
-    ids, found, _ = _raw_detect(grey[y0:y1, x0:x1], config, (bool(inverted),), "apriltag")
-    best, best_d = None, np.inf
+    crop = grey[y0:y1, x0:x1]
     centre = corners_px.mean(axis=0) - [x0, y0]
+    size = float(np.max(hi - lo))
+    best = _apriltag_in(crop, tag_id, inverted, config, centre, size)
+    if best is not None:
+        return best + np.array([x0, y0], dtype=np.float64) + APRILTAG_OFFSET_PX
+    # Small tags AprilTag's quad fit does not take: once more on the crop upsampled 2x (its
+    # pixel-centre offset then applies in the upsampled pixels: x = x_up / 2 - 0.5 exactly).
+    up = cv2.resize(crop, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_LINEAR)
+    best = _apriltag_in(up, tag_id, inverted, config, 2.0 * centre + 0.5, 2.0 * size)
+    if best is None:
+        return None
+    return best / 2.0 - 0.5 + np.array([x0, y0], dtype=np.float64)
+
+
+def _apriltag_in(
+    crop: np.ndarray,
+    tag_id: int,
+    inverted: bool,
+    config: DetectConfig,
+    centre: np.ndarray,
+    size: float,
+) -> np.ndarray | None:
+    """OpenCV's APRILTAG corners (uncorrected, crop pixels) of `tag_id` near `centre`, or None."""
+    ids, found, _ = _raw_detect(crop, config, (bool(inverted),), "apriltag")
+    best, best_d = None, np.inf
     for i, c in zip(ids, found, strict=True):
         d = float(np.linalg.norm(c.mean(axis=0) - centre))
         if int(i) == int(tag_id) and d < best_d:
             best, best_d = c, d
-    if best is None or best_d > 0.25 * float(np.max(hi - lo)):
+    if best is None or best_d > 0.25 * size:
         return None
-    return best + np.array([x0, y0], dtype=np.float64) + APRILTAG_OFFSET_PX
+    return best
 
 
 def _dedupe(ids: np.ndarray, corners: np.ndarray) -> np.ndarray:
@@ -269,6 +303,7 @@ def detect_tags(
     previous: TagDetections | None = None,
     intrinsics: PinholeIntrinsics | None = None,
     edge_gamma: float | None = None,
+    edge_offset_px: float | None = None,
 ) -> TagDetections:
     """Detect tags in one grey or BGR uint8 image; corners in that image's pixels.
 
@@ -279,6 +314,8 @@ def detect_tags(
         works in the undistorted image); None or rectified intrinsics: straight edges.
     edge_gamma: overrides `config.edge_gamma` (TagTracker passes its per-camera estimate); with
         "auto" (and no override) the gamma is estimated from this image's tags (`tone`).
+    edge_offset_px: overrides `config.edge_offset_px` likewise (TagTracker's per-camera value);
+        with "auto" (and no override) measured from this image's largest refined tags.
     """
     config = DetectConfig() if config is None else config
     grey = to_grey(image)
@@ -320,7 +357,61 @@ def detect_tags(
             gamma = g if np.isfinite(g) else 1.0
         out.edge_gamma = float(gamma)
         _refine_edges(grey, out, previous, config, intrinsics, float(gamma), n_cells)
+        if not config.edge_border_correction:  # that one removed each tag's own bias
+            offset = config.edge_offset_px if edge_offset_px is None else edge_offset_px
+            if offset == "auto":
+                offset = measure_edge_offset(grey, out, config, intrinsics)
+            _remove_edge_offset(out, float(offset), intrinsics)
     return out
+
+
+# detect_tags with edge_offset_px="auto" measures the border bias of this many of the largest
+# refined tags per image.
+OFFSET_TAGS_PER_IMAGE = 6
+
+
+def measure_edge_offset(
+    grey: np.ndarray,
+    out: TagDetections,
+    config: DetectConfig,
+    intrinsics: PinholeIntrinsics | None = None,
+    max_tags: int = OFFSET_TAGS_PER_IMAGE,
+) -> float:
+    """The median edge bias (`edges.border_bias_px`, px: how far outside the true edges the
+    refined ones lie) of the `max_tags` largest fully refined tags of `out` (written to
+    out.edge_bias_px, measured on out's corners less out.edge_offset_px); 0 if none."""
+    n_cells = cells_across(config.dictionary)
+    lut = gamma_lut(out.edge_gamma)
+    idx = np.flatnonzero(out.refined)
+    idx = idx[np.argsort(-out.area_px[idx])][:max_tags]
+    for k in idx:
+        b = border_bias_px(
+            grey, lut, out.corners_px[k], n_cells, config, intrinsics, out.edge_sigma_px[k]
+        )
+        cell = np.sqrt(out.area_px[k]) / n_cells
+        b += out.edge_offset_px  # the bias before an offset already removed
+        out.edge_bias_px[k] = b if abs(b) <= MAX_OFFSET_CELLS * cell else np.nan
+    b = out.edge_bias_px[idx]
+    b = b[np.isfinite(b)]
+    return float(np.median(b)) if len(b) else 0.0
+
+
+# A tag's border bias beyond this fraction of a cell is not believed (a misread border).
+MAX_OFFSET_CELLS = 0.15
+
+
+def _remove_edge_offset(
+    out: TagDetections, offset_px: float, intrinsics: PinholeIntrinsics | None
+) -> None:
+    """Move the edges of every tag's refined corners inwards by offset_px (in place)."""
+    out.edge_offset_px = offset_px
+    if offset_px == 0.0:
+        return
+    for k in np.flatnonzero(out.corner_refined.any(axis=1)):
+        out.corners_px[k] = shift_edges_inward(
+            out.corners_px[k], offset_px, out.corner_refined[k], intrinsics
+        )
+        out.area_px[k] = quad_area(out.corners_px[k])
 
 
 # detect_tags with edge_gamma="auto" estimates the gamma from this many of the largest tags.
@@ -413,10 +504,13 @@ class TagTracker:
     With `edge_gamma="auto"` the tracker estimates the camera's gamma from the border widths of
     the tags it has seen (`tone.gamma_from_border`; from their black and white levels while no
     border can be measured), until GAMMA_TAGS tags, then keeps it fixed (`gamma`; NaN before the
-    first estimate, when each frame uses its own)."""
+    first estimate, when each frame uses its own). With `edge_offset_px="auto"` it likewise
+    measures the camera's edge offset from the first OFFSET_TAGS refined tags' borders and keeps
+    it (`edge_offset_px`; NaN before, when each frame measures its own)."""
 
     GAMMA_SAMPLES = 400  # edges, for the estimate from black and white levels
     GAMMA_TAGS = 20  # tags with a measured border, for the estimate from border widths
+    OFFSET_TAGS = 12  # refined tags with a measured border bias, for the edge offset
 
     def __init__(
         self,
@@ -433,11 +527,16 @@ class TagTracker:
         self._border: list[np.ndarray] = []
         self._gamma_fixed = False
         self.gamma = float("nan") if self.config.edge_gamma == "auto" else self.config.edge_gamma
+        self._offsets: list[np.ndarray] = []
+        auto_offset = self.config.edge_offset_px == "auto"
+        self.edge_offset_px = float("nan") if auto_offset else self.config.edge_offset_px
 
     def detect(self, image: np.ndarray) -> TagDetections:
         prev = self._previous
         g = None if not np.isfinite(self.gamma) else self.gamma
-        kw = {"intrinsics": self.intrinsics, "edge_gamma": g}
+        # until the camera's offset is fixed: none (measured below once the gamma is fixed)
+        o = self.edge_offset_px if np.isfinite(self.edge_offset_px) else 0.0
+        kw = {"intrinsics": self.intrinsics, "edge_gamma": g, "edge_offset_px": o}
         if prev is None or len(prev) == 0 or self._since_full >= self.full_every:
             det = detect_tags(image, self.config, **kw)
             self._since_full = 1
@@ -448,10 +547,34 @@ class TagTracker:
                 self._since_full = 1
             else:
                 self._since_full += 1
-        if self.config.edge_gamma == "auto" and self.config.refinement == "edges":
-            self._update_gamma(to_grey(image), det)
+        if self.config.refinement == "edges":
+            gamma_fixed = self._gamma_fixed or self.config.edge_gamma != "auto"
+            if self.config.edge_gamma == "auto":
+                self._update_gamma(to_grey(image), det)
+            if gamma_fixed and self.config.edge_offset_px == "auto":
+                self._update_offset(to_grey(image), det)
         self._previous = det
         return det
+
+    @property
+    def settled(self) -> bool:
+        """The camera's gamma and edge offset are fixed (configured, or estimated and kept)."""
+        gamma_ok = self.config.edge_gamma != "auto" or self._gamma_fixed
+        return gamma_ok and np.isfinite(self.edge_offset_px)
+
+    def _update_offset(self, grey: np.ndarray, det: TagDetections) -> None:
+        """Measure the border biases of a frame's refined tags (at the camera's fixed gamma);
+        once there are OFFSET_TAGS, their median is the camera's edge offset from then on, the
+        frames before keep none. One value for every later frame: a per-frame estimate would
+        add an error shared by a tag's four edges that changes from frame to frame, which the
+        graph's edge-line model does not expect."""
+        if np.isfinite(self.edge_offset_px) or self.config.edge_border_correction:
+            return
+        measure_edge_offset(grey, det, self.config, self.intrinsics, self.OFFSET_TAGS)
+        self._offsets.append(det.edge_bias_px[np.isfinite(det.edge_bias_px)])
+        b = np.concatenate(self._offsets)
+        if len(b) >= self.OFFSET_TAGS:
+            self.edge_offset_px = float(np.median(b))
 
     def _update_gamma(self, grey: np.ndarray, det: TagDetections) -> None:
         if self._gamma_fixed or not len(det):
