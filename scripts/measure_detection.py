@@ -51,6 +51,7 @@ class MethodStats:
     extra: int = 0
     repeat: list = field(default_factory=list)  # (4,) corner motion frame 0 -> frame 1
     gammas: list = field(default_factory=list)  # (true or nan, estimated) per image
+    views: list = field(default_factory=list)  # (view, frame) index per matched tag
 
 
 @dataclass
@@ -116,7 +117,7 @@ def measure(
     tracker first runs over the camera's frames until they are), else detect_tags per image."""
     stats = {m: MethodStats() for m in methods}
     extra = {} if border_correction is None else {"edge_border_correction": border_correction}
-    for v in views:
+    for vi, v in enumerate(views):
         for m in methods:
             cfg = DetectConfig(
                 refinement=m, edge_gamma=edge_gamma, edge_offset_px=edge_offset, **extra
@@ -128,7 +129,7 @@ def measure(
                 for img in v.images:  # warm-up: until the camera's gamma and offset are fixed
                     tracker.detect(img)
             per_frame = []
-            for img in v.images:
+            for fi, img in enumerate(v.images):
                 t0 = time.process_time()
                 det = detect_tags(img, cfg) if tracker is None else tracker.detect(img)
                 stats[m].seconds.append(time.process_time() - t0)
@@ -142,6 +143,7 @@ def measure(
                         stats[m].errors.append(c - v.truth[int(i)])
                         stats[m].angles.append(v.view_angle_deg[int(i)])
                         stats[m].refined.append(ok)
+                        stats[m].views.append((vi, fi))
             if len(per_frame) >= 2:
                 for i, c in per_frame[0].items():
                     if i in per_frame[1]:
@@ -177,6 +179,34 @@ def table(stats: dict[str, MethodStats]) -> str:
 
 
 ANGLE_BINS = ((0, 50), (50, 65), (65, 75), (75, 90))
+
+
+def structure_table(stats: dict[str, MethodStats]) -> str:
+    """RMS (2-D px) of the errors' parts, as scripts/measure_real_corners.py splits the
+    webcams': each image's mean, each tag's mean about it, what is left within the tag."""
+    rows = [
+        "| method | image mean | tag mean | within tag |",
+        "|---|---|---|---|",
+    ]
+    for m, s in stats.items():
+        e = np.stack(s.errors)  # (T, 4, 2)
+        keys = np.array([a * 10_000 + b for a, b in s.views])
+        per_view = np.zeros_like(e)
+        for k in np.unique(keys):
+            sel = keys == k
+            per_view[sel] = e[sel].reshape(-1, 2).mean(axis=0)
+        rest = e - per_view
+        per_tag = rest.mean(axis=1, keepdims=True)
+
+        def rms(x: np.ndarray) -> float:
+            return float(np.sqrt(np.mean(np.sum(x.reshape(-1, 2) ** 2, axis=1))))
+
+        per_tag_b = np.broadcast_to(per_tag, rest.shape)
+        rows.append(
+            f"| {LABELS[m]} | {rms(per_view):.3f} | {rms(per_tag_b):.3f} "
+            f"| {rms(rest - per_tag):.3f} |"
+        )
+    return "\n".join(rows)
 
 
 def angle_table(stats: dict[str, MethodStats]) -> str:
@@ -422,6 +452,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table(stats))
     print()
     print(angle_table(stats))
+    print()
+    print(structure_table(stats))
     if args.realism != "ideal" and "edges" in stats:
         print()
         print(gamma_table(stats["edges"]))

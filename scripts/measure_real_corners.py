@@ -447,6 +447,33 @@ def _bins(values: np.ndarray, edges: tuple) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def error_structure(err: np.ndarray, cam: np.ndarray, view: np.ndarray, marker: np.ndarray) -> dict:
+    """RMS (2-D px) of the corner errors' parts: the mean of each view (camera, frame), the
+    mean of each tag about its view's, and what is left within each tag (its shape: scale,
+    per-edge offsets and angles). The reference's error is smooth over the board, so it sits
+    in the first two; the third is the detector's (3/4 of an independent per-corner part)."""
+
+    def group_means(e: np.ndarray, key: np.ndarray) -> np.ndarray:
+        _, inv = np.unique(key, return_inverse=True)
+        sums = np.zeros((inv.max() + 1, 2))
+        np.add.at(sums, inv, e)
+        return (sums / np.bincount(inv)[:, None])[inv]
+
+    vkey = cam.astype(np.int64) * 1_000_000 + view
+    per_view = group_means(err, vkey)
+    rest = err - per_view
+    per_tag = group_means(rest, vkey * 10_000 + marker)
+
+    def rms(x: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
+
+    return {
+        "view_mean_rms_px": rms(per_view),
+        "tag_mean_rms_px": rms(per_tag),
+        "within_tag_rms_px": rms(rest - per_tag),
+    }
+
+
 def summarise(rec: Records, names: list[str]) -> dict:
     """Every table of the report as plain data."""
     a = rec.arrays()
@@ -474,6 +501,7 @@ def summarise(rec: Records, names: list[str]) -> dict:
     for vi, name in enumerate(names):
         e = err[:, vi]
         v = {
+            "structure": error_structure(e, a["cam"], a["view"], a["marker"]),
             "pooled": stats(e, rv, ow),
             "refined": stats(e[ref_mask], rv[ref_mask], ow[ref_mask]),
             "fallback": stats(e[~ref_mask], rv[~ref_mask], ow[~ref_mask]),
@@ -556,6 +584,20 @@ def markdown(summary: dict, names: list[str], detail: list[str]) -> str:
     for n in names:
         pc = summary["variants"][n]["per_camera"]
         lines.append(f"| {n} | " + " | ".join(_f(pc[c]["rms_minus_ref_px"]) for c in cams) + " |")
+    lines += [
+        "",
+        "Error structure (RMS px, reference error not removed): view mean, tag mean about it, "
+        "within the tag:",
+        "",
+        "| variant | view mean | tag mean | within tag |",
+        "|---|---|---|---|",
+    ]
+    for n in names:
+        st = summary["variants"][n]["structure"]
+        lines.append(
+            f"| {n} | {_f(st['view_mean_rms_px'])} | {_f(st['tag_mean_rms_px'])} "
+            f"| {_f(st['within_tag_rms_px'])} |"
+        )
     for n in detail:
         v = summary["variants"][n]
         for key, title in (

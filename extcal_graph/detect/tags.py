@@ -547,12 +547,13 @@ class TagTracker:
                 self._since_full = 1
             else:
                 self._since_full += 1
-        if self.config.refinement == "edges":
+        if self.config.refinement == "edges" and not self.settled:
             gamma_fixed = self._gamma_fixed or self.config.edge_gamma != "auto"
+            grey = to_grey(image)
             if self.config.edge_gamma == "auto":
-                self._update_gamma(to_grey(image), det)
+                self._update_gamma(grey, det)
             if gamma_fixed and self.config.edge_offset_px == "auto":
-                self._update_offset(to_grey(image), det)
+                self._update_offset(grey, det)
         self._previous = det
         return det
 
