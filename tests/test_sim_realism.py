@@ -109,7 +109,7 @@ def test_tags_are_glued_off_the_map_within_their_sigma(box, real_session):
 
 # The webcams' corner RMS with the default detector (docs/detection.md, caliscope, reference
 # error removed; edge offset measured per camera).
-WEBCAM_RMS_PX = 0.201
+WEBCAM_RMS_PX = 0.199
 
 
 def _real_corner_errors(s) -> tuple[list, list]:
@@ -143,7 +143,7 @@ def test_tone_curve_is_estimated_and_corners_err_far_above_the_ideal_level(real_
 @pytest.mark.xfail(
     strict=True,
     reason="issue 21 missed: with the per-camera edge offset (the default) this preset's "
-    "corners err 0.11 px RMS against the webcams' 0.201 (factor 1.8 > 1.5); the preset's error "
+    "corners err 0.11 px RMS against the webcams' 0.199 (factor 1.8 > 1.5); the preset's error "
     "is mostly a shared per-camera offset, which the detector now removes, the webcams' mostly "
     "per-edge scatter (docs/simulator.md, 'Measured against the real webcams')",
 )
