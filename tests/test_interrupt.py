@@ -206,3 +206,52 @@ def test_the_legacy_command_stops_cleanly_on_sigterm(long_session, tmp_path):
     assert "interrupted by SIGTERM" in err and "Traceback" not in err
     assert "finished: marker map loaded; recording opened" in err
     assert not out.exists()
+
+
+# A SIGINT that arrives just as cloud.ply is written (issue 17 item 11): the run in a child
+# process whose write_ply_atomic sends the signal to itself, then calls the real writer.
+_CLOUD_SIGINT = """
+import os, signal, sys
+import extcal_graph.report.cloud as cloud
+real_write = cloud.write_ply_atomic
+def write_as_interrupted(pcd, path):
+    os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C lands as the write starts
+    return real_write(pcd, path)
+cloud.write_ply_atomic = write_as_interrupted
+from extcal_graph.cli import main
+sys.argv = ["extcal_graph", *sys.argv[1:]]
+main()
+"""
+
+
+@pytest.fixture(scope="module")
+def short_session(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("interrupt_cloud") / "session"
+    mm = box_marker_map()
+    rig = default_rig(mm, 2, seed=2, intrinsics=zed2i_1080p().scaled(0.5))
+    write_session(root, simulate_session(mm, rig, SimConfig(n_frames=2, seed=2)).streams)
+    return root
+
+
+def test_sigint_as_the_cloud_is_written_leaves_it_whole_and_listed(short_session, tmp_path):
+    out = tmp_path / "out" / "result.json"
+    cmd = [sys.executable, "-c", _CLOUD_SIGINT, "source=folder", f"source.path={short_session}",
+           f"hydra.run.dir={tmp_path / 'hydra'}", f"output.json={out}",
+           "output.html=false"]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == ExitCode.INTERRUPTED, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    ply = out.with_name("cloud.ply")
+    # the signal was held while the cloud was written and delivered after it was listed
+    assert lines[0] == "interrupted by SIGINT", lines  # between stages: the cloud was finished
+    assert lines[1].endswith("; point cloud written"), lines
+    assert lines[2] == f"  complete outputs: {ply}"
+    assert "no output was written" not in proc.stderr
+    # the cloud is whole (its header's vertex count matches its size), no result, no temporary
+    data = ply.read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    n = int(data[:end].decode().split("element vertex ")[1].split()[0])
+    assert n > 1000 and len(data) == end + 15 * n
+    assert not out.exists()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["cloud.ply"]
