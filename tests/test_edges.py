@@ -16,7 +16,9 @@ from extcal_graph.graph.edges import (
     camera_edges,
     cauchy_sqrt,
     collect_edges,
+    corner_scale2,
     edge_rows,
+    tag_unit_rms,
 )
 from extcal_graph.graph.initialise import InitConfig, initialise_camera
 from extcal_graph.graph.measurements import collect_corners
@@ -221,3 +223,37 @@ def test_moving_edge_factor_jacobians_match_numerical_differentiation():
                 e.append(factor.whitenedError(v))
             num[:, j] = (np.asarray(e[0]) - np.asarray(e[1])) / 2e-7
         assert np.allclose(A[:, 6 * block : 6 * block + 6], num, rtol=1e-4, atol=1e-3)
+
+
+def test_corner_scale_and_tag_level_are_those_the_edge_errors_give():
+    """corner_scale2: a corner's squared 2-D error scale where its two edges meet (large for a
+    foreshortened tag's corners); tag_unit_rms: a tag's level in corner units. Both against
+    the simulator's edge errors (sigma 0.2 px), corner by corner."""
+    cam, corners, predicted = _one_camera()
+    edges = collect_edges(corners, predicted)
+    scale2 = corner_scale2(edges, len(corners))
+    rng = np.random.default_rng(1)
+    sigma, n = 0.2, 4000
+    frame0 = np.flatnonzero(corners.frame == corners.frame.min())
+    tags = sorted({int(t) for t in corners.tag_id[frame0]})
+    assert len(tags) >= 2
+    spread = []
+    for t in tags:
+        rows = [k for k in frame0 if corners.tag_id[k] == t]
+        uv = predicted[(0, t)]
+        errs = np.stack([corner_errors(rng, uv, sigma, ObservationNoise()) for _ in range(n)])
+        for k in rows:
+            measured = np.mean(np.sum(errs[:, corners.corner[k]] ** 2, axis=1)) / sigma**2
+            assert scale2[k] == pytest.approx(measured, rel=0.08), (t, corners.corner[k])
+            spread.append(scale2[k])
+        # the tag's level from its edges: sigma x sqrt(2) whatever its foreshortening
+        level = []
+        every = np.flatnonzero(corners.tag_id == t)  # the tag in every frame: one draw each
+        for _ in range(200):
+            res = np.zeros((len(corners), 2))
+            for f in np.unique(corners.frame[every]):
+                k = every[corners.frame[every] == f]
+                res[k] = corner_errors(rng, uv, sigma, ObservationNoise())[corners.corner[k]]
+            level.append(tag_unit_rms(edges, res, 0)[t] ** 2)
+        assert np.sqrt(np.mean(level)) == pytest.approx(sigma * np.sqrt(2), rel=0.15)
+    assert max(spread) > 1.2 * min(spread)  # the tags differ: the test is not of one number

@@ -33,7 +33,9 @@ from extcal_graph.graph.edges import (
     OFFSET,
     EdgeMeasurements,
     collect_edges,
+    corner_scale2,
     group_leverages,
+    tag_unit_rms,
 )
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.frame_select import keep_best_frames
@@ -288,6 +290,7 @@ def calibrate_observations(
         corners = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
     res_c = corner_residuals_px(corners, world_from_cam, intrinsics)
     res_d = depth_residuals_m(depth, world_from_cam, scale, intrinsics)
+    scale2_c = corner_scale2(edges, len(corners.cam)) if edges is not None else None
     results = []
     for ci, cam in enumerate(cams):
         sel = corners.cam == ci
@@ -320,11 +323,13 @@ def calibrate_observations(
                 consider=consider.get(ci),
                 depth_status=depth_status(cam, cfg.graph.use_depth, int((depth.cam == ci).sum())),
                 expected_rmse_px=(
-                    _expected_rmse_px(corners, sel, sigma_b_c, sig_e_c)
+                    _expected_rmse_px(corners, sel, sigma_b_c, sig_e_c, scale2_c)
                     if T is not None and sel.any()
                     else None
                 ),
-                tag_rmse_px=_tag_rmse_px(corners, sel, res_c) if T is not None else None,
+                tag_rmse_px=(
+                    _tag_rmse_px(corners, sel, res_c, edges, ci) if T is not None else None
+                ),
             )
         )
     noise = {
@@ -362,9 +367,12 @@ def calibrate_observations(
     return CalibrationResult(results, report, noise, timings, size)
 
 
-def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray) -> dict[int, float]:
+def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray, edges=None, ci: int = -1):
     """Per tag of the selected corners: the RMS (2-D) of the residuals divided by their known
-    scales across / along the foreshortening (a grazing tag's larger errors taken out)."""
+    scales: with edge rows, those of camera ci's edges (graph/edges.py tag_unit_rms), else
+    the corners' across / along the foreshortening (a grazing tag's larger errors taken out)."""
+    if edges is not None and len(edges):
+        return tag_unit_rms(edges, res_px, ci)
     unit = corners.unit_residuals(res_px)[sel]
     tags = corners.tag_id[sel]
     out = {}
@@ -376,14 +384,19 @@ def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray) -> dict[int, floa
     return out
 
 
-def _expected_rmse_px(corners, sel: np.ndarray, sigma_b: np.ndarray, sigma_e: float) -> float:
+def _expected_rmse_px(
+    corners, sel: np.ndarray, sigma_b: np.ndarray, sigma_e: float, scale2=None
+) -> float:
     """The reprojection RMSE (2-D, px) the noise model expects of the selected corners: each
     corner's level sqrt(sigma_b^2 (1 - 6 / 2G) + sigma_e^2) (the fit absorbs 6 pose parameters
-    of the 2G coordinates of G distinct corners) times its known scales across and along."""
+    of the 2G coordinates of G distinct corners) times its known scales across and along, or
+    (scale2, graph/edges.py corner_scale2) the scale its two edges give it where they meet."""
     n_distinct = len(set(zip(corners.tag_id[sel], corners.corner[sel], strict=True)))
     absorbed = max(1.0 - 6.0 / max(2 * n_distinct, 7), 1.0 / 7.0)
     level2 = sigma_b[sel] ** 2 * absorbed + sigma_e**2
-    scale2 = corners.scale[sel] ** 2 + corners.scale_along[sel] ** 2
+    scale2_corner = corners.scale[sel] ** 2 + corners.scale_along[sel] ** 2
+    scale2 = scale2_corner if scale2 is None else np.asarray(scale2)[sel]
+    scale2 = np.where(np.isfinite(scale2), scale2, scale2_corner)
     return float(np.sqrt(np.mean(scale2 * level2)))
 
 

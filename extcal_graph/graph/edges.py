@@ -67,6 +67,51 @@ class EdgeMeasurements:
         return _coefficient_a(self.kind) * pa + 0.5 * pb
 
 
+# An edge row's error relative to the corner level sigma (sim/observations.py corner_errors):
+# offset sigma/2, end displacement (angle) sigma sqrt(3)/2, END the corner's own sigma
+_KIND_LEVEL = np.array([0.5, np.sqrt(3.0) / 2.0, 1.0])  # indexed by OFFSET, ANGLE, END
+
+
+def tag_unit_rms(
+    edges: EdgeMeasurements, corner_residuals_px: np.ndarray, cam: int
+) -> dict[int, float]:
+    """Per tag of camera `cam`: the RMS of its edge rows' residuals in units of their known
+    scale and their kind's level, times sqrt(2) (a corner's 2-D RMS at that level): a grazing
+    tag, whose corners are intersections of nearly parallel edges, reads as its edges do."""
+    rows = np.flatnonzero(edges.cam == cam)
+    res = edges.residuals(corner_residuals_px)[rows]
+    unit = res / (edges.scale[rows] * _KIND_LEVEL[edges.kind[rows]])
+    tags = edges.tag_id[rows]
+    out = {}
+    for t in np.unique(tags):
+        u = unit[(tags == t) & np.isfinite(unit)]
+        if len(u):
+            out[int(t)] = float(np.sqrt(2.0 * np.mean(u**2)))
+    return out
+
+
+def corner_scale2(edges: EdgeMeasurements, n_corners: int) -> np.ndarray:
+    """(n_corners,) the squared 2-D error scale the edge model gives each corner measurement:
+    the corner is where its two edges meet, each moved along its normal by an error of its
+    scale (offset and end displacement together), so trace(A^-1 diag(s_in^2, s_out^2) A^-T)
+    with A the two normals (2 for a head-on tag of 100 px edges; large where the edges are
+    nearly parallel). NaN for a corner that does not end two fully measured edges."""
+    normals: dict[int, list] = {}
+    for r in np.flatnonzero(edges.kind == OFFSET):
+        for k in (int(edges.corner_a[r]), int(edges.corner_b[r])):
+            normals.setdefault(k, []).append((edges.normal_px[r], float(edges.scale[r])))
+    out = np.full(n_corners, np.nan)
+    for k, pairs in normals.items():
+        if len(pairs) != 2:
+            continue
+        A = np.stack([pairs[0][0], pairs[1][0]])
+        if abs(np.linalg.det(A)) < 1e-6:
+            continue
+        Ai = np.linalg.inv(A)
+        out[k] = float(np.trace(Ai @ np.diag([pairs[0][1] ** 2, pairs[1][1] ** 2]) @ Ai.T))
+    return out
+
+
 def _coefficient_a(kind: np.ndarray) -> np.ndarray:
     """Weight of the first corner's normal residual (the second's is 1/2): offset = mean,
     angle = half difference, END (a == b) = the corner's own normal residual."""
