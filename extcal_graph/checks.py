@@ -5,11 +5,27 @@
   is split at every frame; when the median poses before and after the best split differ by more
   than STILL_SIGMAS x the camera's solved sigma (Mahalanobis, of the rotation or of the camera
   centre) and by more than STEP_SCATTER x the step's own noise (from the frame-to-frame
-  scatter), the camera fails with "the object moved at about frame N".
+  scatter), the camera fails with "the object moved at about frame N". When
+  OBJECT_MOVED_CAMERAS or more cameras fail so at about one frame (within MOVED_FRAMES), it
+  was the object, not one camera, that moved: every other camera with frames before and after
+  fails too (its own step may hide in its frame-to-frame scatter).
 - `target_moving` (fails the camera's gates): the target moves between frames (a hand-held
   board or wand run without target.moving=true): the camera's per-frame PnP poses (frames with
   >= 2 map tags) fall into MOVING_MIN_PLACES or more places MOVING_MM / MOVING_DEG apart and no
   place holds half of them; the static solve would keep one place's frames and drop the rest.
+- `tag_off_map` (fails the gates of every camera that sees the tag): one tag of the object
+  does not sit where the marker map says (a tag moved on the box, a map error). For each
+  camera that sees >= 3 map tags, each tag in turn is left out: the camera's pose from the
+  others (all frames) predicts it, and when the median offset of its centre exceeds
+  TAG_OFF_MAP x the other tags' own RMS residual of that fit (never below TAG_FLOOR_PX), the
+  tag is off the map. Its rigid offset is what the camera's pose and noise level otherwise
+  absorb (docs/reliability.md, section 3).
+- `level_above_rig` (fails the camera's gates): the camera's residuals, in units of their known
+  scales (graph/edges.py tag_unit_rms), are more than LEVEL_ABOVE_RIG x the median of the
+  rig's other cameras (>= 2 others; never below TAG_FLOOR_PX): something only this camera sees
+  does not fit (a tag off the map that it sees with one other tag only, where no tag can be
+  left out; its intrinsics), and its own noise level, estimated from those residuals, would
+  otherwise absorb it.
 - `identical_cameras` (a warning): two cameras with identical images, or poses equal within
   their noise (one recording copied under two names).
 - `no_valid_depth` (a warning): depth maps were recorded but not one value on the tags was
@@ -31,7 +47,7 @@ import gtsam
 import numpy as np
 
 from extcal_graph.gates import GateResult
-from extcal_graph.geometry import invert_pose, make_pose, rotation_angle_deg
+from extcal_graph.geometry import invert_pose, make_pose, project_points, rotation_angle_deg
 from extcal_graph.graph.result import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -45,11 +61,19 @@ IDENTICAL_SIGMAS = 3.0  # two poses closer than this (Mahalanobis, summed covari
 MOVING_MM = 50.0  # two frame poses (camera centres in the target's frame) this far apart, or
 MOVING_DEG = 3.0  # this much rotation apart, are two places of the target
 MOVING_MIN_PLACES = 3  # a bumped object takes 2 places; a moving target many
+OBJECT_MOVED_CAMERAS = 2  # cameras that see the step at one frame: the object moved
+MOVED_FRAMES = 1  # "one frame": their step frames this close
+TAG_OFF_MAP = 4.0  # a left-out tag's centre offset over the other tags' RMS residual
+TAG_FLOOR_PX = 0.1  # that RMS never taken below this (rendered rigs fit to ~0.03 px)
+TAG_MIN_TAGS = 3  # tags a camera must see to leave one out (two still pose it)
+LEVEL_ABOVE_RIG = 5.0  # a camera's level over the rig's others' median (real rigs: <= 3x)
 
 
 @dataclass
 class RunCheck:
-    kind: str  # object_moved | target_moving | identical_cameras | no_valid_depth
+    # object_moved | target_moving | tag_off_map | level_above_rig | identical_cameras |
+    # no_valid_depth
+    kind: str
     cameras: list[str]
     message: str
     fails_gate: bool = False
@@ -113,6 +137,9 @@ def run_checks(
             c = _target_moving(o, cam, corners_by_id) or _stillness(o, cam, corners_by_id)
             if c is not None:
                 checks.append(c)
+        checks += _object_moved_for_all(checks, observations, result)
+        checks += _tags_off_map(observations, result, corners_by_id)
+        checks += _levels_above_rig(result, {n for c in checks if c.fails_gate for n in c.cameras})
         checks += _identical_cameras(observations, result)
     if use_depth:
         checks += [c for o in observations if (c := _no_valid_depth(o)) is not None]
@@ -233,6 +260,40 @@ def _stillness(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCh
     return RunCheck("object_moved", [cam.name], msg, True, frame, values)
 
 
+def _object_moved_for_all(
+    checks: list[RunCheck], observations: Sequence[CameraObservations], result: CalibrationResult
+) -> list[RunCheck]:
+    """The object moved when several cameras see the step at about one frame: fail the rest."""
+    moved = [c for c in checks if c.kind == "object_moved" and c.frame is not None]
+    if len(moved) < OBJECT_MOVED_CAMERAS:
+        return []
+    frames = sorted(c.frame for c in moved)
+    frame = frames[len(frames) // 2]
+    near = [c for c in moved if abs(c.frame - frame) <= MOVED_FRAMES]
+    if len(near) < OBJECT_MOVED_CAMERAS:
+        return []
+    named = {n for c in checks for n in c.cameras}
+    by = [n for c in near for n in c.cameras]
+    obs = {o.name: o for o in observations}
+    out = []
+    for cam in result.cameras:
+        o = obs.get(cam.name)
+        if cam.name in named or o is None or cam.world_from_cam is None:
+            continue
+        idx = [f.frame_index for f in o.frames]
+        if not idx or min(idx) >= frame or max(idx) < frame:
+            continue  # no frames on one side of the step
+        msg = (
+            f"{cam.name}: the object moved at about frame {frame} ({', '.join(by)} see the step; "
+            "this camera's own frames do not show it above their scatter, but it sees the same "
+            "object): record again without touching the object, or calibrate from the frames "
+            f"before it (collect.max_frames={frame})"
+        )
+        values = {"seen_by": by, "frame": frame}
+        out.append(RunCheck("object_moved", [cam.name], msg, True, frame, values))
+    return out
+
+
 def _target_moving(o: CameraObservations, cam: CameraResult, corners_by_id) -> RunCheck | None:
     """The target takes many places in this camera's frames: a moving target in a static run."""
 
@@ -280,6 +341,117 @@ def _core_tags(sets: list[frozenset]) -> frozenset | None:
     if best is None or sum(best <= s for s in sets) < MIN_STILL_FRAMES:
         return None
     return best
+
+
+# ----------------------------------------------------------------------------- tag off map
+
+
+def _used_tags(o: CameraObservations, cam: CameraResult, corners_by_id) -> list[int]:
+    """The map tags the camera's solve used (its per-tag residuals), else all it saw."""
+    seen = {int(t) for f in o.frames for t in f.ids if int(t) in corners_by_id}
+    used = set(cam.tag_rmse_px) if cam.tag_rmse_px else seen
+    return sorted(seen & used)
+
+
+def _left_out_offsets(o: CameraObservations, tags: list[int], corners_by_id) -> dict:
+    """tag -> (median centre offset px, the other tags' RMS residual px) with the tag left out."""
+    K = o.intrinsics.K
+    out = {}
+    for t in tags:
+        obj, img, t_img = [], [], []
+        for f in o.frames:
+            for i, tid in enumerate(int(x) for x in f.ids):
+                if tid == t:
+                    t_img.append(f.corners_px[i])
+                elif tid in tags:
+                    obj.append(corners_by_id[tid])
+                    img.append(f.corners_px[i])
+        if not t_img or not obj:
+            continue
+        obj_m = np.concatenate(obj).astype(np.float64)
+        img_px = np.concatenate(img).astype(np.float64)
+        T = _frame_pose(K, obj_m, img_px)
+        if T is None:
+            continue
+        cam_from_obj = invert_pose(T)
+        rest = img_px - project_points(K, cam_from_obj, obj_m)
+        pred = project_points(K, cam_from_obj, corners_by_id[t])
+        offset = np.median(np.stack(t_img) - pred[None], axis=0)  # (4, 2) over frames
+        out[t] = (
+            float(np.linalg.norm(offset.mean(axis=0))),
+            float(np.sqrt(np.mean(np.sum(rest**2, axis=1)))),
+        )
+    return out
+
+
+def _tags_off_map(
+    observations: Sequence[CameraObservations], result: CalibrationResult, corners_by_id
+) -> list[RunCheck]:
+    obs = {o.name: o for o in observations}
+    seen_by: dict[int, list[str]] = {}
+    flagged: dict[int, list[tuple[str, float, float, float]]] = {}
+    for cam in result.cameras:
+        o = obs.get(cam.name)
+        if o is None or cam.world_from_cam is None:
+            continue
+        tags = _used_tags(o, cam, corners_by_id)
+        for t in tags:
+            seen_by.setdefault(t, []).append(cam.name)
+        if len(tags) < TAG_MIN_TAGS:
+            continue
+        for t, (off_px, rest_px) in _left_out_offsets(o, tags, corners_by_id).items():
+            ratio = off_px / max(rest_px, TAG_FLOOR_PX)
+            if ratio > TAG_OFF_MAP:
+                flagged.setdefault(t, []).append((cam.name, off_px, rest_px, ratio))
+    out = []
+    for t, hits in sorted(flagged.items()):
+        name, off_px, rest_px, ratio = max(hits, key=lambda h: h[3])
+        cams = seen_by[t]
+        msg = (
+            f"tag {t} does not sit where the marker map says: with it left out, {name}'s pose "
+            f"from its other tags puts it {off_px:.2f} px off ({ratio:.1f} x those tags' "
+            f"{rest_px:.2f} px RMS residual; limit {TAG_OFF_MAP:g}"
+            + (f"; also {', '.join(h[0] for h in hits if h[0] != name)}" if len(hits) > 1 else "")
+            + f"); it biases {', '.join(cams)}: re-measure the object, remove the tag from the "
+            "map, or refine the tags (graph.refine_tag_poses=true)"
+        )
+        values = {"tag": t, "offset_px": off_px, "rest_rmse_px": rest_px, "ratio": ratio,
+                  "cameras_flagging": [h[0] for h in hits]}  # fmt: skip
+        out.append(RunCheck("tag_off_map", cams, msg, True, None, values))
+    return out
+
+
+def _unit_level(cam: CameraResult) -> float | None:
+    """The camera's residual level: RMS of its tags' unit RMS (tag_rmse_px)."""
+    v = [x for x in (cam.tag_rmse_px or {}).values() if np.isfinite(x)]
+    return float(np.sqrt(np.mean(np.square(v)))) if v else None
+
+
+def _levels_above_rig(result: CalibrationResult, failed: set[str]) -> list[RunCheck]:
+    """Cameras whose residual level is far above the rig's other cameras' (not yet failed)."""
+    levels = {c.name: lv for c in result.cameras if c.world_from_cam is not None
+              and (lv := _unit_level(c)) is not None}  # fmt: skip
+    out = []
+    for name, level in levels.items():
+        others = [v for n, v in levels.items() if n != name]
+        if len(others) < 2 or name in failed:
+            continue
+        ref = max(float(np.median(others)), TAG_FLOOR_PX)
+        ratio = level / ref
+        if ratio <= LEVEL_ABOVE_RIG:
+            continue
+        cam = next(c for c in result.cameras if c.name == name)
+        tags = ", ".join(str(t) for t in sorted(cam.tag_rmse_px or {}))
+        msg = (
+            f"{name}: its residuals are {ratio:.1f} x the rig's other cameras' ({level:.2f} vs "
+            f"{ref:.2f} px in units of their known scales; limit {LEVEL_ABOVE_RIG:g}): something "
+            f"only this camera sees does not fit: a tag off the marker map (it sees {tags}), "
+            "its intrinsics, or an object that moved; re-measure the object or check the "
+            "camera's intrinsics"
+        )
+        values = {"level_px": level, "rig_median_px": ref, "ratio": ratio}
+        out.append(RunCheck("level_above_rig", [name], msg, True, None, values))
+    return out
 
 
 # ----------------------------------------------------------------------------- identical

@@ -12,6 +12,9 @@ gates.required_trans_mm / gates.required_rot_deg), varied good rigs, one kind pe
 - far:       every camera 3.5-4.5 m away.
 - few:       2 frames, collect as the seed's fast debug run would.
 
+The run checks (extcal_graph/checks.py: the object moved, a tag off the map, ...) run after
+the gates as in the command; a camera they fail is not passed.
+
 A camera counts as *good* when its true error is within half the requirement on every world
 axis; a false reject is a good camera that fails. The table also lists the cameras within the
 requirement, which gate failed them, and the sigmas' honesty (RMS of true error / own sigma per
@@ -32,6 +35,7 @@ import numpy as np
 
 from extcal_graph.bench.harness import calibrate_and_compare
 from extcal_graph.camera import zed2i_1080p
+from extcal_graph.checks import run_checks
 from extcal_graph.markers import MarkerFace, MarkerMap, box_marker_map, tag_viewing_cos
 from extcal_graph.pipeline import PipelineConfig
 from extcal_graph.sim.observations import ObservationNoise, simulate_observations
@@ -113,7 +117,8 @@ def run_rig(kind: str, seed: int, cfg: PipelineConfig, box: MarkerMap) -> list[d
     rig, marker_map, frames = make_rig(kind, seed, box)
     obs = simulate_observations(marker_map, rig, frames, NOISE, seed)
     truth = {c.name: c.world_from_cam for c in rig.cameras}
-    _, _, cams = calibrate_and_compare(obs, marker_map, truth, cfg)
+    result, gates, cams = calibrate_and_compare(obs, marker_map, truth, cfg)
+    run_checks(obs, marker_map, result, gates)  # as the command: a check may fail a gate
     g = cfg.gates
     rows = []
     for cmp in cams:
@@ -147,7 +152,9 @@ def _gate_of(reason: str) -> str:
     for key, name in (("two poses fit", "ambiguity"), ("corners alone", "one plane, corners"),
                       ("3-sigma", "requirement"), ("residuals", "residual ratio"),
                       ("the camera's other tags", "tag ratio"),
-                      ("depth_scale", "depth scale"), ("depth_rmse", "depth RMSE")):  # fmt: skip
+                      ("depth_scale", "depth scale"), ("depth_rmse", "depth RMSE"),
+                      ("with it left out", "tag off map"), ("moved at about", "object moved"),
+                      ("moves between frames", "target moving")):  # fmt: skip
         if key in reason:
             return name
     return reason[:40]

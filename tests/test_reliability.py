@@ -291,3 +291,84 @@ def test_good_rigs_of_varied_geometry_pass():
     assert all(r["passed"] for r in rows), [(r["kind"], r["reasons"]) for r in rows]
     s = fr.summarise(rows)["all"]
     assert s["good_cameras"] == 12 and s["false_rejects"] == 0
+
+
+# ----------------------------------------------------------------------------- run checks
+
+
+def _faulty_run(fault: str, seed: int):
+    """(checks, comparisons by camera) of one false_accept.py rig; the gates as they stood
+    before the run checks are in `before` (camera -> passed)."""
+    from extcal_graph.bench.harness import calibrate_and_compare
+    from extcal_graph.checks import run_checks
+
+    case = FA.make_case(fault, seed, MAP)
+    obs = FA.observations_fast(case, 10)
+    truth = {c.name: c.world_from_cam for c in case.rig.cameras}
+    result, gates, cams = calibrate_and_compare(obs, MAP, truth, FA.pipeline_config())
+    before = {c.name: c.gate.passed for c in cams}
+    checks = run_checks(obs, MAP, result, gates)
+    return case, checks, {c.name: c for c in cams}, before
+
+
+def _beyond_issue15(cmp) -> bool:
+    et = np.abs(cmp.errors.trans_err_axes_mm)
+    return bool(np.any(et > np.maximum(FA.ISSUE15_MIN_MM, 3 * cmp.camera.marginal.sigma_trans_mm)))
+
+
+def test_a_tag_moved_on_the_box_is_named_and_fails_the_cameras_that_see_it():
+    """moved_tag seed 4: tag 24 5 mm off; cam0's gates pass it 8 mm off (its own level and pose
+    absorb the tag); left out, tag 24 sits pixels from where cam0's other tags put it."""
+    case, checks, cams, before = _faulty_run("moved_tag", 4)
+    assert case.detail.startswith("tag 24 moved")
+    assert before["cam0"] and _beyond_issue15(cams["cam0"])  # the gates alone miss it
+    off = [c for c in checks if c.kind == "tag_off_map"]
+    assert [c.values["tag"] for c in off] == [24], [c.message for c in checks]
+    assert set(off[0].cameras) == case.faulty and off[0].values["ratio"] > 6
+    assert "tag 24 does not sit where the marker map says" in off[0].message
+    assert not cams["cam0"].gate.passed
+    assert any("tag 24 does not sit" in r for r in cams["cam0"].gate.failed)
+
+
+def test_a_camera_that_sees_the_moved_tag_with_one_other_fails_on_its_level():
+    """moved_tag seed 115: tag 26 5 mm off, seen by cam2 and cam3 with one other tag each (no
+    tag can be left out); cam3's gates pass it 7.7 mm off, its residuals ~11x the rig's."""
+    case, checks, cams, before = _faulty_run("moved_tag", 115)
+    assert case.detail.startswith("tag 26 moved") and case.faulty == {"cam2", "cam3"}
+    assert before["cam3"] and _beyond_issue15(cams["cam3"])
+    assert not [c for c in checks if c.kind == "tag_off_map"]
+    level = {n: c for c in checks if c.kind == "level_above_rig" for n in c.cameras}
+    assert set(level) == {"cam2", "cam3"} and level["cam3"].values["ratio"] > 8
+    assert "it sees 23, 26" in level["cam3"].message
+    assert not cams["cam3"].gate.passed and cams["cam0"].gate.passed and cams["cam1"].gate.passed
+
+
+def test_no_tag_is_called_off_the_map_on_a_correct_box():
+    for seed in (4, 5, 115):
+        _, checks, cams, before = _faulty_run("none", seed)
+        assert not [c.message for c in checks if c.fails_gate]
+        assert all(c.gate.passed for c in cams.values()) and all(before.values())
+
+
+def test_an_object_moved_fails_the_camera_whose_own_step_hides_in_its_scatter():
+    """moved_object seed 60: cam3 sees two tags, one grazing; its frame scatter (2.6 mm) hides
+    the 9 mm step, its gates pass it 13 mm off; the other cameras see the step at frame 5."""
+    _, checks, cams, before = _faulty_run("moved_object", 60)
+    assert before["cam3"] and _beyond_issue15(cams["cam3"])
+    moved = {n: c for c in checks if c.kind == "object_moved" for n in c.cameras}
+    assert set(moved) == {"cam0", "cam1", "cam2", "cam3"}
+    assert moved["cam3"].frame == 5 and "see the step" in moved["cam3"].message
+    assert not any(c.gate.passed for c in cams.values())
+
+
+@pytest.mark.parametrize("seed", [13, 113])
+def test_a_far_camera_with_a_grazing_tag_is_not_refused_by_the_residual_guards(seed):
+    """false_reject.py far rigs 13 and 113: cam0 sees the top tag at 84 deg, 1.5 mm off the
+    truth; its corners, ends of nearly parallel edges, were once read as 3x the other tags'
+    errors (tag ratio 3.04-3.08x, residual ratio 3.28x): the edges, the graph's own model, are
+    not."""
+    fr = _load("false_reject")
+    rows = fr.run_rig("far", seed, PipelineConfig(), MAP)
+    cam0 = next(r for r in rows if r["camera"] == "cam0")
+    assert cam0["good"] and cam0["n_tags"] == 3
+    assert not [r for r in cam0["reasons"] if "3-sigma" not in r], cam0["reasons"]
