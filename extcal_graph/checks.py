@@ -124,8 +124,11 @@ def run_checks(
     gates: dict[str, GateResult],
     moving_target: bool = False,
     use_depth: bool = True,
+    map_refined: bool = False,
 ) -> list[RunCheck]:
-    """Every check; failing ones are added to `gates` (in place); each is logged."""
+    """Every check; failing ones are added to `gates` (in place); each is logged.
+    map_refined (graph.refine_tag_poses): the solve moved the tags, so `tag_off_map`, which
+    judges them against `marker_map`, does not run."""
     obs = {o.name: o for o in observations}
     checks: list[RunCheck] = []
     if not moving_target:
@@ -138,7 +141,8 @@ def run_checks(
             if c is not None:
                 checks.append(c)
         checks += _object_moved_for_all(checks, observations, result)
-        checks += _tags_off_map(observations, result, corners_by_id)
+        if not map_refined:
+            checks += _tags_off_map(observations, result, corners_by_id)
         checks += _levels_above_rig(result, {n for c in checks if c.fails_gate for n in c.cameras})
         checks += _identical_cameras(observations, result)
     if use_depth:

@@ -261,7 +261,8 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
            else observations_fast(case, frames, sigma))  # fmt: skip
     truth = {c.name: c.world_from_cam for c in case.rig.cameras}
     result, gates, cams = calibrate_and_compare(obs, nominal, truth, cfg)
-    checks = run_checks(obs, nominal, result, gates)  # may fail a gate in place
+    checks = run_checks(obs, nominal, result, gates,  # may fail a gate in place
+                        map_refined=cfg.calibration.graph.refine_tag_poses)  # fmt: skip
     named = {n for c in checks for n in c.cameras}
     g = cfg.gates
     rows = []

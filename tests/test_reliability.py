@@ -372,3 +372,20 @@ def test_a_far_camera_with_a_grazing_tag_is_not_refused_by_the_residual_guards(s
     cam0 = next(r for r in rows if r["camera"] == "cam0")
     assert cam0["good"] and cam0["n_tags"] == 3
     assert not [r for r in cam0["reasons"] if "3-sigma" not in r], cam0["reasons"]
+
+
+def test_with_the_tags_refined_the_moved_tag_is_absorbed_and_not_judged_against_the_map():
+    """The fix the tag_off_map message offers: graph.refine_tag_poses (3 mm prior) on seed 4's
+    moved tag puts every camera within 1.5 mm; the check, which judges tags against the nominal
+    map, does not run then (run_checks map_refined, the command passes the setting)."""
+    from extcal_graph.bench.harness import calibrate_and_compare
+    from extcal_graph.checks import run_checks
+
+    case = FA.make_case("moved_tag", 4, MAP)
+    obs = FA.observations_fast(case, 10)
+    truth = {c.name: c.world_from_cam for c in case.rig.cameras}
+    result, gates, cams = calibrate_and_compare(obs, MAP, truth, FA.pipeline_config(None, 3.0))
+    assert all(np.abs(c.errors.trans_err_axes_mm).max() < 2.0 for c in cams)
+    checks = run_checks(obs, MAP, result, gates, map_refined=True)
+    assert not [c.message for c in checks if c.fails_gate]
+    assert all(c.gate.passed for c in cams)
