@@ -33,6 +33,8 @@ class GateConfig:
     min_corners: int = 4  # distinct map corners seen: 4 determine a pose
     max_depth_rmse_m: float = 0.05  # depth residual RMSE in the graph (skipped without depth)
     max_depth_scale_dev: float = 0.015  # |depth_scale - 1|: depth and image disagree on distance
+    max_intrinsics_sigmas: float = 5.0  # the data's intrinsics vs the stated ones (4 dof, sigma)
+    max_focal_sigmas: float = 3.0  # the data's focal scale vs the stated one (1 dof, sigma)
     flip_min_chi2: float = 25.0  # the flipped planar pose must cost this much more (sigma^2)
     flip_min_angle_deg: float = 30.0  # closer planar solutions (head-on tag): not resolvable
     flip_min_rmse_px: float = 1.0  # by the corners alone: flip RMS >= this and >= 3x the RMSE
@@ -264,12 +266,40 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
             f"{cfg.max_depth_scale_dev}): check the intrinsics (focal length, resolution) and the "
             "depth units"
         )
+    _intrinsics_gate(cam, cfg, reasons, evidence)
     if reasons and verdict.startswith("passes"):
         verdict = "fails: " + reasons[0]
     elif reasons and not verdict:
         verdict = "fails: " + reasons[0]
     margin = None if margin is None or not np.isfinite(margin) else float(margin)
     return GateResult(not reasons, reasons, gates_not_run(cam), margin, verdict, evidence)
+
+
+def _intrinsics_gate(cam: CameraResult, cfg: GateConfig, reasons: list, evidence: list) -> None:
+    """The data's own intrinsics against the stated ones (graph/intrinsics.py): the focal scale
+    alone (1 dof, the error depth cannot show) and all four terms (4 dof)."""
+    info = cam.intrinsics
+    if info is None or info.disagreement_sigmas is None:
+        return
+    m, z = info.disagreement_sigmas, info.focal_sigmas
+    f = 100 * info.focal_disagreement_rel
+    line = (
+        f"intrinsics ({info.treatment}): the data give {info.describe_disagreement()} against "
+        f"the calibration: focal {z:+.1f} sigma, all four terms {m:.1f} sigma"
+    )
+    evidence.append(line)
+    fix = "recalibrate the intrinsics or state a larger intrinsics_sigma"
+    if z is None or not np.isfinite(z) or _over(abs(z), cfg.max_focal_sigmas):
+        reasons.append(
+            f"{cam.name}'s focal length disagrees with its calibration by {f:+.2f} % ({z:+.1f} "
+            f"sigma, max_focal_sigmas {cfg.max_focal_sigmas:g}): {fix}"
+        )
+    elif not np.isfinite(m) or _over(m, cfg.max_intrinsics_sigmas):
+        reasons.append(
+            f"{cam.name}'s intrinsics disagree with its calibration by {m:.1f} sigma "
+            f"({info.describe_disagreement()}; max_intrinsics_sigmas "
+            f"{cfg.max_intrinsics_sigmas:g}): {fix}"
+        )
 
 
 def gates_not_run(cam: CameraResult) -> list[str]:
@@ -280,6 +310,11 @@ def gates_not_run(cam: CameraResult) -> list[str]:
         out += [f"max_sigma_rot_deg: {why}", f"max_sigma_trans_mm: {why}"]
     if cam.reprojection_rmse_px is None:
         out.append("max_reprojection_rmse_px: the camera was not solved")
+    if cam.world_from_cam is not None and (
+        cam.intrinsics is None or cam.intrinsics.disagreement_sigmas is None
+    ):
+        out.append("max_intrinsics_sigmas: no free intrinsics fit (a moving target, refined tag "
+                   "poses, or the fit failed)")  # fmt: skip
     if cam.depth_rmse_m is None or cam.depth_scale is None:
         solved = cam.world_from_cam is not None
         why = cam.depth_status or (

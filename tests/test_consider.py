@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
+from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
 from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.marginals import world_axis_sigmas
@@ -52,12 +53,15 @@ def _run(seed: int, perturb: bool, cfg=CalibrationConfig(), n_cams: int = 4):
     return rig, calibrate_observations(obs, MAP, cfg)
 
 
+CONSIDERED = CalibrationConfig(graph=GraphConfig(refine_intrinsics="off"))
+
+
 def test_intrinsics_errors_of_the_stated_size_are_covered():
     """>= 60 cameras with intrinsics drawn from the stated sigma: 3-sigma coverage of the world
     axes >= 97 % with the consider part; without it (the covariance before) far below."""
     z_with, z_without = [], []
     for seed in range(15):
-        rig, res = _run(seed, perturb=True)
+        rig, res = _run(seed, perturb=True, cfg=CONSIDERED)
         for c in res.cameras:
             assert c.consider is not None and c.consider.intrinsics_treatment == "considered"
             rot, trans = _world_errors(c, rig.camera(c.name).world_from_cam)
@@ -83,7 +87,7 @@ def test_focal_one_percent_with_depth_is_inside_its_sigma():
     i = obs[0].intrinsics
     sig = IntrinsicsSigma(0.005 * i.fx, 0.005 * i.fy, 2.0, 2.0, "test")
     _with_intrinsics(obs, 0, 0.01 * i.fx, 0.01 * i.fy, sigma=sig)
-    res = calibrate_observations(obs, MAP, CalibrationConfig())
+    res = calibrate_observations(obs, MAP, CONSIDERED)
     cam = res.cameras[0]
     assert cam.n_depth_samples > 0 and cam.depth_scale is not None
     _, trans = _world_errors(cam, rig.camera(cam.name).world_from_cam)
@@ -94,6 +98,30 @@ def test_focal_one_percent_with_depth_is_inside_its_sigma():
     assert np.linalg.norm(trans) > 10.0  # the error is real
     assert before > 15.0
     assert after < 3.0
+
+
+def test_intrinsics_errors_of_the_stated_size_are_covered_when_refined():
+    """The same cameras with graph.refine_intrinsics=auto (the default): the cameras whose data
+    give fx at least as well as the stated sigma are refined (their calibration a variable of
+    the graph), the others considered; 3-sigma coverage of the world axes >= 97 % still, and
+    the refined focal lengths within 3 posterior sigmas of the truth for >= 97 %."""
+    z, zf, treatments = [], [], []
+    for seed in range(15):
+        rig, res = _run(seed, perturb=True)
+        for c in res.cameras:
+            treatments.append(c.intrinsics.treatment)
+            rot, trans = _world_errors(c, rig.camera(c.name).world_from_cam)
+            z.append(np.r_[rot / c.marginal.sigma_rot_deg, trans / c.marginal.sigma_trans_mm])
+            if c.intrinsics.treatment == "refined":
+                true_fx = rig.camera(c.name).intrinsics.fx
+                sigma_fx = c.intrinsics.posterior_sigma_px[0]
+                zf.append((c.intrinsics.posterior.fx - true_fx) / sigma_fx)
+    z = np.abs(np.array(z))
+    n_refined = treatments.count("refined")
+    print(f"{n_refined} of {len(treatments)} refined; 3-sigma coverage {np.mean(z <= 3):.3f}")
+    assert n_refined >= 10 and set(treatments) <= {"refined", "considered"}
+    assert float(np.mean(z <= 3.0)) >= 0.97
+    assert float(np.mean(np.abs(zf) <= 3.0)) >= 0.97
 
 
 @pytest.mark.parametrize("which", ["fx", "cx"])
@@ -184,7 +212,8 @@ def test_fixed_treatment_and_unstated_sigma_add_nothing():
     assert other.consider.intrinsics_treatment == "fixed"
     assert other.consider.intrinsics_sigma.origin == "none"
     # a global override reaches every camera
-    over = CalibrationConfig(consider=ConsiderConfig(sigma_f_rel=0.002, sigma_c_px=1.0))
+    override = ConsiderConfig(sigma_f_rel=0.002, sigma_c_px=1.0)
+    over = CalibrationConfig(graph=GraphConfig(refine_intrinsics="off"), consider=override)
     res = calibrate_observations(obs, MAP, over)
     s = res.cameras[1].consider.intrinsics_sigma
     assert s.origin == "config" and s.cx_px == 1.0

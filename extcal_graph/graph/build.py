@@ -22,6 +22,7 @@ import numpy as np
 from extcal_graph.camera import PinholeIntrinsics
 from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pinhole_pixels, transform_points
+from extcal_graph.graph import intrinsics as intrinsics_graph
 from extcal_graph.graph import keys
 from extcal_graph.graph.edges import EdgeMeasurements, LocalEdges, camera_edges, make_edge_factor
 from extcal_graph.graph.factors import (
@@ -48,8 +49,10 @@ class GraphConfig:
     tag_prior_sigma_mm: float = 1.0
     tag_prior_sigma_deg: float = 0.2
     corner_loss: str = "cauchy"  # robust loss of the reprojection factors: cauchy | huber
+    refine_intrinsics: str = "auto"  # auto | off | on: fx, fy, cx, cy as variables (static)
 
     def __post_init__(self) -> None:
+        intrinsics_graph.check_refine_mode(self.refine_intrinsics)
         if self.corner_loss not in ("cauchy", "huber"):
             raise ConfigError(
                 None,
@@ -123,6 +126,9 @@ class GraphRows:
     depth: list[DepthBlock] = field(default_factory=list)
     factors: list[gtsam.NonlinearFactor] = field(default_factory=list)  # built elsewhere:
     #   target.motion's views at their exposure (graph/motion.py)
+    intrinsics_prior: dict[int, np.ndarray] = field(default_factory=dict)  # camera -> (4,)
+    #   fx, fy, cx, cy prior sigmas (px): its calibration a variable (graph/intrinsics.py);
+    #   static-object (WORLD) rows only
 
 
 def build_graph(
@@ -137,10 +143,22 @@ def build_graph(
         graph.add(gtsam.PriorFactorPose3(key, pose3(pose), noise))
     for key, pose in rows.target_from_world.items():
         values.insert(key, pose3(pose))
+    refined = rows.intrinsics_prior
+    for ci, sigma in refined.items():
+        cal = intrinsics_graph.calibration(rows.intrinsics[ci])
+        values.insert(keys.intrinsics(ci), cal)
+        prior = intrinsics_graph.prior_noise(sigma)
+        graph.add(gtsam.PriorFactorCal3_S2(keys.intrinsics(ci), cal, prior))
     for b in rows.edges:
         K = rows.intrinsics[b.cam].K
         o_key = None if b.target_key == WORLD else b.target_key
         x_key = keys.world_from_cam(b.cam)
+        if b.cam in refined:
+            _static_only(b.target_key, b.cam)
+            k_key = keys.intrinsics(b.cam)
+            graph.add(intrinsics_graph.make_edge_factor_k(
+                b.edges, b.sigma_px, b.robust_k, x_key, k_key, b.loss))  # fmt: skip
+            continue
         graph.add(make_edge_factor(K, b.edges, b.sigma_px, b.robust_k, x_key, o_key, b.loss))
     for key, p in rows.points.items():
         values.insert(key, gtsam.Point3(*p))
@@ -150,7 +168,11 @@ def build_graph(
     for ci, o_key, p_key, uv, noise in zip(r.cam, r.target_key, r.point_key, r.uv_px, r.noise,
                                            strict=True):  # fmt: skip
         x_key = keys.world_from_cam(ci)
-        if o_key == WORLD:
+        if ci in refined:
+            _static_only(o_key, ci)
+            graph.add(gtsam.GeneralSFMFactor2Cal3_S2(
+                np.asarray(uv, dtype=float), noise, x_key, p_key, keys.intrinsics(ci)))  # fmt: skip
+        elif o_key == WORLD:
             graph.add(make_projection_factor(uv, noise, x_key, p_key, cal[ci]))
         else:  # the camera in the target's frame: target_from_world * world_from_cam
             graph.add(
@@ -165,12 +187,25 @@ def build_graph(
     for d in rows.depth:
         o_key = None if d.target_key == WORLD else d.target_key
         x_key, s_key = keys.world_from_cam(d.cam), keys.depth_scale(d.cam)
+        if d.cam in refined:
+            _static_only(d.target_key, d.cam)
+            graph.add(intrinsics_graph.make_depth_factor_k(
+                x_key, s_key, keys.intrinsics(d.cam), d.samples, d.sigma_m, d.robust_k,
+                rows.intrinsics[d.cam].K))  # fmt: skip
+            continue
         graph.add(make_depth_factor(x_key, s_key, d.samples, d.sigma_m, d.robust_k, o_key))
     for f in rows.factors:
         graph.add(f)
     for add in extra_factors:
         add(graph, values)
     return graph, values
+
+
+def _static_only(target_key: int, cam: int) -> None:
+    if target_key != WORLD:
+        raise ValueError(
+            f"camera {cam}: refined intrinsics are built for the static object's rows only"
+        )
 
 
 def _calibration(intr: PinholeIntrinsics) -> gtsam.Cal3_S2:
@@ -253,12 +288,14 @@ def object_graph(
     extra_factors: Sequence[FactorAdder] = (),
     edges: EdgeMeasurements | None = None,
     edge_robust_k: np.ndarray | None = None,
+    intrinsics_prior: dict[int, np.ndarray] | None = None,
 ) -> GraphProblem:
     """The static object's graph: all cameras in `initial_world_from_cam` with their corner and
     depth measurements (the object is the world: 2-key factors). With `edges` (graph/edges.py),
     the corners of fully seen tags enter as edge line parameters, the others as corners."""
     cams = sorted(initial_world_from_cam)
     rows = GraphRows(intrinsics, {ci: initial_world_from_cam[ci] for ci in cams})
+    rows.intrinsics_prior = {ci: s for ci, s in (intrinsics_prior or {}).items() if ci in cams}
     in_graph = np.isin(corners.cam, cams)
     n_edge_rows = 0
     if edges is not None and len(edges):

@@ -9,6 +9,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 
 from extcal_graph.depth_samples import DepthSamplingConfig, median_depth_5x5
@@ -24,6 +25,7 @@ from extcal_graph.graph.build import (
 from extcal_graph.graph.consider import (
     ConsiderConfig,
     at_solution,
+    camera_intrinsics_sigma,
     consider_marginals,
     map_sigma,
 )
@@ -38,6 +40,7 @@ from extcal_graph.graph.edges import (
 from extcal_graph.graph.factors import FactorAdder
 from extcal_graph.graph.frame_select import keep_best_frames
 from extcal_graph.graph.initialise import CameraInit, InitConfig, initialise_camera
+from extcal_graph.graph.intrinsics import plan_intrinsics, set_posterior, solve_lm
 from extcal_graph.graph.marginals import CameraMarginal, camera_marginals
 from extcal_graph.graph.measurements import collect_corners, collect_depth
 from extcal_graph.graph.noise import (
@@ -260,6 +263,21 @@ def calibrate_observations(
     _, values, report = solve_passes(build, after_solve, 2 if solvable else 0, cfg.solver, timings)
 
     t0 = time.perf_counter()
+    intr_info: dict = {}
+    if problem is not None and world_from_cam:
+        # graph.refine_intrinsics (graph/intrinsics.py): the check's free fits, then the
+        # refined cameras' calibration as variables of the one graph, re-solved from here
+        intr_info, problem, values = _intrinsics_hook(
+            cams, intrinsics, problem, values, world_from_cam, scale, corners, depth, edges,
+            (hk_c, hk_d, hk_e), extra_factors, cfg,
+        )  # fmt: skip
+        world_from_cam = {
+            ci: values.atPose3(keys.world_from_cam(ci)).matrix() for ci in problem.cam_indices
+        }
+        scale = {ci: values.atDouble(keys.depth_scale(ci)) for ci in problem.cam_indices
+                 if values.exists(keys.depth_scale(ci))}  # fmt: skip
+    timings["intrinsics"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     marginals: dict[int, CameraMarginal] = {}
     if problem is not None:
         marginals, marg_fail = camera_marginals(problem.graph, values, problem.cam_indices)
@@ -268,19 +286,20 @@ def calibrate_observations(
     t0 = time.perf_counter()
     consider: dict = {}
     if problem is not None and marginals:
+        refined = {ci: i.stated_sigma_px for ci, i in intr_info.items() if i.treatment == "refined"}
 
         def measurement_factors(who, intr, c, d, poses=world_from_cam, hk=(hk_c, hk_d, hk_e)):
             # with the floor factors: the floor constrains what an intrinsics error does
             sub = object_graph(intr, {ci: poses[ci] for ci in who}, c, d, hk[0], hk[1], cfg.graph,
                                extra_factors=extra_factors, edges=edges,
-                               edge_robust_k=hk[2])  # fmt: skip
+                               edge_robust_k=hk[2], intrinsics_prior=refined)  # fmt: skip
             return sub.graph, at_solution(sub.initial, values)
 
         # refined tags carry their own prior: no map consider on top
         tags = None if cfg.graph.refine_tag_poses else map_sigma(marker_map, cfg.consider)
         marginals, consider = consider_marginals(
             values, marginals, intrinsics, [c.intrinsics_sigma for c in cams],
-            corners, depth, tags, cfg.consider, measurement_factors,
+            corners, depth, tags, cfg.consider, measurement_factors, refined=set(refined),
         )  # fmt: skip
     timings["consider"] = time.perf_counter() - t0
 
@@ -318,6 +337,7 @@ def calibrate_observations(
                 failure=failures.get(ci, ""),
                 init_world_from_cam=init_T,
                 consider=consider.get(ci),
+                intrinsics=intr_info.get(ci),
                 depth_status=depth_status(cam, cfg.graph.use_depth, int((depth.cam == ci).sum())),
                 expected_rmse_px=(
                     _expected_rmse_px(corners, sel, sigma_b_c, sig_e_c)
@@ -360,6 +380,44 @@ def calibrate_observations(
         "cameras": len(problem.cam_indices) if problem else 0,
     }
     return CalibrationResult(results, report, noise, timings, size)
+
+
+def _intrinsics_hook(cams, intrinsics, problem, values, world_from_cam, scale, corners, depth,
+                     edges, hk, extra_factors, cfg: CalibrationConfig):  # fmt: skip
+    """(per camera IntrinsicsInfo, the problem and values to go on with): the free fits of the
+    check, and when a camera is refined the one graph rebuilt with its calibration a variable
+    and re-solved from the solution (graph/intrinsics.py)."""
+    cam_ids = problem.cam_indices
+    sigmas = {ci: camera_intrinsics_sigma(intrinsics[ci], cams[ci].intrinsics_sigma, cfg.consider)
+              for ci in cam_ids}  # fmt: skip
+
+    def rows(who, prior, extra=()):
+        return object_graph(intrinsics, {ci: world_from_cam[ci] for ci in who}, corners, depth,
+                            hk[0], hk[1], cfg.graph, initial_scale=scale, extra_factors=extra,
+                            edges=edges, edge_robust_k=hk[2], intrinsics_prior=prior)  # fmt: skip
+
+    def graph_of(who, prior):
+        sub = rows(who, prior)
+        return sub.graph, at_solution(sub.initial, values)
+
+    static_rows = not cfg.graph.refine_tag_poses
+    info = plan_intrinsics(cam_ids, intrinsics, sigmas, cfg.graph.refine_intrinsics,
+                           cfg.consider.intrinsics == "considered",
+                           graph_of if static_rows else None)  # fmt: skip
+    prior = {ci: i.stated_sigma_px for ci, i in info.items() if i.treatment == "refined"}
+    if not prior:
+        return info, problem, values
+    refined = rows(cam_ids, prior, extra_factors)
+    start = at_solution(refined.initial, values)
+    solved = solve_lm(refined.graph, start)
+    try:
+        marg = gtsam.Marginals(refined.graph, solved)
+        for ci in prior:
+            k = keys.intrinsics(ci)
+            set_posterior(info[ci], solved.atCal3_S2(k), marg.marginalCovariance(k))
+    except RuntimeError as exc:
+        log.warning("refined intrinsics: marginals failed (%s)", str(exc).splitlines()[0])
+    return info, refined, solved
 
 
 def _tag_rmse_px(corners, sel: np.ndarray, res_px: np.ndarray) -> dict[int, float]:

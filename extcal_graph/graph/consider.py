@@ -322,16 +322,18 @@ def consider_marginals(
     cfg: ConsiderConfig,
     rebuild: Rebuild,
     coupled: bool = False,
+    refined: set[int] = frozenset(),
 ) -> tuple[dict[int, CameraMarginal], dict[int, ConsiderInfo]]:
     """The marginals with the consider parts added, and per camera what was added.
     `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras.
     coupled: the cameras share variables (a moving target): every parameter re-solves all of
-    them (static object: its own camera only)."""
+    them (static object: its own camera only). refined: cameras whose intrinsics are graph
+    variables (graph/intrinsics.py): their covariance holds them already."""
     cams = set(marginals)
     sig = {ci: camera_intrinsics_sigma(intrinsics[ci], stated[ci], cfg) for ci in cams}
     params: list[ConsiderParameter] = []
     if cfg.intrinsics == "considered":
-        for ci in sorted(cams):
+        for ci in sorted(cams - set(refined)):
 
             def cam_factors(intr, ci=ci):
                 changed = list(intrinsics)
@@ -352,7 +354,9 @@ def consider_marginals(
         r, t = world_axis_sigmas(T, cov)
         out[ci] = CameraMarginal(cov, r, t)
         info[ci] = ConsiderInfo(
-            intrinsics_treatment=cfg.intrinsics if not sig[ci].is_zero else "fixed",
+            intrinsics_treatment=(
+                "refined" if ci in refined else cfg.intrinsics if not sig[ci].is_zero else "fixed"
+            ),
             intrinsics_sigma=sig[ci],
             map_treatment="considered" if use_map else "fixed",
             map_sigma=map_sigma,

@@ -8,6 +8,7 @@ graph.refine_tag_poses) one for the whole recording (epoch 0).
 - target_from_world(target, epoch): Pose3 of a target at an epoch
 - depth_scale(i): double, camera i's depth scale
 - time_offset_ms(i): double, camera i's clock offset in ms (target.motion, graph/motion.py)
+- intrinsics(i): Cal3_S2 of camera i (graph.refine_intrinsics, graph/intrinsics.py)
 - FLOOR: OrientedPlane3, the floor in the world frame (moving target, ground.auto_align)
 - map_point(j), tag_corner_point(tag, corner), chessboard_point(id): Point3 held by tight
   priors (in the target's frame), so the fast projection factors can be used
@@ -28,6 +29,7 @@ _L = gtsam.symbol_shorthand.L
 _P = gtsam.symbol_shorthand.P
 _Q = gtsam.symbol_shorthand.Q
 _D = gtsam.symbol_shorthand.D
+_K = gtsam.symbol_shorthand.K
 
 FLOOR = _F(0)
 
@@ -52,6 +54,11 @@ def depth_scale(cam: int) -> int:
 def time_offset_ms(cam: int) -> int:
     """Camera i's clock offset (ms): its exposures are at recorded time + offset."""
     return _D(cam)
+
+
+def intrinsics(cam: int) -> int:
+    """Camera i's calibration (fx, fy, cx, cy) when it is refined."""
+    return _K(cam)
 
 
 def map_point(index: int) -> int:

@@ -11,6 +11,7 @@ import numpy as np
 
 from extcal_graph.graph.ambiguity import PoseAmbiguity
 from extcal_graph.graph.consider import ConsiderInfo
+from extcal_graph.graph.intrinsics import IntrinsicsInfo
 from extcal_graph.graph.marginals import CameraMarginal
 from extcal_graph.graph.solve import SolveReport
 from extcal_graph.observations import CameraObservations
@@ -48,6 +49,7 @@ class CameraResult:
     failure: str = ""  # why the camera could not be solved / determined
     init_world_from_cam: np.ndarray | None = None
     consider: ConsiderInfo | None = None  # the intrinsics' and map's part of `marginal`
+    intrinsics: IntrinsicsInfo | None = None  # treatment, posterior, the data's check
     depth_status: str = ""  # why the depth was not used ("" : it was)
     # the reprojection RMSE the camera's own noise model expects (gates: max_residual_ratio)
     expected_rmse_px: float | None = None
@@ -93,6 +95,7 @@ def camera_result(
     failure: str = "",
     init_world_from_cam: np.ndarray | None = None,
     consider: ConsiderInfo | None = None,
+    intrinsics: IntrinsicsInfo | None = None,
     depth_status: str = "",
     expected_rmse_px: float | None = None,
     tag_rmse_px: dict[int, float] | None = None,
@@ -132,6 +135,7 @@ def camera_result(
         failure=failure,
         init_world_from_cam=init_world_from_cam,
         consider=consider,
+        intrinsics=intrinsics,
         depth_status=depth_status,
         expected_rmse_px=expected_rmse_px,
         tag_rmse_px=tag_rmse_px,

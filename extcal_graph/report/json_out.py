@@ -205,8 +205,10 @@ def error_budget_json(cam: CameraResult) -> dict:
     results sharing these intrinsics and map should be compared with, docs/compare.md)."""
     info = cam.consider
     if info is None:
-        return {"intrinsics": {"treatment": "fixed", "sigma_px": None},
-                "map": {"treatment": "fixed"}, "covariance_without_consider": None}  # fmt: skip
+        out = {"intrinsics": {"treatment": "fixed", "sigma_px": None},
+               "map": {"treatment": "fixed"}, "covariance_without_consider": None}  # fmt: skip
+        out["intrinsics"].update(intrinsics_check_json(cam))
+        return out
     T = cam.world_from_cam
     out: dict = {
         "intrinsics": {
@@ -215,6 +217,7 @@ def error_budget_json(cam: CameraResult) -> dict:
         },
         "map": {"treatment": info.map_treatment},
     }
+    out["intrinsics"].update(intrinsics_check_json(cam))
     if info.map_sigma is not None:
         out["map"].update(
             tag_sigma_mm=info.map_sigma.tag_sigma_mm,
@@ -231,6 +234,33 @@ def error_budget_json(cam: CameraResult) -> dict:
             r, t = world_axis_sigmas(T, part)
             out[label]["sigma_rot_deg_part"] = _num(r)
             out[label]["sigma_trans_mm_part"] = _num(t)
+    return out
+
+
+def _four(values) -> dict | None:
+    if values is None:
+        return None
+    return {k: float(v) for k, v in zip(("fx", "fy", "cx", "cy"), values, strict=True)}
+
+
+def intrinsics_check_json(cam: CameraResult) -> dict:
+    """graph/intrinsics.py: the refined posterior and its sigma (refined cameras), the data's own
+    free fit and how many sigmas it is from the stated intrinsics (the gates' check)."""
+    intr = cam.intrinsics
+    if intr is None:
+        return {}
+    out: dict = {"treatment": intr.treatment, "why": intr.why}
+    if intr.posterior is not None:
+        p = intr.posterior
+        out["posterior"] = _four((p.fx, p.fy, p.cx, p.cy))
+        out["posterior_sigma_px"] = _four(intr.posterior_sigma_px)
+    if intr.data is not None:
+        d = intr.data
+        out["data"] = _four((d.fx, d.fy, d.cx, d.cy))
+        out["data_sigma_px"] = _four(intr.data_sigma_px)
+        out["focal_disagreement_pct"] = 100 * float(intr.focal_disagreement_rel)
+        out["focal_sigmas"] = _num(intr.focal_sigmas)
+        out["disagreement_sigmas"] = _num(intr.disagreement_sigmas)
     return out
 
 

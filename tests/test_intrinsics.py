@@ -1,0 +1,153 @@
+"""Intrinsics in the graph (graph/intrinsics.py): the calibration-variable factors' Jacobians,
+the refined treatment against simulator truth, and the check that fails a camera whose data
+contradict its stated focal length."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+from numerical import numerical_jacobians
+
+from extcal_graph.camera import IntrinsicsSigma
+from extcal_graph.errors import ConfigError
+from extcal_graph.gates import GateConfig, evaluate_gates
+from extcal_graph.geometry import invert_pose, pose_error, project_points
+from extcal_graph.graph import keys
+from extcal_graph.graph.build import GraphConfig
+from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+from extcal_graph.graph.edges import camera_edges, collect_edges
+from extcal_graph.graph.factors import DepthPlaneSamples
+from extcal_graph.graph.initialise import InitConfig, initialise_camera
+from extcal_graph.graph.intrinsics import calibration, make_depth_factor_k, make_edge_factor_k
+from extcal_graph.graph.measurements import collect_corners
+from extcal_graph.markers import box_marker_map
+from extcal_graph.sim.observations import ObservationNoise, simulate_observations
+from extcal_graph.sim.rig import default_rig
+
+MAP = box_marker_map()
+
+
+def _values(T: np.ndarray, K: np.ndarray) -> gtsam.Values:
+    v = gtsam.Values()
+    # off the optimum, so the Jacobians are not taken at a zero residual
+    v.insert(keys.world_from_cam(0), gtsam.Pose3(T).retract(np.r_[1e-3, -2e-3, 1e-3, 3e-3, 0, 0]))
+    v.insert(keys.depth_scale(0), 1.004)
+    v.insert(keys.intrinsics(0), gtsam.Cal3_S2(K[0, 0] * 1.01, K[1, 1] * 0.99, 0.0,
+                                               K[0, 2] + 2.0, K[1, 2] - 1.0))  # fmt: skip
+    return v
+
+
+def _check(factor, values, dims):
+    analytic = [np.zeros((factor.dim(), d)) for _, d in dims]
+    factor.unwhitenedError(values)  # warm
+    lin = factor.linearize(values)
+    A = lin.jacobian()[0]
+    col = 0
+    for i, (_, d) in enumerate(dims):
+        analytic[i] = A[:, col : col + d]
+        col += d
+    for a, n in zip(analytic, numerical_jacobians(factor, values, dims), strict=True):
+        assert np.abs(a - n).max() < 1e-4 * max(1.0, np.abs(n).max())
+
+
+def test_edge_and_depth_factors_with_the_calibration_match_numerical_jacobians():
+    rig = default_rig(MAP, 1, 3)
+    cam = rig.cameras[0]
+    obs = simulate_observations(MAP, rig, 2, ObservationNoise(), 3)
+    cbi = MAP.corners_by_id()
+    init = initialise_camera(obs[0], cbi, InitConfig())
+    corners = collect_corners(obs, [init], cbi)
+    K = cam.intrinsics.K
+    pred = {(0, t): project_points(K, invert_pose(init.world_from_cam), c) for t, c in cbi.items()}
+    edges = collect_edges(corners, pred)
+    _, local = camera_edges(edges, corners, 0)
+    x, s, k = keys.world_from_cam(0), keys.depth_scale(0), keys.intrinsics(0)
+    values = _values(cam.world_from_cam, K)
+    # unit sigma and a huge robust threshold: the whitened Jacobian is the unwhitened one
+    edge = make_edge_factor_k(local, np.ones(len(local)), 1e9, x, k)
+    _check(edge, values, [(x, 6), (k, 5)])
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([100, 100], [1800, 1000], size=(50, 2))
+    rays = np.column_stack([uv, np.ones(50)]) @ np.linalg.inv(K).T
+    normals = np.array([[0.0, -1.0, 0.0], [0.3, -0.9, 0.1]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    ids = rng.integers(0, 2, 50)
+    samples = DepthPlaneSamples.from_arrays(rays, ids, normals[ids], np.full(50, 0.3),
+                                            np.full(50, 2.5))  # fmt: skip
+    depth = make_depth_factor_k(x, s, k, samples, np.ones(50), np.full(50, 1e9), K)
+    _check(depth, values, [(x, 6), (s, 1), (k, 5)])
+    # the calibration variable at the stated values reproduces the fixed-K depth rows
+    v0 = _values(cam.world_from_cam, K)
+    v0.update(k, calibration(cam.intrinsics))
+    from extcal_graph.graph.factors import make_depth_factor
+
+    fixed = make_depth_factor(x, s, samples, np.ones(50), np.full(50, 1e9))
+    assert np.allclose(depth.unwhitenedError(v0), fixed.unwhitenedError(v0), atol=1e-12)
+
+
+def _focal_rig(seed: int, factor: float, stated_rel: float, depth: bool = True):
+    """A 4-camera box rig (fast simulator); cam0 calibrated with fx, fy x factor; every camera
+    states a focal sigma of stated_rel and 1 px (0: exact intrinsics)."""
+    rig = default_rig(MAP, 4, seed)
+    obs = simulate_observations(MAP, rig, 10, ObservationNoise(), seed)
+    for o in obs:
+        i = o.intrinsics
+        if o.name == "cam0":
+            i = o.intrinsics = dataclasses.replace(i, fx=i.fx * factor, fy=i.fy * factor)
+            if not depth:
+                from extcal_graph.observations.data import DepthSamples
+
+                for f in o.frames:
+                    f.depth = DepthSamples.empty()
+        c = 1.0 if stated_rel else 0.0
+        o.intrinsics_sigma = IntrinsicsSigma(stated_rel * i.fx, stated_rel * i.fy, c, c, "t")
+    return rig, obs
+
+
+def _cfg(mode: str) -> CalibrationConfig:
+    return CalibrationConfig(graph=GraphConfig(refine_intrinsics=mode))
+
+
+def test_refined_intrinsics_recover_the_focal_length_and_cover_the_pose():
+    """cam0 states fx, fy 1 % too large with a 1 % sigma (a loose calibration): refined, the
+    graph's focal length is the true one within 3 posterior sigmas, the posterior sigma is
+    below the stated one, and the pose lies within 3 sigma of the truth (with the focal error
+    fixed it is ~20 mm off). Measured (seed 2): posterior fx -0.93 %, sigma 0.27 %."""
+    rig, obs = _focal_rig(2, 1.01, 0.01)
+    res = calibrate_observations(obs, MAP, _cfg("on"))
+    cam = res.cameras[0]
+    info = cam.intrinsics
+    assert info.treatment == "refined"
+    true_fx = rig.cameras[0].intrinsics.fx
+    assert abs(info.posterior.fx - true_fx) < 3 * info.posterior_sigma_px[0]
+    assert info.posterior_sigma_px[0] < 0.5 * info.stated_sigma_px[0]
+    _, trans = pose_error(cam.world_from_cam, rig.cameras[0].world_from_cam)
+    assert trans * 1e3 < 3 * np.linalg.norm(cam.marginal.sigma_trans_mm)
+    # off: the same camera considered, its pose pulled ~20 mm along the ray
+    off = calibrate_observations(obs, MAP, _cfg("off")).cameras[0]
+    assert off.intrinsics.treatment == "considered"
+    _, trans_off = pose_error(off.world_from_cam, rig.cameras[0].world_from_cam)
+    assert trans_off > 3 * trans
+
+
+@pytest.mark.parametrize("factor", [1.02, 0.95])
+def test_a_focal_error_the_data_contradict_fails_the_camera_naming_it(factor):
+    """Stated exact (sigma 0): fixed; the free fit finds the focal error and the gate fails
+    cam0 only, naming the focal length and the fix."""
+    _, obs = _focal_rig(1, factor, 0.0, depth=factor > 1)
+    res = calibrate_observations(obs, MAP, _cfg("auto"))
+    gates = {c.name: evaluate_gates(c, GateConfig()) for c in res.cameras}
+    assert res.cameras[0].intrinsics.treatment == "fixed"
+    f = res.cameras[0].intrinsics.focal_disagreement_rel
+    assert f == pytest.approx(1 / factor - 1, abs=0.006)  # the data: the true focal
+    reason = [r for r in gates["cam0"].failed if "focal length disagrees" in r]
+    assert reason and "recalibrate the intrinsics or state a larger intrinsics_sigma" in reason[0]
+    assert all(gates[n].passed for n in ("cam1", "cam2", "cam3")), gates
+
+
+def test_refine_intrinsics_mode_is_checked():
+    with pytest.raises(ConfigError, match="graph.refine_intrinsics"):
+        GraphConfig(refine_intrinsics="maybe")
