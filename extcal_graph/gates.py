@@ -194,6 +194,7 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
     if cam.marginal is not None:
         margin, verdict = _requirement(cam, cfg, reasons)
         evidence.append(f"covariance: {verdict}")
+    _intrinsics_gate(cam, cfg, reasons, evidence)
     amb = cam.ambiguity
     if amb is not None and amb.planar and amb.corners_sigma_trans_mm is not None:
         # evidence only: what the corners of the one plane give without depth
@@ -266,7 +267,6 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
             f"{cfg.max_depth_scale_dev}): check the intrinsics (focal length, resolution) and the "
             "depth units"
         )
-    _intrinsics_gate(cam, cfg, reasons, evidence)
     if reasons and verdict.startswith("passes"):
         verdict = "fails: " + reasons[0]
     elif reasons and not verdict:

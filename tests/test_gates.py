@@ -10,9 +10,11 @@ import math
 import numpy as np
 import pytest
 
+from extcal_graph.camera import zed2i_1080p
 from extcal_graph.errors import ConfigError
 from extcal_graph.gates import GateConfig, evaluate_gates
 from extcal_graph.graph.ambiguity import PoseAmbiguity
+from extcal_graph.graph.intrinsics import IntrinsicsInfo
 from extcal_graph.graph.marginals import CameraMarginal
 from extcal_graph.graph.result import CameraResult, DepthVerify
 
@@ -50,8 +52,18 @@ def _camera(**kw) -> CameraResult:
         n_depth_samples=500,
         depth_verify_before=DepthVerify(None, 0),
         depth_verify_after=DepthVerify(None, 0),
+        intrinsics=_intrinsics(),
     )
     return dataclasses.replace(base, **kw)
+
+
+def _intrinsics(focal_rel: float = 0.0, z: float = 0.5, m: float = 1.0) -> IntrinsicsInfo:
+    """The check's outcome: the data's focal `focal_rel` off the stated one, z and m sigma."""
+    stated = zed2i_1080p()
+    data = dataclasses.replace(stated, fx=stated.fx * (1 + focal_rel),
+                               fy=stated.fy * (1 + focal_rel))  # fmt: skip
+    return IntrinsicsInfo("fixed", stated, np.zeros(4), data=data, data_sigma_px=np.full(4, 2.0),
+                          disagreement_sigmas=m, focal_sigmas=z)  # fmt: skip
 
 
 HELP = "what would help: record closer"
@@ -65,12 +77,36 @@ def test_healthy_camera_passes_with_its_margin_and_evidence():
     assert g.verdict == "passes with 5.0x margin (3-sigma 1.50 mm of 9 mm, 0.060 of 0.3 deg)"
     assert g.evidence == [
         "covariance: passes with 5.0x margin (3-sigma 1.50 mm of 9 mm, 0.060 of 0.3 deg)",
+        "intrinsics (fixed): the data give focal +0.00 %, cx +0.0 px, cy +0.0 px against the"
+        " calibration: focal +0.5 sigma, all four terms 1.0 sigma",
         "residuals: reprojection_rmse_px 0.300 is 1.20x the 0.250 px the camera's noise model"
         " expects",
     ]
     assert g.to_json() == {"passed": True, "failed": [], "not_run": [],
                            "margin": pytest.approx(5.0), "verdict": g.verdict,
                            "evidence": g.evidence}  # fmt: skip
+
+
+def test_intrinsics_the_data_contradict_fail_naming_focal_length_and_fix():
+    g = evaluate_gates(_camera(intrinsics=_intrinsics(-0.019, -3.4, 3.6)), CFG)
+    assert not g.passed
+    assert g.failed == [
+        "cam0's focal length disagrees with its calibration by -1.90 % (-3.4 sigma, "
+        "max_focal_sigmas 3): recalibrate the intrinsics or state a larger intrinsics_sigma"
+    ]
+    # the focal scale within its limit, the four terms together beyond theirs (principal point)
+    g = evaluate_gates(_camera(intrinsics=_intrinsics(0.0, 0.2, 5.5)), CFG)
+    assert (
+        len(g.failed) == 1
+        and "intrinsics disagree with its calibration by 5.5 sigma" in (g.failed[0])
+    )
+    assert evaluate_gates(_camera(intrinsics=_intrinsics(0.004, 2.9, 4.9)), CFG).passed
+    # no free fit (a moving target): listed as not run, not passed silently
+    g = evaluate_gates(_camera(intrinsics=None), CFG)
+    assert g.passed and g.not_run == [
+        "max_intrinsics_sigmas: no free intrinsics fit (a moving target, refined tag poses, or "
+        "the fit failed)"
+    ]
 
 
 def test_defaults_match_docs_and_conf():
@@ -86,6 +122,8 @@ def test_defaults_match_docs_and_conf():
         "min_corners": 4,
         "max_depth_rmse_m": 0.05,
         "max_depth_scale_dev": 0.015,
+        "max_intrinsics_sigmas": 5.0,
+        "max_focal_sigmas": 3.0,
         "flip_min_chi2": 25.0,
         "flip_min_angle_deg": 30.0,
         "flip_min_rmse_px": 1.0,

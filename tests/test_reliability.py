@@ -186,14 +186,12 @@ def test_current_gates_refuse_wrong_intrinsics(sweep_rows):
     assert _summary(sweep_rows, "intrinsics")["false_accepts"] == 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15: a focal error the depth cannot show (1 % with depth: the depth scale "
-    "absorbs it below max_depth_scale_dev; any size without depth) passes every gate; "
-    "docs/reliability.md, section 3 (issue 15 faults): 20 of 20 faulty cameras passed",
-)
 @pytest.mark.parametrize("fault", ["focal1", "focal5_nodepth"])
 def test_a_focal_error_the_depth_cannot_show_is_not_accepted(fault):
+    """Issue 15: a focal error the depth cannot show (1 % with depth: the depth scale absorbs
+    it below max_depth_scale_dev; 5 % without depth) passed every gate; the intrinsics check
+    (graph/intrinsics.py, gates.max_focal_sigmas) fails the camera: its own data put the focal
+    length 3.2-5.7 sigma (1 %, with depth) and more (5 %) from the stated one."""
     rows = FA.sweep([fault], rigs=3, frames=10)
     s = FA.summarise(rows)[fault]
     assert s["crashes"] == 0 and s["faulty_max_err_trans_mm_median"] > 10  # the fault is real
