@@ -34,10 +34,11 @@ def sim_run(tmp_path_factory, run_cli):
 def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, box_map):
     """The default run's rig (`sim.realism=real`): true intrinsics and tags off the stated
     ones, a webcam-like image chain; the streams state the preset's intrinsics sigma (0.2 % /
-    1 px), which the graph considers. Every camera lies within 3 x its reported sigma of the
-    truth, and a camera the gates refuse is refused only by the precision requirement (its
-    honest 3-sigma is beyond 9 mm): measured on this rig (seed 4): errors 3.9-5.6 mm, largest
-    per-axis sigma 2.5-3.9 mm, cam1 passes, cam0 and cam2 fail at 9.1 / 11.8 mm 3-sigma."""
+    1 px), which the graph considers or refines. Every camera lies within 3 x its reported
+    sigma of the truth, and a camera the gates refuse is refused only by the precision
+    requirement (its honest 3-sigma is beyond 9 mm): measured on this rig (seed 4): errors
+    3.9-5.6 mm, largest per-axis sigma 2.5-3.9 mm, cam1 passes, cam0 and cam2 fail at 9.1 /
+    11.8 mm 3-sigma (before graph.refine_intrinsics)."""
     out = tmp_path / "result.json"
     args = ("source.cameras=3", "source.frames=3", "source.seed=4", "output.html=false")
     proc = run_cli(tmp_path, *args, f"output.json={out}")
@@ -47,7 +48,9 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
     rig = default_rig(box_map, 3, 4)  # the poses do not depend on the realism
     n_passed = 0
     for name, cam in doc["cameras"].items():
-        assert cam["error_budget"]["intrinsics"]["treatment"] == "considered"
+        # graph.refine_intrinsics=auto: refined where the camera's data give fx at least as
+        # well as the stated 0.2 %, considered elsewhere
+        assert cam["error_budget"]["intrinsics"]["treatment"] in ("considered", "refined")
         assert cam["error_budget"]["intrinsics"]["sigma_px"]["origin"] == "sim"
         rot, trans = pose_error(np.array(cam["world_from_cam"]), rig.camera(name).world_from_cam)
         sigma_mm = float(np.linalg.norm(cam["sigma_trans_mm"]))

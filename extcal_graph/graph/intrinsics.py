@@ -223,13 +223,25 @@ def focal_z(
     stated: PinholeIntrinsics,
     stated_sigma: np.ndarray,
 ) -> float:
-    """The mean focal ratio (fx_d / fx_s + fy_d / fy_s) / 2 - 1 in units of its sigma (the
-    data's and the stated covariance): a scale error of both focals, the one a depth camera
-    cannot show."""
-    g = np.array([0.5 / stated.fx, 0.5 / stated.fy, 0.0, 0.0])
-    C = np.asarray(data_cov, dtype=float) + np.diag(np.asarray(stated_sigma, dtype=float) ** 2)
-    var = float(g @ C @ g)
-    d = 0.5 * (data.fx / stated.fx + data.fy / stated.fy) - 1.0
+    """The mean focal ratio (fx / fx_s + fy / fy_s) / 2 - 1 in units of its sigma, with the
+    principal point taken as stated (within its stated sigma): the free fit conditioned on
+    c = c_s +- S_c (f_c = f_d + P_fc (P_cc + S_c)^-1 (c_s - c_d), P_c = P_ff - P_fc (P_cc +
+    S_c)^-1 P_cf), against the stated focal (variance P_c + S_f). A scale error of both focals
+    is the one a depth camera cannot show; conditioning on the principal point removes the
+    part of the focal's data sigma that its correlation with cx, cy adds."""
+    P = np.asarray(data_cov, dtype=float)
+    S = np.asarray(stated_sigma, dtype=float) ** 2
+    f_d = np.array([data.fx, data.fy])
+    dc = np.array([stated.cx - data.cx, stated.cy - data.cy])
+    try:
+        gain = P[:2, 2:] @ np.linalg.inv(P[2:, 2:] + np.diag(S[2:]))
+    except np.linalg.LinAlgError:
+        return float("nan")
+    f_c = f_d + gain @ dc
+    P_c = P[:2, :2] - gain @ P[2:, :2] + np.diag(S[:2])
+    g = np.array([0.5 / stated.fx, 0.5 / stated.fy])
+    var = float(g @ P_c @ g)
+    d = 0.5 * (f_c[0] / stated.fx + f_c[1] / stated.fy) - 1.0
     return d / math.sqrt(var) if var > 0 else float("nan")
 
 
