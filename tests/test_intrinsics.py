@@ -151,3 +151,15 @@ def test_a_focal_error_the_data_contradict_fails_the_camera_naming_it(factor):
 def test_refine_intrinsics_mode_is_checked():
     with pytest.raises(ConfigError, match="graph.refine_intrinsics"):
         GraphConfig(refine_intrinsics="maybe")
+
+
+def test_a_refined_camera_reports_its_residuals_with_the_refined_intrinsics():
+    """The residual gates judge a refined camera with the intrinsics it was solved with: a
+    1 % focal error refined away leaves residuals at the noise level (with the stated
+    intrinsics they would be the focal error's)."""
+    _, obs = _focal_rig(2, 1.01, 0.01)
+    on = calibrate_observations(obs, MAP, _cfg("on")).cameras[0]
+    assert on.intrinsics.treatment == "refined"
+    g = evaluate_gates(on, GateConfig())
+    assert not [r for r in g.failed if r.startswith("residuals")], g.failed
+    assert on.reprojection_rmse_px < 1.5 * on.expected_rmse_px

@@ -305,8 +305,13 @@ def calibrate_observations(
 
     if problem is not None and problem.tag_key_of:
         corners = dataclasses.replace(corners, point_m=refined_corner_points(problem, values))
-    res_c = corner_residuals_px(corners, world_from_cam, intrinsics)
-    res_d = depth_residuals_m(depth, world_from_cam, scale, intrinsics)
+    # refined cameras: their residuals with the graph's intrinsics
+    used = list(intrinsics)
+    for ci, info in intr_info.items():
+        if info.posterior is not None:
+            used[ci] = info.posterior
+    res_c = corner_residuals_px(corners, world_from_cam, used)
+    res_d = depth_residuals_m(depth, world_from_cam, scale, used)
     results = []
     for ci, cam in enumerate(cams):
         sel = corners.cam == ci
