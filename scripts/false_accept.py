@@ -25,6 +25,9 @@ box) is simulated with the fault injected, calibrated with the default pipeline 
 principal point; the graph considers it, the default treatment), e.g. 0.001 5 for a ZED factory
 file, 0.002 1 for the `real` simulator preset; default 0 0: exact intrinsics, as before issue 15.
 
+--before-intrinsics-check: graph.refine_intrinsics=off and the intrinsics check's gates off (the
+pipeline as before issue 15's check, for before / after rows).
+
 The run checks (extcal_graph/checks.py) run after the gates as in the command: a camera they
 fail is not passed; a camera a warning names (identical_cameras) counts as flagged, not as a
 silent accept.
@@ -354,23 +357,27 @@ def summarise(rows: Sequence[dict]) -> dict:
     return out
 
 
-def pipeline_config(gates: GateConfig | None = None, tag_prior_mm: float | None = None):
+def pipeline_config(gates: GateConfig | None = None, tag_prior_mm: float | None = None,
+                    refine_intrinsics: str | None = None):  # fmt: skip
     """The default pipeline; with tag_prior_mm, tag poses are refined (graph.refine_tag_poses)
-    with that prior sigma."""
+    with that prior sigma; refine_intrinsics: graph.refine_intrinsics (None: the default)."""
     cfg = PipelineConfig(gates=gates or GateConfig())
-    if tag_prior_mm is None:
-        return cfg
-    graph = dataclasses.replace(cfg.calibration.graph, refine_tag_poses=True,
-                                tag_prior_sigma_mm=float(tag_prior_mm))  # fmt: skip
+    graph = cfg.calibration.graph
+    if tag_prior_mm is not None:
+        graph = dataclasses.replace(graph, refine_tag_poses=True,
+                                    tag_prior_sigma_mm=float(tag_prior_mm))  # fmt: skip
+    if refine_intrinsics is not None:
+        graph = dataclasses.replace(graph, refine_intrinsics=refine_intrinsics)
     return dataclasses.replace(cfg, calibration=dataclasses.replace(cfg.calibration, graph=graph))
 
 
 def sweep(faults: Sequence[str], rigs: int, first_seed: int = 0, frames: int = 10,
           rendered: bool = False, scale: float = 1.0, gates: GateConfig | None = None,
           verbose: bool = False, tag_prior_mm: float | None = None,
-          sigma: tuple[float, float] = (0.0, 0.0)) -> list[dict]:  # fmt: skip
+          sigma: tuple[float, float] = (0.0, 0.0),
+          refine_intrinsics: str | None = None) -> list[dict]:  # fmt: skip
     nominal = box_marker_map()
-    cfg = pipeline_config(gates, tag_prior_mm)
+    cfg = pipeline_config(gates, tag_prior_mm, refine_intrinsics)
     intr = zed2i_1080p().scaled(scale) if scale != 1.0 else None
     rows = []
     for fault in faults:
@@ -425,6 +432,9 @@ def main() -> None:
     ap.add_argument("--intrinsics-sigma", type=float, nargs=2, default=(0.0, 0.0),
                     metavar=("F_REL", "C_PX"),
                     help="the intrinsics sigma every camera states")  # fmt: skip
+    ap.add_argument("--before-intrinsics-check", action="store_true",
+                    help="as before issue 15's check: graph.refine_intrinsics=off, "
+                    "max_focal_sigmas and max_intrinsics_sigmas inf")  # fmt: skip
     ap.add_argument("--json", help="write the summary and every row here")
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="no sweep: one summary of these --json files' rows")  # fmt: skip
@@ -436,9 +446,13 @@ def main() -> None:
                          indent=2))  # fmt: skip
         return
     t0 = time.perf_counter()
+    gates = refine = None
+    if args.before_intrinsics_check:
+        gates = GateConfig(max_focal_sigmas=float("inf"), max_intrinsics_sigmas=float("inf"))
+        refine = "off"
     rows = sweep(args.faults, args.rigs, args.first_seed, args.frames, args.rendered, args.scale,
-                 verbose=args.verbose, tag_prior_mm=args.refine_tags_mm,
-                 sigma=tuple(args.intrinsics_sigma))  # fmt: skip
+                 gates=gates, verbose=args.verbose, tag_prior_mm=args.refine_tags_mm,
+                 sigma=tuple(args.intrinsics_sigma), refine_intrinsics=refine)  # fmt: skip
     summary = {"summary": summarise(rows), "wall_s": time.perf_counter() - t0, "args": vars(args)}
     print(json.dumps(summary, indent=2))
     if args.json:
