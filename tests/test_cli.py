@@ -38,7 +38,7 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
     sigma of the truth, and a camera the gates refuse is refused only by the precision
     requirement (its honest 3-sigma is beyond 9 mm): measured on this rig (seed 4): errors
     3.9-5.6 mm, largest per-axis sigma 2.5-3.9 mm, cam1 passes, cam0 and cam2 fail at 9.1 /
-    11.8 mm 3-sigma (before graph.refine_intrinsics)."""
+    11.8 mm 3-sigma (all three considered: their 3 frames give fx less well than 0.2 %)."""
     out = tmp_path / "result.json"
     args = ("source.cameras=3", "source.frames=3", "source.seed=4", "output.html=false")
     proc = run_cli(tmp_path, *args, f"output.json={out}")
