@@ -211,7 +211,8 @@ def test_graph_is_honest_under_the_real_detector_levels():
 def test_real_preset_sigmas_cover_the_errors():
     """Issue 15's criteria on the full `real` preset (true intrinsics 0.2 % / 1 px off the
     stated ones, tags 0.5 mm / 0.1 deg off the map, REAL_NOISE), the observations stating the
-    sigma the intrinsics were drawn with (considered by default): 3-sigma coverage >= 97 % of
+    sigma the intrinsics were drawn with (considered or refined, graph.refine_intrinsics=auto):
+    3-sigma coverage >= 97 % of
     camera-axes, NEES mean in [4.2, 9], per axis the RMS sigma at most 3x the RMS error. Before
     the simulator stated its sigma: coverage 89.6 %, NEES 24.6; measured now over these 30 rigs:
     see the print (docs/accuracy.md has the 50-rig figures)."""
@@ -223,7 +224,9 @@ def test_real_preset_sigmas_cover_the_errors():
         t, r = normalised_errors(res.cameras, lambda n, rig=rig: rig.camera(n).world_from_cam)
         zs.append(np.hstack([t, r]))
         for c in res.cameras:
-            assert c.consider.intrinsics_treatment == "considered"
+            # graph.refine_intrinsics=auto: refined where the camera's data give fx at least
+            # as well as the stated 0.2 %, considered elsewhere
+            assert c.consider.intrinsics_treatment in ("considered", "refined")
             sig.append(np.r_[c.marginal.sigma_trans_mm, c.marginal.sigma_rot_deg])
     z, sig = np.concatenate(zs), np.asarray(sig)
     coverage = float(np.mean(np.abs(z) <= 3.0))
