@@ -17,9 +17,12 @@
   does not sit where the marker map says (a tag moved on the box, a map error). For each
   camera that sees >= 3 map tags, each tag in turn is left out: the camera's pose from the
   others (all frames) predicts it, and when the median offset of its centre exceeds
-  TAG_OFF_MAP x the other tags' own RMS residual of that fit (never below TAG_FLOOR_PX), the
-  tag is off the map. Its rigid offset is what the camera's pose and noise level otherwise
-  absorb (docs/reliability.md, section 3).
+  TAG_OFF_MAP x what the noise and the map's stated placement allow - the other tags' own RMS
+  residual of that fit (never below TAG_FLOOR_PX) and the placement sigma (consider.tag_sigma_mm,
+  the map's metadata or its default; docs/method.md "Error budget") at the tag's distance, in
+  quadrature - the tag is off the map (a tag within its stated placement is not). Its rigid
+  offset is what the camera's pose and noise level otherwise absorb (docs/reliability.md,
+  section 3).
 - `level_above_rig` (fails the camera's gates): the camera's residuals, in units of their known
   scales (graph/edges.py tag_unit_rms), are more than LEVEL_ABOVE_RIG x the median of the
   rig's other cameras (>= 2 others; never below TAG_FLOOR_PX): something only this camera sees
@@ -48,6 +51,7 @@ import numpy as np
 
 from extcal_graph.gates import GateResult
 from extcal_graph.geometry import invert_pose, make_pose, project_points, rotation_angle_deg
+from extcal_graph.graph.consider import ConsiderConfig, map_sigma
 from extcal_graph.graph.result import CalibrationResult, CameraResult, DepthVerify
 from extcal_graph.markers import MarkerMap
 from extcal_graph.observations import CameraObservations
@@ -125,10 +129,12 @@ def run_checks(
     moving_target: bool = False,
     use_depth: bool = True,
     map_refined: bool = False,
+    consider: ConsiderConfig | None = None,
 ) -> list[RunCheck]:
     """Every check; failing ones are added to `gates` (in place); each is logged.
     map_refined (graph.refine_tag_poses): the solve moved the tags, so `tag_off_map`, which
-    judges them against `marker_map`, does not run."""
+    judges them against `marker_map`, does not run; consider: the run's consider settings
+    (the map's placement sigma `tag_off_map` allows; None: the defaults)."""
     obs = {o.name: o for o in observations}
     checks: list[RunCheck] = []
     if not moving_target:
@@ -142,7 +148,8 @@ def run_checks(
                 checks.append(c)
         checks += _object_moved_for_all(checks, observations, result)
         if not map_refined:
-            checks += _tags_off_map(observations, result, corners_by_id)
+            place_mm = map_sigma(marker_map, consider or ConsiderConfig()).tag_sigma_mm
+            checks += _tags_off_map(observations, result, corners_by_id, place_mm)
         checks += _levels_above_rig(result, {n for c in checks if c.fails_gate for n in c.cameras})
         checks += _identical_cameras(observations, result)
     if use_depth:
@@ -357,8 +364,11 @@ def _used_tags(o: CameraObservations, cam: CameraResult, corners_by_id) -> list[
     return sorted(seen & used)
 
 
-def _left_out_offsets(o: CameraObservations, tags: list[int], corners_by_id) -> dict:
-    """tag -> (median centre offset px, the other tags' RMS residual px) with the tag left out."""
+def _left_out_offsets(
+    o: CameraObservations, tags: list[int], corners_by_id, place_mm: float
+) -> dict:
+    """tag -> (median centre offset px, the other tags' RMS residual px, the placement sigma
+    place_mm per axis in px at the tag's distance) with the tag left out."""
     K = o.intrinsics.K
     out = {}
     for t in tags:
@@ -381,15 +391,21 @@ def _left_out_offsets(o: CameraObservations, tags: list[int], corners_by_id) -> 
         rest = img_px - project_points(K, cam_from_obj, obj_m)
         pred = project_points(K, cam_from_obj, corners_by_id[t])
         offset = np.median(np.stack(t_img) - pred[None], axis=0)  # (4, 2) over frames
+        centre_z_m = (cam_from_obj[:3, :3] @ corners_by_id[t].mean(axis=0) + cam_from_obj[:3, 3])[2]
+        focal_px = 0.5 * (K[0, 0] + K[1, 1])
         out[t] = (
             float(np.linalg.norm(offset.mean(axis=0))),
             float(np.sqrt(np.mean(np.sum(rest**2, axis=1)))),
+            float(focal_px * place_mm * 1e-3 / max(centre_z_m, 1e-6)),
         )
     return out
 
 
 def _tags_off_map(
-    observations: Sequence[CameraObservations], result: CalibrationResult, corners_by_id
+    observations: Sequence[CameraObservations],
+    result: CalibrationResult,
+    corners_by_id,
+    place_mm: float,
 ) -> list[RunCheck]:
     obs = {o.name: o for o in observations}
     seen_by: dict[int, list[str]] = {}
@@ -403,8 +419,12 @@ def _tags_off_map(
             seen_by.setdefault(t, []).append(cam.name)
         if len(tags) < TAG_MIN_TAGS:
             continue
-        for t, (off_px, rest_px) in _left_out_offsets(o, tags, corners_by_id).items():
-            ratio = off_px / max(rest_px, TAG_FLOOR_PX)
+        for t, (off_px, rest_px, place_px) in _left_out_offsets(
+            o, tags, corners_by_id, place_mm
+        ).items():
+            # the centre offset's 2-D norm: sqrt(2) x the per-axis placement sigma
+            allowed_px = math.hypot(max(rest_px, TAG_FLOOR_PX), math.sqrt(2.0) * place_px)
+            ratio = off_px / allowed_px
             if ratio > TAG_OFF_MAP:
                 flagged.setdefault(t, []).append((cam.name, off_px, rest_px, ratio))
     out = []
@@ -413,13 +433,15 @@ def _tags_off_map(
         cams = seen_by[t]
         msg = (
             f"tag {t} does not sit where the marker map says: with it left out, {name}'s pose "
-            f"from its other tags puts it {off_px:.2f} px off ({ratio:.1f} x those tags' "
-            f"{rest_px:.2f} px RMS residual; limit {TAG_OFF_MAP:g}"
+            f"from its other tags puts it {off_px:.2f} px off ({ratio:.1f} x what those tags' "
+            f"{rest_px:.2f} px RMS residual and the map's {place_mm:g} mm placement sigma allow; "
+            f"limit {TAG_OFF_MAP:g}"
             + (f"; also {', '.join(h[0] for h in hits if h[0] != name)}" if len(hits) > 1 else "")
             + f"); it biases {', '.join(cams)}: re-measure the object, remove the tag from the "
             "map, or refine the tags (graph.refine_tag_poses=true)"
         )
         values = {"tag": t, "offset_px": off_px, "rest_rmse_px": rest_px, "ratio": ratio,
+                  "placement_sigma_mm": place_mm,
                   "cameras_flagging": [h[0] for h in hits]}  # fmt: skip
         out.append(RunCheck("tag_off_map", cams, msg, True, None, values))
     return out

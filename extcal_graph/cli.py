@@ -264,7 +264,8 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     inputs["frames"] = {o.name: o.n_frames_read for o in run_result.observations}
     checks = run_checks(run_result.observations, marker_map, run_result.calibration,
                         run_result.gates, pcfg.moving_target, pcfg.collect.use_depth,
-                        pcfg.calibration.graph.refine_tag_poses)  # fmt: skip
+                        pcfg.calibration.graph.refine_tag_poses,
+                        pcfg.calibration.consider)  # fmt: skip
     world, extra = run_result.blocks()
     pcd = _fused_cloud(cfg, pcfg, run_result, marker_map, out, extra, stages)
     doc = result_json(

@@ -37,7 +37,7 @@ RULES: dict[str, Rule] = {
     "gates.required_rot_deg": Rule(**POS, example="0.3"),
     "gates.max_residual_ratio": Rule(**POS, example="3.0"),
     "gates.residual_floor_px": Rule("number", 0, example="0.1"),
-    "gates.max_tag_ratio": Rule(**POS, example="3.0"),
+    "gates.max_tag_ratio": Rule(**POS, nullable=True, example="3.0 (or null: off)"),
     "gates.flip_min_chi2": Rule("number", 0, example="25"),
     "gates.flip_min_rmse_px": Rule("number", 0, example="1.0"),
     "gates.flip_min_angle_deg": Rule("number", 0, 180, example="30"),

@@ -27,7 +27,9 @@ class GateConfig:
     required_rot_deg: float = REQUIRED_ROT_DEG
     max_residual_ratio: float = 3.0  # reprojection RMSE / the camera's own expected RMSE
     residual_floor_px: float = 0.1  # the expected RMSE is never taken below this
-    max_tag_ratio: float = 3.0  # the worst tag's residual RMS / the median of the camera's others
+    # the worst tag's residual RMS / the median of the camera's others (off: a tag within its
+    # stated placement sigma reads 3x on a near camera; checks.py tag_off_map judges the tags)
+    max_tag_ratio: float | None = None
     max_reprojection_rmse_px: float | None = None  # an absolute RMSE limit (off by default)
     min_tags: int = 1  # distinct map tags seen (the planar ambiguity is checked directly)
     min_corners: int = 4  # distinct map corners seen: 4 determine a pose
@@ -250,7 +252,7 @@ def evaluate_gates(cam: CameraResult, cfg: GateConfig) -> GateResult:
             f"({tags[worst]:.3f} vs {ref:.3f}, residual RMS over the known scale)"
         )
         evidence.append(line)
-        if _over(ratio, cfg.max_tag_ratio):
+        if cfg.max_tag_ratio is not None and _over(ratio, cfg.max_tag_ratio):
             reasons.append(
                 f"{line} (max_tag_ratio {cfg.max_tag_ratio:g}): tag {worst} does not sit where the"
                 " marker map says (a tag moved on the object, or a map error): re-measure the"

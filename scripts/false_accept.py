@@ -265,7 +265,8 @@ def run_case(case: FaultCase, nominal: MarkerMap, cfg: PipelineConfig, frames: i
     truth = {c.name: c.world_from_cam for c in case.rig.cameras}
     result, gates, cams = calibrate_and_compare(obs, nominal, truth, cfg)
     checks = run_checks(obs, nominal, result, gates,  # may fail a gate in place
-                        map_refined=cfg.calibration.graph.refine_tag_poses)  # fmt: skip
+                        map_refined=cfg.calibration.graph.refine_tag_poses,
+                        consider=cfg.calibration.consider)  # fmt: skip
     named = {n for c in checks for n in c.cameras}
     g = cfg.gates
     rows = []

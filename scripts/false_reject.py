@@ -118,7 +118,8 @@ def run_rig(kind: str, seed: int, cfg: PipelineConfig, box: MarkerMap) -> list[d
     obs = simulate_observations(marker_map, rig, frames, NOISE, seed)
     truth = {c.name: c.world_from_cam for c in rig.cameras}
     result, gates, cams = calibrate_and_compare(obs, marker_map, truth, cfg)
-    run_checks(obs, marker_map, result, gates)  # as the command: a check may fail a gate
+    # as the command: a check may fail a gate
+    run_checks(obs, marker_map, result, gates, consider=cfg.calibration.consider)
     g = cfg.gates
     rows = []
     for cmp in cams:

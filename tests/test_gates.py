@@ -116,7 +116,7 @@ def test_defaults_match_docs_and_conf():
         "required_rot_deg": 0.3,
         "max_residual_ratio": 3.0,
         "residual_floor_px": 0.1,
-        "max_tag_ratio": 3.0,
+        "max_tag_ratio": None,
         "max_reprojection_rmse_px": None,
         "min_tags": 1,
         "min_corners": 4,
@@ -427,17 +427,19 @@ def test_configured_thresholds_are_the_ones_applied():
 
 def test_a_tag_far_off_the_camera_s_other_tags_fails_naming_it():
     tags = {23: 0.2, 24: 0.25, 26: 0.75}  # 26: 3.33x the median 0.225 of the others
-    g = evaluate_gates(_camera(tag_rmse_px=tags), CFG)
+    cfg = dataclasses.replace(CFG, max_tag_ratio=3.0)  # off by default: evidence only
+    assert evaluate_gates(_camera(tag_rmse_px=tags), CFG).passed
+    g = evaluate_gates(_camera(tag_rmse_px=tags), cfg)
     assert not g.passed and g.failed == [
         "tags: tag 26's corners are 3.33x the camera's other tags (0.750 vs 0.225, residual RMS"
         " over the known scale) (max_tag_ratio 3): tag 26 does not sit where the marker map says"
         " (a tag moved on the object, or a map error): re-measure the object or refine the tags"
         " (graph.refine_tag_poses)"
     ]
-    assert evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.675}), CFG).passed
-    assert not evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.676}), CFG).passed
+    assert evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.675}), cfg).passed
+    assert not evaluate_gates(_camera(tag_rmse_px={23: 0.2, 24: 0.25, 26: 0.676}), cfg).passed
     # one tag: nothing to compare with
-    assert evaluate_gates(_camera(tag_rmse_px={23: 5.0}), CFG).passed
+    assert evaluate_gates(_camera(tag_rmse_px={23: 5.0}), cfg).passed
     # the other tags below residual_floor_px: compared with the floor (0.104 / 0.1)
     g = evaluate_gates(_camera(tag_rmse_px={23: 0.007, 24: 0.007, 25: 0.104}), CFG)
     assert g.passed and "1.04x the camera's other tags (0.104 vs 0.100" in g.evidence[-1]
