@@ -387,3 +387,29 @@ def test_with_the_tags_refined_the_moved_tag_is_absorbed_and_not_judged_against_
     checks = run_checks(obs, MAP, result, gates, map_refined=True)
     assert not [c.message for c in checks if c.fails_gate]
     assert all(c.gate.passed for c in cams)
+
+
+def test_tags_placed_within_the_stated_sigma_are_not_called_off_the_map():
+    """The realistic simulator's box: every tag off its map place by the stated 0.5 mm / 0.1 deg
+    (sim/realism.py), the map stating that sigma. tag_off_map allows it; with the allowance
+    set to 0 (consider.tag_sigma_mm=0) one of these 40 rigs reads a tag as off the map."""
+    from extcal_graph.bench.harness import calibrate_and_compare
+    from extcal_graph.checks import run_checks
+    from extcal_graph.graph.consider import ConsiderConfig
+    from extcal_graph.sim.observations import simulate_observations
+    from extcal_graph.sim.realism import REAL, perturbed_marker_map, stated_marker_map
+
+    fr = _load("false_reject")
+    stated = stated_marker_map(MAP, REAL)
+    flagged_without = 0
+    for seed in range(0, 200, 5):  # the default kind (seed % 5 == 0)
+        rig, _, frames = fr.make_rig("default", seed, MAP)
+        obs = simulate_observations(perturbed_marker_map(MAP, REAL, seed), rig, frames, fr.NOISE,
+                                    seed)  # fmt: skip
+        truth = {c.name: c.world_from_cam for c in rig.cameras}
+        result, gates, _ = calibrate_and_compare(obs, stated, truth, PipelineConfig())
+        checks = run_checks(obs, stated, result, gates)
+        assert not [c.message for c in checks if c.kind == "tag_off_map"], seed
+        bare = run_checks(obs, stated, result, {}, consider=ConsiderConfig(tag_sigma_mm=0.0))
+        flagged_without += any(c.kind == "tag_off_map" for c in bare)
+    assert flagged_without >= 1
