@@ -7,8 +7,14 @@ result JSON's `world_from_cam` T_k and its marginal covariance S_k (GTSAM Pose3 
 [rx ry rz tx ty tz], body frame):
 
     T_rk = T_r^-1 T_k,   S_rk = Ad(T_kr) S_r Ad(T_kr)^T + S_k      (T_kr = T_rk^-1)
-    delta = Log(T_rk^A^-1 T_rk^B),   S_delta = S_rk^A + S_rk^B
+    delta = Log(T_rk^A^-1 T_rk^B),   S_delta = S_rk^A + S_rk^B + sum_p (u_p^B - u_p^A)(..)^T
     d^2 = delta^T S_delta^-1 delta   ~ chi-square(6) if both covariances are honest
+
+S_k is the covariance without the consider parts (`error_budget.covariance_without_consider`);
+the inputs both results hold fixed (one rig: the same intrinsics and marker map) enter through
+their per-parameter one-sigma shifts u_p of the relative pose (`error_budget.shifts`): an
+error that moves both results alike cancels in the difference, one that moves them differently
+(a tag that only one result's views rest on) does not (docs/compare.md).
 
 The JSON holds per-camera marginals only, so the cross-covariance of the reference and camera k
 inside one result is taken as zero (exact when the reference camera is that result's world:
@@ -21,7 +27,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import gtsam
@@ -42,7 +48,9 @@ class CameraPose:
     """One camera of a result: world_from_cam and its 6x6 marginal (None: not determined)."""
 
     world_from_cam: np.ndarray
-    covariance: np.ndarray | None
+    covariance: np.ndarray | None  # without the consider parts (measurement noise only)
+    # per considered parameter (intrinsics, tag placement) the one-sigma shift of the pose
+    shifts: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -65,9 +73,10 @@ class CameraDifference:
     delta: np.ndarray  # Log(T_rk^A^-1 T_rk^B), [rad x3, m x3]
     cov_a: np.ndarray  # S_rk^A (6x6)
     cov_b: np.ndarray  # S_rk^B (6x6)
-    mahalanobis: float  # sqrt(d^2) under cov_a + cov_b
-    mahalanobis_a: float  # under cov_a alone ("has the rig moved since A?", B taken as exact)
-    mahalanobis_b: float  # under cov_b alone
+    cov_shared: np.ndarray  # what the inputs both hold fixed add (shared_input_covariance)
+    mahalanobis: float  # sqrt(d^2) under cov_a + cov_b + cov_shared
+    mahalanobis_a: float  # under cov_a + cov_shared ("has the rig moved since A?", B exact)
+    mahalanobis_b: float  # under cov_b + cov_shared
     sigma_trans_mm: float  # predicted sigma of the translation difference: sqrt(tr S_tt)
     sigma_rot_deg: float  # predicted sigma of the rotation difference: sqrt(tr S_rr)
 
@@ -156,7 +165,12 @@ def load_result(path: str | Path) -> CalibrationPoses:
                 budget["covariance_without_consider"],
             )
         cov = None if cov is None else _matrix(path, name, key, cov, (6, 6))
-        out[str(name)] = CameraPose(T, cov)
+        shifts = budget.get("shifts") if isinstance(budget, dict) else None
+        shifts = {
+            str(p): _matrix(path, name, f"error_budget.shifts.{p}", v, (1, 6))[0]
+            for p, v in (shifts.items() if isinstance(shifts, dict) else ())
+        }
+        out[str(name)] = CameraPose(T, cov, shifts)
     world = doc.get("world") or {}
     ref = world.get("reference_camera") if world.get("frame") == "reference_camera" else None
     return CalibrationPoses(path, out, ref if ref in out else None)
@@ -169,6 +183,32 @@ def relative_pose(
     ref_from_cam = invert_pose(world_from_ref) @ world_from_cam
     ad = gtsam.Pose3(invert_pose(ref_from_cam)).AdjointMap()  # Ad(cam_from_ref)
     return ref_from_cam, ad @ cov_ref @ ad.T + cov_cam
+
+
+def shared_input_covariance(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> np.ndarray:
+    """The covariance the inputs both results hold fixed (one rig: the same intrinsics, the
+    same map) add to the difference B - A of a relative pose: sum over the parameters of
+    (u_B - u_A)(u_B - u_A)^T, u the parameter's one-sigma shift of that result's relative pose
+    (zero where a result does not hold the parameter). An error that moves both results alike
+    cancels; one that moves only one (a tag only one half sees) does not."""
+    out = np.zeros((6, 6))
+    for p in set(a) | set(b):
+        d = b.get(p, np.zeros(6)) - a.get(p, np.zeros(6))
+        out += np.outer(d, d)
+    return out
+
+
+def relative_shifts(
+    ref: CameraPose, cam: CameraPose, ref_from_cam: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Each parameter's one-sigma shift of ref_from_cam (body frame of cam): the camera's own
+    shift less the reference's carried over, u = xi_cam - Ad(cam_from_ref) xi_ref."""
+    ad = gtsam.Pose3(invert_pose(ref_from_cam)).AdjointMap()
+    zero = np.zeros(6)
+    return {
+        p: cam.shifts.get(p, zero) - ad @ ref.shifts.get(p, zero)
+        for p in set(ref.shifts) | set(cam.shifts)
+    }
 
 
 def _mahalanobis(delta: np.ndarray, cov: np.ndarray) -> float:
@@ -211,7 +251,8 @@ def compare_cameras(
         Ta, Sa = relative_pose(ra.world_from_cam, ra.covariance, ca.world_from_cam, ca.covariance)  # noqa: N806
         Tb, Sb = relative_pose(rb.world_from_cam, rb.covariance, cb.world_from_cam, cb.covariance)  # noqa: N806
         delta = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(invert_pose(Ta) @ Tb)), dtype=float)
-        S = Sa + Sb  # noqa: N806
+        s_shared = shared_input_covariance(relative_shifts(ra, ca, Ta), relative_shifts(rb, cb, Tb))
+        S = Sa + Sb + s_shared  # noqa: N806
         diffs.append(
             CameraDifference(
                 name=name,
@@ -221,9 +262,10 @@ def compare_cameras(
                 delta=delta,
                 cov_a=Sa,
                 cov_b=Sb,
+                cov_shared=s_shared,
                 mahalanobis=_mahalanobis(delta, S),
-                mahalanobis_a=_mahalanobis(delta, Sa),
-                mahalanobis_b=_mahalanobis(delta, Sb),
+                mahalanobis_a=_mahalanobis(delta, Sa + s_shared),
+                mahalanobis_b=_mahalanobis(delta, Sb + s_shared),
                 sigma_trans_mm=1e3 * math.sqrt(float(np.trace(S[3:, 3:]))),
                 sigma_rot_deg=math.degrees(math.sqrt(float(np.trace(S[:3, :3])))),
             )

@@ -183,3 +183,45 @@ def test_command_usage_errors(pair, capsys):
     assert "needs at least two result files" in capsys.readouterr().err
     assert main([str(a), str(b), "--reference", "lost"]) == 2
     assert "'lost' is not determined by both results" in capsys.readouterr().err
+
+
+def _with_shifts(path: Path, shifts: dict[str, dict[str, list[float]]]) -> Path:
+    """The result JSON at path with per-camera error_budget.shifts (parameter -> 6-vector)."""
+    doc = json.loads(path.read_text())
+    for name, s in shifts.items():
+        cov = doc["cameras"][name]["covariance"]
+        doc["cameras"][name]["error_budget"] = {"covariance_without_consider": cov, "shifts": s}
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_shared_map_error_cancels_when_both_move_alike_and_counts_when_not(tmp_path):
+    """Two results of one rig hold the same map fixed: a tag's one-sigma shift of 2 mm along x
+    in both results cancels in the difference (d as without it); in B only (a tag only B's
+    views rest on) it adds (2 mm)^2 along x: d^2 = 0.003^2 / (2e-6 + 4e-6) = 1.5; opposite
+    shifts in A and B add (4 mm)^2: d^2 = 0.003^2 / 18e-6 = 0.5. The reference camera's own
+    shift is carried over to k (here: r moved 2 mm along x moves k relative to r by -2 mm)."""
+    zero = np.zeros((6, 6))
+    u = [0, 0, 0, 0.002, 0, 0]
+    neg = [0, 0, 0, -0.002, 0, 0]
+
+    def pair(sa: dict, sb: dict, name: str):
+        a = write_result(tmp_path / f"{name}a.json", {"r": (np.eye(4), zero),
+                                                       "k": (translation(1.0), diag(MRAD, MM))})  # fmt: skip
+        b = write_result(tmp_path / f"{name}b.json", {"r": (np.eye(4), zero),
+                                                       "k": (translation(1.003), diag(MRAD, MM))})  # fmt: skip
+        (cmp,) = compare_files([_with_shifts(a, sa), _with_shifts(b, sb)])
+        return cmp.cameras[0]
+
+    alike = pair({"k": {"tag1.tx": u}}, {"k": {"tag1.tx": u}}, "alike")
+    assert alike.mahalanobis == pytest.approx(math.sqrt(4.5))
+    np.testing.assert_allclose(alike.cov_shared, 0, atol=1e-18)
+    only_b = pair({"k": {}}, {"k": {"tag1.tx": u}}, "onlyb")
+    assert only_b.mahalanobis == pytest.approx(math.sqrt(1.5))
+    opposite = pair({"k": {"tag1.tx": u}}, {"k": {"tag1.tx": neg}}, "opp")
+    assert opposite.mahalanobis == pytest.approx(math.sqrt(0.5))
+    # r moved by the tag in B: k relative to r moves by -2 mm, k's own +2 mm cancels it
+    via_ref = pair({"k": {}}, {"r": {"tag1.tx": u}, "k": {"tag1.tx": u}}, "ref")
+    assert via_ref.mahalanobis == pytest.approx(math.sqrt(4.5))
+    ref_only = pair({"k": {}}, {"r": {"tag1.tx": u}, "k": {}}, "refonly")
+    assert ref_only.mahalanobis == pytest.approx(math.sqrt(1.5))

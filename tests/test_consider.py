@@ -296,3 +296,47 @@ def test_moving_target_consider_matches_a_re_solve_and_reaches_the_other_cameras
         np.testing.assert_allclose(predicted[big], np.abs(xi[big]), rtol=0.05)
     assert res.cameras[1].consider.intrinsics_treatment == "considered"
     assert res.cameras[2].consider.intrinsics_treatment == "fixed"  # its own: none stated
+
+
+def _moved_tag(board, tid: int, dz_m: float):
+    """The board with tag `tid` moved by dz_m along the board normal (target frame z)."""
+    f = board.faces[0]
+    corners = f.corners_m.copy()
+    corners[list(f.ids).index(tid), :, 2] += dz_m
+    return dataclasses.replace(board, faces=[dataclasses.replace(f, corners_m=corners)])
+
+
+def test_moving_target_map_consider_matches_a_re_solve():
+    """Moving board, consider.map=considered: a tag's one-sigma shift of every camera (the
+    JSON's error_budget.shifts) equals the central difference of two full re-solves with that
+    tag moved by +- its sigma in the map; the shifts make up the map's covariance part."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map(2, 2)
+    obs, _ = simulate_moving_target(board, ring_rig(3, 3), 30, 3)
+    # 0.1 mm: 0.04 px at 2.5 m, inside the robust loss's linear range (the whole engine at
+    # 1 mm re-weights the tag's corners and is not linear in the move any more)
+    sigma_mm = 0.1
+    consider = ConsiderConfig(intrinsics="fixed", map="considered", tag_sigma_mm=sigma_mm)
+    res, _ = calibrate_moving(obs, board, MovingConfig(consider=consider))
+    ends = [
+        calibrate_moving(obs, _moved_tag(board, 1, sign * sigma_mm * 1e-3), MovingConfig())[0]
+        for sign in (1, -1)
+    ]
+    for ci in (1, 2):
+        info = res.cameras[ci].consider
+        assert info.map_treatment == "considered" and info.map_sigma.origin == "config"
+        assert len(info.shifts) == 4 * 6  # every tag, every axis
+        T0 = res.cameras[ci].world_from_cam
+        xi = [gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ e.cameras[ci].world_from_cam))
+              for e in ends]  # fmt: skip
+        central = (xi[0] - xi[1]) / 2
+        assert np.linalg.norm(central[3:]) > 2e-5  # 20 um or more: measurable
+        big = np.argsort(np.abs(central))[-3:]
+        np.testing.assert_allclose(info.shifts["tag1.tz"][big], central[big], rtol=0.08)
+        summed = sum(np.outer(s, s) for s in info.shifts.values())
+        np.testing.assert_allclose(info.covariance_map, summed, rtol=1e-9)
+        np.testing.assert_allclose(
+            res.cameras[ci].marginal.covariance, info.covariance_without + summed, rtol=1e-9
+        )

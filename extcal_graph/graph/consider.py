@@ -83,6 +83,9 @@ class ConsiderInfo:
     covariance_without: np.ndarray | None = None  # 6x6 body frame, measurement noise only
     covariance_intrinsics: np.ndarray | None = None  # 6x6, the intrinsics' part
     covariance_map: np.ndarray | None = None  # 6x6, the tag placement's part
+    # per considered parameter: this camera's one-sigma shift (tangent of world_from_cam, body
+    # frame, [rx ry rz tx ty tz] rad / m); two results sharing the parameter compare with these
+    shifts: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -246,6 +249,24 @@ def tag_axis_sigmas(ms: MapSigma) -> list[float]:
     return [math.radians(ms.tag_sigma_deg)] * 3 + [ms.tag_sigma_mm * 1e-3] * 3
 
 
+def target_map_consider(
+    target: MarkerMap,
+    cfg: ConsiderConfig,
+    refined: bool,
+    tag_ids: set[int],
+    corners_by_id: dict[int, np.ndarray],
+    rebuild_map: Callable[[dict[int, np.ndarray]], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
+) -> tuple[MapSigma | None, list[ConsiderParameter]]:
+    """A moving target's map consider term: (its sigma, its parameters), or (None, []) when
+    `consider.map=fixed` or the map is refined (graph.refine_tag_poses: the corrections are
+    graph variables with this prior, their marginal is in the covariance already)."""
+    if cfg.map != "considered" or refined:
+        return None, []
+    ms = map_sigma(target, cfg)
+    used = sorted(t for t in tag_ids if t in corners_by_id)
+    return ms, target_map_parameters(corners_by_id, used, ms, rebuild_map)
+
+
 def add_consider(cov: np.ndarray, result: ConsiderResult, ci: int, groups: Sequence[str]):
     """cov plus the groups' consider parts of camera ci."""
     out = np.array(cov, dtype=float)
@@ -311,6 +332,31 @@ def _map_parameters(corners, depth, cams: set[int], intrinsics, ms: MapSigma, re
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
 
+def target_map_parameters(
+    corners_by_id: dict[int, np.ndarray],
+    tag_ids: Sequence[int],
+    ms: MapSigma,
+    rebuild_map: Callable[[dict[int, np.ndarray]], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
+) -> list[ConsiderParameter]:
+    """6 rigid-move parameters per tag of a moving target's map (the tags its views use):
+    `rebuild_map(corners_by_id)` is the measurement graph with that map (target frame, m).
+    A ChArUco board's chessboard corners are not moved (docs/method.md, "Error budget")."""
+    out = []
+    for tid in sorted(int(t) for t in tag_ids):
+        pts = np.asarray(corners_by_id[tid], dtype=float)
+        centre = pts.mean(axis=0)
+
+        def factors(d, axis, tid=tid, pts=pts, centre=centre):
+            moved = dict(corners_by_id)
+            moved[tid] = moved_points(pts, centre, axis, d)
+            return rebuild_map(moved)
+
+        for axis, sig in enumerate(tag_axis_sigmas(ms)):
+            move = lambda d, a=axis, f=factors: f(d, a)  # noqa: E731
+            out.append(ConsiderParameter(f"tag{tid}.{AXES[axis]}", sig, "map", move, step=1e-4))
+    return out
+
+
 def consider_marginals(
     values: gtsam.Values,
     marginals: dict[int, CameraMarginal],
@@ -322,11 +368,13 @@ def consider_marginals(
     cfg: ConsiderConfig,
     rebuild: Rebuild,
     coupled: bool = False,
+    map_params: Sequence[ConsiderParameter] = (),
 ) -> tuple[dict[int, CameraMarginal], dict[int, ConsiderInfo]]:
     """The marginals with the consider parts added, and per camera what was added.
     `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras.
     coupled: the cameras share variables (a moving target): every parameter re-solves all of
-    them (static object: its own camera only)."""
+    them (static object: its own camera only). map_params: the map's parameters built by the
+    caller (a moving target, `target_map_parameters`) instead of from `corners`."""
     cams = set(marginals)
     sig = {ci: camera_intrinsics_sigma(intrinsics[ci], stated[ci], cfg) for ci in cams}
     params: list[ConsiderParameter] = []
@@ -343,6 +391,9 @@ def consider_marginals(
     use_map = cfg.map == "considered" and map_sigma is not None and corners is not None
     if use_map:
         params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
+    elif map_params:
+        use_map = True
+        params += list(map_params)
     result = consider_shifts(values, {ci: keys.world_from_cam(ci) for ci in cams}, params)
     out, info = {}, {}
     for ci, m in marginals.items():
@@ -359,5 +410,6 @@ def consider_marginals(
             covariance_without=m.covariance,
             covariance_intrinsics=parts["intrinsics"],
             covariance_map=parts["map"],
+            shifts={n: s[ci] for n, s in result.shift.items() if ci in s},
         )
     return out, info

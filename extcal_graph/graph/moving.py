@@ -30,7 +30,12 @@ from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
 from extcal_graph.graph import keys, map_refine, motion
 from extcal_graph.graph.build import DepthBlock, EdgeBlock, GraphConfig, GraphRows, build_graph
-from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
+from extcal_graph.graph.consider import (
+    ConsiderConfig,
+    at_solution,
+    consider_marginals,
+    target_map_consider,
+)
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -410,16 +415,19 @@ def calibrate_moving(
     last_pass = 2 if has_chess or edge_sigma is not None else 1
 
     def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None,
-                   map_: MapRefinement | None = None):  # fmt: skip
+                   map_: MapRefinement | None = None, target_map: dict | None = None):  # fmt: skip
         """The rows at the current poses and levels: the views (target epochs), the static
-        landmark tags (a second, static target) and the depth; (rows, any depth rows)."""
-        rows = _rows(cams_, views, world_from_cam, target_from_world, corners_by_id, ref, sigma,
+        landmark tags (a second, static target) and the depth; (rows, any depth rows).
+        target_map: another map of the target (the map's consider term)."""
+        tmap = corners_by_id if target_map is None else target_map
+        rows = _rows(cams_, views, world_from_cam, target_from_world, tmap, ref, sigma,
                      cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma, edge_sigma,
                      cfg.noise.edge_length_exponent, motion_, map_)  # fmt: skip
         _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
                          cfg.noise.huber_k, world_from_cam, edge_sigma,
                          cfg.noise.edge_length_exponent)  # fmt: skip
-        return rows, _depth_rows(rows, cams_, views, target_from_world, planes, depth_sigma_b, cfg)
+        planes_ = planes if target_map is None else tag_planes(target_map)
+        return rows, _depth_rows(rows, cams_, views, target_from_world, planes_, depth_sigma_b, cfg)
 
     def build(pass_: int):
         nonlocal has_depth
@@ -535,19 +543,27 @@ def calibrate_moving(
         on_solved(graph, values)
     timings["marginals"] = time.perf_counter() - t0
 
-    def measurement_graph(who, intr, c, d):
-        """The final pass's graph with other intrinsics (the cameras share the target poses)."""
+    def measurement_graph(who, intr, c, d, target_map=None):
+        """The final pass's graph with other intrinsics or another target map (the cameras
+        share the target poses)."""
         moved = [dataclasses.replace(cam, intrinsics=k) for cam, k in zip(cams, intr, strict=True)]
-        rows, _ = graph_rows(moved, None)
+        rows, _ = graph_rows(moved, None, target_map=target_map)
         g, init = build_graph(rows, extra_factors)
         return g, at_solution(init, values)
 
     t0 = time.perf_counter()
     consider: dict = {}
     if marginals:
+        # consider.map: the target map's placement error (graph/consider.py; not when refined)
+        intr = [c.intrinsics for c in cams]
+        used = {int(t) for v in views for t, k in zip(v.ids, v.corner_keep, strict=True) if k.any()}
+        ms, map_params = target_map_consider(
+            target, cfg.consider, cfg.graph.refine_tag_poses, used, corners_by_id,
+            lambda m: measurement_graph(None, intr, None, None, m),
+        )  # fmt: skip
         marginals, consider = consider_marginals(
-            values, marginals, [c.intrinsics for c in cams], [c.intrinsics_sigma for c in cams],
-            None, None, None, cfg.consider, measurement_graph, coupled=True,
+            values, marginals, intr, [c.intrinsics_sigma for c in cams], None, None, ms,
+            cfg.consider, measurement_graph, coupled=True, map_params=map_params,
         )  # fmt: skip
     timings["consider"] = time.perf_counter() - t0
 

@@ -226,6 +226,9 @@ def error_budget_json(cam: CameraResult) -> dict:
         r, t = world_axis_sigmas(T, info.covariance_without)
         out["sigma_rot_deg_without_consider"] = _num(r)
         out["sigma_trans_mm_without_consider"] = _num(t)
+    # per considered parameter the one-sigma shift of this camera's pose (compare.py: two
+    # results sharing the parameter differ by the difference of their shifts)
+    out["shifts"] = {n: _num(v) for n, v in sorted(info.shifts.items())}
     for label, part in (("intrinsics", info.covariance_intrinsics), ("map", info.covariance_map)):
         if part is not None and T is not None:
             r, t = world_axis_sigmas(T, part)
