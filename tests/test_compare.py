@@ -206,10 +206,10 @@ def test_shared_map_error_cancels_when_both_move_alike_and_counts_when_not(tmp_p
     neg = [0, 0, 0, -0.002, 0, 0]
 
     def pair(sa: dict, sb: dict, name: str):
-        a = write_result(tmp_path / f"{name}a.json", {"r": (np.eye(4), zero),
-                                                       "k": (translation(1.0), diag(MRAD, MM))})  # fmt: skip
-        b = write_result(tmp_path / f"{name}b.json", {"r": (np.eye(4), zero),
-                                                       "k": (translation(1.003), diag(MRAD, MM))})  # fmt: skip
+        cams = {"r": (np.eye(4), zero), "k": (translation(1.0), diag(MRAD, MM))}
+        a = write_result(tmp_path / f"{name}a.json", cams)
+        cams = {"r": (np.eye(4), zero), "k": (translation(1.003), diag(MRAD, MM))}
+        b = write_result(tmp_path / f"{name}b.json", cams)
         (cmp,) = compare_files([_with_shifts(a, sa), _with_shifts(b, sb)])
         return cmp.cameras[0]
 

@@ -340,3 +340,33 @@ def test_moving_target_map_consider_matches_a_re_solve():
         np.testing.assert_allclose(
             res.cameras[ci].marginal.covariance, info.covariance_without + summed, rtol=1e-9
         )
+
+
+def test_moving_target_map_auto_considers_a_hand_built_map_only():
+    """consider.map=auto (the default): a moving hand-built target (several faces) gets the
+    map's consider part at the hand-built default, a printed board (one face) does not."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    assert ConsiderConfig().map == "auto"
+    two_faces = grid_board_map(1, 2)
+    f = two_faces.faces[0]
+    two_faces = dataclasses.replace(
+        two_faces,
+        faces=[dataclasses.replace(f, name=f"f{k}", ids=f.ids[k : k + 1],
+                                   corners_m=f.corners_m[k : k + 1]) for k in range(2)],
+    )  # fmt: skip
+    for target, want in ((two_faces, "considered"), (grid_board_map(1, 2), "fixed")):
+        obs, _ = simulate_moving_target(target, ring_rig(3, 1), 30, 1)
+        res, _ = calibrate_moving(obs, target, MovingConfig())
+        info = res.cameras[1].consider
+        assert info.map_treatment == want
+        if want == "considered":
+            assert (info.map_sigma.tag_sigma_mm, info.map_sigma.tag_sigma_deg) == (0.5, 0.1)
+            assert info.map_sigma.origin == "default for a hand-built box"
+            assert len(info.shifts) == 2 * 6
+            assert np.trace(info.covariance_map[3:, 3:]) > 0.1 * np.trace(
+                info.covariance_without[3:, 3:]
+            )
+        else:
+            assert info.shifts == {} and info.covariance_map is None

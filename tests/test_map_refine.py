@@ -15,6 +15,7 @@ from extcal_graph.errors import ConfigError
 from extcal_graph.geometry import pose_error
 from extcal_graph.graph import keys, map_refine, motion
 from extcal_graph.graph.build import GraphConfig
+from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.edges import view_edges
 from extcal_graph.graph.motion import MotionConfig, ViewMotion
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
@@ -98,7 +99,9 @@ def test_misplaced_tags_recovered_and_cameras_honest_with_refinement():
     for refine in (False, True):
         graph = GraphConfig(refine_tag_poses=refine, tag_prior_sigma_mm=3.0,
                             tag_prior_sigma_deg=0.5)  # fmt: skip
-        cfg = MovingConfig(motion=MotionConfig(model="none"), graph=graph)
+        # the map held fixed (consider.map=fixed) against refined: what refinement buys
+        cfg = MovingConfig(motion=MotionConfig(model="none"), graph=graph,
+                           consider=ConsiderConfig(map="fixed"))  # fmt: skip
         res, rep = calibrate_moving(obs, CUBE, cfg)
         mm, z = [], []
         for c in res.cameras[1:]:

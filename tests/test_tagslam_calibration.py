@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from real_data import TAGSLAM_TEST4
 
+from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.observations.detections import detections_to_observations, read_apriltag_bag
 from extcal_graph.observations.tagslam import (
@@ -30,7 +31,10 @@ def solved():
     obs = detections_to_observations(
         read_apriltag_bag(DATA / "tag_detections.bag.bz2", DATA / "cameras.yaml")
     )
-    res, rep = calibrate_moving(obs, wand, MovingConfig(static_tag_size_m=0.12))
+    # poses and residuals only: the map's consider term (consider.map=auto on this hand-built
+    # wand) moves no pose and costs 12 re-solves per tag, so the map is held fixed here
+    fixed = ConsiderConfig(map="fixed")
+    res, rep = calibrate_moving(obs, wand, MovingConfig(static_tag_size_m=0.12, consider=fixed))
     ref = read_tagslam_reference(DATA / "reference.bag.bz2")
     return res, rep, ref
 
@@ -65,7 +69,8 @@ def test_without_static_tags_cam0_is_weak_and_the_gates_say_so():
     obs = detections_to_observations(
         read_apriltag_bag(DATA / "tag_detections.bag.bz2", DATA / "cameras.yaml")
     )
-    res, _ = calibrate_moving(obs, wand, MovingConfig())
+    # the measurement noise alone already fails them (the map's consider part would only add)
+    res, _ = calibrate_moving(obs, wand, MovingConfig(consider=ConsiderConfig(map="fixed")))
     from extcal_graph.gates import GateConfig, evaluate_gates
 
     # relative to cam0 every other camera is then uncertain by > 3 mm: all fail their gates

@@ -34,6 +34,7 @@ from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurement
 from extcal_graph.markers import MarkerMap
 
 TREATMENTS = ("considered", "fixed")
+MAP_TREATMENTS = ("auto", "considered", "fixed")
 
 
 @dataclass(frozen=True)
@@ -43,17 +44,19 @@ class ConsiderConfig:
     intrinsics: str = "considered"  # considered | fixed (taken as exact)
     sigma_f_rel: float | None = None  # all cameras: relative sigma of fx, fy (None: per source)
     sigma_c_px: float | None = None  # all cameras: sigma of cx, cy in px (None: per source)
-    map: str = "fixed"  # considered | fixed: tag placement on the object
+    # tag placement on the object: auto (considered for a moving target's hand-built map,
+    # else fixed) | considered | fixed
+    map: str = "auto"
     tag_sigma_mm: float | None = None  # per tag and axis (None: the map's entry or its default)
     tag_sigma_deg: float | None = None  # per tag and axis (None: the map's entry or default)
 
     def __post_init__(self) -> None:
-        for key in ("intrinsics", "map"):
-            if getattr(self, key) not in TREATMENTS:
+        for key, allowed in (("intrinsics", TREATMENTS), ("map", MAP_TREATMENTS)):
+            if getattr(self, key) not in allowed:
                 raise ConfigError(
                     None,
                     f"consider.{key}={getattr(self, key)!r} is unknown",
-                    "use considered or fixed (docs/configuration.md)",
+                    f"use {' or '.join(allowed)} (docs/configuration.md)",
                 )
         for key in ("sigma_f_rel", "sigma_c_px", "tag_sigma_mm", "tag_sigma_deg"):
             v = getattr(self, key)
@@ -113,10 +116,15 @@ BOX_TAG_SIGMA = (0.5, 0.1)  # mm, deg
 BOARD_TAG_SIGMA = (0.1, 0.02)  # mm, deg
 
 
+def is_printed(marker_map: MarkerMap) -> bool:
+    """One face or a ChArUco board: one printed sheet (else a hand-built object)."""
+    return len(marker_map.faces) <= 1 or bool(marker_map.charuco)
+
+
 def map_sigma(marker_map: MarkerMap, cfg: ConsiderConfig) -> MapSigma:
     """The tag placement sigma: the config's, else the map's metadata entry, else the default
     of its kind (one face or a ChArUco board: printed; several faces: a hand-built box)."""
-    printed = len(marker_map.faces) <= 1 or bool(marker_map.charuco)
+    printed = is_printed(marker_map)
     mm, deg = BOARD_TAG_SIGMA if printed else BOX_TAG_SIGMA
     origin = "default for a printed board" if printed else "default for a hand-built box"
     if marker_map.tag_sigma_mm is not None or marker_map.tag_sigma_deg is not None:
@@ -258,9 +266,11 @@ def target_map_consider(
     rebuild_map: Callable[[dict[int, np.ndarray]], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
 ) -> tuple[MapSigma | None, list[ConsiderParameter]]:
     """A moving target's map consider term: (its sigma, its parameters), or (None, []) when
-    `consider.map=fixed` or the map is refined (graph.refine_tag_poses: the corrections are
-    graph variables with this prior, their marginal is in the covariance already)."""
-    if cfg.map != "considered" or refined:
+    `consider.map=fixed` (`auto`: a printed board), or the map is refined
+    (graph.refine_tag_poses: the corrections are graph variables with this prior, their
+    marginal is in the covariance already)."""
+    on = cfg.map == "considered" or (cfg.map == "auto" and not is_printed(target))
+    if not on or refined:
         return None, []
     ms = map_sigma(target, cfg)
     used = sorted(t for t in tag_ids if t in corners_by_id)
@@ -388,6 +398,7 @@ def consider_marginals(
                 return rebuild(sorted(cams) if coupled else [ci], changed, corners, depth)
 
             params += intrinsics_parameters(ci, sig[ci], cam_factors, intrinsics[ci])
+    # the static object: `auto` is fixed (docs/method.md, "Tag placement")
     use_map = cfg.map == "considered" and map_sigma is not None and corners is not None
     if use_map:
         params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
