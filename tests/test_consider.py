@@ -370,3 +370,42 @@ def test_moving_target_map_auto_considers_a_hand_built_map_only():
             )
         else:
             assert info.shifts == {} and info.covariance_map is None
+
+
+@pytest.mark.slow
+def test_moving_hand_built_map_errors_are_covered_by_the_default():
+    """A hand-built 200 mm cube on the moving path, every tag displaced by the documented
+    hand-built level (0.5 mm, 0.1 deg per axis), the nominal map in the graph, 6 seeds x 3
+    cameras. Measured: 3-sigma coverage of the world axes 0.870 with the map fixed (RMS of
+    error / sigma 2.72), 0.991 with the default consider.map=auto (RMS 1.01)."""
+    from extcal_graph.graph.motion import MotionConfig
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import ring_rig, simulate_moving_target
+
+    cube = box_marker_map(box_size_m=0.2, tag_size_m=0.12)
+    z: dict[str, list] = {"fixed": [], "auto": []}
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        faces = []
+        for f in cube.faces:
+            moved = []
+            for c in f.corners_m:
+                R = gtsam.Rot3.Expmap(np.radians(rng.normal(0, 0.1, 3))).matrix()
+                centre = c.mean(axis=0)
+                moved.append(centre + (c - centre) @ R.T + rng.normal(0, 0.5e-3, 3))
+            faces.append(dataclasses.replace(f, corners_m=np.array(moved)))
+        truth_map = dataclasses.replace(cube, faces=faces)
+        obs, truth = simulate_moving_target(truth_map, ring_rig(4, seed), 60, seed,
+                                            corner_sigma_px=0.15)  # fmt: skip
+        for mode, zs in z.items():
+            cfg = MovingConfig(motion=MotionConfig(model="none"), consider=ConsiderConfig(map=mode))
+            res, _ = calibrate_moving(obs, cube, cfg)
+            for c in res.cameras[1:]:
+                assert c.consider.map_treatment == ("considered" if mode == "auto" else "fixed")
+                rot, trans = _world_errors(c, truth.world_from_cam[c.name])
+                zs.append(np.r_[rot / c.marginal.sigma_rot_deg, trans / c.marginal.sigma_trans_mm])
+    cover = {m: float(np.mean(np.abs(np.array(v)) <= 3)) for m, v in z.items()}
+    print("moving cube, 3-sigma coverage", cover)
+    assert len(z["auto"]) == 18
+    assert cover["auto"] >= 0.97
+    assert cover["fixed"] < 0.9
