@@ -92,3 +92,28 @@ def test_a_fold_the_reference_camera_does_not_see_is_skipped_with_the_reason():
         assert np.allclose(
             c.marginal.sigma_trans_mm, block["cameras"][c.name]["sigma_trans_mm_analytic"]
         )
+
+
+def test_folds_judge_the_measurement_noise_and_keep_the_consider_part():
+    """Cameras stating an intrinsics sigma (consider part in their covariance): the folds are
+    compared on the covariance without it (the folds share the intrinsics), and the honest
+    covariance is the measurement part scaled by the inflation plus the consider part."""
+    import dataclasses
+
+    from extcal_graph.camera import IntrinsicsSigma
+    from extcal_graph.graph.folds import validate_folds
+    from extcal_graph.graph.marginals import world_axis_sigmas
+    from extcal_graph.graph.moving import calibrate_moving
+
+    obs, _ = simulate_moving_target(BOARD, ring_rig(3, 2), 60, 2, corner_sigma_px=0.15)
+    obs = [dataclasses.replace(o, intrinsics_sigma=IntrinsicsSigma(2.0, 2.0, 1.0, 1.0, "test"))
+           for o in obs]  # fmt: skip
+    cfg = MovingConfig(noise=NoiseConfig(corner_model="corners"))
+    result, _ = calibrate_moving(obs, BOARD, cfg)
+    folds = validate_folds(obs, BOARD, cfg, result, 3)
+    for c in result.cameras[1:]:
+        info = c.consider
+        assert info.intrinsics_treatment == "considered"
+        _, t_without = world_axis_sigmas(c.world_from_cam, info.covariance_without)
+        assert np.all(c.marginal.sigma_trans_mm > 1.2 * t_without)  # the consider part matters
+        np.testing.assert_allclose(folds.cameras[c.name].sigma_trans_mm_analytic, t_without)

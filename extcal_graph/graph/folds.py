@@ -62,7 +62,7 @@ class CameraFolds:
     n_folds: int  # folds that solved this camera
     sigma_inflation_rot: float | None  # None: fewer than 2 folds
     sigma_inflation_trans: float | None
-    sigma_rot_deg_analytic: np.ndarray
+    sigma_rot_deg_analytic: np.ndarray  # the measurement noise alone (no consider parts)
     sigma_trans_mm_analytic: np.ndarray
     sigma_rot_deg_empirical: np.ndarray | None
     sigma_trans_mm_empirical: np.ndarray | None
@@ -111,6 +111,13 @@ def _inflation(z: list[np.ndarray], d: list[np.ndarray], block: slice) -> float 
     return float(np.sqrt(np.mean(m) / 3.0)) if m else None
 
 
+def measurement_cov(c) -> np.ndarray:
+    """A camera's covariance without the consider parts (graph/consider.py), else its own."""
+    if c.consider is not None and c.consider.covariance_without is not None:
+        return c.consider.covariance_without
+    return c.marginal.covariance
+
+
 def _fold_cov(c_fold: np.ndarray, c_full: np.ndarray, k: int) -> np.ndarray:
     d = c_fold - c_full
     if np.min(np.linalg.eigvalsh(0.5 * (d + d.T))) <= 0:
@@ -135,6 +142,9 @@ def validate_folds(
     z: dict[str, list[np.ndarray]] = {n: [] for n in names}
     d: dict[str, list[np.ndarray]] = {n: [] for n in names}
     target_ids = set(int(i) for i in marker_map.ids)
+    # the folds share the full solution's intrinsics and map: their errors do not scatter the
+    # folds, so folds and full solution are compared on the measurement noise alone
+    fold_cfg = replace(cfg, consider=replace(cfg.consider, intrinsics="fixed", map="fixed"))
     for i, (lo, hi) in enumerate(bounds):
         part = _split(observations, lo, hi)
         if not any(target_ids & set(f.ids.tolist()) for f in part[ref].frames):
@@ -145,7 +155,7 @@ def validate_folds(
             log.warning("fold %d of %d skipped: %s", i + 1, k, failures[i])
             continue
         try:
-            fold, _ = calibrate_moving(part, marker_map, cfg)
+            fold, _ = calibrate_moving(part, marker_map, fold_cfg)
         except (ValueError, InputError, RuntimeError) as exc:  # a fold the graph cannot solve
             failures[i] = str(exc).splitlines()[0][:200]
             log.warning("fold %d of %d did not solve: %s", i + 1, k, failures[i])
@@ -161,7 +171,7 @@ def validate_folds(
             full_ref = full[names[ref]].world_from_cam
             full_ref_from_cam = invert_pose(full_ref) @ fc.world_from_cam
             z[c.name].append(_pose_log(invert_pose(full_ref_from_cam) @ ref_from_cam))
-            d[c.name].append(_fold_cov(c.marginal.covariance, fc.marginal.covariance, k))
+            d[c.name].append(_fold_cov(c.marginal.covariance, measurement_cov(fc), k))
     cams = {}
     for n in names:
         fc = full[n]
@@ -170,14 +180,16 @@ def validate_folds(
         zs = z[n]
         ir = it = None
         er = et = None
+        # the analytic sigma the folds judge: the measurement noise's (as compared above)
+        ar, at = world_axis_sigmas(fc.world_from_cam, measurement_cov(fc))
         if len(zs) >= 2:
             ir, it = _inflation(zs, d[n], slice(0, 3)), _inflation(zs, d[n], slice(3, 6))
             if ir is None or it is None:
                 ir = it = None
             else:
-                er, et = fc.marginal.sigma_rot_deg * ir, fc.marginal.sigma_trans_mm * it
+                er, et = ar * ir, at * it
         cams[n] = CameraFolds(
-            len(zs), ir, it, fc.marginal.sigma_rot_deg, fc.marginal.sigma_trans_mm, er, et,
+            len(zs), ir, it, ar, at, er, et,
             [float(1e3 * np.linalg.norm(v[3:])) for v in zs],
             [float(np.degrees(np.linalg.norm(v[:3]))) for v in zs],
         )  # fmt: skip
@@ -195,7 +207,9 @@ def honest_result(result: CalibrationResult, folds: FoldValidation) -> Calibrati
             continue
         s = np.r_[np.full(3, max(1.0, f.sigma_inflation_rot)),
                   np.full(3, max(1.0, f.sigma_inflation_trans))]  # fmt: skip
-        cov = c.marginal.covariance * np.outer(s, s)
+        # the measurement noise scaled, the consider parts (shared by the folds) as they are
+        without = measurement_cov(c)
+        cov = without * np.outer(s, s) + (c.marginal.covariance - without)
         rot, trans = world_axis_sigmas(c.world_from_cam, cov)
         cams.append(replace(c, marginal=CameraMarginal(cov, rot, trans)))
     return replace(result, cameras=cams)
