@@ -117,3 +117,17 @@ def test_folds_judge_the_measurement_noise_and_keep_the_consider_part():
         _, t_without = world_axis_sigmas(c.world_from_cam, info.covariance_without)
         assert np.all(c.marginal.sigma_trans_mm > 1.2 * t_without)  # the consider part matters
         np.testing.assert_allclose(folds.cameras[c.name].sigma_trans_mm_analytic, t_without)
+    from extcal_graph.graph.folds import honest_result
+
+    honest = honest_result(result, folds)
+    for c, h in zip(result.cameras[1:], honest.cameras[1:], strict=True):
+        f = folds.cameras[c.name]
+        s = np.r_[np.full(3, max(1.0, f.sigma_inflation_rot)),
+                  np.full(3, max(1.0, f.sigma_inflation_trans))]  # fmt: skip
+        scaled = c.consider.covariance_without * np.outer(s, s)
+        np.testing.assert_allclose(h.consider.covariance_without, scaled, rtol=1e-12)
+        np.testing.assert_allclose(  # the consider part rides along unscaled
+            h.marginal.covariance - scaled,
+            c.marginal.covariance - c.consider.covariance_without,
+            rtol=1e-9, atol=1e-18,
+        )  # fmt: skip

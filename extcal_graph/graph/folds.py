@@ -209,7 +209,10 @@ def honest_result(result: CalibrationResult, folds: FoldValidation) -> Calibrati
                   np.full(3, max(1.0, f.sigma_inflation_trans))]  # fmt: skip
         # the measurement noise scaled, the consider parts (shared by the folds) as they are
         without = measurement_cov(c)
-        cov = without * np.outer(s, s) + (c.marginal.covariance - without)
+        honest = without * np.outer(s, s)
+        cov = honest + (c.marginal.covariance - without)
         rot, trans = world_axis_sigmas(c.world_from_cam, cov)
-        cams.append(replace(c, marginal=CameraMarginal(cov, rot, trans)))
+        # the JSON's covariance_without_consider (what extcal-graph-compare uses) is the honest one
+        info = None if c.consider is None else replace(c.consider, covariance_without=honest)
+        cams.append(replace(c, marginal=CameraMarginal(cov, rot, trans), consider=info))
     return replace(result, cameras=cams)
