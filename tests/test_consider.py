@@ -325,3 +325,116 @@ def test_moving_target_consider_matches_a_re_solve_and_reaches_the_other_cameras
         np.testing.assert_allclose(predicted[big], np.abs(xi[big]), rtol=0.05)
     assert res.cameras[1].consider.intrinsics_treatment == "considered"
     assert res.cameras[2].consider.intrinsics_treatment == "fixed"  # its own: none stated
+
+
+def _moved_tag(board, tid: int, dz_m: float):
+    """The board with tag `tid` moved by dz_m along the board normal (target frame z)."""
+    f = board.faces[0]
+    corners = f.corners_m.copy()
+    corners[list(f.ids).index(tid), :, 2] += dz_m
+    return dataclasses.replace(board, faces=[dataclasses.replace(f, corners_m=corners)])
+
+
+def test_moving_target_map_consider_matches_a_re_solve():
+    """Moving board, consider.map=considered: a tag's one-sigma shift of every camera (the
+    JSON's error_budget.shifts) equals the central difference of two full re-solves with that
+    tag moved by +- its sigma in the map; the shifts make up the map's covariance part."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map(2, 2)
+    obs, _ = simulate_moving_target(board, ring_rig(3, 3), 30, 3)
+    # 0.1 mm: 0.04 px at 2.5 m, inside the robust loss's linear range (the whole engine at
+    # 1 mm re-weights the tag's corners and is not linear in the move any more)
+    sigma_mm = 0.1
+    consider = ConsiderConfig(intrinsics="fixed", map="considered", tag_sigma_mm=sigma_mm)
+    res, _ = calibrate_moving(obs, board, MovingConfig(consider=consider))
+    ends = [
+        calibrate_moving(obs, _moved_tag(board, 1, sign * sigma_mm * 1e-3), MovingConfig())[0]
+        for sign in (1, -1)
+    ]
+    for ci in (1, 2):
+        info = res.cameras[ci].consider
+        assert info.map_treatment == "considered" and info.map_sigma.origin == "config"
+        assert len(info.shifts) == 4 * 6  # every tag, every axis
+        T0 = res.cameras[ci].world_from_cam
+        xi = [gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ e.cameras[ci].world_from_cam))
+              for e in ends]  # fmt: skip
+        central = (xi[0] - xi[1]) / 2
+        assert np.linalg.norm(central[3:]) > 2e-5  # 20 um or more: measurable
+        big = np.argsort(np.abs(central))[-3:]
+        np.testing.assert_allclose(info.shifts["tag1.tz"][big], central[big], rtol=0.08)
+        summed = sum(np.outer(s, s) for s in info.shifts.values())
+        np.testing.assert_allclose(info.covariance_map, summed, rtol=1e-9)
+        np.testing.assert_allclose(
+            res.cameras[ci].marginal.covariance, info.covariance_without + summed, rtol=1e-9
+        )
+
+
+def test_moving_target_map_auto_considers_a_hand_built_map_only():
+    """consider.map=auto (the default): a moving hand-built target (several faces) gets the
+    map's consider part at the hand-built default, a printed board (one face) does not."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    assert ConsiderConfig().map == "auto"
+    two_faces = grid_board_map(1, 2)
+    f = two_faces.faces[0]
+    two_faces = dataclasses.replace(
+        two_faces,
+        faces=[dataclasses.replace(f, name=f"f{k}", ids=f.ids[k : k + 1],
+                                   corners_m=f.corners_m[k : k + 1]) for k in range(2)],
+    )  # fmt: skip
+    for target, want in ((two_faces, "considered"), (grid_board_map(1, 2), "fixed")):
+        obs, _ = simulate_moving_target(target, ring_rig(3, 1), 30, 1)
+        res, _ = calibrate_moving(obs, target, MovingConfig())
+        info = res.cameras[1].consider
+        assert info.map_treatment == want
+        if want == "considered":
+            assert (info.map_sigma.tag_sigma_mm, info.map_sigma.tag_sigma_deg) == (0.5, 0.1)
+            assert info.map_sigma.origin == "default for a hand-built box"
+            assert len(info.shifts) == 2 * 6
+            assert np.trace(info.covariance_map[3:, 3:]) > 0.1 * np.trace(
+                info.covariance_without[3:, 3:]
+            )
+        else:
+            assert info.shifts == {} and info.covariance_map is None
+
+
+@pytest.mark.slow
+def test_moving_hand_built_map_errors_are_covered_by_the_default():
+    """A hand-built 200 mm cube on the moving path, every tag displaced by the documented
+    hand-built level (0.5 mm, 0.1 deg per axis), the nominal map in the graph, 6 seeds x 3
+    cameras. Measured: 3-sigma coverage of the world axes 0.870 with the map fixed (RMS of
+    error / sigma 2.72), 0.991 with the default consider.map=auto (RMS 1.01)."""
+    from extcal_graph.graph.motion import MotionConfig
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import ring_rig, simulate_moving_target
+
+    cube = box_marker_map(box_size_m=0.2, tag_size_m=0.12)
+    z: dict[str, list] = {"fixed": [], "auto": []}
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        faces = []
+        for f in cube.faces:
+            moved = []
+            for c in f.corners_m:
+                R = gtsam.Rot3.Expmap(np.radians(rng.normal(0, 0.1, 3))).matrix()
+                centre = c.mean(axis=0)
+                moved.append(centre + (c - centre) @ R.T + rng.normal(0, 0.5e-3, 3))
+            faces.append(dataclasses.replace(f, corners_m=np.array(moved)))
+        truth_map = dataclasses.replace(cube, faces=faces)
+        obs, truth = simulate_moving_target(truth_map, ring_rig(4, seed), 60, seed,
+                                            corner_sigma_px=0.15)  # fmt: skip
+        for mode, zs in z.items():
+            cfg = MovingConfig(motion=MotionConfig(model="none"), consider=ConsiderConfig(map=mode))
+            res, _ = calibrate_moving(obs, cube, cfg)
+            for c in res.cameras[1:]:
+                assert c.consider.map_treatment == ("considered" if mode == "auto" else "fixed")
+                rot, trans = _world_errors(c, truth.world_from_cam[c.name])
+                zs.append(np.r_[rot / c.marginal.sigma_rot_deg, trans / c.marginal.sigma_trans_mm])
+    cover = {m: float(np.mean(np.abs(np.array(v)) <= 3)) for m, v in z.items()}
+    print("moving cube, 3-sigma coverage", cover)
+    assert len(z["auto"]) == 18
+    assert cover["auto"] >= 0.97
+    assert cover["fixed"] < 0.9

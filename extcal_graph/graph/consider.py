@@ -34,6 +34,7 @@ from extcal_graph.graph.measurements import CornerMeasurements, DepthMeasurement
 from extcal_graph.markers import MarkerMap
 
 TREATMENTS = ("considered", "fixed")
+MAP_TREATMENTS = ("auto", "considered", "fixed")
 
 
 @dataclass(frozen=True)
@@ -43,17 +44,19 @@ class ConsiderConfig:
     intrinsics: str = "considered"  # considered | fixed (taken as exact)
     sigma_f_rel: float | None = None  # all cameras: relative sigma of fx, fy (None: per source)
     sigma_c_px: float | None = None  # all cameras: sigma of cx, cy in px (None: per source)
-    map: str = "fixed"  # considered | fixed: tag placement on the object
+    # tag placement on the object: auto (considered for a moving target's hand-built map,
+    # else fixed) | considered | fixed
+    map: str = "auto"
     tag_sigma_mm: float | None = None  # per tag and axis (None: the map's entry or its default)
     tag_sigma_deg: float | None = None  # per tag and axis (None: the map's entry or default)
 
     def __post_init__(self) -> None:
-        for key in ("intrinsics", "map"):
-            if getattr(self, key) not in TREATMENTS:
+        for key, allowed in (("intrinsics", TREATMENTS), ("map", MAP_TREATMENTS)):
+            if getattr(self, key) not in allowed:
                 raise ConfigError(
                     None,
                     f"consider.{key}={getattr(self, key)!r} is unknown",
-                    "use considered or fixed (docs/configuration.md)",
+                    f"use {' or '.join(allowed)} (docs/configuration.md)",
                 )
         for key in ("sigma_f_rel", "sigma_c_px", "tag_sigma_mm", "tag_sigma_deg"):
             v = getattr(self, key)
@@ -83,6 +86,9 @@ class ConsiderInfo:
     covariance_without: np.ndarray | None = None  # 6x6 body frame, measurement noise only
     covariance_intrinsics: np.ndarray | None = None  # 6x6, the intrinsics' part
     covariance_map: np.ndarray | None = None  # 6x6, the tag placement's part
+    # per considered parameter: this camera's one-sigma shift (tangent of world_from_cam, body
+    # frame, [rx ry rz tx ty tz] rad / m); two results sharing the parameter compare with these
+    shifts: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -110,10 +116,15 @@ BOX_TAG_SIGMA = (0.5, 0.1)  # mm, deg
 BOARD_TAG_SIGMA = (0.1, 0.02)  # mm, deg
 
 
+def is_printed(marker_map: MarkerMap) -> bool:
+    """One face or a ChArUco board: one printed sheet (else a hand-built object)."""
+    return len(marker_map.faces) <= 1 or bool(marker_map.charuco)
+
+
 def map_sigma(marker_map: MarkerMap, cfg: ConsiderConfig) -> MapSigma:
     """The tag placement sigma: the config's, else the map's metadata entry, else the default
     of its kind (one face or a ChArUco board: printed; several faces: a hand-built box)."""
-    printed = len(marker_map.faces) <= 1 or bool(marker_map.charuco)
+    printed = is_printed(marker_map)
     mm, deg = BOARD_TAG_SIGMA if printed else BOX_TAG_SIGMA
     origin = "default for a printed board" if printed else "default for a hand-built box"
     if marker_map.tag_sigma_mm is not None or marker_map.tag_sigma_deg is not None:
@@ -246,6 +257,26 @@ def tag_axis_sigmas(ms: MapSigma) -> list[float]:
     return [math.radians(ms.tag_sigma_deg)] * 3 + [ms.tag_sigma_mm * 1e-3] * 3
 
 
+def target_map_consider(
+    target: MarkerMap,
+    cfg: ConsiderConfig,
+    refined: bool,
+    tag_ids: set[int],
+    corners_by_id: dict[int, np.ndarray],
+    rebuild_map: Callable[[dict[int, np.ndarray]], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
+) -> tuple[MapSigma | None, list[ConsiderParameter]]:
+    """A moving target's map consider term: (its sigma, its parameters), or (None, []) when
+    `consider.map=fixed` (`auto`: a printed board), or the map is refined
+    (graph.refine_tag_poses: the corrections are graph variables with this prior, their
+    marginal is in the covariance already)."""
+    on = cfg.map == "considered" or (cfg.map == "auto" and not is_printed(target))
+    if not on or refined:
+        return None, []
+    ms = map_sigma(target, cfg)
+    used = sorted(t for t in tag_ids if t in corners_by_id)
+    return ms, target_map_parameters(corners_by_id, used, ms, rebuild_map)
+
+
 def add_consider(cov: np.ndarray, result: ConsiderResult, ci: int, groups: Sequence[str]):
     """cov plus the groups' consider parts of camera ci."""
     out = np.array(cov, dtype=float)
@@ -311,6 +342,31 @@ def _map_parameters(corners, depth, cams: set[int], intrinsics, ms: MapSigma, re
 AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 
 
+def target_map_parameters(
+    corners_by_id: dict[int, np.ndarray],
+    tag_ids: Sequence[int],
+    ms: MapSigma,
+    rebuild_map: Callable[[dict[int, np.ndarray]], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
+) -> list[ConsiderParameter]:
+    """6 rigid-move parameters per tag of a moving target's map (the tags its views use):
+    `rebuild_map(corners_by_id)` is the measurement graph with that map (target frame, m).
+    A ChArUco board's chessboard corners are not moved (docs/method.md, "Error budget")."""
+    out = []
+    for tid in sorted(int(t) for t in tag_ids):
+        pts = np.asarray(corners_by_id[tid], dtype=float)
+        centre = pts.mean(axis=0)
+
+        def factors(d, axis, tid=tid, pts=pts, centre=centre):
+            moved = dict(corners_by_id)
+            moved[tid] = moved_points(pts, centre, axis, d)
+            return rebuild_map(moved)
+
+        for axis, sig in enumerate(tag_axis_sigmas(ms)):
+            move = lambda d, a=axis, f=factors: f(d, a)  # noqa: E731
+            out.append(ConsiderParameter(f"tag{tid}.{AXES[axis]}", sig, "map", move, step=1e-4))
+    return out
+
+
 def consider_marginals(
     values: gtsam.Values,
     marginals: dict[int, CameraMarginal],
@@ -323,12 +379,15 @@ def consider_marginals(
     rebuild: Rebuild,
     coupled: bool = False,
     refined: set[int] = frozenset(),
+    map_params: Sequence[ConsiderParameter] = (),
 ) -> tuple[dict[int, CameraMarginal], dict[int, ConsiderInfo]]:
     """The marginals with the consider parts added, and per camera what was added.
     `rebuild(cams, intrinsics, corners, depth)`: the measurement factors of those cameras.
     coupled: the cameras share variables (a moving target): every parameter re-solves all of
     them (static object: its own camera only). refined: cameras whose intrinsics are graph
-    variables (graph/intrinsics.py): their covariance holds them already."""
+    variables (graph/intrinsics.py): their covariance holds them already. map_params: the map's
+    parameters built by the caller (a moving target, `target_map_parameters`) instead of from
+    `corners`."""
     cams = set(marginals)
     sig = {ci: camera_intrinsics_sigma(intrinsics[ci], stated[ci], cfg) for ci in cams}
     params: list[ConsiderParameter] = []
@@ -342,9 +401,13 @@ def consider_marginals(
                 return rebuild(sorted(cams) if coupled else [ci], changed, corners, depth)
 
             params += intrinsics_parameters(ci, sig[ci], cam_factors, intrinsics[ci])
+    # the static object: `auto` is fixed (docs/method.md, "Tag placement")
     use_map = cfg.map == "considered" and map_sigma is not None and corners is not None
     if use_map:
         params += _map_parameters(corners, depth, cams, intrinsics, map_sigma, rebuild)
+    elif map_params:
+        use_map = True
+        params += list(map_params)
     result = consider_shifts(values, {ci: keys.world_from_cam(ci) for ci in cams}, params)
     out, info = {}, {}
     for ci, m in marginals.items():
@@ -363,5 +426,6 @@ def consider_marginals(
             covariance_without=m.covariance,
             covariance_intrinsics=parts["intrinsics"],
             covariance_map=parts["map"],
+            shifts={n: s[ci] for n, s in result.shift.items() if ci in s},
         )
     return out, info
