@@ -387,6 +387,50 @@ def test_renderer_casts_rays_through_the_fisheye_model():
     assert checked >= 6 and max(off_axis) > 45.0, (checked, max(off_axis))
 
 
+def test_edge_fit_limits_its_shift_in_raw_pixels_on_a_fisheye():
+    """The edge fit accepts a refined corner within `edge_max_shift_px` of the detector's start
+    in the raw image. A fisheye's ideal image is stretched (~2.4x radially at 50 deg), so a start
+    2.5 raw px off (within the limit) is 5-6 px off there: measured in the ideal image, the
+    refinement was refused and the start kept (seed 4 of the fisheye rig: a SUBPIX corner 3.8 px
+    off, unrefined). Rendered fisheye tags 45-60 deg off-axis, one start corner moved 2.5 px
+    outwards: every corner refined, within 0.1 px of the truth."""
+    from extcal_graph.detect.edges import refine_corners_edges
+    from extcal_graph.detect.tags import cells_across, to_grey
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.pipeline import PipelineConfig
+    from extcal_graph.sim import SimConfig, simulate_session
+    from extcal_graph.sim.rig import default_rig
+
+    intr = fisheye_1080p()
+    mm = box_marker_map()
+    rig = default_rig(mm, 1, 4)
+    rig.cameras[0].intrinsics = intr
+    rig.cameras[0].world_from_cam = rig.cameras[0].world_from_cam @ make_pose(
+        rodrigues(np.radians([0.0, 50.0, 0.0])), np.zeros(3)
+    )
+    sess = simulate_session(mm, rig, SimConfig(1, seed=4, with_depth=False, supersample=9))
+    name = rig.cameras[0].name
+    grey = to_grey(sess.stream(name).frame_list[0].image)
+    cfg = PipelineConfig().detect
+    n_cells = cells_across(cfg.dictionary)
+    centre = np.array([intr.cx, intr.cy])
+    checked = 0
+    for truth in sess.truth.corners_px[name].values():
+        off_deg = np.degrees(np.linalg.norm(truth - centre, axis=1) / intr.fx)  # f-theta
+        k = int(np.argmax(off_deg))
+        if not 45.0 < off_deg[k] < 60.0:
+            continue
+        start = truth.copy()
+        radial = (truth[k] - centre) / np.linalg.norm(truth[k] - centre)
+        start[k] += 2.5 * radial
+        res = refine_corners_edges(grey, start, n_cells, cfg, intrinsics=intr)
+        assert res is not None and res.corner_refined.all(), res
+        assert np.linalg.norm(res.corners_px - truth, axis=1).max() < 0.1
+        checked += 1
+    assert checked >= 2, checked
+
+
 def test_sim_lens_key():
     from extcal_graph.cli import sim_lenses
 

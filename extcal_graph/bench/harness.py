@@ -68,14 +68,17 @@ def render_session(
     seed: int,
     distractors: Sequence[Distractor] = (),
     realism: str = "ideal",
+    supersample: int = 3,
 ) -> SimSession:
     """Render `frames` frames of `rig` around `marker_map` (seeded), with optional distractors,
-    at a realism preset (sim/realism.py: `ideal` exact, `real` a rig as imperfect as real ones)."""
+    at a realism preset (sim/realism.py: `ideal` exact, `real` a rig as imperfect as real ones)
+    and `supersample` x `supersample` anti-aliasing sub-samples per edge pixel (SimConfig)."""
     cfg = SimConfig(
         n_frames=frames,
         seed=seed,
         distractors=tuple(distractors),
         realism=realism_preset(realism),
+        supersample=supersample,
     )
     return simulate_session(marker_map, rig, cfg)
 
@@ -89,12 +92,13 @@ def render_and_observe(
     distractors: Sequence[Distractor] = (),
     streams_of=None,
     realism: str = "ideal",
+    supersample: int = 3,
 ) -> tuple[SimSession, list[CameraObservations]]:
     """Render `frames` frames of `rig` around `marker_map` and run read + detect on them.
 
     streams_of: optional callable mapping the session's streams to the streams to observe
     (e.g. to hand the detector wrong intrinsics)."""
-    session = render_session(marker_map, rig, frames, seed, distractors, realism)
+    session = render_session(marker_map, rig, frames, seed, distractors, realism, supersample)
     streams: Sequence[CameraStream] = session.streams
     if streams_of is not None:
         streams = streams_of(session.streams)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from extcal_graph.camera import PinholeIntrinsics
+from extcal_graph.camera import LENS_PINHOLE, PinholeIntrinsics
 from extcal_graph.detect.config import DetectConfig
 from extcal_graph.undistort import distort_pixels, undistort_corners_px
 
@@ -516,6 +516,20 @@ def gamma_lut(gamma: float) -> np.ndarray | None:
     return 255.0 * (np.arange(256, dtype=np.float64) / 255.0) ** float(gamma)
 
 
+def _shift_px(
+    p_fit: np.ndarray, c0_raw: np.ndarray, c0_fit: np.ndarray, intrinsics: PinholeIntrinsics | None
+) -> float:
+    """How far an edge-fit corner p_fit (in the image the lines were fitted in) lies from the
+    detector's start corner, in the raw image's pixels (the unit of `edge_max_shift_px`).
+
+    A fisheye's ideal image is stretched (2x radially at 45 deg off-axis, docs/method.md "Lens
+    models"), so the distance there would reject good refinements of far-off starts. The pinhole
+    lens keeps the distance in its fit image (distortion near 1: its figures unchanged)."""
+    if intrinsics is None or intrinsics.is_rectified or intrinsics.lens == LENS_PINHOLE:
+        return float(np.linalg.norm(p_fit - c0_fit))
+    return float(np.linalg.norm(distort_pixels(p_fit, intrinsics) - c0_raw))
+
+
 def refine_corners_edges(
     grey: np.ndarray,
     corners_px: np.ndarray,
@@ -583,7 +597,7 @@ def refine_corners_edges(
                 continue
             p = np.linalg.solve(a, np.array([la[1], lb[1]]))
             # At a sharp corner a small edge offset moves the corner far (1 / sin(angle)).
-            if np.linalg.norm(p - c0_fit[k]) <= max_shift / max(sin_angle, 0.2):
+            if _shift_px(p, c0[k], c0_fit[k], intrinsics) <= max_shift / max(sin_angle, 0.2):
                 new[k] = distort_pixels(p, intrinsics) if distorted else p
                 done[k] = bool(np.all(np.isfinite(new[k])))
                 if not done[k]:
