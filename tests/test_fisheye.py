@@ -337,6 +337,24 @@ def test_edge_rows_carry_the_lens_stretch():
     np.testing.assert_allclose(got, [3.0 * edge_scale(120.0), edge_scale(40.0)], rtol=1e-12)
 
 
+def test_lens_projection_noise_whitens_in_raw_pixels():
+    """lens_projection_noise: a corner row of the ideal image whitens an error J e (e a raw-image
+    error) as the raw error e over sigma, whatever the stretch; without a Jacobian it is the
+    isotropic projection_noise. (The moving target's per-corner rows and its static landmark
+    tags use it, graph/moving.py.)"""
+    from extcal_graph.graph.factors import lens_projection_noise, projection_noise
+
+    J = np.array([[2.4, 0.3], [0.3, 1.3]])  # ~ the f-theta stretch 50 deg off-axis
+    sigma = 0.25
+    noise = lens_projection_noise(sigma, J, 1e9)  # Huber threshold far away: Gaussian
+    for e_raw in ([0.5, 0.0], [0.0, 0.5], [0.3, -0.4]):
+        w = noise.whiten(J @ np.array(e_raw))
+        assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(e_raw) / sigma, rel=1e-9)
+    iso = lens_projection_noise(sigma, None, 1e9)
+    ref = projection_noise(sigma, 1e9)
+    np.testing.assert_allclose(iso.whiten(np.array([0.3, -0.4])), ref.whiten(np.array([0.3, -0.4])))
+
+
 # ----------------------------------------------------------------------------- simulator
 
 
@@ -566,19 +584,22 @@ FISHEYE_YAWS_DEG = (0.0, 25.0, -40.0, 50.0)
 FISHEYE_SEEDS = (1, 2, 3, 4)
 
 
-@pytest.fixture(scope="module")
-def fisheye_rows():
+FISHEYE_EXACT_SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
+
+
+def _fisheye_rig_rows(seeds, modes=("lens", "flat"), supersample: int = 3) -> dict[str, list]:
     """Per seed and camera, (error mm, error deg, z_trans (3,), z_rot (3,)) with the lens
-    model's noise growth and without it (every undistort_jacobian dropped: all corners
-    weighted as at the centre)."""
+    model's noise growth ("lens") and without it ("flat": every undistort_jacobian dropped, all
+    corners weighted as at the centre), the images rendered with supersample^2 anti-aliasing
+    sub-samples per edge pixel."""
     from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
     from extcal_graph.geometry import make_pose, rodrigues
     from extcal_graph.markers import box_marker_map
     from extcal_graph.pipeline import PipelineConfig
     from extcal_graph.sim.rig import default_rig
 
-    rows: dict[str, list] = {"lens": [], "flat": []}
-    for seed in FISHEYE_SEEDS:
+    rows: dict[str, list] = {m: [] for m in modes}
+    for seed in seeds:
         mm = box_marker_map()
         rig = default_rig(mm, len(FISHEYE_YAWS_DEG), seed)
         for cam, yaw in zip(rig.cameras, FISHEYE_YAWS_DEG, strict=True):
@@ -586,8 +607,10 @@ def fisheye_rows():
             turn = make_pose(rodrigues(np.radians([0.0, yaw, 0.0])), np.zeros(3))
             cam.world_from_cam = cam.world_from_cam @ turn
         cfg = PipelineConfig()
-        sess, obs = render_and_observe(mm, rig, 3, seed, cfg, (), realism="ideal")
-        for mode in ("lens", "flat"):
+        sess, obs = render_and_observe(
+            mm, rig, 3, seed, cfg, (), realism="ideal", supersample=supersample
+        )
+        for mode in modes:
             if mode == "flat":
                 for c in obs:
                     for f in c.frames:
@@ -602,6 +625,12 @@ def fisheye_rows():
                     np.asarray(e.rot_err_axes_deg) / c.marginal.sigma_rot_deg,
                 ))  # fmt: skip
     return rows
+
+
+@pytest.fixture(scope="module")
+def fisheye_rows():
+    """The rig at the simulator's default anti-aliasing (3 x 3), seeds 1-4, both modes."""
+    return _fisheye_rig_rows(FISHEYE_SEEDS)
 
 
 @pytest.mark.slow
@@ -629,6 +658,26 @@ def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fi
     flat_r = np.array([r[3] for r in fisheye_rows["flat"]])
     assert np.sqrt(np.mean(zt**2)) < np.sqrt(np.mean(flat_t**2))
     assert np.sqrt(np.mean(zr**2)) < np.sqrt(np.mean(flat_r**2))
+
+
+@pytest.mark.slow
+def test_fisheye_sigmas_honest_on_exactly_rendered_images():
+    """The rig rendered with 9 x 9 anti-aliasing sub-samples per edge pixel, 8 seeds (32
+    cameras): every camera within 1 mm / 0.02 deg (measured 0.54 mm / 0.0122 deg), per world
+    axis RMS(error / sigma) within 0.75-1.3 (measured 0.87-1.16, pooled 1.00 / 0.97) and no
+    |error / sigma| beyond 3.5 (measured 3.0). At the default 3 x 3 the renderer's box filter
+    leaves a systematic error of 0.05-0.1 px on these (small, 9-15 px cell) tags' corners, the
+    same in every frame of a static camera (measured p90 0.072-0.098 px against 0.025-0.039 px
+    at 9 x 9; pinhole rig: 0.027-0.10 against 0.016-0.019): the sigmas cannot cover an image
+    error that repeats (scripts/eval_fisheye_honesty.py, docs/method.md "Lens models")."""
+    rows = _fisheye_rig_rows(FISHEYE_EXACT_SEEDS, ("lens",), supersample=9)["lens"]
+    assert len(rows) == 32
+    assert max(r[0] for r in rows) < 1.0
+    assert max(r[1] for r in rows) < 0.02
+    for z in (np.array([r[2] for r in rows]), np.array([r[3] for r in rows])):
+        rms = np.sqrt(np.mean(z**2, axis=0))
+        assert np.all((rms > 0.75) & (rms < 1.3)), rms
+        assert np.abs(z).max() < 3.5, np.abs(z).max()
 
 
 def test_ros_camera_calibration_yaml_with_equidistant(tmp_path):

@@ -167,6 +167,19 @@ def projection_noise(
     return gtsam.noiseModel.Robust.Create(estimator, base)
 
 
+def lens_projection_noise(
+    sigma_px: float, undistort_jacobian: np.ndarray | None, k: float, loss: str = "huber"
+) -> gtsam.noiseModel.Base:
+    """`projection_noise` of a corner whose detector error is sigma_px per axis in the raw
+    (distorted) image, expressed in the ideal pinhole image through its (2, 2) undistortion
+    Jacobian J (FrameObservation.undistort_jacobian): covariance sigma^2 J J^T (docs/method.md
+    "Lens models"). None: isotropic sigma_px."""
+    if undistort_jacobian is None:
+        return projection_noise(sigma_px, k, loss)
+    J = np.asarray(undistort_jacobian, dtype=float).reshape(2, 2)
+    return projection_noise(float(sigma_px) ** 2 * (J @ J.T), k, loss)
+
+
 def make_projection_factor(
     uv_px: np.ndarray, noise: gtsam.noiseModel.Base, pose_key: int, point_key: int, K: gtsam.Cal3_S2
 ) -> gtsam.GenericProjectionFactorCal3_S2:

@@ -48,6 +48,7 @@ from extcal_graph.graph.factors import (
     DepthPlaneSamples,
     FactorAdder,
     depth_plane_residuals,
+    lens_projection_noise,
     projection_noise,
 )
 from extcal_graph.graph.initialise import InitConfig, camera_graph, initialise_camera
@@ -134,6 +135,7 @@ class StaticObs:
     set_index: int
     tag_id: int
     corners_px: np.ndarray  # (4, 2)
+    undistort_jacobian: np.ndarray | None = None  # (4, 2, 2) the corners' lens Jacobians
 
 
 @dataclass(frozen=True)
@@ -219,7 +221,8 @@ def calibrate_moving(
                 ids_list = [int(i) for i in f.ids]
                 for i, tid in enumerate(ids_list):
                     if tid not in corners_by_id and ids_list.count(tid) == 1:
-                        statics.append(StaticObs(ci, k, tid, f.corners_px[i]))
+                        jac = None if f.undistort_jacobian is None else f.undistort_jacobian[i]
+                        statics.append(StaticObs(ci, k, tid, f.corners_px[i], jac))
             out = view_pose(
                 f.ids, f.corners_px, corners_by_id, cams[ci].intrinsics.K, cfg.view_inlier_px
             )
@@ -418,7 +421,7 @@ def calibrate_moving(
         dropped.extend(DroppedView(names[v.cam], int(cams[v.cam].frames[v.frame_pos].frame_index),
                                    v.rmse_px) for v in views if v.rmse_px > limit)  # fmt: skip
         views = [v for v in views if v.rmse_px <= limit]
-        r = np.concatenate([res[id(v)] for v in views])
+        r = np.concatenate([_raw_units(res[id(v)], v) for v in views])
         res_chess = {id(v): _view_residuals(v, cams, world_from_cam, target_from_world, chess_by_id,
                                             chess=True) for v in views}  # fmt: skip
         rc = np.concatenate([np.zeros((0, 2)), *res_chess.values()])
@@ -652,6 +655,10 @@ def _rows(
                 if key not in point_key:
                     point_key[key] = keys.map_point(len(point_key))
                     rows.points[point_key[key]] = corners_by_id[int(tid)][c]
+                if v.undistort_jacobian is not None:  # the lens stretch (docs/method.md)
+                    noise = lens_projection_noise(
+                        sigma * v.sigma_scale, v.undistort_jacobian[i, c], huber_k
+                    )
                 rows.reprojections.add(v.cam, o_key, point_key[key], v.corners_px[i, c], noise)
     # ChArUco chessboard corners: landmarks Q(point id), their own sigma level
     for v in views:
@@ -780,6 +787,16 @@ def _view_chessboard(f, T, ids, cp, keep, corners_by_id, chess_by_id, K, cfg):
         except cv2.error:
             pass
     return T, pids[ok], px[ok], int((~ok).sum())
+
+
+def _raw_units(residuals: np.ndarray, v: View) -> np.ndarray:
+    """(N, 2) a view's corner residuals (`_view_residuals`) in raw-image pixels: each through
+    the inverse of its corner's lens Jacobian (unchanged without a lens model), so that the
+    level estimated from them is the detector's, as the lens-stretched rows expect."""
+    if v.undistort_jacobian is None or not len(residuals):
+        return residuals
+    J = np.asarray(v.undistort_jacobian, float)[v.corner_keep]
+    return np.linalg.solve(J, residuals[..., None])[..., 0]
 
 
 def _view_residuals(v: View, cams, world_from_cam, target_from_world, points_by_id,
@@ -985,21 +1002,25 @@ def _static_tag_rows(
     for tid, T in tag_from_world.items():
         rows.target_from_world[keys.tag_pose(tid)] = T
     if edge_sigma is not None:
+        lens = _static_jacobians(statics)
         for (ci, tid), uv in _static_medians(statics).items():
             K = cams[ci].intrinsics.K
             T = tag_from_world[tid] @ world_from_cam[ci]
+            jac = None if lens[(ci, tid)] is None else lens[(ci, tid)][None]
             e = view_edges(np.array([tid]), uv[None], np.ones((1, 4), bool), {tid: local}, T, K,
-                           edge_length_exponent)  # fmt: skip
+                           edge_length_exponent, jac)  # fmt: skip
             sig = _edge_level(e, edge_sigma) * e.scale
             rows.edges.append(EdgeBlock(ci, keys.tag_pose(tid), e, sig, huber_k, "huber"))
         return
     for tid in tag_from_world:
         for c in range(4):
             rows.points[keys.tag_corner_point(tid, c)] = local[c]
-    noise = projection_noise(sigma, huber_k)
+    lens = _static_jacobians(statics)
     for (ci, tid), uv in _static_medians(statics).items():
+        jac = lens[(ci, tid)]
         for c in range(4):
             p_key = keys.tag_corner_point(tid, c)
+            noise = lens_projection_noise(sigma, None if jac is None else jac[c], huber_k)
             rows.reprojections.add(ci, keys.tag_pose(tid), p_key, uv[c], noise)
 
 
@@ -1009,6 +1030,18 @@ def _static_medians(statics) -> dict[tuple[int, int], np.ndarray]:
     for o in statics:
         groups.setdefault((o.cam, o.tag_id), []).append(o.corners_px)
     return {k: np.median(np.stack(v), axis=0) for k, v in groups.items()}
+
+
+def _static_jacobians(statics) -> dict[tuple[int, int], np.ndarray | None]:
+    """(camera, tag) -> (4, 2, 2) median lens Jacobians of its corners over the frames (a static
+    camera sees a static tag in the same place), None without a lens model."""
+    groups: dict[tuple[int, int], list[np.ndarray | None]] = {}
+    for o in statics:
+        groups.setdefault((o.cam, o.tag_id), []).append(o.undistort_jacobian)
+    return {
+        k: None if any(j is None for j in v) else np.median(np.stack(v), axis=0)
+        for k, v in groups.items()
+    }
 
 
 def _static_residuals(o: StaticObs, K, world_from_cam, tag_from_world, local) -> np.ndarray:
