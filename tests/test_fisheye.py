@@ -636,7 +636,7 @@ def fisheye_rows():
 @pytest.mark.slow
 def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
     """The rendered box seen by 4 equidistant fisheyes (camera.fisheye_1080p) up to 50 deg off
-    their axes, 4 seeds: every camera within 1 mm / 0.02 deg (measured: max 0.72 mm /
+    their axes, 4 seeds: every camera within 1 mm / 0.02 deg (measured: max 0.75 mm /
     0.016 deg)."""
     rows = fisheye_rows["lens"]
     assert len(rows) == 16
@@ -646,10 +646,11 @@ def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
 
 @pytest.mark.slow
 def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fisheye_rows):
-    """|error| / sigma over the 16 cameras: per world axis RMS(z) below 1.75 with the lens
-    model (measured 0.75-1.57; one camera, 40 deg off-axis, is off by 4.7 / 5.1 sigma on one
-    axis each), and pooled over the axes lower than with every corner weighted as at the centre
-    (measured 1.13 / 1.09 against 1.27 / 1.24)."""
+    """|error| / sigma over the 16 cameras at the default 3 x 3 anti-aliasing: per world axis
+    RMS(z) below 1.75 with the lens model (measured 0.78-1.51; one camera, 40 deg off-axis, is
+    off by 4.7 / 5.2 sigma on one axis each: the render's own systematic corner error, see
+    test_fisheye_sigmas_honest_on_exactly_rendered_images), and pooled over the axes lower than
+    with every corner weighted as at the centre (measured 1.11 / 1.09 against 1.21 / 1.20)."""
     zt = np.array([r[2] for r in fisheye_rows["lens"]])
     zr = np.array([r[3] for r in fisheye_rows["lens"]])
     for z in (zt, zr):
@@ -678,6 +679,77 @@ def test_fisheye_sigmas_honest_on_exactly_rendered_images():
         rms = np.sqrt(np.mean(z**2, axis=0))
         assert np.all((rms > 0.75) & (rms < 1.3)), rms
         assert np.abs(z).max() < 3.5, np.abs(z).max()
+
+
+def _moving_board_z(seeds: int, corner_model: str) -> dict[str, tuple[float, float]]:
+    """A moving board (grid_board_map, 120 frames) seen by 5 fisheye_1080p cameras on a 1.5 m
+    ring, turned 0 / 35 / -40 / 45 / -50 deg off it (corners 44 deg off-axis at the median, 62
+    at p90): the simulator's exact ideal-pinhole corners plus a detector error drawn in the raw
+    image (0.15 px per axis), stretched into the ideal image by each corner's Jacobian J. Per
+    mode, the graph with the corners' J ("lens") or without ("flat"): (RMS translation error mm
+    of the non-reference cameras, pooled RMS error / sigma)."""
+    import dataclasses
+
+    from extcal_graph.camera import LENS_PINHOLE
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.graph.noise import NoiseConfig
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    fish = fisheye_1080p()
+    pinhole = dataclasses.replace(fish, distortion=np.zeros(5), lens=LENS_PINHOLE)
+    # the ideal image of the fisheye reaches far beyond its raw frame: simulate on a wider one
+    shift = np.array([fish.width, fish.height], float)
+    wide = dataclasses.replace(pinhole, width=3 * fish.width, height=3 * fish.height,
+                               cx=fish.cx + shift[0], cy=fish.cy + shift[1])  # fmt: skip
+    board = grid_board_map()
+    out: dict[str, list] = {"lens": [], "flat": []}
+    for seed in range(seeds):
+        rig = ring_rig(5, seed, radius_m=1.5, intrinsics=wide)
+        for cam, yaw in zip(rig.cameras, (0.0, 35.0, -40.0, 45.0, -50.0), strict=True):
+            turn = make_pose(rodrigues(np.radians([0.0, yaw, 0.0])), np.zeros(3))
+            cam.world_from_cam = cam.world_from_cam @ turn
+        obs, truth = simulate_moving_target(board, rig, 120, seed, 0.0)
+        rng = np.random.default_rng(100 + seed)
+        for o in obs:
+            o.intrinsics = pinhole
+            for f in o.frames:
+                f.corners_px = f.corners_px - shift
+                J = undistort_jacobians(f.corners_px, fish)
+                e_raw = rng.normal(0.0, 0.15, f.corners_px.shape)
+                f.corners_px = f.corners_px + np.einsum("...ij,...j->...i", J, e_raw)
+                f.undistort_jacobian = J
+        for mode in ("lens", "flat"):
+            if mode == "flat":
+                for o in obs:
+                    for f in o.frames:
+                        f.undistort_jacobian = None
+            cfg = MovingConfig(noise=NoiseConfig(corner_model=corner_model))
+            res, _ = calibrate_moving(obs, board, cfg)
+            for c in res.cameras[1:]:
+                e = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
+                out[mode].append((e, e / c.marginal.sigma_trans_mm))
+    return {
+        m: (
+            float(np.sqrt(np.mean([np.sum(x[0] ** 2) for x in r]))),
+            float(np.sqrt(np.mean(np.square([x[1] for x in r])))),
+        )
+        for m, r in out.items()
+    }
+
+
+@pytest.mark.slow
+def test_moving_board_per_corner_rows_carry_the_lens_stretch():
+    """noise.corner_model=corners on fisheye views (_moving_board_z, 10 seeds, 40 cameras):
+    with the corners' lens Jacobians the sigmas are honest (pooled RMS error / sigma measured
+    1.05) and the error lower (0.218 mm RMS) than with every corner weighted as at the centre
+    (0.85: sigmas too large, the level inflated by the stretched corners; 0.234 mm)."""
+    got = _moving_board_z(10, "corners")
+    print(got)
+    (err_lens, z_lens), (err_flat, z_flat) = got["lens"], got["flat"]
+    assert 0.85 < z_lens < 1.2, z_lens
+    assert z_flat < z_lens - 0.1, (z_flat, z_lens)
+    assert err_lens < err_flat
 
 
 def test_ros_camera_calibration_yaml_with_equidistant(tmp_path):
