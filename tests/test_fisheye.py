@@ -337,6 +337,24 @@ def test_edge_rows_carry_the_lens_stretch():
     np.testing.assert_allclose(got, [3.0 * edge_scale(120.0), edge_scale(40.0)], rtol=1e-12)
 
 
+def test_lens_projection_noise_whitens_in_raw_pixels():
+    """lens_projection_noise: a corner row of the ideal image whitens an error J e (e a raw-image
+    error) as the raw error e over sigma, whatever the stretch; without a Jacobian it is the
+    isotropic projection_noise. (The moving target's per-corner rows and its static landmark
+    tags use it, graph/moving.py.)"""
+    from extcal_graph.graph.factors import lens_projection_noise, projection_noise
+
+    J = np.array([[2.4, 0.3], [0.3, 1.3]])  # ~ the f-theta stretch 50 deg off-axis
+    sigma = 0.25
+    noise = lens_projection_noise(sigma, J, 1e9)  # Huber threshold far away: Gaussian
+    for e_raw in ([0.5, 0.0], [0.0, 0.5], [0.3, -0.4]):
+        w = noise.whiten(J @ np.array(e_raw))
+        assert np.linalg.norm(w) == pytest.approx(np.linalg.norm(e_raw) / sigma, rel=1e-9)
+    iso = lens_projection_noise(sigma, None, 1e9)
+    ref = projection_noise(sigma, 1e9)
+    np.testing.assert_allclose(iso.whiten(np.array([0.3, -0.4])), ref.whiten(np.array([0.3, -0.4])))
+
+
 # ----------------------------------------------------------------------------- simulator
 
 
@@ -385,6 +403,50 @@ def test_renderer_casts_rays_through_the_fisheye_model():
             off_axis.append(np.degrees(np.arccos(pc[2] / np.linalg.norm(pc))))
             checked += 1
     assert checked >= 6 and max(off_axis) > 45.0, (checked, max(off_axis))
+
+
+def test_edge_fit_limits_its_shift_in_raw_pixels_on_a_fisheye():
+    """The edge fit accepts a refined corner within `edge_max_shift_px` of the detector's start
+    in the raw image. A fisheye's ideal image is stretched (~2.4x radially at 50 deg), so a start
+    2.5 raw px off (within the limit) is 5-6 px off there: measured in the ideal image, the
+    refinement was refused and the start kept (seed 4 of the fisheye rig: a SUBPIX corner 3.8 px
+    off, unrefined). Rendered fisheye tags 45-60 deg off-axis, one start corner moved 2.5 px
+    outwards: every corner refined, within 0.1 px of the truth."""
+    from extcal_graph.detect.edges import refine_corners_edges
+    from extcal_graph.detect.tags import cells_across, to_grey
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.markers import box_marker_map
+    from extcal_graph.pipeline import PipelineConfig
+    from extcal_graph.sim import SimConfig, simulate_session
+    from extcal_graph.sim.rig import default_rig
+
+    intr = fisheye_1080p()
+    mm = box_marker_map()
+    rig = default_rig(mm, 1, 4)
+    rig.cameras[0].intrinsics = intr
+    rig.cameras[0].world_from_cam = rig.cameras[0].world_from_cam @ make_pose(
+        rodrigues(np.radians([0.0, 50.0, 0.0])), np.zeros(3)
+    )
+    sess = simulate_session(mm, rig, SimConfig(1, seed=4, with_depth=False, supersample=9))
+    name = rig.cameras[0].name
+    grey = to_grey(sess.stream(name).frame_list[0].image)
+    cfg = PipelineConfig().detect
+    n_cells = cells_across(cfg.dictionary)
+    centre = np.array([intr.cx, intr.cy])
+    checked = 0
+    for truth in sess.truth.corners_px[name].values():
+        off_deg = np.degrees(np.linalg.norm(truth - centre, axis=1) / intr.fx)  # f-theta
+        k = int(np.argmax(off_deg))
+        if not 45.0 < off_deg[k] < 60.0:
+            continue
+        start = truth.copy()
+        radial = (truth[k] - centre) / np.linalg.norm(truth[k] - centre)
+        start[k] += 2.5 * radial
+        res = refine_corners_edges(grey, start, n_cells, cfg, intrinsics=intr)
+        assert res is not None and res.corner_refined.all(), res
+        assert np.linalg.norm(res.corners_px - truth, axis=1).max() < 0.1
+        checked += 1
+    assert checked >= 2, checked
 
 
 def test_sim_lens_key():
@@ -522,19 +584,22 @@ FISHEYE_YAWS_DEG = (0.0, 25.0, -40.0, 50.0)
 FISHEYE_SEEDS = (1, 2, 3, 4)
 
 
-@pytest.fixture(scope="module")
-def fisheye_rows():
+FISHEYE_EXACT_SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
+
+
+def _fisheye_rig_rows(seeds, modes=("lens", "flat"), supersample: int = 3) -> dict[str, list]:
     """Per seed and camera, (error mm, error deg, z_trans (3,), z_rot (3,)) with the lens
-    model's noise growth and without it (every undistort_jacobian dropped: all corners
-    weighted as at the centre)."""
+    model's noise growth ("lens") and without it ("flat": every undistort_jacobian dropped, all
+    corners weighted as at the centre), the images rendered with supersample^2 anti-aliasing
+    sub-samples per edge pixel."""
     from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
     from extcal_graph.geometry import make_pose, rodrigues
     from extcal_graph.markers import box_marker_map
     from extcal_graph.pipeline import PipelineConfig
     from extcal_graph.sim.rig import default_rig
 
-    rows: dict[str, list] = {"lens": [], "flat": []}
-    for seed in FISHEYE_SEEDS:
+    rows: dict[str, list] = {m: [] for m in modes}
+    for seed in seeds:
         mm = box_marker_map()
         rig = default_rig(mm, len(FISHEYE_YAWS_DEG), seed)
         for cam, yaw in zip(rig.cameras, FISHEYE_YAWS_DEG, strict=True):
@@ -542,8 +607,10 @@ def fisheye_rows():
             turn = make_pose(rodrigues(np.radians([0.0, yaw, 0.0])), np.zeros(3))
             cam.world_from_cam = cam.world_from_cam @ turn
         cfg = PipelineConfig()
-        sess, obs = render_and_observe(mm, rig, 3, seed, cfg, (), realism="ideal")
-        for mode in ("lens", "flat"):
+        sess, obs = render_and_observe(
+            mm, rig, 3, seed, cfg, (), realism="ideal", supersample=supersample
+        )
+        for mode in modes:
             if mode == "flat":
                 for c in obs:
                     for f in c.frames:
@@ -560,10 +627,16 @@ def fisheye_rows():
     return rows
 
 
+@pytest.fixture(scope="module")
+def fisheye_rows():
+    """The rig at the simulator's default anti-aliasing (3 x 3), seeds 1-4, both modes."""
+    return _fisheye_rig_rows(FISHEYE_SEEDS)
+
+
 @pytest.mark.slow
 def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
     """The rendered box seen by 4 equidistant fisheyes (camera.fisheye_1080p) up to 50 deg off
-    their axes, 4 seeds: every camera within 1 mm / 0.02 deg (measured: max 0.72 mm /
+    their axes, 4 seeds: every camera within 1 mm / 0.02 deg (measured: max 0.75 mm /
     0.016 deg)."""
     rows = fisheye_rows["lens"]
     assert len(rows) == 16
@@ -573,10 +646,11 @@ def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
 
 @pytest.mark.slow
 def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fisheye_rows):
-    """|error| / sigma over the 16 cameras: per world axis RMS(z) below 1.75 with the lens
-    model (measured 0.75-1.57; one camera, 40 deg off-axis, is off by 4.7 / 5.1 sigma on one
-    axis each), and pooled over the axes lower than with every corner weighted as at the centre
-    (measured 1.13 / 1.09 against 1.27 / 1.24)."""
+    """|error| / sigma over the 16 cameras at the default 3 x 3 anti-aliasing: per world axis
+    RMS(z) below 1.75 with the lens model (measured 0.78-1.51; one camera, 40 deg off-axis, is
+    off by 4.7 / 5.2 sigma on one axis each: the render's own systematic corner error, see
+    test_fisheye_sigmas_honest_on_exactly_rendered_images), and pooled over the axes lower than
+    with every corner weighted as at the centre (measured 1.11 / 1.09 against 1.21 / 1.20)."""
     zt = np.array([r[2] for r in fisheye_rows["lens"]])
     zr = np.array([r[3] for r in fisheye_rows["lens"]])
     for z in (zt, zr):
@@ -585,6 +659,97 @@ def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fi
     flat_r = np.array([r[3] for r in fisheye_rows["flat"]])
     assert np.sqrt(np.mean(zt**2)) < np.sqrt(np.mean(flat_t**2))
     assert np.sqrt(np.mean(zr**2)) < np.sqrt(np.mean(flat_r**2))
+
+
+@pytest.mark.slow
+def test_fisheye_sigmas_honest_on_exactly_rendered_images():
+    """The rig rendered with 9 x 9 anti-aliasing sub-samples per edge pixel, 8 seeds (32
+    cameras): every camera within 1 mm / 0.02 deg (measured 0.54 mm / 0.0122 deg), per world
+    axis RMS(error / sigma) within 0.75-1.3 (measured 0.87-1.16, pooled 1.00 / 0.97) and no
+    |error / sigma| beyond 3.5 (measured 3.0). At the default 3 x 3 the renderer's box filter
+    leaves a systematic error of 0.05-0.1 px on these (small, 9-15 px cell) tags' corners, the
+    same in every frame of a static camera (measured p90 0.072-0.098 px against 0.025-0.039 px
+    at 9 x 9; pinhole rig: 0.027-0.10 against 0.016-0.019): the sigmas cannot cover an image
+    error that repeats (scripts/eval_fisheye_honesty.py, docs/method.md "Lens models")."""
+    rows = _fisheye_rig_rows(FISHEYE_EXACT_SEEDS, ("lens",), supersample=9)["lens"]
+    assert len(rows) == 32
+    assert max(r[0] for r in rows) < 1.0
+    assert max(r[1] for r in rows) < 0.02
+    for z in (np.array([r[2] for r in rows]), np.array([r[3] for r in rows])):
+        rms = np.sqrt(np.mean(z**2, axis=0))
+        assert np.all((rms > 0.75) & (rms < 1.3)), rms
+        assert np.abs(z).max() < 3.5, np.abs(z).max()
+
+
+def _moving_board_z(seeds: int, corner_model: str) -> dict[str, tuple[float, float]]:
+    """A moving board (grid_board_map, 120 frames) seen by 5 fisheye_1080p cameras on a 1.5 m
+    ring, turned 0 / 35 / -40 / 45 / -50 deg off it (corners 44 deg off-axis at the median, 62
+    at p90): the simulator's exact ideal-pinhole corners plus a detector error drawn in the raw
+    image (0.15 px per axis), stretched into the ideal image by each corner's Jacobian J. Per
+    mode, the graph with the corners' J ("lens") or without ("flat"): (RMS translation error mm
+    of the non-reference cameras, pooled RMS error / sigma)."""
+    import dataclasses
+
+    from extcal_graph.camera import LENS_PINHOLE
+    from extcal_graph.geometry import make_pose, rodrigues
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.graph.noise import NoiseConfig
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    fish = fisheye_1080p()
+    pinhole = dataclasses.replace(fish, distortion=np.zeros(5), lens=LENS_PINHOLE)
+    # the ideal image of the fisheye reaches far beyond its raw frame: simulate on a wider one
+    shift = np.array([fish.width, fish.height], float)
+    wide = dataclasses.replace(pinhole, width=3 * fish.width, height=3 * fish.height,
+                               cx=fish.cx + shift[0], cy=fish.cy + shift[1])  # fmt: skip
+    board = grid_board_map()
+    out: dict[str, list] = {"lens": [], "flat": []}
+    for seed in range(seeds):
+        rig = ring_rig(5, seed, radius_m=1.5, intrinsics=wide)
+        for cam, yaw in zip(rig.cameras, (0.0, 35.0, -40.0, 45.0, -50.0), strict=True):
+            turn = make_pose(rodrigues(np.radians([0.0, yaw, 0.0])), np.zeros(3))
+            cam.world_from_cam = cam.world_from_cam @ turn
+        obs, truth = simulate_moving_target(board, rig, 120, seed, 0.0)
+        rng = np.random.default_rng(100 + seed)
+        for o in obs:
+            o.intrinsics = pinhole
+            for f in o.frames:
+                f.corners_px = f.corners_px - shift
+                J = undistort_jacobians(f.corners_px, fish)
+                e_raw = rng.normal(0.0, 0.15, f.corners_px.shape)
+                f.corners_px = f.corners_px + np.einsum("...ij,...j->...i", J, e_raw)
+                f.undistort_jacobian = J
+        for mode in ("lens", "flat"):
+            if mode == "flat":
+                for o in obs:
+                    for f in o.frames:
+                        f.undistort_jacobian = None
+            cfg = MovingConfig(noise=NoiseConfig(corner_model=corner_model))
+            res, _ = calibrate_moving(obs, board, cfg)
+            for c in res.cameras[1:]:
+                e = (c.world_from_cam[:3, 3] - truth.world_from_cam[c.name][:3, 3]) * 1e3
+                out[mode].append((e, e / c.marginal.sigma_trans_mm))
+    return {
+        m: (
+            float(np.sqrt(np.mean([np.sum(x[0] ** 2) for x in r]))),
+            float(np.sqrt(np.mean(np.square([x[1] for x in r])))),
+        )
+        for m, r in out.items()
+    }
+
+
+@pytest.mark.slow
+def test_moving_board_per_corner_rows_carry_the_lens_stretch():
+    """noise.corner_model=corners on fisheye views (_moving_board_z, 10 seeds, 40 cameras):
+    with the corners' lens Jacobians the sigmas are honest (pooled RMS error / sigma measured
+    1.05) and the error lower (0.218 mm RMS) than with every corner weighted as at the centre
+    (0.85: sigmas too large, the level inflated by the stretched corners; 0.234 mm)."""
+    got = _moving_board_z(10, "corners")
+    print(got)
+    (err_lens, z_lens), (err_flat, z_flat) = got["lens"], got["flat"]
+    assert 0.85 < z_lens < 1.2, z_lens
+    assert z_flat < z_lens - 0.1, (z_flat, z_lens)
+    assert err_lens < err_flat
 
 
 def test_ros_camera_calibration_yaml_with_equidistant(tmp_path):
