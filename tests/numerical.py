@@ -8,7 +8,7 @@ import numpy as np
 
 def numerical_jacobians(factor, values: gtsam.Values, key_dims, eps: float = 1e-6) -> list:
     """d(unwhitened error)/d(tangent) per (key, dim) of `key_dims`: dim 6 a Pose3 (retract),
-    dim 5 a Cal3_S2 (retract), dim 1 a double."""
+    dim 5 a Cal3_S2 (retract), dim 3 a Point3, dim 1 a double."""
     out = []
     for key, dim in key_dims:
         cols = []
@@ -24,6 +24,10 @@ def numerical_jacobians(factor, values: gtsam.Values, key_dims, eps: float = 1e-
                     d = np.zeros(5)
                     d[j] = sgn * eps
                     v.update(key, values.atCal3_S2(key).retract(d))
+                elif dim == 3:
+                    d = np.zeros(3)
+                    d[j] = sgn * eps
+                    v.update(key, values.atPoint3(key) + d)
                 else:
                     v.update(key, values.atDouble(key) + sgn * eps)
                 errs.append(factor.unwhitenedError(v))

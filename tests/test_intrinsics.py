@@ -163,3 +163,69 @@ def test_a_refined_camera_reports_its_residuals_with_the_refined_intrinsics():
     g = evaluate_gates(on, GateConfig())
     assert not [r for r in g.failed if r.startswith("residuals")], g.failed
     assert on.reprojection_rmse_px < 1.5 * on.expected_rmse_px
+
+
+def test_target_keyed_factors_with_the_calibration_match_numerical_jacobians():
+    """The moving target's (or a static tag's) edge rows and corners with the calibration a
+    variable: keys [target_from_world, world_from_cam, (point), calibration]."""
+    from extcal_graph.graph.intrinsics import make_target_projection_factor_k
+
+    rig = default_rig(MAP, 1, 3)
+    cam = rig.cameras[0]
+    obs = simulate_observations(MAP, rig, 2, ObservationNoise(), 3)
+    cbi = MAP.corners_by_id()
+    init = initialise_camera(obs[0], cbi, InitConfig())
+    corners = collect_corners(obs, [init], cbi)
+    K = cam.intrinsics.K
+    pred = {(0, t): project_points(K, invert_pose(init.world_from_cam), c) for t, c in cbi.items()}
+    _, local = camera_edges(collect_edges(corners, pred), corners, 0)
+    o, x, k, p = (
+        keys.moving_target(0),
+        keys.world_from_cam(0),
+        keys.intrinsics(0),
+        keys.map_point(0),
+    )
+    values = _values(cam.world_from_cam, K)
+    values.insert(
+        o, gtsam.Pose3(gtsam.Rot3.Rodrigues(0.01, -0.02, 0.015), gtsam.Point3(0.01, 0, -0.02))
+    )
+    values.insert(p, gtsam.Point3(*corners.point_m[0]))
+    edge = make_edge_factor_k(local, np.ones(len(local)), 1e9, x, k, target_key=o)
+    _check(edge, values, [(o, 6), (x, 6), (k, 5)])
+    uv = corners.uv_px[0] + np.array([0.7, -0.4])
+    proj = make_target_projection_factor_k(uv, gtsam.noiseModel.Unit.Create(2), o, x, p, k)
+    _check(proj, values, [(o, 6), (x, 6), (p, 3), (k, 5)])
+
+
+def test_refined_intrinsics_on_a_moving_board_recover_the_focal_length():
+    """A moving board seen by 4 cameras; cam1 states fx, fy 1 % too large with a 1 % sigma:
+    with graph.refine_intrinsics=on its focal length comes out within 3 posterior sigmas of the
+    truth, far below the stated sigma, and its pose is closer to the truth than with the error
+    considered (off)."""
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    rig = ring_rig(4, 0)
+    obs, truth = simulate_moving_target(board, rig, 60, 0)
+    true_fx = obs[1].intrinsics.fx
+    for o in obs:
+        if o.name == "cam1":
+            o.intrinsics = dataclasses.replace(o.intrinsics, fx=o.intrinsics.fx * 1.01,
+                                               fy=o.intrinsics.fy * 1.01)  # fmt: skip
+        i = o.intrinsics
+        o.intrinsics_sigma = IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 1.0, 1.0, "t")
+    out = {}
+    for mode in ("on", "off"):
+        res, _ = calibrate_moving(
+            obs, board, MovingConfig(graph=GraphConfig(refine_intrinsics=mode))
+        )
+        out[mode] = res.cameras[1]
+    info = out["on"].intrinsics
+    assert info.treatment == "refined"
+    assert abs(info.posterior.fx - true_fx) < 3 * info.posterior_sigma_px[0], info.posterior
+    assert info.posterior_sigma_px[0] < 0.3 * info.stated_sigma_px[0]
+    assert out["off"].intrinsics.treatment == "considered"
+    err = {m: pose_error(c.world_from_cam, truth.world_from_cam["cam1"])[1] for m, c in out.items()}
+    assert err["on"] < 3e-3 * np.linalg.norm(out["on"].marginal.sigma_trans_mm)
+    assert err["on"] < err["off"], err

@@ -127,8 +127,9 @@ class GraphRows:
     factors: list[gtsam.NonlinearFactor] = field(default_factory=list)  # built elsewhere:
     #   target.motion's views at their exposure (graph/motion.py)
     intrinsics_prior: dict[int, np.ndarray] = field(default_factory=dict)  # camera -> (4,)
-    #   fx, fy, cx, cy prior sigmas (px): its calibration a variable (graph/intrinsics.py);
-    #   static-object (WORLD) rows only
+    #   fx, fy, cx, cy prior sigmas (px): its calibration a variable (graph/intrinsics.py) in
+    #   its corner and edge rows (static object, moving target, static tags) and its static
+    #   object's depth rows
 
 
 def build_graph(
@@ -154,10 +155,9 @@ def build_graph(
         o_key = None if b.target_key == WORLD else b.target_key
         x_key = keys.world_from_cam(b.cam)
         if b.cam in refined:
-            _static_only(b.target_key, b.cam)
             k_key = keys.intrinsics(b.cam)
             graph.add(intrinsics_graph.make_edge_factor_k(
-                b.edges, b.sigma_px, b.robust_k, x_key, k_key, b.loss))  # fmt: skip
+                b.edges, b.sigma_px, b.robust_k, x_key, k_key, b.loss, o_key))  # fmt: skip
             continue
         graph.add(make_edge_factor(K, b.edges, b.sigma_px, b.robust_k, x_key, o_key, b.loss))
     for key, p in rows.points.items():
@@ -168,10 +168,12 @@ def build_graph(
     for ci, o_key, p_key, uv, noise in zip(r.cam, r.target_key, r.point_key, r.uv_px, r.noise,
                                            strict=True):  # fmt: skip
         x_key = keys.world_from_cam(ci)
-        if ci in refined:
-            _static_only(o_key, ci)
+        if ci in refined and o_key == WORLD:
             graph.add(gtsam.GeneralSFMFactor2Cal3_S2(
                 np.asarray(uv, dtype=float), noise, x_key, p_key, keys.intrinsics(ci)))  # fmt: skip
+        elif ci in refined:  # a moving target's or static tag's corner
+            graph.add(intrinsics_graph.make_target_projection_factor_k(
+                uv, noise, o_key, x_key, p_key, keys.intrinsics(ci)))  # fmt: skip
         elif o_key == WORLD:
             graph.add(make_projection_factor(uv, noise, x_key, p_key, cal[ci]))
         else:  # the camera in the target's frame: target_from_world * world_from_cam
@@ -204,7 +206,7 @@ def build_graph(
 def _static_only(target_key: int, cam: int) -> None:
     if target_key != WORLD:
         raise ValueError(
-            f"camera {cam}: refined intrinsics are built for the static object's rows only"
+            f"camera {cam}: refined intrinsics are built for the static object's depth rows only"
         )
 
 

@@ -28,7 +28,13 @@ from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import ConfigError
 from extcal_graph.graph import keys
 from extcal_graph.graph.edges import ANGLE, LocalEdges, cauchy_sqrt, edge_rows
-from extcal_graph.graph.factors import DepthPlaneSamples, depth_plane_residuals, huber_sqrt
+from extcal_graph.graph.factors import (
+    DepthPlaneSamples,
+    depth_plane_residuals,
+    huber_sqrt,
+    object_from_cam,
+    pose_keys,
+)
 
 REFINE_MODES = ("auto", "off", "on")
 SKEW_SIGMA_PX = 1e-6  # Cal3_S2's skew: held at 0
@@ -104,24 +110,56 @@ def make_edge_factor_k(
     pose_key: int,
     cal_key: int,
     loss: str = "cauchy",
+    target_key: int | None = None,
 ) -> gtsam.CustomFactor:
-    """The static object's edge-row factor (graph/edges.py) with the camera's calibration a
-    variable: keys [pose_key = world_from_cam, cal_key]."""
+    """The edge-row factor (graph/edges.py) with the camera's calibration a variable: keys
+    [pose_key = world_from_cam, cal_key]; with target_key (a view of the moving target or a
+    static tag, points in its frame) [target_key, pose_key, cal_key]."""
     inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
     robustify: Callable = cauchy_sqrt if loss == "cauchy" else huber_sqrt
+    factor_keys = [*pose_keys(pose_key, target_key), cal_key]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        T = values.atPose3(pose_key).matrix()
+        C, chain = object_from_cam(values, pose_key, target_key)
+        T = C.matrix()
         K = values.atCal3_S2(cal_key).K()
         res, J = edge_rows(T, K, rows, H is not None)
         robust, d = robustify(res * inv_sigma, robust_k)
         if H is not None:
             w = (inv_sigma * d)[:, None]
-            H[0] = J * w
-            H[1] = edge_rows_k_jacobian(T, rows) * w
+            Hs = chain(J * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = edge_rows_k_jacobian(T, rows) * w
         return robust
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), [pose_key, cal_key], error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), factor_keys, error)
+
+
+def make_target_projection_factor_k(
+    uv_px: np.ndarray,
+    noise: gtsam.noiseModel.Base,
+    target_key: int,
+    pose_key: int,
+    point_key: int,
+    cal_key: int,
+) -> gtsam.CustomFactor:
+    """A corner of the moving target (or a static tag) with the calibration a variable: the
+    calibration-keyed ProjectionFactorPPPCal3_S2 (camera in the target's frame: target_from_world
+    * world_from_cam). Keys [target_key, pose_key, point_key, cal_key]."""
+    uv = np.asarray(uv_px, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = object_from_cam(values, pose_key, target_key)
+        camera = gtsam.PinholeCameraCal3_S2(C, values.atCal3_S2(cal_key))
+        Hp, Hq, Hk = (np.zeros((2, n), order="F") for n in (6, 3, 5))
+        pred = camera.project(values.atPoint3(point_key), Hp, Hq, Hk)
+        if H is not None:
+            H[0], H[1] = chain(Hp)
+            H[2], H[3] = Hq, Hk
+        return np.asarray(pred, dtype=float) - uv
+
+    return gtsam.CustomFactor(noise, [target_key, pose_key, point_key, cal_key], error)
 
 
 def make_depth_factor_k(

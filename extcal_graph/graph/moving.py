@@ -28,6 +28,7 @@ import numpy as np
 from extcal_graph.detect import CORNER_EDGES, corner_sigma_px
 from extcal_graph.errors import ConfigError, NoDataError
 from extcal_graph.geometry import invert_pose, make_pose, project_points, transform_points
+from extcal_graph.graph import intrinsics as intrinsics_graph
 from extcal_graph.graph import keys, map_refine, motion
 from extcal_graph.graph.build import (
     DepthBlock,
@@ -37,7 +38,12 @@ from extcal_graph.graph.build import (
     build_graph,
     pose3,
 )
-from extcal_graph.graph.consider import ConsiderConfig, at_solution, consider_marginals
+from extcal_graph.graph.consider import (
+    ConsiderConfig,
+    at_solution,
+    camera_intrinsics_sigma,
+    consider_marginals,
+)
 from extcal_graph.graph.edges import (
     ANGLE,
     OFFSET,
@@ -359,6 +365,14 @@ def calibrate_moving(
     # two or more sigma levels: one more pass for them to settle
     last_pass = 2 if has_chess or edge_sigma is not None else 1
 
+    # graph.refine_intrinsics: the cameras whose fx, fy, cx, cy are graph variables
+    intr_sigma = {ci: camera_intrinsics_sigma(cams[ci].intrinsics, cams[ci].intrinsics_sigma,
+                                              cfg.consider) for ci in world_from_cam}  # fmt: skip
+    # (not with target.motion's or graph.refine_tag_poses' rows: their factors hold a fixed K)
+    buildable = motion_state is None and map_ref is None
+    intr_prior = _moving_intrinsics_prior(intr_sigma, cfg) if buildable else {}
+    cams_fit = list(cams)  # the cameras with the graph's intrinsics (residuals, levels)
+
     def graph_rows(cams_: list[CameraObservations], motion_: MotionState | None,
                    map_: MapRefinement | None = None):  # fmt: skip
         """The rows at the current poses and levels: the views (target epochs), the static
@@ -369,6 +383,7 @@ def calibrate_moving(
         _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
                          cfg.noise.huber_k, world_from_cam, edge_sigma,
                          cfg.noise.edge_length_exponent)  # fmt: skip
+        rows.intrinsics_prior = {ci: s for ci, s in intr_prior.items() if ci in rows.world_from_cam}
         return rows, _depth_rows(rows, cams_, views, target_from_world, planes, depth_sigma_b, cfg)
 
     def build(pass_: int):
@@ -391,7 +406,8 @@ def calibrate_moving(
 
     def after_solve(pass_: int, values, last: bool) -> bool:
         nonlocal world_from_cam, target_from_world, tag_from_world, depth_scale, depth_sigma_b
-        nonlocal res, views, sigma, chess_sigma, view_noise, corners_by_id
+        nonlocal res, views, sigma, chess_sigma, view_noise, corners_by_id, cams_fit
+        cams_fit = _with_solved_intrinsics(cams, values, intr_prior)
         if map_ref is not None:  # the map at the solved corrections
             map_ref.update(values)
             corners_by_id = map_ref.corners(map_original)
@@ -407,8 +423,8 @@ def calibrate_moving(
         if has_depth and pass_ == 0:
             depth_sigma_b = _depth_sigma_b(cams, views, world_from_cam, target_from_world,
                                            depth_scale, planes, cfg)  # fmt: skip
-        res = {id(v): _view_residuals(v, cams, world_from_cam, target_from_world, corners_by_id)
-               for v in views}  # fmt: skip
+        res = {id(v): _view_residuals(v, cams_fit, world_from_cam, target_from_world,
+                                      corners_by_id) for v in views}  # fmt: skip
         for v in views:
             v.rmse_px = float(np.sqrt(np.mean(np.sum(res[id(v)] ** 2, axis=1))))
         if last:
@@ -419,13 +435,13 @@ def calibrate_moving(
                                    v.rmse_px) for v in views if v.rmse_px > limit)  # fmt: skip
         views = [v for v in views if v.rmse_px <= limit]
         r = np.concatenate([res[id(v)] for v in views])
-        res_chess = {id(v): _view_residuals(v, cams, world_from_cam, target_from_world, chess_by_id,
-                                            chess=True) for v in views}  # fmt: skip
+        res_chess = {id(v): _view_residuals(v, cams_fit, world_from_cam, target_from_world,
+                                            chess_by_id, chess=True) for v in views}  # fmt: skip
         rc = np.concatenate([np.zeros((0, 2)), *res_chess.values()])
         unit_e = kind_e = None
         if edge_sigma is not None:
             ve = [
-                _view_edges(v, cams, world_from_cam, target_from_world, corners_by_id,
+                _view_edges(v, cams_fit, world_from_cam, target_from_world, corners_by_id,
                             cfg.noise.edge_length_exponent)
                 for v in views
             ]  # fmt: skip
@@ -435,6 +451,7 @@ def calibrate_moving(
         n_par = 6 * (len(world_from_cam) - 1) + 6 * len(target_from_world)
         n_par += len(motion_state.offsets_ms) - 1 if motion_state is not None else 0
         n_par += 6 * len(map_ref.corrections) if map_ref is not None else 0
+        n_par += 4 * len(intr_prior)
         # the degrees of freedom shared out over the levels (corners only: n - p)
         dof = max(n_obs - n_par, 1) / n_obs
         sigma = _level(r, dof, cfg.noise.corner_sigma_floor_px)
@@ -480,7 +497,10 @@ def calibrate_moving(
         marginals, consider = consider_marginals(
             values, marginals, [c.intrinsics for c in cams], [c.intrinsics_sigma for c in cams],
             None, None, None, cfg.consider, measurement_graph, coupled=True,
+            refined=set(intr_prior),
         )  # fmt: skip
+    intr_info = _moving_intrinsics_info(graph, values, cams, intr_sigma, intr_prior, cfg,
+                                        buildable)  # fmt: skip
     timings["consider"] = time.perf_counter() - t0
 
     results = []
@@ -502,7 +522,7 @@ def calibrate_moving(
         # static landmarks count too: they also pin the camera down
         st = [o for o in statics if o.cam == ci]
         if st and T is not None:
-            K = cam.intrinsics.K
+            K = cams_fit[ci].intrinsics.K
             r = np.concatenate(
                 [r, *(_static_residuals(o, K, T, tag_from_world, static_local) for o in st)]
             )
@@ -528,6 +548,7 @@ def calibrate_moving(
                 n_depth_samples=sum(len(v.depth) for v in vs if v.depth is not None),
                 failure=failures.get(ci, ""),
                 consider=consider.get(ci),
+                intrinsics=intr_info.get(ci),
                 depth_status=depth_status(
                     cam, cfg.graph.use_depth, sum(len(v.depth) for v in vs if v.depth is not None)
                 ),
@@ -577,6 +598,69 @@ def calibrate_moving(
     }
     timings["total"] = time.perf_counter() - t_start
     return CalibrationResult(results, report, noise, timings, size), moving
+
+
+def _moving_intrinsics_prior(intr_sigma: dict, cfg: MovingConfig) -> dict[int, np.ndarray]:
+    """graph.refine_intrinsics on the moving target's rows: camera -> its prior sigmas (px).
+    on: every camera stating an uncertainty; auto and off: none (auto considers them: refined,
+    TagSLAM test_4's halves agree worse, docs/accuracy.md "Intrinsics refined on a moving
+    target")."""
+    if cfg.graph.refine_intrinsics != "on":
+        return {}
+    out = {}
+    for ci, sig in intr_sigma.items():
+        s = intrinsics_graph.sigma_vector(sig)
+        if np.any(s > 0):
+            out[ci] = s
+    return out
+
+
+def _with_solved_intrinsics(cams, values: gtsam.Values, prior: dict) -> list:
+    """The cameras with the solution's intrinsics where they are graph variables."""
+    out = list(cams)
+    for ci in prior:
+        k = keys.intrinsics(ci)
+        if values.exists(k):
+            intr = intrinsics_graph.intrinsics_from(values.atCal3_S2(k), cams[ci].intrinsics)
+            out[ci] = dataclasses.replace(cams[ci], intrinsics=intr)
+    return out
+
+
+def _moving_intrinsics_info(graph, values, cams, intr_sigma, prior, cfg, buildable=True) -> dict:
+    """Per camera what its intrinsics got (JSON): refined ones with the posterior and its
+    sigmas, and the data's own fx sigma from the posterior information minus the prior's."""
+    out = {}
+    considered = cfg.consider.intrinsics == "considered"
+    marg = None
+    if prior:
+        try:
+            marg = gtsam.Marginals(graph, values)
+        except RuntimeError as exc:
+            log.warning("refined intrinsics: marginals failed (%s)", str(exc).splitlines()[0])
+    for ci, sig in intr_sigma.items():
+        stated = intrinsics_graph.sigma_vector(sig)
+        info = intrinsics_graph.IntrinsicsInfo(
+            "considered" if considered and np.any(stated > 0) else "fixed", cams[ci].intrinsics,
+            stated,
+        )  # fmt: skip
+        k = keys.intrinsics(ci)
+        if cfg.graph.refine_intrinsics == "auto" and info.treatment == "considered":
+            info.why = "graph.refine_intrinsics=auto: a moving target's are considered, not refined"
+        elif not buildable and cfg.graph.refine_intrinsics == "on":
+            info.why = "not refined with target.motion's or graph.refine_tag_poses' rows"
+        if ci in prior and values.exists(k):
+            info.treatment = "refined"
+            info.why = f"graph.refine_intrinsics={cfg.graph.refine_intrinsics} (moving target)"
+            if marg is not None:
+                cov5 = marg.marginalCovariance(k)
+                intrinsics_graph.set_posterior(info, values.atCal3_S2(k), cov5)
+                p_fx = info.posterior_sigma_px[0] ** 2
+                data_info = 1.0 / p_fx - 1.0 / stated[0] ** 2
+                data_f = 1.0 / np.sqrt(data_info) if data_info > 0 else np.inf
+                info.why += f": the data give fx to {data_f:.2f} px, its calibration to "
+                info.why += f"{stated[0]:.2f}"
+        out[ci] = info
+    return out
 
 
 def _rows(
