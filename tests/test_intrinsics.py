@@ -5,6 +5,7 @@ contradict its stated focal length."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import gtsam
 import numpy as np
@@ -195,6 +196,16 @@ def test_target_keyed_factors_with_the_calibration_match_numerical_jacobians():
     uv = corners.uv_px[0] + np.array([0.7, -0.4])
     proj = make_target_projection_factor_k(uv, gtsam.noiseModel.Unit.Create(2), o, x, p, k)
     _check(proj, values, [(o, 6), (x, 6), (p, 3), (k, 5)])
+    # the generic forms the moving target's motion rows use (a camera pose function)
+    from extcal_graph.graph.factors import object_from_cam
+    from extcal_graph.graph.intrinsics import edge_rows_factor_k, points_factor_k
+
+    pose = functools.partial(object_from_cam, pose_key=x, target_key=o)
+    edge_m = edge_rows_factor_k(local, np.ones(len(local)), 1e9, [o, x], pose, k)
+    _check(edge_m, values, [(o, 6), (x, 6), (k, 5)])
+    pts = corners.point_m[:8]
+    points = points_factor_k(pts, corners.uv_px[:8] + 0.5, 1.0, 1e9, [o, x], pose, k)
+    _check(points, values, [(o, 6), (x, 6), (k, 5)])
 
 
 def test_refined_intrinsics_on_a_moving_board_recover_the_focal_length():

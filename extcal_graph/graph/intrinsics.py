@@ -26,6 +26,7 @@ import numpy as np
 
 from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import ConfigError
+from extcal_graph.geometry import pixels_and_pose_jacobians
 from extcal_graph.graph import keys
 from extcal_graph.graph.edges import ANGLE, LocalEdges, cauchy_sqrt, edge_rows
 from extcal_graph.graph.factors import (
@@ -134,6 +135,71 @@ def make_edge_factor_k(
         return robust
 
     return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), factor_keys, error)
+
+
+def edge_rows_factor_k(
+    rows: LocalEdges,
+    sigma: np.ndarray,
+    robust_k: np.ndarray | float,
+    pose_keys_: list[int],
+    camera_pose: Callable,
+    cal_key: int,
+    loss: str = "huber",
+) -> gtsam.CustomFactor:
+    """graph/edges.py's edge_rows_factor with the calibration a variable: keys pose_keys_ +
+    [cal_key]; camera_pose(values) -> (camera pose in the points' frame, Jacobian map), e.g.
+    the moving target at a view's exposure (graph/motion.py camera_in_target)."""
+    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
+    robustify: Callable = cauchy_sqrt if loss == "cauchy" else huber_sqrt
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = camera_pose(values)
+        T = C.matrix()
+        res, J = edge_rows(T, values.atCal3_S2(cal_key).K(), rows, H is not None)
+        robust, d = robustify(res * inv_sigma, robust_k)
+        if H is not None:
+            w = (inv_sigma * d)[:, None]
+            Hs = chain(J * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = edge_rows_k_jacobian(T, rows) * w
+        return robust
+
+    keys_ = [*pose_keys_, cal_key]
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), keys_, error)
+
+
+def points_factor_k(
+    points_m: np.ndarray,
+    uv_px: np.ndarray,
+    sigma_px: float,
+    huber_k: float,
+    pose_keys_: list[int],
+    camera_pose: Callable,
+    cal_key: int,
+) -> gtsam.CustomFactor:
+    """graph/motion.py's point_factor (a view's points at its exposure, Huber per row) with the
+    calibration a variable: keys pose_keys_ + [cal_key]."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    inv = 1.0 / float(sigma_px)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = camera_pose(values)
+        T = C.matrix()
+        K = values.atCal3_S2(cal_key).K()
+        pred, J = pixels_and_pose_jacobians(T, K, pts, jacobians=H is not None)
+        robust, d = huber_sqrt(((uv - pred) * inv).reshape(-1), huber_k)
+        if H is not None:
+            w = (inv * d)[:, None]
+            Hs = chain(-J.reshape(-1, 6) * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = -_k_pixel_jacobian(T, pts).reshape(-1, 5) * w
+        return robust
+
+    noise = gtsam.noiseModel.Unit.Create(2 * len(pts))
+    return gtsam.CustomFactor(noise, [*pose_keys_, cal_key], error)
 
 
 def make_target_projection_factor_k(

@@ -368,8 +368,8 @@ def calibrate_moving(
     # graph.refine_intrinsics: the cameras whose fx, fy, cx, cy are graph variables
     intr_sigma = {ci: camera_intrinsics_sigma(cams[ci].intrinsics, cams[ci].intrinsics_sigma,
                                               cfg.consider) for ci in world_from_cam}  # fmt: skip
-    # (not with target.motion's or graph.refine_tag_poses' rows: their factors hold a fixed K)
-    buildable = motion_state is None and map_ref is None
+    # (not with graph.refine_tag_poses' rows: their factors hold a fixed K)
+    buildable = map_ref is None
     intr_prior = _moving_intrinsics_prior(intr_sigma, cfg) if buildable else {}
     cams_fit = list(cams)  # the cameras with the graph's intrinsics (residuals, levels)
 
@@ -379,7 +379,8 @@ def calibrate_moving(
         landmark tags (a second, static target) and the depth; (rows, any depth rows)."""
         rows = _rows(cams_, views, world_from_cam, target_from_world, corners_by_id, ref, sigma,
                      cfg.noise.huber_k, anchor_set, chess_by_id, chess_sigma, edge_sigma,
-                     cfg.noise.edge_length_exponent, motion_, map_)  # fmt: skip
+                     cfg.noise.edge_length_exponent, motion_, map_,
+                     set(intr_prior))  # fmt: skip
         _static_tag_rows(rows, cams_, statics, tag_from_world, static_local, sigma,
                          cfg.noise.huber_k, world_from_cam, edge_sigma,
                          cfg.noise.edge_length_exponent)  # fmt: skip
@@ -647,7 +648,7 @@ def _moving_intrinsics_info(graph, values, cams, intr_sigma, prior, cfg, buildab
         if cfg.graph.refine_intrinsics == "auto" and info.treatment == "considered":
             info.why = "graph.refine_intrinsics=auto: a moving target's are considered, not refined"
         elif not buildable and cfg.graph.refine_intrinsics == "on":
-            info.why = "not refined with target.motion's or graph.refine_tag_poses' rows"
+            info.why = "not refined with graph.refine_tag_poses' rows"
         if ci in prior and values.exists(k):
             info.treatment = "refined"
             info.why = f"graph.refine_intrinsics={cfg.graph.refine_intrinsics} (moving target)"
@@ -679,6 +680,7 @@ def _rows(
     edge_length_exponent=0.5,
     motion_state: MotionState | None = None,
     map_ref: MapRefinement | None = None,
+    refined: frozenset[int] | set[int] = frozenset(),
 ) -> GraphRows:
     """The moving target's rows: one target pose per synced set (epoch), the views' corner or
     edge rows and their chessboard corners (target.motion: the views at their exposure;
@@ -693,8 +695,16 @@ def _rows(
         return None if motion_state is None else motion_state.view(v.set_index, v.cam)
 
     def add_moved(v: View, vm, points, px, level):  # points seen at the view's exposure time
-        factor = motion.point_factor(cams[v.cam].intrinsics.K, points, px, level * v.sigma_scale,
-                                     huber_k, keys.world_from_cam(v.cam), vm)  # fmt: skip
+        x_key = keys.world_from_cam(v.cam)
+        if v.cam in refined:  # graph.refine_intrinsics: the calibration a variable
+            factor = intrinsics_graph.points_factor_k(
+                points, px, level * v.sigma_scale, huber_k, vm.factor_keys(x_key),
+                functools.partial(motion.camera_in_target, x_key=x_key, vm=vm),
+                keys.intrinsics(v.cam),
+            )  # fmt: skip
+        else:
+            factor = motion.point_factor(cams[v.cam].intrinsics.K, points, px,
+                                         level * v.sigma_scale, huber_k, x_key, vm)  # fmt: skip
         rows.factors.append(factor)
 
     # the gauge: the reference camera, or the target at the reference frame, held in place
@@ -723,6 +733,11 @@ def _rows(
                 sig = _edge_level(e, edge_sigma) * e.scale * v.sigma_scale
                 if vm is None:
                     rows.edges.append(EdgeBlock(v.cam, o_key, e, sig, huber_k, "huber"))
+                elif v.cam in refined:
+                    rows.factors.append(intrinsics_graph.edge_rows_factor_k(
+                        e, sig, huber_k, vm.factor_keys(x_key),
+                        functools.partial(motion.camera_in_target, x_key=x_key, vm=vm),
+                        keys.intrinsics(v.cam)))  # fmt: skip
                 else:
                     rows.factors.append(motion.edge_factor(K, e, sig, huber_k, x_key, vm))
             continue
