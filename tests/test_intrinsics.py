@@ -240,3 +240,37 @@ def test_refined_intrinsics_on_a_moving_board_recover_the_focal_length():
     err = {m: pose_error(c.world_from_cam, truth.world_from_cam["cam1"])[1] for m, c in out.items()}
     assert err["on"] < 3e-3 * np.linalg.norm(out["on"].marginal.sigma_trans_mm)
     assert err["on"] < err["off"], err
+
+
+def test_refined_intrinsics_with_target_motion_recover_the_focal_length():
+    """The same with the board moving smoothly and each camera exposing at its own offset
+    (target.motion.model=interpolate: the views at their exposure, graph/motion.py). Measured
+    (seed 1): fx -0.028 % off (z -0.15), cam1 8.5 mm off (|sigma| 10.1 mm); considered (off) it
+    is 25.8 mm off."""
+    from extcal_graph.graph.motion import MotionConfig
+    from extcal_graph.graph.moving import MovingConfig, calibrate_moving
+    from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
+
+    board = grid_board_map()
+    offsets = {"cam0": 0, "cam1": 8_000_000, "cam2": -12_000_000, "cam3": 18_000_000}
+    obs, truth = simulate_moving_target(board, ring_rig(4, 1), 60, 1, corner_sigma_px=0.15,
+                                        motion_hz=0.15, exposure_offset_ns=offsets)  # fmt: skip
+    true_fx = obs[1].intrinsics.fx
+    for o in obs:
+        if o.name == "cam1":
+            o.intrinsics = dataclasses.replace(o.intrinsics, fx=o.intrinsics.fx * 1.01,
+                                               fy=o.intrinsics.fy * 1.01)  # fmt: skip
+        i = o.intrinsics
+        o.intrinsics_sigma = IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 1.0, 1.0, "t")
+    cfg = MovingConfig(graph=GraphConfig(refine_intrinsics="on"),
+                       motion=MotionConfig(model="interpolate"))  # fmt: skip
+    res, rep = calibrate_moving(obs, board, cfg)
+    assert rep.motion_model.model == "interpolate"
+    cam = res.cameras[1]
+    info = cam.intrinsics
+    assert info.treatment == "refined"
+    assert abs(info.posterior.fx - true_fx) < 3 * info.posterior_sigma_px[0], info.posterior
+    assert info.posterior_sigma_px[0] < 0.3 * info.stated_sigma_px[0]
+    _, trans = pose_error(cam.world_from_cam, truth.world_from_cam["cam1"])
+    assert trans < 3e-3 * np.linalg.norm(cam.marginal.sigma_trans_mm)
+    assert trans < 0.015  # considered: 25.8 mm
