@@ -26,9 +26,16 @@ import numpy as np
 
 from extcal_graph.camera import IntrinsicsSigma, PinholeIntrinsics
 from extcal_graph.errors import ConfigError
+from extcal_graph.geometry import pixels_and_pose_jacobians
 from extcal_graph.graph import keys
 from extcal_graph.graph.edges import ANGLE, LocalEdges, cauchy_sqrt, edge_rows
-from extcal_graph.graph.factors import DepthPlaneSamples, depth_plane_residuals, huber_sqrt
+from extcal_graph.graph.factors import (
+    DepthPlaneSamples,
+    depth_plane_residuals,
+    huber_sqrt,
+    object_from_cam,
+    pose_keys,
+)
 
 REFINE_MODES = ("auto", "off", "on")
 SKEW_SIGMA_PX = 1e-6  # Cal3_S2's skew: held at 0
@@ -104,24 +111,121 @@ def make_edge_factor_k(
     pose_key: int,
     cal_key: int,
     loss: str = "cauchy",
+    target_key: int | None = None,
 ) -> gtsam.CustomFactor:
-    """The static object's edge-row factor (graph/edges.py) with the camera's calibration a
-    variable: keys [pose_key = world_from_cam, cal_key]."""
+    """The edge-row factor (graph/edges.py) with the camera's calibration a variable: keys
+    [pose_key = world_from_cam, cal_key]; with target_key (a view of the moving target or a
+    static tag, points in its frame) [target_key, pose_key, cal_key]."""
     inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
     robustify: Callable = cauchy_sqrt if loss == "cauchy" else huber_sqrt
+    factor_keys = [*pose_keys(pose_key, target_key), cal_key]
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        T = values.atPose3(pose_key).matrix()
+        C, chain = object_from_cam(values, pose_key, target_key)
+        T = C.matrix()
         K = values.atCal3_S2(cal_key).K()
         res, J = edge_rows(T, K, rows, H is not None)
         robust, d = robustify(res * inv_sigma, robust_k)
         if H is not None:
             w = (inv_sigma * d)[:, None]
-            H[0] = J * w
-            H[1] = edge_rows_k_jacobian(T, rows) * w
+            Hs = chain(J * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = edge_rows_k_jacobian(T, rows) * w
         return robust
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), [pose_key, cal_key], error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), factor_keys, error)
+
+
+def edge_rows_factor_k(
+    rows: LocalEdges,
+    sigma: np.ndarray,
+    robust_k: np.ndarray | float,
+    pose_keys_: list[int],
+    camera_pose: Callable,
+    cal_key: int,
+    loss: str = "huber",
+) -> gtsam.CustomFactor:
+    """graph/edges.py's edge_rows_factor with the calibration a variable: keys pose_keys_ +
+    [cal_key]; camera_pose(values) -> (camera pose in the points' frame, Jacobian map), e.g.
+    the moving target at a view's exposure (graph/motion.py camera_in_target)."""
+    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
+    robustify: Callable = cauchy_sqrt if loss == "cauchy" else huber_sqrt
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = camera_pose(values)
+        T = C.matrix()
+        res, J = edge_rows(T, values.atCal3_S2(cal_key).K(), rows, H is not None)
+        robust, d = robustify(res * inv_sigma, robust_k)
+        if H is not None:
+            w = (inv_sigma * d)[:, None]
+            Hs = chain(J * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = edge_rows_k_jacobian(T, rows) * w
+        return robust
+
+    keys_ = [*pose_keys_, cal_key]
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), keys_, error)
+
+
+def points_factor_k(
+    points_m: np.ndarray,
+    uv_px: np.ndarray,
+    sigma_px: float,
+    huber_k: float,
+    pose_keys_: list[int],
+    camera_pose: Callable,
+    cal_key: int,
+) -> gtsam.CustomFactor:
+    """graph/motion.py's point_factor (a view's points at its exposure, Huber per row) with the
+    calibration a variable: keys pose_keys_ + [cal_key]."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+    inv = 1.0 / float(sigma_px)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = camera_pose(values)
+        T = C.matrix()
+        K = values.atCal3_S2(cal_key).K()
+        pred, J = pixels_and_pose_jacobians(T, K, pts, jacobians=H is not None)
+        robust, d = huber_sqrt(((uv - pred) * inv).reshape(-1), huber_k)
+        if H is not None:
+            w = (inv * d)[:, None]
+            Hs = chain(-J.reshape(-1, 6) * w)
+            for i, Hk in enumerate(Hs):
+                H[i] = Hk
+            H[len(Hs)] = -_k_pixel_jacobian(T, pts).reshape(-1, 5) * w
+        return robust
+
+    noise = gtsam.noiseModel.Unit.Create(2 * len(pts))
+    return gtsam.CustomFactor(noise, [*pose_keys_, cal_key], error)
+
+
+def make_target_projection_factor_k(
+    uv_px: np.ndarray,
+    noise: gtsam.noiseModel.Base,
+    target_key: int,
+    pose_key: int,
+    point_key: int,
+    cal_key: int,
+) -> gtsam.CustomFactor:
+    """A corner of the moving target (or a static tag) with the calibration a variable: the
+    calibration-keyed ProjectionFactorPPPCal3_S2 (camera in the target's frame: target_from_world
+    * world_from_cam). Keys [target_key, pose_key, point_key, cal_key]."""
+    uv = np.asarray(uv_px, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
+        C, chain = object_from_cam(values, pose_key, target_key)
+        camera = gtsam.PinholeCameraCal3_S2(C, values.atCal3_S2(cal_key))
+        Hp, Hq, Hk = (np.zeros((2, n), order="F") for n in (6, 3, 5))
+        pred = camera.project(values.atPoint3(point_key), Hp, Hq, Hk)
+        if H is not None:
+            H[0], H[1] = chain(Hp)
+            H[2], H[3] = Hq, Hk
+        return np.asarray(pred, dtype=float) - uv
+
+    return gtsam.CustomFactor(noise, [target_key, pose_key, point_key, cal_key], error)
 
 
 def make_depth_factor_k(
