@@ -271,6 +271,7 @@ def run(cfg: DictConfig, stages: StageLog | None = None) -> int:
     doc = result_json(
         run_result.calibration, run_result.gates, inputs, world=world, extra=extra,
         depth_blocks=_depth_blocks(cfg, pcfg, run_result, marker_map), checks=checks,
+        observations=run_result.observations,
     )  # fmt: skip
     doc["timings_s"] = {**run_result.timings_s, "total": time.perf_counter() - t0}
     stages.begin("writing the result", "result written")

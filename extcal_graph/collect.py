@@ -238,4 +238,10 @@ def collect_camera(
         raw_intrinsics=intr if distorted else None,
         intrinsics_sigma=getattr(stream, "intrinsics_sigma", None),
         n_frames_with_depth=n_with_depth if cfg.use_depth else None,
+        edge_gamma=_finite_or_none(tracker.gamma),
+        edge_offset_px=_finite_or_none(tracker.edge_offset_px),
     )
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if x is not None and np.isfinite(x) else None

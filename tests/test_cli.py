@@ -59,6 +59,8 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
         for reason in cam["gates"]["failed"]:
             assert "mm required" in reason, (name, reason)
         n_passed += cam["gates"]["passed"]
+        # the detector's tone model, estimated from the tags (the image chain's tone curve)
+        assert 1.2 < cam["detector"]["edge_gamma"] < 4.0, cam["detector"]
     assert n_passed >= 1
 
 

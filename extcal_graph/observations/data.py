@@ -100,6 +100,10 @@ class CameraObservations:
     raw_intrinsics: PinholeIntrinsics | None = None  # the lens model of the (distorted) images
     intrinsics_sigma: IntrinsicsSigma | None = None  # as the source states it (None: exact)
     n_frames_with_depth: int | None = None  # frames with tags that had a depth map (None: unknown)
+    # the detector's tone model of this camera (detect.edge_gamma / detect.edge_offset_px, as
+    # configured or estimated from its tags; None: not estimated, or detections not ours)
+    edge_gamma: float | None = None
+    edge_offset_px: float | None = None
 
     @property
     def n_detections(self) -> int:

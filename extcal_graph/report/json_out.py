@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -20,6 +21,7 @@ from extcal_graph.graph.solve import SolveReport
 
 if TYPE_CHECKING:
     from extcal_graph.checks import DepthEffect, RunCheck, UnitCheck
+    from extcal_graph.observations import CameraObservations
 
 SCHEMA = "extcal-graph/result"
 SCHEMA_VERSION = 1
@@ -275,7 +277,11 @@ def result_json(
     extra: dict | None = None,
     depth_blocks: DepthBlocks | None = None,
     checks: list[RunCheck] | None = None,
+    observations: Sequence[CameraObservations] = (),
 ) -> dict:
+    """The result document (docs/output-json.md); observations: the cameras' own (their
+    detector's tone model goes into each camera's `detector`)."""
+    tone = {o.name: o for o in observations}
     doc = {
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
@@ -299,6 +305,10 @@ def result_json(
         "timings_s": calibration.timings_s,
         "inputs": inputs,
     }
+    for name, cam_doc in doc["cameras"].items():
+        o = tone.get(name)
+        if o is not None and (o.edge_gamma is not None or o.edge_offset_px is not None):
+            cam_doc["detector"] = {"edge_gamma": o.edge_gamma, "edge_offset_px": o.edge_offset_px}
     if checks is not None:
         doc["checks"] = [checks_json(c) for c in checks]
     if extra:
