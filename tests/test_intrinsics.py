@@ -54,7 +54,8 @@ def _check(factor, values, dims):
         assert np.abs(a - n).max() < 1e-4 * max(1.0, np.abs(n).max())
 
 
-def test_edge_and_depth_factors_with_the_calibration_match_numerical_jacobians():
+def _one_camera_edges():
+    """One simulated camera of the box: (camera, K, its corners, its local edge rows)."""
     rig = default_rig(MAP, 1, 3)
     cam = rig.cameras[0]
     obs = simulate_observations(MAP, rig, 2, ObservationNoise(), 3)
@@ -63,8 +64,12 @@ def test_edge_and_depth_factors_with_the_calibration_match_numerical_jacobians()
     corners = collect_corners(obs, [init], cbi)
     K = cam.intrinsics.K
     pred = {(0, t): project_points(K, invert_pose(init.world_from_cam), c) for t, c in cbi.items()}
-    edges = collect_edges(corners, pred)
-    _, local = camera_edges(edges, corners, 0)
+    _, local = camera_edges(collect_edges(corners, pred), corners, 0)
+    return cam, K, corners, local
+
+
+def test_edge_and_depth_factors_with_the_calibration_match_numerical_jacobians():
+    cam, K, corners, local = _one_camera_edges()
     x, s, k = keys.world_from_cam(0), keys.depth_scale(0), keys.intrinsics(0)
     values = _values(cam.world_from_cam, K)
     # unit sigma and a huge robust threshold: the whitened Jacobian is the unwhitened one
@@ -171,15 +176,7 @@ def test_target_keyed_factors_with_the_calibration_match_numerical_jacobians():
     variable: keys [target_from_world, world_from_cam, (point), calibration]."""
     from extcal_graph.graph.intrinsics import make_target_projection_factor_k
 
-    rig = default_rig(MAP, 1, 3)
-    cam = rig.cameras[0]
-    obs = simulate_observations(MAP, rig, 2, ObservationNoise(), 3)
-    cbi = MAP.corners_by_id()
-    init = initialise_camera(obs[0], cbi, InitConfig())
-    corners = collect_corners(obs, [init], cbi)
-    K = cam.intrinsics.K
-    pred = {(0, t): project_points(K, invert_pose(init.world_from_cam), c) for t, c in cbi.items()}
-    _, local = camera_edges(collect_edges(corners, pred), corners, 0)
+    cam, K, corners, local = _one_camera_edges()
     o, x, k, p = (
         keys.moving_target(0),
         keys.world_from_cam(0),

@@ -116,25 +116,15 @@ def make_edge_factor_k(
     """The edge-row factor (graph/edges.py) with the camera's calibration a variable: keys
     [pose_key = world_from_cam, cal_key]; with target_key (a view of the moving target or a
     static tag, points in its frame) [target_key, pose_key, cal_key]."""
-    inv_sigma = 1.0 / np.asarray(sigma, dtype=float)
-    robustify: Callable = cauchy_sqrt if loss == "cauchy" else huber_sqrt
-    factor_keys = [*pose_keys(pose_key, target_key), cal_key]
-
-    def error(this: gtsam.CustomFactor, values: gtsam.Values, H: list | None) -> np.ndarray:
-        C, chain = object_from_cam(values, pose_key, target_key)
-        T = C.matrix()
-        K = values.atCal3_S2(cal_key).K()
-        res, J = edge_rows(T, K, rows, H is not None)
-        robust, d = robustify(res * inv_sigma, robust_k)
-        if H is not None:
-            w = (inv_sigma * d)[:, None]
-            Hs = chain(J * w)
-            for i, Hk in enumerate(Hs):
-                H[i] = Hk
-            H[len(Hs)] = edge_rows_k_jacobian(T, rows) * w
-        return robust
-
-    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(rows)), factor_keys, error)
+    return edge_rows_factor_k(
+        rows,
+        sigma,
+        robust_k,
+        pose_keys(pose_key, target_key),
+        lambda values: object_from_cam(values, pose_key, target_key),
+        cal_key,
+        loss,
+    )
 
 
 def edge_rows_factor_k(
