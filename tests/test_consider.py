@@ -152,6 +152,32 @@ def test_consider_term_matches_the_finite_difference_of_a_re_solve(which):
     assert res.cameras[0].consider.covariance_intrinsics is None
 
 
+def test_focal_consider_moves_fx_and_fy_together():
+    """fx and fy are one consider parameter, the focal scale: its part equals the re-solve with
+    both moved by their sigmas at once (independent fx, fy terms would give sqrt(a^2 + b^2)
+    per axis instead of |a + b|, 30 % short where their effects are alike)."""
+    cfg = CalibrationConfig(noise=NoiseConfig(estimate_from_residuals=False))
+    rig = default_rig(MAP, 3, 7)
+    base = simulate_observations(MAP, rig, 5, ObservationNoise(), 7)
+    i = base[1].intrinsics
+    step = 0.0005 * i.fx
+    obs = list(base)
+    _with_intrinsics(obs, 1, sigma=IntrinsicsSigma(step, step, 0, 0, "t"))
+    res = calibrate_observations(obs, MAP, cfg)
+    moved = list(base)
+    _with_intrinsics(moved, 1, fx=step, fy=step)
+    res2 = calibrate_observations(moved, MAP, cfg)
+    T0, T1 = res.cameras[1].world_from_cam, res2.cameras[1].world_from_cam
+    xi = gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(T0) @ T1))  # body frame [w, v]
+    info = res.cameras[1].consider
+    assert set(info.shifts) == {"cam1.f"}  # one focal parameter (cx, cy: no sigma stated)
+    predicted = np.sqrt(np.diag(info.covariance_intrinsics))
+    big = np.argsort(np.abs(xi))[-3:]
+    assert np.linalg.norm(xi[3:]) > 1e-4  # the move is measurable (> 0.1 mm)
+    np.testing.assert_allclose(predicted[big], np.abs(xi[big]), rtol=0.1)
+    np.testing.assert_allclose(np.abs(info.shifts["cam1.f"][big]), np.abs(xi[big]), rtol=0.1)
+
+
 def _floor_adders(rig, cams, height_sigma_m=5e-4, tilt_sigma_rad=2e-4):
     """Floor factors of `cams` from the rig's true floor (fits as exact as a large floor gives)."""
     from extcal_graph.floor import FloorFit, expected_floor_cam, tangent_basis
@@ -438,3 +464,16 @@ def test_moving_hand_built_map_errors_are_covered_by_the_default():
     assert len(z["auto"]) == 18
     assert cover["auto"] >= 0.97
     assert cover["fixed"] < 0.9
+
+
+def test_perturbed_intrinsics_keep_the_lens_model():
+    """A fisheye camera's consider re-solves project through its own lens model."""
+    from extcal_graph.camera import fisheye_1080p
+    from extcal_graph.graph.consider import perturbed_intrinsics
+
+    i = fisheye_1080p()
+    moved = perturbed_intrinsics(i, "fx", 1.5)
+    assert (moved.lens, moved.fx, moved.fy) == (i.lens, i.fx + 1.5, i.fy)
+    np.testing.assert_array_equal(moved.distortion, i.distortion)
+    with pytest.raises(ValueError, match="fz"):
+        perturbed_intrinsics(i, "fz", 1.0)

@@ -9,6 +9,8 @@ d(estimate)/dp at the optimum. The graph's measurement factors are rebuilt with 
     S_p s_p = (x(p + h) - x(p - h)) s_p / 2h      (tangent of each camera pose, body frame)
 
 and the pose covariance grows by sum_p (S_p s_p)(S_p s_p)^T (independent parameters). A
+camera's fx and fy are one parameter, the focal scale (both moved by their sigmas together):
+a calibration's focal error is one error of the focal length, the pixel aspect ratio is fixed. A
 single Gauss-Newton step was tried first: on the simulator it disagreed with the re-solve by
 10 % (fx) to several times (cx), so the re-solve it is. The rebuilt graph holds the floor
 factors (`extra_factors`) too: the floor pins a camera's height and tilt, which changes what an
@@ -156,9 +158,9 @@ def camera_intrinsics_sigma(
 
 def perturbed_intrinsics(intr: PinholeIntrinsics, which: str, delta: float) -> PinholeIntrinsics:
     """`intr` with one of fx, fy, cx, cy moved by delta px."""
-    values = {k: getattr(intr, k) for k in ("fx", "fy", "cx", "cy")}
-    values[which] += delta
-    return PinholeIntrinsics(intr.width, intr.height, distortion=intr.distortion, **values)
+    if which not in ("fx", "fy", "cx", "cy"):
+        raise ValueError(f"{which!r} is not one of fx, fy, cx, cy")
+    return dataclasses.replace(intr, **{which: getattr(intr, which) + delta})  # keeps the lens
 
 
 def _resolve(graph: gtsam.NonlinearFactorGraph, start: gtsam.Values) -> gtsam.Values:
@@ -209,11 +211,21 @@ def intrinsics_parameters(
     factors: Callable[[PinholeIntrinsics], tuple[gtsam.NonlinearFactorGraph, gtsam.Values]],
     intr: PinholeIntrinsics,
 ) -> list[ConsiderParameter]:
-    """fx, fy, cx, cy of one camera as consider parameters; `factors(intrinsics)` builds that
-    camera's measurement factors with the given intrinsics."""
+    """One camera's intrinsics as consider parameters: `f`, the focal scale (fx and fy moved
+    together by their sigmas: one error of the focal length, docs/method.md "Error budget"),
+    then cx and cy; `factors(intrinsics)` builds that camera's measurement factors with the
+    given intrinsics. `f` is in units of its sigma (1), its step 0.5 px on the larger axis."""
     out = []
-    for which, s in (("fx", sigma.fx_px), ("fy", sigma.fy_px), ("cx", sigma.cx_px),
-                     ("cy", sigma.cy_px)):  # fmt: skip
+    s_fx, s_fy = float(sigma.fx_px), float(sigma.fy_px)
+    if max(s_fx, s_fy) > 0:
+
+        def focal(d, s_fx=s_fx, s_fy=s_fy):
+            moved = perturbed_intrinsics(perturbed_intrinsics(intr, "fx", d * s_fx), "fy", d * s_fy)
+            return factors(moved)
+
+        step = 0.5 / max(s_fx, s_fy)
+        out.append(ConsiderParameter(f"cam{cam_index}.f", 1.0, "intrinsics", focal, step=step))
+    for which, s in (("cx", sigma.cx_px), ("cy", sigma.cy_px)):
         out.append(
             ConsiderParameter(
                 f"cam{cam_index}.{which}",
