@@ -18,6 +18,7 @@ error (the issue's "reported sigma never more than 3x the RMS error": the larges
     uv run python scripts/eval_fast_realism.py ideal ideal+REAL_NOISE tags intrinsics real
     uv run python scripts/eval_fast_realism.py --seeds 50 real
     uv run python scripts/eval_fast_realism.py --seeds 50 --target board real
+    uv run python scripts/eval_fast_realism.py --seeds 50 --target board --refine-intrinsics on real
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from extcal_graph.geometry import pose_error
+from extcal_graph.graph.build import GraphConfig
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
 from extcal_graph.graph.consider import ConsiderConfig
 from extcal_graph.graph.moving import MovingConfig, calibrate_moving
@@ -63,11 +65,12 @@ def _box_run(seed: int, realism, noise, consider: ConsiderConfig):
     return res.cameras, lambda n: rig.camera(n).world_from_cam
 
 
-def _board_run(seed: int, realism, frames: int, consider: ConsiderConfig):
+def _board_run(seed: int, realism, frames: int, consider: ConsiderConfig, refine: str):
     """(result cameras but the reference, truth lookup) of one moving board rig."""
     board = grid_board_map()
     obs, truth = simulate_moving_target(board, ring_rig(4, seed), frames, seed, realism=realism)
-    res, _ = calibrate_moving(obs, board, MovingConfig(consider=consider))
+    cfg = MovingConfig(consider=consider, graph=GraphConfig(refine_intrinsics=refine))
+    res, _ = calibrate_moving(obs, board, cfg)
     cams = [c for c in res.cameras if c.name != truth.reference_camera]
     return cams, lambda n: truth.world_from_cam[n]
 
@@ -78,6 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target", choices=("box", "board"), default="box")
     ap.add_argument("--frames", type=int, default=40, help="board views per camera")
     ap.add_argument("--map", choices=("fixed", "considered"), default="fixed")
+    ap.add_argument(
+        "--refine-intrinsics",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="graph.refine_intrinsics of the board's graph (auto: considered)",
+    )
     ap.add_argument("cases", nargs="+", choices=list(CASES))
     args = ap.parse_args(argv)
     consider = ConsiderConfig(map=args.map)
@@ -94,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.target == "box":
                 cams, true_pose = _box_run(seed, realism, noise, consider)
             else:
-                cams, true_pose = _board_run(seed, realism, args.frames, consider)
+                cams, true_pose = _board_run(
+                    seed, realism, args.frames, consider, args.refine_intrinsics
+                )
             t, r = normalised_errors(cams, true_pose)
             zt.append(t)
             zr.append(r)
