@@ -11,12 +11,13 @@ from dataclasses import replace
 import cv2
 import numpy as np
 import pytest
-from honesty_bands import check_honest, normalised_errors
+from honesty_bands import check_honest, normalised_errors, rms_band
 
 from extcal_graph.camera import zed2i_1080p
 from extcal_graph.detect import DetectConfig, detect_tags
 from extcal_graph.geometry import invert_pose, project_points
 from extcal_graph.graph.calibrate import CalibrationConfig, calibrate_observations
+from extcal_graph.graph.moving import MovingConfig, calibrate_moving
 from extcal_graph.markers import box_marker_map
 from extcal_graph.sim import SimConfig, SimTruth, default_rig, simulate_session
 from extcal_graph.sim.moving import grid_board_map, ring_rig, simulate_moving_target
@@ -307,3 +308,32 @@ def test_moving_target_projects_through_the_true_intrinsics():
             if len(fa.ids):
                 moved = max(moved, float(np.max(np.abs(fb.corners_px - fa.corners_px))))
     assert moved > 0.5  # 0.2 % of fx and 1 px of principal point move the corners
+
+
+@pytest.mark.slow
+def test_moving_board_sigmas_are_honest_per_axis():
+    """The moving board under the `real` preset (calibrate_moving, intrinsics considered with
+    the stated sigma, the reference camera left out): every world axis' RMS(z) inside its
+    chi-square band, 3-sigma coverage >= 97 %, RMS sigma at most 3x the RMS error. With fx and
+    fy as two independent consider parameters the rotation about world y was 0.41 (too
+    conservative, below the band 0.66-1.37); the focal scale as one parameter: 0.92
+    (docs/accuracy.md, "Moving board, fast simulator", has the 50-rig figures)."""
+    board = grid_board_map()
+    zs, sig = [], []
+    for seed in range(14):
+        obs, truth = simulate_moving_target(board, ring_rig(4, seed), 40, seed, realism=REAL)
+        res, _ = calibrate_moving(obs, board, MovingConfig())
+        cams = [c for c in res.cameras if c.name != truth.reference_camera]
+        t, r = normalised_errors(cams, lambda n, truth=truth: truth.world_from_cam[n])
+        zs.append(np.hstack([t, r]))
+        sig += [np.r_[c.marginal.sigma_trans_mm, c.marginal.sigma_rot_deg] for c in cams]
+    z, sig = np.concatenate(zs), np.asarray(sig)
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    lo, hi = rms_band(len(z))
+    ratio = np.sqrt(np.mean(sig**2, axis=0)) / np.sqrt(np.mean((z * sig) ** 2, axis=0))
+    nees = float(np.mean(np.sum(z**2, axis=1)))
+    print(f"\nmoving board, {len(z)} cameras: RMS(z) {np.round(rms, 2)} (band {lo:.2f}-{hi:.2f}), "
+          f"NEES {nees:.2f}, RMS sigma / RMS error {np.round(ratio, 2)}")  # fmt: skip
+    assert np.all((rms >= lo) & (rms <= hi)), rms
+    assert float(np.mean(np.abs(z) <= 3.0)) >= 0.97
+    assert np.all(ratio <= 3.0)
