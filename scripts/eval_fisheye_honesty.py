@@ -6,7 +6,8 @@ against the truth and z = error / sigma per world axis. Also, per off-axis bin, 
 corners' systematic raw-image error (mean over the frames) against their true projection
 (cv2.fisheye.projectPoints). Prints Markdown.
 
-    uv run python scripts/eval_fisheye_honesty.py --seeds 1 2 3 4 5 6 7 8 --supersample 3 9
+    uv run python scripts/eval_fisheye_honesty.py --seeds 1 2 3 4 5 6 7 8   # the default render
+    uv run python scripts/eval_fisheye_honesty.py --seeds 1 2 3 4 5 6 7 8 --supersample 3 5 7 9
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from extcal_graph.camera import fisheye_1080p
 from extcal_graph.geometry import make_pose, rodrigues
 from extcal_graph.markers import box_marker_map
 from extcal_graph.pipeline import PipelineConfig
+from extcal_graph.sim.render import default_supersample
 from extcal_graph.sim.rig import default_rig
 from extcal_graph.undistort import distort_pixels
 
@@ -27,7 +29,7 @@ YAWS_DEG = (0.0, 25.0, -40.0, 50.0)
 THETA_BINS_DEG = ((0, 15), (15, 30), (30, 45), (45, 70))
 
 
-def run_seed(seed: int, supersample: int, realism: str, frames: int) -> tuple[list, list]:
+def run_seed(seed: int, supersample: int | None, realism: str, frames: int) -> tuple[list, list]:
     """(rows (err mm, err deg, z_trans (3,), z_rot (3,)) per camera, corner rows (theta deg,
     systematic raw error px) per seen tag corner)."""
     mm = box_marker_map()
@@ -74,7 +76,10 @@ def run_seed(seed: int, supersample: int, realism: str, frames: int) -> tuple[li
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5, 6, 7, 8])
-    ap.add_argument("--supersample", type=int, nargs="+", default=[3])
+    ap.add_argument(
+        "--supersample", type=int, nargs="+", default=[None],
+        help="render anti-aliasing n (default: the simulator's, chosen from the lens)",
+    )  # fmt: skip
     ap.add_argument("--realism", default="ideal")
     ap.add_argument("--frames", type=int, default=3)
     a = ap.parse_args(argv)
@@ -89,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         zt = np.array([x[2] for x in ok])
         zr = np.array([x[3] for x in ok])
         rms = lambda z: np.sqrt(np.mean(z**2, axis=0))  # noqa: E731
-        print(f"## supersample {ss}: {len(ok)}/{len(rows)} cameras solved\n")
+        label = ss if ss is not None else f"{default_supersample(fisheye_1080p())} (the default)"
+        print(f"## supersample {label}: {len(ok)}/{len(rows)} cameras solved\n")
         print(f"- max error {max(x[0] for x in ok):.2f} mm / {max(x[1] for x in ok):.4f} deg")
         print(f"- RMS z per axis: trans {np.round(rms(zt), 2)}, rot {np.round(rms(zr), 2)}")
         print(f"- pooled RMS z: trans {rms(zt.ravel()):.2f}, rot {rms(zr.ravel()):.2f}")

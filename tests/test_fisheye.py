@@ -587,11 +587,13 @@ FISHEYE_SEEDS = (1, 2, 3, 4)
 FISHEYE_EXACT_SEEDS = (1, 2, 3, 4, 5, 6, 7, 8)
 
 
-def _fisheye_rig_rows(seeds, modes=("lens", "flat"), supersample: int = 3) -> dict[str, list]:
+def _fisheye_rig_rows(
+    seeds, modes=("lens", "flat"), supersample: int | None = None
+) -> dict[str, list]:
     """Per seed and camera, (error mm, error deg, z_trans (3,), z_rot (3,)) with the lens
     model's noise growth ("lens") and without it ("flat": every undistort_jacobian dropped, all
     corners weighted as at the centre), the images rendered with supersample^2 anti-aliasing
-    sub-samples per edge pixel."""
+    sub-samples per edge pixel (None: the simulator's default for the lens, 7 x 7)."""
     from extcal_graph.bench.harness import calibrate_and_compare, render_and_observe
     from extcal_graph.geometry import make_pose, rodrigues
     from extcal_graph.markers import box_marker_map
@@ -629,8 +631,9 @@ def _fisheye_rig_rows(seeds, modes=("lens", "flat"), supersample: int = 3) -> di
 
 @pytest.fixture(scope="module")
 def fisheye_rows():
-    """The rig at the simulator's default anti-aliasing (3 x 3), seeds 1-4, both modes."""
-    return _fisheye_rig_rows(FISHEYE_SEEDS)
+    """The rig at the pinhole's 3 x 3 anti-aliasing (the fisheye's default before it was chosen
+    from the lens), seeds 1-4, both modes."""
+    return _fisheye_rig_rows(FISHEYE_SEEDS, supersample=3)
 
 
 @pytest.mark.slow
@@ -646,11 +649,11 @@ def test_simulated_fisheye_rig_within_1mm_and_0_02deg(fisheye_rows):
 
 @pytest.mark.slow
 def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fisheye_rows):
-    """|error| / sigma over the 16 cameras at the default 3 x 3 anti-aliasing: per world axis
+    """|error| / sigma over the 16 cameras at 3 x 3 anti-aliasing: per world axis
     RMS(z) below 1.75 with the lens model (measured 0.78-1.51; one camera, 40 deg off-axis, is
     off by 4.7 / 5.2 sigma on one axis each: the render's own systematic corner error, see
-    test_fisheye_sigmas_honest_on_exactly_rendered_images), and pooled over the axes lower than
-    with every corner weighted as at the centre (measured 1.11 / 1.09 against 1.21 / 1.20)."""
+    test_fisheye_sigmas_honest_at_the_simulators_default_render), and pooled over the axes lower
+    than with every corner weighted as at the centre (measured 1.11 / 1.09 against 1.21 / 1.20)."""
     zt = np.array([r[2] for r in fisheye_rows["lens"]])
     zr = np.array([r[3] for r in fisheye_rows["lens"]])
     for z in (zt, zr):
@@ -662,16 +665,16 @@ def test_fisheye_sigmas_honest_and_the_lens_noise_model_is_what_makes_them_so(fi
 
 
 @pytest.mark.slow
-def test_fisheye_sigmas_honest_on_exactly_rendered_images():
-    """The rig rendered with 9 x 9 anti-aliasing sub-samples per edge pixel, 8 seeds (32
-    cameras): every camera within 1 mm / 0.02 deg (measured 0.54 mm / 0.0122 deg), per world
-    axis RMS(error / sigma) within 0.75-1.3 (measured 0.87-1.16, pooled 1.00 / 0.97) and no
-    |error / sigma| beyond 3.5 (measured 3.0). At the default 3 x 3 the renderer's box filter
-    leaves a systematic error of 0.05-0.1 px on these (small, 9-15 px cell) tags' corners, the
-    same in every frame of a static camera (measured p90 0.072-0.098 px against 0.025-0.039 px
-    at 9 x 9; pinhole rig: 0.027-0.10 against 0.016-0.019): the sigmas cannot cover an image
-    error that repeats (scripts/eval_fisheye_honesty.py, docs/method.md "Lens models")."""
-    rows = _fisheye_rig_rows(FISHEYE_EXACT_SEEDS, ("lens",), supersample=9)["lens"]
+def test_fisheye_sigmas_honest_at_the_simulators_default_render():
+    """The rig rendered at the simulator's default for an equidistant lens (7 x 7 anti-aliasing
+    sub-samples per edge pixel, render.SUPERSAMPLE_BY_LENS), 8 seeds (32 cameras): every camera
+    within 1 mm / 0.02 deg (measured 0.46 mm / 0.0087 deg), per world axis RMS(error / sigma)
+    within 0.75-1.3 (measured 0.84-1.06, pooled 1.01 / 0.92) and no |error / sigma| beyond 3.5
+    (measured 3.0). At 3 x 3 the renderer's box filter leaves a systematic error of 0.05-0.1 px
+    on these (small, 9-15 px cell) tags' corners, the same in every frame of a static camera
+    (measured p90 0.072-0.098 px against 0.023-0.046 px at 7 x 7): the sigmas cannot cover an
+    image error that repeats (scripts/eval_fisheye_honesty.py, docs/simulator.md)."""
+    rows = _fisheye_rig_rows(FISHEYE_EXACT_SEEDS, ("lens",))["lens"]
     assert len(rows) == 32
     assert max(r[0] for r in rows) < 1.0
     assert max(r[1] for r in rows) < 0.02

@@ -64,6 +64,38 @@ def test_rendered_corners_match_projected_truth(box):
     assert np.all(np.abs(errors.mean(axis=0)) < 0.01), errors.mean(axis=0)
 
 
+def test_render_anti_aliasing_is_chosen_from_the_lens(box):
+    """render_view with no supersample: a pinhole render is exactly the 3 x 3 one (unchanged), an
+    equidistant fisheye's is 7 x 7, whose edge pixels lie within 0.04 px RMS of a 24 x 24
+    reference render (value error / reference gradient; measured 0.025-0.029 px by off-axis bin
+    on the full-size rig against 0.085-0.093 px at 3 x 3, scripts/measure_render_aa.py)."""
+    from extcal_graph.camera import LENS_PINHOLE, fisheye_1080p
+    from extcal_graph.sim.render import default_supersample
+
+    rig = default_rig(box, n_cameras=1, seed=1, intrinsics=HALF)
+    scene = make_scene(box, rig, SimConfig(n_frames=1, seed=1))
+    cam = rig.cameras[0]
+    pin = render_view(scene, cam.intrinsics, cam.world_from_cam)
+    pin3 = render_view(scene, cam.intrinsics, cam.world_from_cam, supersample=3)
+    assert cam.intrinsics.lens == LENS_PINHOLE
+    assert np.array_equal(pin.linear, pin3.linear)
+
+    fish = fisheye_1080p().scaled(0.5)
+    assert default_supersample(fish) == 7
+    shift = {}
+    ref = render_view(scene, fish, cam.world_from_cam, supersample=24)
+    gy, gx = np.gradient(ref.linear.astype(np.float64))
+    grad = np.hypot(gx, gy)
+    sel = ref.supersampled & (grad > 0.05)
+    assert sel.sum() > 500
+    for n in (3, None):
+        view = render_view(scene, fish, cam.world_from_cam, supersample=n)
+        d = np.abs(view.linear.astype(np.float64) - ref.linear)[sel] / grad[sel]
+        shift[n] = float(np.sqrt(np.mean(d**2)))
+    assert shift[None] < 0.04, shift
+    assert shift[3] > 2.0 * shift[None], shift
+
+
 def test_truth_corners_are_independent_projections(box):
     rig = default_rig(box, n_cameras=2, seed=3, intrinsics=HALF)
     truth = simulate_session(box, rig, SimConfig(n_frames=1, with_depth=False)).truth

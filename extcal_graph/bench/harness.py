@@ -68,11 +68,12 @@ def render_session(
     seed: int,
     distractors: Sequence[Distractor] = (),
     realism: str = "ideal",
-    supersample: int = 3,
+    supersample: int | None = None,
 ) -> SimSession:
     """Render `frames` frames of `rig` around `marker_map` (seeded), with optional distractors,
     at a realism preset (sim/realism.py: `ideal` exact, `real` a rig as imperfect as real ones)
-    and `supersample` x `supersample` anti-aliasing sub-samples per edge pixel (SimConfig)."""
+    and `supersample` x `supersample` anti-aliasing sub-samples per edge pixel (SimConfig; None:
+    from each camera's lens)."""
     cfg = SimConfig(
         n_frames=frames,
         seed=seed,
@@ -92,7 +93,7 @@ def render_and_observe(
     distractors: Sequence[Distractor] = (),
     streams_of=None,
     realism: str = "ideal",
-    supersample: int = 3,
+    supersample: int | None = None,
 ) -> tuple[SimSession, list[CameraObservations]]:
     """Render `frames` frames of `rig` around `marker_map` and run read + detect on them.
 

@@ -528,19 +528,36 @@ def sample_offsets(n: int) -> tuple[np.ndarray, np.ndarray]:
     return du.ravel(), dv.ravel()
 
 
+# n of the n x n anti-aliasing sub-samples per edge pixel when the caller gives none, by lens.
+# Pinhole: 3 (0.09 px RMS edge-pixel error, scripts/measure_render_aa.py). Equidistant: 7. The
+# per-pixel error is the same at every off-axis angle (1/n coverage steps), but a fisheye's tags
+# are a few pixels per cell, so an edge fit averages few pixels and the error repeats in every
+# frame; at 3 it made the fisheye rig's sigmas over-confident (worst 4.7 sigma), at 7 they are
+# honest (docs/simulator.md "Fisheye lenses").
+SUPERSAMPLE_BY_LENS = {LENS_PINHOLE: 3, LENS_EQUIDISTANT: 7}
+
+
+def default_supersample(intrinsics: PinholeIntrinsics) -> int:
+    """The renderer's anti-aliasing n for this lens when none is given (SUPERSAMPLE_BY_LENS)."""
+    return SUPERSAMPLE_BY_LENS.get(intrinsics.lens, SUPERSAMPLE_BY_LENS[LENS_PINHOLE])
+
+
 def render_view(
     scene: Scene,
     intrinsics: PinholeIntrinsics,
     world_from_cam: np.ndarray,
-    supersample: int = 3,
+    supersample: int | None = None,
     color: bool = False,
     edge_threshold: float = 0.01,
 ) -> RenderedView:
     """Ray-cast one camera: anti-aliased linear image, true Z at pixel centres, surface labels.
 
-    supersample: n for the n x n sub-samples of pixels near an edge (1 = no anti-aliasing).
+    supersample: n for the n x n sub-samples of pixels near an edge (1 = no anti-aliasing;
+    None = chosen from the lens, default_supersample).
     edge_threshold: reflectance change in a pixel's 3x3 neighbourhood that marks it as an edge.
     """
+    if supersample is None:
+        supersample = default_supersample(intrinsics)
     if supersample < 1:
         raise ValueError("supersample must be >= 1")
     caster = _Caster(scene, intrinsics, np.asarray(world_from_cam, dtype=float))

@@ -89,7 +89,9 @@ class SimConfig:
     seed: int = 0
     dictionary: str | None = None  # None: the map's recorded dictionary, else DICT_APRILTAG_36h11
     # Image formation.
-    supersample: int = 3  # n x n sub-samples per edge pixel (box-filter anti-aliasing)
+    # n x n sub-samples per edge pixel (box-filter anti-aliasing); None: from each camera's lens
+    # (render.SUPERSAMPLE_BY_LENS: pinhole 3, equidistant 7)
+    supersample: int | None = None
     blur_sigma_px: float = 0.7  # Gaussian optical blur, applied to the anti-aliased image
     noise_grey: float = 1.5  # sensor noise sigma, grey levels, fresh every frame
     grey_offset: float = 12.0  # grey level of reflectance 0
