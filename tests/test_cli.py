@@ -36,9 +36,11 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
     ones, a webcam-like image chain; the streams state the preset's intrinsics sigma (0.2 % /
     1 px), which the graph considers or refines. Every camera lies within 3 x its reported
     sigma of the truth, and a camera the gates refuse is refused only by the precision
-    requirement (its honest 3-sigma is beyond 9 mm): measured on this rig (seed 4): errors
-    3.9-5.6 mm, largest per-axis sigma 2.5-3.9 mm, cam1 passes, cam0 and cam2 fail at 9.1 /
-    11.8 mm 3-sigma (all three considered: their 3 frames give fx less well than 0.2 %)."""
+    requirement (its honest 3-sigma is beyond 9 mm): measured on this rig (seed 4), with fx and
+    fy considered as one focal error (graph/consider.py): errors 4.4-5.1 mm, largest per-axis
+    sigma 3.4-5.3 mm, all three fail at 10.1 / 12.2 / 16.0 mm 3-sigma (all three considered:
+    their 3 frames give fx less well than 0.2 %; a 0.2 % focal error alone moves a camera
+    2.4 m away by 4.8 mm along its ray)."""
     out = tmp_path / "result.json"
     args = ("source.cameras=3", "source.frames=3", "source.seed=4", "output.html=false")
     proc = run_cli(tmp_path, *args, f"output.json={out}")
@@ -46,7 +48,6 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
     assert proc.code == (0 if doc["all_passed"] else 3), proc.err[-3000:]
     assert doc["inputs"]["realism"] == "real"
     rig = default_rig(box_map, 3, 4)  # the poses do not depend on the realism
-    n_passed = 0
     for name, cam in doc["cameras"].items():
         # graph.refine_intrinsics=auto: refined where the camera's data give fx at least as
         # well as the stated 0.2 %, considered elsewhere
@@ -58,10 +59,8 @@ def test_default_realistic_run_has_errors_inside_its_sigmas(tmp_path, run_cli, b
         assert trans > 5e-4  # not the exact rig: 0.5 mm is below every realistic error here
         for reason in cam["gates"]["failed"]:
             assert "mm required" in reason, (name, reason)
-        n_passed += cam["gates"]["passed"]
         # the detector's tone model, estimated from the tags (the image chain's tone curve)
         assert 1.2 < cam["detector"]["edge_gamma"] < 4.0, cam["detector"]
-    assert n_passed >= 1
 
 
 def test_default_sim_run_writes_json_close_to_truth(sim_run, box_map):
