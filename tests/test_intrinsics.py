@@ -205,6 +205,18 @@ def test_target_keyed_factors_with_the_calibration_match_numerical_jacobians():
     _check(points, values, [(o, 6), (x, 6), (k, 5)])
 
 
+def _cam1_focal_one_percent_off(obs) -> float:
+    """cam1 states fx, fy 1 % too large; every camera states a 1 % / 1 px sigma. cam1's true fx."""
+    true_fx = obs[1].intrinsics.fx
+    for o in obs:
+        if o.name == "cam1":
+            o.intrinsics = dataclasses.replace(o.intrinsics, fx=o.intrinsics.fx * 1.01,
+                                               fy=o.intrinsics.fy * 1.01)  # fmt: skip
+        i = o.intrinsics
+        o.intrinsics_sigma = IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 1.0, 1.0, "t")
+    return true_fx
+
+
 def test_refined_intrinsics_on_a_moving_board_recover_the_focal_length():
     """A moving board seen by 4 cameras; cam1 states fx, fy 1 % too large with a 1 % sigma:
     with graph.refine_intrinsics=on its focal length comes out within 3 posterior sigmas of the
@@ -216,13 +228,7 @@ def test_refined_intrinsics_on_a_moving_board_recover_the_focal_length():
     board = grid_board_map()
     rig = ring_rig(4, 0)
     obs, truth = simulate_moving_target(board, rig, 60, 0)
-    true_fx = obs[1].intrinsics.fx
-    for o in obs:
-        if o.name == "cam1":
-            o.intrinsics = dataclasses.replace(o.intrinsics, fx=o.intrinsics.fx * 1.01,
-                                               fy=o.intrinsics.fy * 1.01)  # fmt: skip
-        i = o.intrinsics
-        o.intrinsics_sigma = IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 1.0, 1.0, "t")
+    true_fx = _cam1_focal_one_percent_off(obs)
     out = {}
     for mode in ("on", "off"):
         res, _ = calibrate_moving(
@@ -252,13 +258,7 @@ def test_refined_intrinsics_with_target_motion_recover_the_focal_length():
     offsets = {"cam0": 0, "cam1": 8_000_000, "cam2": -12_000_000, "cam3": 18_000_000}
     obs, truth = simulate_moving_target(board, ring_rig(4, 1), 60, 1, corner_sigma_px=0.15,
                                         motion_hz=0.15, exposure_offset_ns=offsets)  # fmt: skip
-    true_fx = obs[1].intrinsics.fx
-    for o in obs:
-        if o.name == "cam1":
-            o.intrinsics = dataclasses.replace(o.intrinsics, fx=o.intrinsics.fx * 1.01,
-                                               fy=o.intrinsics.fy * 1.01)  # fmt: skip
-        i = o.intrinsics
-        o.intrinsics_sigma = IntrinsicsSigma(0.01 * i.fx, 0.01 * i.fy, 1.0, 1.0, "t")
+    true_fx = _cam1_focal_one_percent_off(obs)
     cfg = MovingConfig(graph=GraphConfig(refine_intrinsics="on"),
                        motion=MotionConfig(model="interpolate"))  # fmt: skip
     res, rep = calibrate_moving(obs, board, cfg)
